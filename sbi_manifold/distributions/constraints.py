@@ -1,0 +1,87 @@
+"""Support constraints and parameter checks shared by the manifold distributions.
+
+``sphere`` is the constraint ``| ||x|| - 1 | <= atol`` on the last axis (``event_dim = 1``);
+:class:`ProductConstraint` joins the supports of the factors of a product distribution, each
+checked on its own slice of the last axis.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+from torch.distributions import Distribution, constraints
+
+from sbi_manifold.manifolds import DEFAULT_ATOL
+
+__all__ = ["SphereConstraint", "sphere", "ProductConstraint", "resolve_validate"]
+
+
+class SphereConstraint(constraints.Constraint):
+    """Unit vectors along the last axis: ``| ||x|| - 1 | <= atol``.
+
+    Args:
+        atol: tolerance on the norm.
+    """
+
+    event_dim = 1
+
+    def __init__(self, atol: float = DEFAULT_ATOL) -> None:
+        self.atol = atol
+        super().__init__()
+
+    def check(self, value: Tensor) -> Tensor:
+        """Boolean tensor of shape value.shape[:-1]."""
+        return (torch.linalg.vector_norm(value, dim=-1) - 1.0).abs() <= self.atol
+
+    def __repr__(self) -> str:
+        return f"SphereConstraint(atol={self.atol:g})"
+
+
+#: The unit-sphere constraint with the default tolerance.
+sphere = SphereConstraint()
+
+
+class ProductConstraint(constraints.Constraint):
+    """The product of constraints, each on a slice of the last axis.
+
+    Args:
+        factors: one constraint per factor.
+        dims: the length of each factor's slice.
+    """
+
+    event_dim = 1
+
+    def __init__(self, factors: Sequence[constraints.Constraint], dims: Sequence[int]) -> None:
+        self.factors = list(factors)
+        self.dims = [int(d) for d in dims]
+        super().__init__()
+
+    @property
+    def is_discrete(self) -> bool:  # type: ignore[override]
+        return any(c.is_discrete for c in self.factors)
+
+    def check(self, value: Tensor) -> Tensor:
+        """Boolean tensor of shape value.shape[:-1]."""
+        ok = torch.ones(value.shape[:-1], dtype=torch.bool, device=value.device)
+        for c, part in zip(self.factors, torch.split(value, self.dims, dim=-1), strict=True):
+            res = c.check(part)
+            # Constraints on single coordinates (event_dim 0) answer per coordinate.
+            for _ in range(res.dim() - ok.dim()):
+                res = res.all(-1)
+            ok = ok & res
+        return ok
+
+    def __repr__(self) -> str:
+        return f"ProductConstraint({', '.join(repr(c) for c in self.factors)})"
+
+
+def resolve_validate(validate_args: bool | None) -> bool:
+    """The flag for checking points: the argument, or torch's default when it is None.
+
+    Parameters are checked at construction unless ``validate_args is False``: the check is
+    cheap, and torch's global default is not reliable (importing sbi imports zuko, which turns
+    it off for every distribution).
+    """
+    return Distribution._validate_args if validate_args is None else bool(validate_args)

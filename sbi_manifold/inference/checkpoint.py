@@ -1,0 +1,212 @@
+"""Saving and loading trained ratio estimators (single networks and ensembles).
+
+A checkpoint is one ``torch.save`` file holding only plain types and tensors, so it loads with
+``torch.load(..., weights_only=True)`` (no pickled code is executed):
+
+``{"format": "sbi_manifold.ratio_estimator", "version": 1, "spec": ..., "state_dict": ...,
+"history": ...}``
+
+``spec`` describes the architecture: the manifold as a list of factors, the estimator's class,
+shapes and, for :class:`~sbi_manifold.nn.RatioNetwork`, its :class:`RatioNetworkConfig`; an
+ensemble's spec lists its members'. A :class:`RatioNetwork` without user embedding nets is
+rebuilt from its spec alone; any other estimator is loaded into a ``template`` of the same
+architecture, and a template whose spec differs from the file's is rejected with the differing
+fields named.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
+from sbi_manifold.inference.estimator import RatioEstimator
+
+__all__ = ["save_estimator", "load_estimator", "estimator_spec", "manifold_spec"]
+
+FORMAT = "sbi_manifold.ratio_estimator"
+VERSION = 1
+
+
+def manifold_spec(manifold: Any) -> dict:
+    """Plain description ``{"product": bool, "factors": [[kind, D], ...]}`` of a manifold."""
+    from sbi_manifold import manifolds as m
+
+    factors = []
+    for factor in manifold.factors:
+        if isinstance(factor, m.Quaternion):
+            factors.append(["quaternion", 4])
+        elif isinstance(factor, m.Sphere):
+            factors.append(["sphere", int(factor.D)])
+        elif isinstance(factor, m.Euclidean):
+            factors.append(["euclidean", int(factor.D)])
+        else:
+            raise ValueError(f"cannot describe manifold factor {factor!r} in a checkpoint.")
+    return {"product": isinstance(manifold, m.Product), "factors": factors}
+
+
+def manifold_from_spec(spec: dict) -> Any:
+    """Inverse of :func:`manifold_spec`."""
+    from sbi_manifold import manifolds as m
+
+    build = {
+        "quaternion": lambda d: m.Quaternion(),
+        "sphere": lambda d: m.Sphere(d - 1),
+        "euclidean": lambda d: m.Euclidean(d),
+    }
+    factors = [build[kind](int(d)) for kind, d in spec["factors"]]
+    return m.Product(*factors) if spec["product"] else factors[0]
+
+
+def estimator_spec(estimator: RatioEstimator) -> dict:
+    """Plain description of an estimator's architecture (see the module docstring)."""
+    from sbi_manifold.nn import RatioNetwork
+
+    if isinstance(estimator, EnsembleRatioEstimator):
+        return {
+            "class": "EnsembleRatioEstimator",
+            "members": [estimator_spec(e) for e in estimator.estimators],
+        }
+    if not isinstance(estimator, RatioEstimator):
+        raise ValueError(f"estimator must be a RatioEstimator, got {type(estimator).__name__}.")
+    spec = {
+        "class": type(estimator).__name__,
+        "manifold": manifold_spec(estimator.manifold),
+        "x_shape": list(estimator.x_shape),
+        "context_shape": None if estimator.context_shape is None else list(estimator.context_shape),
+        "embedding_dim": int(estimator.embedding_dim),
+    }
+    if isinstance(estimator, RatioNetwork):
+        spec["config"] = estimator.config.to_dict()
+    return spec
+
+
+def _history_to_plain(history: Any) -> Any:
+    if history is None:
+        return None
+    if isinstance(history, list):
+        return [_history_to_plain(h) for h in history]
+    return history.to_dict() if hasattr(history, "to_dict") else None
+
+
+def _history_from_plain(history: Any) -> Any:
+    from sbi_manifold.inference.nre import TrainingHistory
+
+    if history is None:
+        return None
+    if isinstance(history, list):
+        return [_history_from_plain(h) for h in history]
+    return TrainingHistory(**history)
+
+
+def save_estimator(estimator: RatioEstimator, path: str | os.PathLike) -> None:
+    """Write ``estimator`` (weights, fitted statistics, architecture, history) to ``path``."""
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "spec": estimator_spec(estimator),
+        "state_dict": estimator.state_dict(),
+        "history": _history_to_plain(getattr(estimator, "history", None)),
+    }
+    torch.save(payload, Path(path))
+
+
+def _build_from_spec(spec: dict) -> RatioEstimator:
+    from sbi_manifold.nn import RatioNetwork, RatioNetworkConfig
+
+    if spec["class"] == "EnsembleRatioEstimator":
+        return EnsembleRatioEstimator([_build_from_spec(s) for s in spec["members"]])
+    if spec["class"] != "RatioNetwork" or "config" not in spec:
+        raise ValueError(
+            f"the checkpoint holds a {spec['class']}, which cannot be rebuilt from the file: "
+            "pass template=<an estimator of the same architecture>."
+        )
+    if spec["config"].get("custom_embedding"):
+        raise ValueError(
+            "the checkpoint's RatioNetwork uses user embedding nets, which cannot be rebuilt "
+            "from the file: pass template=<a RatioNetwork with the same embedding nets>."
+        )
+    config = RatioNetworkConfig.from_dict(spec["config"])
+    return RatioNetwork.from_config(manifold_from_spec(spec["manifold"]), config)
+
+
+def _differences(expected: Any, found: Any, where: str = "") -> list[str]:
+    if isinstance(expected, dict) and isinstance(found, dict):
+        out = []
+        for key in sorted(set(expected) | set(found)):
+            out += _differences(expected.get(key), found.get(key), f"{where}.{key}".lstrip("."))
+        return out
+    if isinstance(expected, list) and isinstance(found, list) and len(expected) == len(found):
+        out = []
+        for i, (a, b) in enumerate(zip(expected, found, strict=True)):
+            out += _differences(a, b, f"{where}[{i}]")
+        return out
+    return [] if expected == found else [f"{where}: file has {found!r}, template has {expected!r}"]
+
+
+def _read(path: Path) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist.")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds for truncated or foreign files
+        raise ValueError(
+            f"checkpoint {str(path)!r} is corrupt or not a torch file: {type(err).__name__}: {err}"
+        ) from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ValueError(f"{str(path)!r} is not an sbi_manifold ratio-estimator checkpoint.")
+    if payload.get("version") != VERSION:
+        raise ValueError(
+            f"checkpoint {str(path)!r} has format version {payload.get('version')!r}; this "
+            f"version of sbi_manifold reads version {VERSION}."
+        )
+    for key in ("spec", "state_dict"):
+        if key not in payload:
+            raise ValueError(f"checkpoint {str(path)!r} has no {key!r} entry.")
+    return payload
+
+
+def load_estimator(
+    path: str | os.PathLike, template: RatioEstimator | None = None
+) -> RatioEstimator:
+    """Load an estimator written by :func:`save_estimator`.
+
+    Args:
+        path: the checkpoint file.
+        template: an estimator with the same architecture to load the weights into (required
+            for estimators with user embedding nets or of other classes); its weights are
+            overwritten.
+
+    Returns:
+        The estimator in eval mode, with ``history`` restored.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: a corrupt or foreign file, or a template that does not match the file.
+    """
+    path = Path(path)
+    payload = _read(path)
+    spec = payload["spec"]
+    if template is None:
+        estimator = _build_from_spec(spec)
+    else:
+        diff = _differences(estimator_spec(template), spec)
+        if diff:
+            raise ValueError(
+                f"checkpoint {str(path)!r} does not match the template: " + "; ".join(diff)
+            )
+        estimator = template
+    try:
+        estimator.load_state_dict(payload["state_dict"], strict=True)
+    except RuntimeError as err:
+        raise ValueError(
+            f"checkpoint {str(path)!r}: the weights do not fit the architecture: {err}"
+        ) from err
+    estimator.history = _history_from_plain(payload.get("history"))
+    if isinstance(estimator, EnsembleRatioEstimator) and isinstance(estimator.history, list):
+        for member, history in zip(estimator.estimators, estimator.history, strict=False):
+            member.history = history
+    return estimator.eval()

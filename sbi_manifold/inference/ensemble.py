@@ -1,0 +1,105 @@
+r"""Ensembles of ratio estimators.
+
+An ensemble of :math:`n` estimators averages the *ratios*, not the logits:
+
+.. math::
+
+    \log r(\theta, x \mid c) = \log \frac{1}{n} \sum_{i=1}^n \exp \log r_i(\theta, x \mid c)
+                            = \operatorname{logsumexp}_i \log r_i - \log n,
+
+computed with ``torch.logsumexp`` so that large or very negative member logits neither overflow
+nor underflow. Averaging ratios is what the source paper does (an ensemble of 4) and is known to
+give more conservative posteriors than single members (Hermans et al. 2022, "A trust crisis in
+simulation-based inference?").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from sbi_manifold.inference.estimator import RatioEstimator
+
+__all__ = ["EnsembleRatioEstimator"]
+
+
+class EnsembleRatioEstimator(RatioEstimator):
+    """Log-mean-exp of the members' log ratios.
+
+    Args:
+        estimators: at least one :class:`RatioEstimator`, all on the same manifold (equal ``D``)
+            with the same ``x_shape`` and ``context_shape``.
+
+    Attributes:
+        estimators: the members, an ``nn.ModuleList``.
+        history: list of the members' training histories (set by the trainer).
+
+    The embedding of the ensemble is the concatenation of the members' embeddings, so that
+    :meth:`embed` runs every member's (possibly expensive) observation network once.
+    """
+
+    def __init__(self, estimators: Sequence[RatioEstimator]) -> None:
+        estimators = list(estimators)
+        if not estimators:
+            raise ValueError("estimators must hold at least one RatioEstimator.")
+        for i, est in enumerate(estimators):
+            if not isinstance(est, RatioEstimator):
+                raise ValueError(
+                    f"estimators[{i}] is a {type(est).__name__}, not a RatioEstimator."
+                )
+        first = estimators[0]
+        for i, est in enumerate(estimators[1:], start=1):
+            if (est.theta_dim, est.x_shape, est.context_shape) != (
+                first.theta_dim,
+                first.x_shape,
+                first.context_shape,
+            ):
+                raise ValueError(
+                    f"estimators[{i}] has (D, x_shape, context_shape) = "
+                    f"{(est.theta_dim, est.x_shape, est.context_shape)} but estimators[0] has "
+                    f"{(first.theta_dim, first.x_shape, first.context_shape)}."
+                )
+        super().__init__(
+            first.manifold,
+            first.x_shape,
+            first.context_shape,
+            embedding_dim=sum(e.embedding_dim for e in estimators),
+        )
+        self.estimators = nn.ModuleList(estimators)
+        self.splits = [e.embedding_dim for e in estimators]
+
+    def __len__(self) -> int:
+        return len(self.estimators)
+
+    def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
+        """Concatenated member embeddings, shape ``(*B, sum_i E_i)``."""
+        embs = [est.embed(x, context) for est in self.estimators]
+        batch = torch.broadcast_shapes(*(e.shape[:-1] for e in embs))
+        return torch.cat([e.expand(*batch, e.shape[-1]) for e in embs], dim=-1)
+
+    def member_log_ratios_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
+        """Members' log ratios, shape ``(n, *broadcast(S, S'))``."""
+        if embedding.shape[-1] != self.embedding_dim:
+            raise ValueError(
+                f"embedding must have last dimension {self.embedding_dim} (the ensemble's "
+                f"concatenated member embeddings), got {embedding.shape[-1]}."
+            )
+        parts = embedding.split(self.splits, dim=-1)
+        return torch.stack(
+            [
+                est.log_ratio_from_embedding(theta, part)
+                for est, part in zip(self.estimators, parts, strict=True)
+            ]
+        )
+
+    def member_log_ratios(self, theta: Tensor, x: Tensor, context: Tensor | None = None) -> Tensor:
+        """Members' log ratios ``(n, *batch)`` for ``theta (*S, D)``, ``x (*B, *x_shape)``."""
+        return self.member_log_ratios_from_embedding(theta, self.embed(x, context))
+
+    def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
+        """``logsumexp_i log r_i - log n``, shape ``broadcast(S, S')``."""
+        members = self.member_log_ratios_from_embedding(theta, embedding)
+        return torch.logsumexp(members, dim=0) - math.log(len(self.estimators))

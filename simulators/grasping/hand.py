@@ -1,0 +1,264 @@
+"""A Robotiq 3-finger gripper written from its published dimensions, as a URDF produced by code.
+
+Kinematics (11 revolute joints, as the public Robotiq description; no mimic joints, because
+the real hand is underactuated by 4 actuators, see ``controller.py``):
+
+    palm -- palm_finger_1_joint (scissor) -- finger_1_link_0 -- finger_1_joint_1 -- link_1
+         -- finger_1_joint_2 -- link_2 -- finger_1_joint_3 -- link_3           (and finger_2)
+    palm -- (fixed) -- finger_middle_link_0 -- finger_middle_joint_1 -- ... -- link_3
+
+Limits: joint_1 in [0.0495, 1.2218], joint_2 in [0, 1.5708], joint_3 in [-1.2217, -0.0523],
+scissor joints in [-0.19, 0.19] rad. Every finger joint closes the finger as it moves away
+from its open limit (joint_1 and joint_2 upwards, joint_3 downwards).
+
+Frames. The URDF base link is the palm, with its origin at the centre of the palm box and its
+axes parallel to the tool centre point (TCP) frame E, which is the frame a grasp h = (x, q)
+places in the world S:
+
+* TCP +z is the **approach axis** (``APPROACH_AXIS``), pointing from the palm into the object;
+  the fingers stretch along +z when open.
+* The middle finger sits on the TCP's **-x** side (at x = -0.0455 m) and closes towards +x;
+  fingers 1 and 2 sit on the **+x** side (x = +0.0455 m, y = +0.036 m and -0.036 m, 72 mm
+  apart) and close towards -x. The fingers therefore close along the TCP x axis, and the y
+  axis runs between fingers 1 and 2.
+* The TCP lies on the palm's axis 0.0875 m in front of the palm origin of the public
+  description; the finger knuckles sit 0.0214 m in front of it, so the TCP is 0.0661 m in
+  front of the knuckles (``TCP_OFFSET`` from the palm centre here is larger, because this
+  model's palm origin is the box centre, 0.0525 m behind the palm face).
+
+A top-down grasp (``top_down_quaternion``) points the approach axis along -z of S.
+
+Collision shapes are boxes (fast in Bullet); masses follow the real hand (palm 1.3 kg, links
+0.05 / 0.15 / 0.15 / 0.05 kg) with box inertias I = m (b^2 + c^2) / 12.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "APPROACH_AXIS",
+    "FINGERS",
+    "HandGeometry",
+    "JOINT_LIMITS",
+    "hand_urdf",
+    "write_hand_urdf",
+    "top_down_quaternion",
+    "quat_to_matrix",
+    "wxyz_to_xyzw",
+    "xyzw_to_wxyz",
+]
+
+#: The approach axis in the TCP frame: +z, from the palm into the object.
+APPROACH_AXIS = np.array([0.0, 0.0, 1.0])
+
+#: Finger names, in the order the controller and the joint tables use.
+FINGERS = ("finger_1", "finger_2", "finger_middle")
+
+#: Joint limits (lower, upper) in rad, from the public Robotiq description.
+JOINT_LIMITS = {
+    "joint_1": (0.0495, 1.2218),
+    "joint_2": (0.0, 1.5708),
+    "joint_3": (-1.2217, -0.0523),
+    "scissor": (-0.19, 0.19),
+}
+
+
+@dataclass(frozen=True)
+class HandGeometry:
+    """Dimensions of the hand model in metres, kilograms and radians (defaults: the real hand).
+
+    Args:
+        palm_size: palm box (x, y, z) extents in the TCP axes; z is the depth along the approach.
+        finger_x: |x| of the knuckles; fingers 1/2 at +x, the middle finger at -x.
+        finger_y: |y| of fingers 1 and 2 (72 mm apart).
+        knuckle_height: length of link_0 along the approach, from the palm face to joint_1.
+        tcp_from_knuckle: distance along the approach from the palm face plane of the public
+            description (knuckle base, 0.0214 m) to the TCP (0.0875 m).
+        link_lengths: proximal, middle and distal phalanx lengths.
+        finger_width: phalanx width (along the joint axes).
+        finger_thickness: phalanx thickness (along the closing direction).
+        open_tilt: outward tilt of the proximal phalanx at joint_1's open limit, so that the
+            open hand spans about 0.15 m between fingertips like the real one.
+        masses: palm and link_0..link_3 masses.
+        finger_friction: lateral friction of the phalanges (Bullet multiplies the coefficients
+            of the two bodies, so the object's mu is the effective finger-object friction).
+    """
+
+    palm_size: tuple[float, float, float] = (0.133, 0.130, 0.105)
+    finger_x: float = 0.0455
+    finger_y: float = 0.036
+    knuckle_height: float = 0.020
+    tcp_from_knuckle: float = 0.0875 - 0.0214
+    link_lengths: tuple[float, float, float] = (0.057, 0.039, 0.056)
+    finger_width: float = 0.031
+    finger_thickness: float = 0.022
+    open_tilt: float = 0.35
+    masses: tuple[float, float, float, float, float] = (1.3, 0.05, 0.15, 0.15, 0.05)
+    finger_friction: float = 1.0
+
+    @property
+    def palm_face(self) -> float:
+        """z of the palm's front face in the palm frame (m)."""
+        return 0.5 * self.palm_size[2]
+
+    @property
+    def tcp_offset(self) -> np.ndarray:
+        """TCP position in the palm (base link) frame, shape (3,)."""
+        return np.array([0.0, 0.0, self.palm_face + self.tcp_from_knuckle])
+
+    def finger_base(self, finger: str) -> tuple[np.ndarray, float]:
+        """Knuckle position in the palm frame (3,) and the finger frame's yaw about z.
+
+        The finger frame has z along the approach and x along the finger's closing direction.
+        """
+        z = self.palm_face
+        if finger == "finger_1":
+            return np.array([self.finger_x, self.finger_y, z]), np.pi
+        if finger == "finger_2":
+            return np.array([self.finger_x, -self.finger_y, z]), np.pi
+        if finger == "finger_middle":
+            return np.array([-self.finger_x, 0.0, z]), 0.0
+        raise ValueError(f"finger must be one of {FINGERS}, got {finger!r}")
+
+
+def _box_inertia(mass: float, size: tuple[float, float, float]) -> tuple[float, float, float]:
+    a, b, c = size
+    return (mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12)
+
+
+def _link(name: str, mass: float, size: tuple[float, float, float],
+          centre: tuple[float, float, float], rgba: str = "0.2 0.2 0.22 1") -> str:
+    ixx, iyy, izz = _box_inertia(mass, size)
+    xyz = " ".join(f"{v:.6f}" for v in centre)
+    box = " ".join(f"{v:.6f}" for v in size)
+    return (
+        f'  <link name="{name}">\n'
+        f'    <inertial><origin xyz="{xyz}"/><mass value="{mass}"/>'
+        f'<inertia ixx="{ixx:.3e}" ixy="0" ixz="0" iyy="{iyy:.3e}" iyz="0" izz="{izz:.3e}"/>'
+        f"</inertial>\n"
+        f'    <visual><origin xyz="{xyz}"/><geometry><box size="{box}"/></geometry>'
+        f'<material name="{name}_colour"><color rgba="{rgba}"/></material></visual>\n'
+        f'    <collision><origin xyz="{xyz}"/><geometry><box size="{box}"/></geometry>'
+        f"</collision>\n"
+        f"  </link>\n"
+    )
+
+
+def _joint(name: str, kind: str, parent: str, child: str, xyz, rpy=(0.0, 0.0, 0.0), axis=None,
+           limits: tuple[float, float] | None = None, effort: float = 100.0) -> str:
+    s = f'  <joint name="{name}" type="{kind}">\n'
+    s += f'    <parent link="{parent}"/><child link="{child}"/>\n'
+    s += '    <origin xyz="{}" rpy="{}"/>\n'.format(
+        " ".join(f"{v:.6f}" for v in xyz), " ".join(f"{v:.6f}" for v in rpy)
+    )
+    if axis is not None:
+        s += '    <axis xyz="{}"/>\n'.format(" ".join(f"{v:g}" for v in axis))
+    if limits is not None:
+        s += (f'    <limit lower="{limits[0]}" upper="{limits[1]}" effort="{effort}" '
+              f'velocity="3.0"/>\n')
+    s += "  </joint>\n"
+    return s
+
+
+def hand_urdf(geometry: HandGeometry | None = None) -> str:
+    """URDF text of the hand (palm + 3 fingers x 4 links, 11 revolute joints).
+
+    Args:
+        geometry: dimensions; defaults to the real hand's.
+
+    Returns:
+        the URDF as a string; the base link is ``palm``.
+    """
+    g = geometry or HandGeometry()
+    m_palm, m0, m1, m2, m3 = g.masses
+    w, t = g.finger_width, g.finger_thickness
+    parts = ['<?xml version="1.0"?>\n<robot name="robotiq_3f">\n']
+    parts.append(_link("palm", m_palm, g.palm_size, (0.0, 0.0, 0.0), "0.35 0.35 0.38 1"))
+    for finger in FINGERS:
+        base, yaw = g.finger_base(finger)
+        link0 = f"{finger}_link_0"
+        parts.append(_link(link0, m0, (t, w, g.knuckle_height), (0.0, 0.0, g.knuckle_height / 2)))
+        if finger == "finger_middle":
+            parts.append(_joint("palm_finger_middle_joint", "fixed", "palm", link0, base,
+                                (0.0, 0.0, yaw)))
+        else:
+            # Positive scissor angle turns the finger's closing direction towards the other
+            # finger of the pair (local +z for finger 1, -z for finger 2).
+            axis = (0, 0, 1) if finger == "finger_1" else (0, 0, -1)
+            parts.append(_joint(f"palm_{finger}_joint", "revolute", "palm", link0, base,
+                                (0.0, 0.0, yaw), axis, JOINT_LIMITS["scissor"]))
+        parent = link0
+        # joint_1's zero is rotated so that its open limit leaves the proximal phalanx tilted
+        # outwards by open_tilt: rotation about +y by a positive angle moves +z towards +x
+        # (the closing direction).
+        offsets = [(0.0, 0.0, g.knuckle_height), (0.0, 0.0, g.link_lengths[0]),
+                   (0.0, 0.0, g.link_lengths[1])]
+        rpys = [(0.0, -(JOINT_LIMITS["joint_1"][0] + g.open_tilt), 0.0), (0.0, 0.0, 0.0),
+                (0.0, 0.0, 0.0)]
+        axes = [(0, 1, 0), (0, 1, 0), (0, -1, 0)]
+        for k in range(3):
+            child = f"{finger}_link_{k + 1}"
+            length = g.link_lengths[k]
+            parts.append(_link(child, (m1, m2, m3)[k], (t, w, length), (0.0, 0.0, length / 2),
+                               ("0.15 0.15 0.16 1", "0.25 0.25 0.27 1", "0.15 0.15 0.16 1")[k]))
+            parts.append(_joint(f"{finger}_joint_{k + 1}", "revolute", parent, child,
+                                offsets[k], rpys[k], axes[k], JOINT_LIMITS[f"joint_{k + 1}"]))
+            parent = child
+    parts.append("</robot>\n")
+    return "".join(parts)
+
+
+def write_hand_urdf(geometry: HandGeometry | None = None, directory: str | None = None) -> str:
+    """Write the URDF to ``directory`` (default: a per-user temporary folder) and return its path.
+
+    The file name carries a hash of the text, so different geometries never overwrite each
+    other and the same geometry is written once.
+    """
+    text = hand_urdf(geometry)
+    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+    directory = directory or os.path.join(tempfile.gettempdir(), "sbi_manifold_hand")
+    os.makedirs(directory, exist_ok=True)
+    path = os.path.join(directory, f"robotiq_3f_{digest}.urdf")
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return path
+
+
+def top_down_quaternion(yaw: float = 0.0) -> np.ndarray:
+    """TCP orientation (w, x, y, z) of a top-down grasp: approach axis along -z of S.
+
+    R = R_z(yaw) R_x(pi): the TCP x axis (the closing direction) is (cos yaw, sin yaw, 0) in S.
+
+    Returns:
+        unit quaternion, shape (4,), float64.
+    """
+    return np.array([0.0, np.cos(yaw / 2), np.sin(yaw / 2), 0.0])
+
+
+def wxyz_to_xyzw(q) -> tuple[float, float, float, float]:
+    """(w, x, y, z) -> (x, y, z, w), the order pybullet uses."""
+    return (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
+
+
+def xyzw_to_wxyz(q) -> np.ndarray:
+    """(x, y, z, w) from pybullet -> (w, x, y, z), shape (4,)."""
+    return np.array([q[3], q[0], q[1], q[2]], dtype=float)
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])

@@ -1,0 +1,126 @@
+"""SIR and Riemannian MCMC: samples stay on the manifold and match exact posteriors."""
+
+import pytest
+import torch
+
+from sbi_manifold.inference.mcmc import initial_step_sizes, metropolis, sir
+from sbi_manifold.inference.posterior import ManifoldPosterior
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
+from simulators.toy import DirectionTask, PoseTask, RotationTask
+from simulators.toy.exact import ExactRatioEstimator
+
+
+def _posterior(task):
+    return ManifoldPosterior(ExactRatioEstimator(task), task.prior)
+
+
+def _on_manifold(manifold, points, atol=1e-5):
+    return float((manifold.projx(points) - points).abs().max()) <= atol
+
+
+def _quat_moment(q):
+    return (q[:, :, None] * q[:, None, :]).mean(0)
+
+
+def test_metropolis_on_a_gaussian_in_the_plane():
+    # Target N(mu, diag(s^2)): a flat-space check of the symmetric random walk.
+    mu, s = torch.tensor([1.0, -2.0]), torch.tensor([0.5, 2.0])
+
+    def log_prob(t):
+        return -0.5 * (((t - mu) / s) ** 2).sum(-1)
+
+    gen = torch.Generator().manual_seed(0)
+    init = mu + s * torch.randn(100, 2, generator=gen)
+    res = metropolis(log_prob, Euclidean(2), init, num_samples=10_000, warmup=200, thin=2,
+                     generator=gen)
+    assert (res.samples.mean(0) - mu).abs().max() < 0.1
+    assert (res.samples.std(0) / s - 1).abs().max() < 0.06
+    assert 0.15 < float(res.acceptance_rate.mean()) < 0.5
+
+
+@pytest.mark.parametrize("mcmc_method", ["rw", "mala"])
+def test_mcmc_direction_matches_power_spherical(mcmc_method):
+    task = DirectionTask(concentration=10.0)
+    _, x = task.sample_joint(1, seed=0)
+    samples, info = _posterior(task).sample(
+        (4000,), x[0], method="mcmc", mcmc_method=mcmc_method, seed=1, return_info=True
+    )
+    assert samples.shape == (4000, 3)
+    assert _on_manifold(task.manifold, samples)
+    # Exact: E[theta . x] = 2 (k+1)/(k+2) - 1 = 0.8333; chains are correlated, so a loose bound.
+    assert abs(float((samples @ x[0]).mean()) - 0.8333) < 0.02
+    low, high = (0.15, 0.5) if mcmc_method == "rw" else (0.4, 0.8)
+    assert low < float(info.acceptance_rate.mean()) < high
+    assert "acceptance rate" in info.summary()
+
+
+def test_mcmc_rotation_matches_the_bingham_reference():
+    task = RotationTask()
+    _, x = task.sample_joint(1, seed=2)
+    samples = _posterior(task).sample((4000,), x[0], method="mcmc", seed=3)
+    ref = task.reference_posterior(x[0], 20_000, seed=4)
+    assert _on_manifold(task.manifold, samples)
+    assert (_quat_moment(samples) - _quat_moment(ref)).abs().max() < 0.03
+
+
+def test_mcmc_pose_matches_the_reference_on_both_factors():
+    task = PoseTask()
+    _, x = task.sample_joint(1, seed=5)
+    post = _posterior(task)
+    samples, info = post.sample((4000,), x[0], method="mcmc", mcmc_method="mala", seed=6,
+                                return_info=True)
+    ref = task.reference_posterior(x[0], 20_000, seed=7)
+    assert _on_manifold(task.manifold, samples)
+    assert (samples[:, :3].mean(0) - ref[:, :3].mean(0)).abs().max() < 0.01
+    assert (samples[:, :3].std(0) / ref[:, :3].std(0) - 1).abs().max() < 0.1
+    assert (_quat_moment(samples[:, 3:]) - _quat_moment(ref[:, 3:])).abs().max() < 0.03
+    assert len(info.factor_step_sizes) == 2
+
+
+def test_sir_direction_matches_reference_and_reports_ess():
+    task = DirectionTask(concentration=10.0)
+    _, x = task.sample_joint(1, seed=8)
+    post = _posterior(task)
+    samples, info = post.sample((2000,), x[0], method="sir", seed=9, return_info=True)
+    assert samples.shape == (2000, 3) and _on_manifold(task.manifold, samples)
+    assert abs(float((samples @ x[0]).mean()) - 0.8333) < 0.02
+    # Prior proposals for PS(x, 10): ESS / M = (2k+1) / (k+1)^2 = 0.17.
+    assert 0.1 < info.ess / info.num_proposals < 0.25
+    again = post.sample((2000,), x[0], method="sir", seed=9)
+    assert torch.equal(samples, again)
+
+
+def test_sir_low_level():
+    proposals = Sphere(2).random(1000, generator=torch.Generator().manual_seed(0))
+    res = sir(lambda t: torch.where(t[:, 2] > 0, 0.0, float("-inf")), proposals, 500)
+    assert (res.samples[:, 2] > 0).all()
+    with pytest.raises(ValueError, match="weight 0"):
+        sir(lambda t: torch.full(t.shape[:1], float("-inf")), proposals, 5)
+
+
+def test_initial_step_sizes_align_quaternion_signs():
+    q = Quaternion().random(1, generator=torch.Generator().manual_seed(1)).expand(50, -1).clone()
+    q[::2] *= -1  # the same rotation under both signs: no spread at all
+    sizes = initial_step_sizes(Product(Euclidean(3), Quaternion()),
+                               torch.cat([torch.randn(50, 3), q], 1))
+    assert sizes[1] == pytest.approx(1e-3)
+    assert sizes[0] > 0.1
+
+
+def test_bad_arguments():
+    task = DirectionTask()
+    post = _posterior(task)
+    x = torch.tensor([0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="method"):
+        post.sample((10,), x, method="nuts")
+    with pytest.raises(ValueError, match="method"):
+        post.sample((10,), x, method="mcmc", mcmc_method="hmc")
+    with pytest.raises(ValueError, match="num_chains"):
+        post.sample((10,), x, method="mcmc", num_chains=0)
+    with pytest.raises(ValueError, match="init"):
+        metropolis(lambda t: t.sum(-1), Sphere(2), torch.ones(4, 4), 10)
+    with pytest.raises(ValueError, match="step_size"):
+        metropolis(lambda t: t.sum(-1), Sphere(2), Sphere(2).random(4), 10, step_size=[0.1, 0.2])
+    with pytest.raises(ValueError, match="finite"):
+        metropolis(lambda t: torch.full(t.shape[:1], float("-inf")), Sphere(2),
+                   Sphere(2).random(4), 10)

@@ -1,0 +1,321 @@
+"""ManifoldNRE: the trained ratio recovers known posteriors; negatives; input checks; features."""
+
+import math
+
+import pytest
+import torch
+
+from sbi_manifold.distributions import HypersphericalUniform, PowerSpherical
+from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE, RatioEstimator
+from sbi_manifold.inference.nre import BNRELoss, NRELoss, TrainingHistory
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
+from sbi_manifold.nn import (
+    ParameterFeatures,
+    RatioNetwork,
+    quaternion_outer_features,
+    quaternion_rotation_features,
+)
+
+KAPPA = 10.0
+
+
+def fibonacci_sphere(n: int) -> torch.Tensor:
+    """n nearly uniform points on S^2, shape (n, 3)."""
+    i = torch.arange(n) + 0.5
+    polar = torch.acos(1 - 2 * i / n)
+    azimuth = math.pi * (1 + 5**0.5) * i
+    return torch.stack(
+        [torch.cos(azimuth) * torch.sin(polar), torch.sin(azimuth) * torch.sin(polar),
+         torch.cos(polar)], dim=-1,
+    )  # fmt: skip
+
+
+def direction_task(n: int, seed: int = 0):
+    """theta ~ U(S^2), x ~ PS(theta, KAPPA): the posterior is PS(theta; x, KAPPA)."""
+    torch.manual_seed(seed)
+    theta = HypersphericalUniform(3).sample((n,))
+    x = PowerSpherical(theta, torch.full((n,), KAPPA)).sample()
+    return theta, x
+
+
+def grid_posteriors(log_weights: torch.Tensor, grid: torch.Tensor):
+    """Normalised grid posteriors (G, B) and their mean vectors (B, 3)."""
+    w = torch.softmax(log_weights, dim=0)
+    return w, (w[..., None] * grid[:, None]).sum(0)
+
+
+@pytest.fixture(scope="module")
+def direction_estimator():
+    torch.set_num_threads(1)  # module fixtures run before conftest's per-test setting
+    theta, x = direction_task(3000)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2))
+    estimator = trainer.append_simulations(theta, x).train(seed=0)
+    return trainer, estimator
+
+
+def test_direction_posterior_matches_exact(direction_estimator):
+    # log r + log prior must equal KAPPA log(1 + theta.x) up to a constant in theta.
+    _, est = direction_estimator
+    grid = fibonacci_sphere(4000)
+    torch.manual_seed(1)
+    xo = HypersphericalUniform(3).sample((20,))
+    with torch.no_grad():
+        log_r = est.log_ratio_from_embedding(grid[:, None], est.embed(xo))  # (G, 20)
+    exact = KAPPA * torch.log1p((grid[:, None] * xo).sum(-1))
+    w, mean = grid_posteriors(log_r, grid)
+    w_exact, mean_exact = grid_posteriors(exact, grid)
+    angle = torch.rad2deg(torch.acos(torch.cosine_similarity(mean, xo, dim=-1).clamp(-1, 1)))
+    assert angle.mean() < 8.0 and angle.max() < 15.0  # measured 4.1 and 6.6 degrees
+    assert (mean.norm(dim=-1) - mean_exact.norm(dim=-1)).abs().mean() < 0.03
+    total_variation = 0.5 * (w - w_exact).abs().sum(0)
+    assert total_variation.mean() < 0.15  # measured 0.08
+    corr = [
+        torch.corrcoef(torch.stack([log_r[m, j], exact[m, j]]))[0, 1]
+        for j, m in enumerate((w_exact > 1e-4).T)
+    ]
+    assert torch.stack(corr).min() > 0.9  # measured min 0.94, mean 0.97
+
+
+def test_history_and_early_stopping(direction_estimator):
+    trainer, est = direction_estimator
+    h = est.history
+    assert isinstance(h, TrainingHistory)
+    assert len(h.train_loss) == len(h.validation_loss) == h.epochs > 0
+    assert h.validation_loss[h.best_epoch] == h.best_validation_loss == min(h.validation_loss)
+    assert h.num_train + h.num_validation == 3000
+    assert h.validation_loss[h.best_epoch] < math.log(2)  # better than chance
+    assert trainer.trained_estimator is est and not est.training
+
+
+def test_estimator_is_differentiable_and_embedding_split_agrees(direction_estimator):
+    _, est = direction_estimator
+    theta = HypersphericalUniform(3).sample((50,)).requires_grad_(True)
+    x = HypersphericalUniform(3).sample((50,))
+    out = est(theta, x)
+    assert out.shape == (50,)
+    (grad,) = torch.autograd.grad(out.sum(), theta)
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+    emb = est.embed(x[:1])
+    many = est.log_ratio_from_embedding(theta, emb)
+    torch.testing.assert_close(many, est(theta, x[:1].expand(50, 3)))
+
+
+def test_bnre_is_balanced():
+    theta, x = direction_task(2000)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
+    est = trainer.train(loss="bnre", max_epochs=15, seed=1)
+    assert est.history.loss == "bnre"
+    theta_v, x_v = direction_task(2000, seed=5)
+    with torch.no_grad():
+        d_joint = torch.sigmoid(est(theta_v, x_v)).mean()
+        d_marg = torch.sigmoid(est(theta_v.roll(1, 0), x_v)).mean()
+    assert abs(float(d_joint + d_marg) - 1.0) < 0.05
+
+
+def test_losses_by_hand():
+    pos, neg = torch.tensor([2.0, -1.0]), torch.tensor([[0.5, -3.0]])
+    expected = -0.5 * (torch.log(torch.sigmoid(pos)).mean() + torch.log(torch.sigmoid(-neg)).mean())
+    torch.testing.assert_close(NRELoss()(pos, neg), expected)
+    balance = torch.sigmoid(pos).mean() + torch.sigmoid(neg).mean() - 1
+    torch.testing.assert_close(BNRELoss(100.0)(pos, neg), expected + 100 * balance**2)
+
+
+def conditional_prior(kappa: float = 50.0):
+    return lambda c: PowerSpherical(c, torch.full(c.shape[:1], kappa))
+
+
+def test_conditional_negatives_come_from_p_theta_given_c():
+    kappa = 50.0
+    trainer = ManifoldNRE(conditional_prior(kappa), Sphere(2))
+    context = HypersphericalUniform(3).sample((8,))
+    theta = HypersphericalUniform(3).sample((8,))
+    negatives = trainer.sample_negatives(theta, context, num_negatives=2000)
+    assert negatives.shape == (2000, 8, 3)
+    cos = (negatives * context).sum(-1)  # t = c_i . theta' ~ law of PS(c_i, kappa)
+    alpha, beta = 1.0 + kappa, 1.0  # E[t] = (alpha - beta) / (alpha + beta) for d = 3
+    torch.testing.assert_close(cos.mean(0), torch.full((8,), (alpha - beta) / (alpha + beta)),
+                               atol=0.01, rtol=0)  # fmt: skip
+    # rows really follow their own context: the other contexts are far away on average
+    assert (negatives * context.roll(1, 0)).sum(-1).mean() < 0.9
+
+
+def test_unconditional_negatives_are_other_rows():
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2))
+    theta = HypersphericalUniform(3).sample((16,))
+    negatives = trainer.sample_negatives(theta, num_negatives=5)
+    assert negatives.shape == (5, 16, 3)
+    match = (negatives[:, :, None] == theta[None, None]).all(-1)  # (5, 16, 16)
+    assert (match.sum(-1) == 1).all()  # every negative is a row of the batch
+    assert not match.diagonal(dim1=1, dim2=2).any()  # ... never the positive's own row
+
+
+def test_conditional_prior_training_beats_shuffling():
+    # c ~ U(S^2), theta ~ PS(c, 5), x ~ PS(theta, 10): p(theta | x, c) oc (1+t.x)^10 (1+t.c)^5.
+    n, kc = 3000, 5.0
+    torch.manual_seed(0)
+    c = HypersphericalUniform(3).sample((n,))
+    theta = conditional_prior(kc)(c).sample()
+    x = PowerSpherical(theta, torch.full((n,), KAPPA)).sample()
+    grid = fibonacci_sphere(3000)
+    torch.manual_seed(3)
+    co = HypersphericalUniform(3).sample((20,))
+    xo = PowerSpherical(conditional_prior(kc)(co).sample(), torch.full((20,), KAPPA)).sample()
+    log_prior = kc * torch.log1p((grid[:, None] * co).sum(-1))
+    exact = KAPPA * torch.log1p((grid[:, None] * xo).sum(-1)) + log_prior
+    w_exact, _ = grid_posteriors(exact, grid)
+    tv = {}
+    priors = {"conditional": conditional_prior(kc), "shuffled": HypersphericalUniform(3)}
+    for name, prior in priors.items():
+        est = ManifoldNRE(prior, Sphere(2)).append_simulations(theta, x, c).train(max_epochs=20)
+        with torch.no_grad():
+            log_post = est.log_ratio_from_embedding(grid[:, None], est.embed(xo, co)) + log_prior
+        tv[name] = float((0.5 * (grid_posteriors(log_post, grid)[0] - w_exact).abs().sum(0)).mean())
+    assert tv["conditional"] < 0.12  # measured 0.07
+    assert tv["shuffled"] > tv["conditional"] + 0.05  # measured 0.20: shuffling is biased here
+
+
+def test_ensemble_training_returns_ensemble():
+    theta, x = direction_task(600)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
+    est = trainer.train(ensemble=2, max_epochs=2)
+    assert isinstance(est, EnsembleRatioEstimator) and len(est) == 2
+    assert [h.seed for h in est.history] == [0, 1]
+    a, b = est.estimators
+    assert not torch.equal(a(theta[:5], x[:5]), b(theta[:5], x[:5]))
+
+
+def test_training_is_reproducible():
+    theta, x = direction_task(400)
+    outs = []
+    for _ in range(2):
+        trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
+        est = trainer.train(max_epochs=2, seed=7)
+        outs.append(est(theta[:10], x[:10]).detach())
+    torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=0)
+
+
+def test_nan_rows_are_excluded_with_count():
+    theta, x = direction_task(100)
+    x[3, 0] = float("nan")
+    x[10, 2] = float("inf")
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2))
+    with pytest.warns(UserWarning, match="excluded 2 of 100"):
+        trainer.append_simulations(theta, x)
+    assert trainer.num_excluded == 2
+    assert trainer.simulations()[0].shape == (98, 3)
+    theta[0] = float("nan")
+    with pytest.warns(UserWarning, match="excluded 1 of 100"):
+        trainer.append_simulations(theta, torch.zeros(100, 3) + x.nan_to_num())
+    assert trainer.num_excluded == 3
+
+
+def test_bad_inputs_raise_clear_errors():
+    theta, x = direction_task(20)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2))
+    with pytest.raises(ValueError, match="theta"):
+        trainer.append_simulations(theta * 2.0, x)  # off the sphere
+    with pytest.raises(ValueError, match=r"theta must have shape \(N, 3\)"):
+        trainer.append_simulations(theta[:, :2], x)
+    with pytest.raises(ValueError, match="x must have shape"):
+        trainer.append_simulations(theta, x[:10])
+    with pytest.raises(ValueError, match="no simulations"):
+        trainer.train()
+    trainer.append_simulations(theta, x)
+    with pytest.raises(ValueError, match="event shape"):
+        trainer.append_simulations(theta, torch.zeros(20, 4))
+    with pytest.raises(ValueError, match="loss must be"):
+        trainer.train(loss="npe")
+    with pytest.raises(ValueError, match="validation_fraction"):
+        trainer.train(validation_fraction=1.5)
+    conditional = ManifoldNRE(conditional_prior(), Sphere(2))
+    with pytest.raises(ValueError, match="context is required"):
+        conditional.append_simulations(theta, x)
+    with pytest.raises(ValueError, match="prior must be"):
+        ManifoldNRE("uniform", Sphere(2))
+    with pytest.warns(UserWarning, match="excluded 1 of 1"):
+        with pytest.raises(ValueError, match="no valid simulations"):
+            ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(
+                theta[:1] * float("nan"), x[:1]
+            )
+
+
+def test_append_simulations_chains_and_accepts_user_estimators():
+    theta, x = direction_task(200)
+    template = RatioNetwork(Sphere(2), (3,), hidden_features=16, num_blocks=1)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2), estimator=template)
+    assert trainer.append_simulations(theta, x) is trainer
+    est = trainer.train(max_epochs=1)
+    assert isinstance(est, RatioEstimator) and est is not template
+    options = ManifoldNRE(HypersphericalUniform(3), Sphere(2), estimator={"hidden_features": 8})
+    est = options.append_simulations(theta, x).train(max_epochs=1)
+    assert est.head.inp.out_features == 8
+
+
+def test_quaternion_features_are_sign_invariant_and_injective_up_to_sign():
+    manifold = Product(Euclidean(3), Quaternion())
+    theta = manifold.random(64)
+    flipped = torch.cat([theta[:, :3], -theta[:, 3:]], dim=-1)
+    net = RatioNetwork.from_data(manifold, theta, torch.randn(64, 2))
+    x = torch.randn(64, 2)
+    torch.testing.assert_close(net(theta, x), net(flipped, x))
+    q = theta[:, 3:]
+    outer = quaternion_outer_features(q)
+    assert outer.shape == (64, 10) and outer.abs().max() <= 1 + 1e-6
+    # q q^T determines q up to sign: its leading eigenvector is +-q
+    diag = (outer[:, :4] + 1) / 2
+    assert torch.allclose(diag.sum(-1), torch.ones(64), atol=1e-5)
+    rot = quaternion_rotation_features(q).reshape(64, 3, 3)
+    eye = torch.eye(3).expand(64, 3, 3)
+    torch.testing.assert_close(rot @ rot.transpose(1, 2), eye, atol=1e-5, rtol=0)
+    torch.testing.assert_close(torch.linalg.det(rot), torch.ones(64), atol=1e-5, rtol=0)
+
+
+def test_euclidean_features_zscore_and_box():
+    manifold = Product(Euclidean(2), Sphere(2))
+    theta = torch.cat([torch.randn(500, 2) * 3 + 1, Sphere(2).random(500)], dim=-1)
+    z = ParameterFeatures(manifold, theta)(theta)
+    torch.testing.assert_close(z[:, :2].mean(0), torch.zeros(2), atol=1e-5, rtol=0)
+    torch.testing.assert_close(z[:, :2].std(0), torch.ones(2), atol=1e-5, rtol=0)
+    torch.testing.assert_close(z[:, 2:], theta[:, 2:])
+    bounds = (torch.tensor([0.0, -2.0]), torch.tensor([1.0, 2.0]))
+    box = ParameterFeatures(manifold, euclidean="box", bounds=bounds)
+    corners = torch.tensor([[0.0, -2.0, 0, 0, 1], [1.0, 2.0, 0, 0, 1]])
+    torch.testing.assert_close(box(corners)[:, :2], torch.tensor([[-1.0, -1.0], [1.0, 1.0]]))
+    with pytest.raises(ValueError, match="bounds"):
+        ParameterFeatures(manifold, euclidean="box")
+
+
+def test_context_embedding_is_computed_once_per_group():
+    # x (G, K, *X) with context (G, 1, *C): the context net sees G inputs, not G * K.
+    calls = []
+
+    class CountingNet(torch.nn.Module):
+        def forward(self, c):
+            calls.append(c.shape[0])
+            return c.flatten(1)
+
+    manifold = Product(Euclidean(3), Quaternion())
+    net = RatioNetwork(manifold, (1,), (2, 2), context_embedding_net=CountingNet())
+    calls.clear()
+    emb = net.embed(torch.randn(4, 32, 1), torch.randn(4, 1, 2, 2))
+    assert calls == [4] and emb.shape == (4, 32, net.embedding_dim)
+    out = net.log_ratio_from_embedding(manifold.random(4, 32), emb)
+    assert out.shape == (4, 32)
+    with pytest.raises(ValueError, match="context"):
+        net.embed(torch.randn(4, 1))
+
+
+def test_build_posterior_combines_ratio_and_prior(direction_estimator):
+    trainer, est = direction_estimator
+    posterior = trainer.build_posterior()
+    assert posterior.estimator is est
+    torch.manual_seed(4)
+    theta, xo = HypersphericalUniform(3).sample((30,)), HypersphericalUniform(3).sample()
+    with torch.no_grad():
+        expected = est(theta, xo.expand(30, 3)) + trainer.prior.log_prob(theta)
+    torch.testing.assert_close(posterior.log_prob(theta, xo), expected, rtol=1e-5, atol=1e-5)
+    # the exact posterior PS(theta; x, KAPPA) has its mode at x
+    mode = posterior.map(xo, num_init_samples=200, num_to_optimize=10, num_iter=100, seed=0)
+    assert torch.rad2deg(torch.acos(torch.dot(mode, xo).clamp(-1, 1))) < 12.0
+    with pytest.raises(ValueError, match="no estimator"):
+        ManifoldNRE(HypersphericalUniform(3), Sphere(2)).build_posterior()
