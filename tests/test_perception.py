@@ -193,3 +193,11 @@ def test_dex_noise_statistics():
     # neighbouring pixels are strongly correlated (drawn at a quarter of the resolution)
     corr = np.corrcoef(field[:, :, :-1].ravel(), field[:, :, 1:].ravel())[0, 1]
     assert corr > 0.8
+
+
+def test_perception_reexports():
+    from simulators.grasping import perception
+
+    for name in perception.__all__:
+        assert hasattr(perception, name), name
+    assert perception.tsdf_from_depth.__module__ == "simulators.grasping.tsdf"

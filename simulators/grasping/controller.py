@@ -120,7 +120,7 @@ class HandController:
                                if pb.getJointInfo(body, v, physicsClientId=client)[2]
                                == pb.JOINT_REVOLUTE)
         self._open = {}
-        for f, js in self.finger_joints.items():
+        for js in self.finger_joints.values():
             for k, j in enumerate(js):
                 lo, hi = JOINT_LIMITS[f"joint_{k + 1}"]
                 self._open[j] = lo if k < 2 else hi

@@ -50,8 +50,10 @@ __all__ = [
     "transform_mesh",
 ]
 
-#: The renderer used by default. benchmarks/render_speed.py measures Open3D ray casting
-#: faster than pybullet's TinyRenderer for the same images, and the two images agree.
+#: The renderer used by default. benchmarks/render_speed.py finds the two renderers' images
+#: identical (median |difference| 0.0002 mm, all pixels within 2 mm) and Open3D ray casting
+#: cheaper per core (22-31 vs 31-33 ms CPU per 640 x 480 image) and faster in wall time
+#: (it also uses a second core when there is one).
 DEFAULT_RENDERER = "raycast"
 #: Near and far clipping planes (metres) of the pybullet camera.
 NEAR = 0.1

@@ -11,6 +11,7 @@ inertia tensor I = tr(C) Id - C about the centre (per unit mass after division b
 
 from __future__ import annotations
 
+import functools
 import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -148,9 +149,16 @@ def _check_file(path: str | os.PathLike) -> Path:
 def read_obj_groups(path: str | os.PathLike) -> list[tuple[np.ndarray, np.ndarray]]:
     """The objects (``o``) or groups (``g``) of a Wavefront OBJ file, each (vertices, faces).
 
-    Polygons are split into triangle fans; each group's vertices are re-indexed from 0.
+    Polygons are split into triangle fans; each group's vertices are re-indexed from 0. Results
+    are kept for the last files read (treat the arrays as read-only).
     """
     path = _check_file(path)
+    return list(_read_obj_groups(str(path.resolve()), path.stat().st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=32)
+def _read_obj_groups(name: str, mtime_ns: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    path = Path(name)
     verts: list[list[float]] = []
     groups: dict[str, list[list[int]]] = {}
     current = "default"
@@ -180,10 +188,13 @@ def read_obj_groups(path: str | os.PathLike) -> list[tuple[np.ndarray, np.ndarra
         if faces.size == 0 or faces.max() >= len(vertices) or faces.min() < 0:
             continue
         used, local = np.unique(faces, return_inverse=True)
-        out.append((vertices[used], local.reshape(-1, 3)))
+        group = (vertices[used], local.reshape(-1, 3))
+        for array in group:
+            array.setflags(write=False)  # shared through the cache
+        out.append(group)
     if not out:
         raise ValueError(f"mesh file {path} holds no triangle")
-    return out
+    return tuple(out)
 
 
 def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:

@@ -126,7 +126,10 @@ class Latent:
     mass: float
 
     def object_position(self) -> np.ndarray:
-        """World position (3,) of the object frame's origin (its bottom centre, on z = 0)."""
+        """World position (3,) of the object frame's origin (its bottom centre) on z = 0.
+
+        ``World`` raises it by ``SceneConfig.rest_clearance`` (1 mm) for PyBullet's margin.
+        """
         rot, trans = object_pose_in_world([*self.table_xy, 0.0], self.table_yaw)
         return trans + rot @ np.array([*self.object_xy, 0.0])
 

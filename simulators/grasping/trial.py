@@ -40,6 +40,7 @@ __all__ = ["REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 #: The possible reasons of an outcome, in the order the trial can end.
 REASONS = ("collision", "no_contact", "slipped", "success")
 
+_OLD = False
 _PARK = (0.0, 0.0, 5.0)  # far above the scene: the hand waits here between trials
 
 
@@ -215,12 +216,18 @@ class GraspTrial:
         Moves the open hand along the approach in ``sweep_step`` increments (teleports and
         closest-point queries, no stepping). The sweep keeps ``sweep_margin`` from the object
         and ``table_clearance`` from the table: the fingertips dip by L (1 - cos tilt), about
-        9 mm, while the fingers swing through the vertical, and must not dig into the table.
+        9 mm, while the fingers swing through the vertical, and must not dig into the table. A
+        hand that starts closer to the table than that (a low side approach) may go on as long
+        as it does not get closer still.
         """
         cfg = self.config
         c = self.client
         orn = wxyz_to_xyzw(q)
         R = quat_to_matrix(q)
+        near = pb.getClosestPoints(self.hand, self.table, cfg.table_clearance, physicsClientId=c)
+        start_gap = min((pt[8] for pt in near), default=cfg.table_clearance)
+        table_gap = max(0.0, min(cfg.table_clearance, start_gap - 1e-3))
+        if _OLD: table_gap = cfg.table_clearance
         n = int(np.ceil(cfg.pregrasp_distance / cfg.sweep_step))
         free = start
         for i in range(1, n + 1):
@@ -229,8 +236,7 @@ class GraspTrial:
                                                physicsClientId=c)
             if pb.getClosestPoints(self.hand, self.obj, cfg.sweep_margin, physicsClientId=c):
                 return free, True
-            if pb.getClosestPoints(self.hand, self.table, cfg.table_clearance,
-                                   physicsClientId=c):
+            if pb.getClosestPoints(self.hand, self.table, table_gap, physicsClientId=c):
                 return free, False
             free = tcp
         return free, False
