@@ -24,7 +24,6 @@ rotation.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
@@ -182,29 +181,28 @@ def c2st(
     features: Callable[[Tensor], Tensor] | None = None,
     seed: int = 0,
     n_folds: int = 5,
-    max_iter: int = 1000,
+    max_steps: int = 1000,
+    patience: int = 50,
 ) -> float:
-    """Classifier two-sample test accuracy between two sample sets (sbibm's MLP recipe).
+    """Classifier two-sample test accuracy between two sample sets (sbibm's recipe, in torch).
 
-    Both sets are z-scored with the mean and standard deviation of ``samples_p``; an MLP with
-    two hidden layers of 10 x F units (F the number of features) is trained with ``n_folds``-fold
-    stratified cross-validation and the mean held-out accuracy returned.
+    Both sets are z-scored with the mean and standard deviation of ``samples_p``. For each of
+    ``n_folds`` stratified folds, an MLP with two hidden layers of 10 x F units (F the number
+    of features, as in sbibm) is trained on the other folds by full-batch Adam, stopped when
+    the loss on a held-out tenth of its training data has not improved for ``patience`` steps
+    (the best weights are kept), and scored on the fold; the mean accuracy is returned.
 
     Args:
         samples_p, samples_q: samples of shape (N, D) and (M, D).
         manifold: their manifold; quaternion factors are embedded sign-invariantly.
         features: a custom feature map (N, D) -> (N, F), used instead of ``manifold``'s.
-        seed: seed of the classifier and of the folds.
+        seed: seed of the folds and of the classifiers.
         n_folds: number of cross-validation folds (>= 2).
-        max_iter: maximum number of training epochs per fold.
+        max_steps, patience: the training budget per fold and the early-stopping patience.
 
     Returns:
         Accuracy in [0, 1]: about 0.5 for the same law, near 1 for separable laws.
     """
-    from sklearn.exceptions import ConvergenceWarning
-    from sklearn.model_selection import StratifiedKFold, cross_val_score
-    from sklearn.neural_network import MLPClassifier
-
     for name, s in (("samples_p", samples_p), ("samples_q", samples_q)):
         if not isinstance(s, Tensor) or s.dim() != 2 or s.shape[0] < n_folds:
             raise ValueError(f"{name} must be a tensor of shape (N >= n_folds, D)")
@@ -218,25 +216,62 @@ def c2st(
     if n_folds < 2:
         raise ValueError(f"n_folds must be >= 2, got {n_folds}")
     fmap = features or (lambda s: sign_invariant_features(s, manifold))
-    p = fmap(samples_p.detach().double()).numpy()
-    q = fmap(samples_q.detach().double()).numpy()
+    p = fmap(samples_p.detach().float())
+    q = fmap(samples_q.detach().float())
     mean, std = p.mean(0), p.std(0)
-    std = np.where(std < 1e-12, 1.0, std)
-    data = np.concatenate([(p - mean) / std, (q - mean) / std])
-    target = np.concatenate([np.zeros(len(p)), np.ones(len(q))])
-    width = 10 * data.shape[1]
-    clf = MLPClassifier(
-        activation="relu",
-        hidden_layer_sizes=(width, width),
-        max_iter=max_iter,
-        solver="adam",
-        random_state=seed,
-    )
-    folds = StratifiedKFold(n_splits=n_folds, shuffle=True, random_state=seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        scores = cross_val_score(clf, data, target, cv=folds, scoring="accuracy")
+    std = torch.where(std < 1e-6, torch.ones_like(std), std)
+    data = torch.cat([(p - mean) / std, (q - mean) / std])
+    target = torch.cat([torch.zeros(len(p)), torch.ones(len(q))])
+    gen = torch.Generator().manual_seed(seed)
+    # Stratified folds: each class is shuffled and dealt round-robin into the folds.
+    fold = torch.empty(len(data), dtype=torch.long)
+    for cls in (0.0, 1.0):
+        idx = torch.nonzero(target == cls).squeeze(1)
+        idx = idx[torch.randperm(len(idx), generator=gen)]
+        fold[idx] = torch.arange(len(idx)) % n_folds
+    scores = []
+    for k in range(n_folds):
+        train, test = fold != k, fold == k
+        net = _fit_classifier(data[train], target[train], gen, max_steps, patience)
+        with torch.no_grad():
+            pred = (net(data[test]).squeeze(-1) > 0).float()
+        scores.append(float((pred == target[test]).float().mean()))
     return float(np.mean(scores))
+
+
+def _fit_classifier(
+    x: Tensor, y: Tensor, gen: torch.Generator, max_steps: int, patience: int
+) -> torch.nn.Module:
+    """Full-batch Adam on a 2-hidden-layer ReLU MLP, early-stopped on a held-out tenth."""
+    width = 10 * x.shape[1]
+    perm = torch.randperm(len(x), generator=gen)
+    n_val = max(len(x) // 10, 1)
+    val, fit = perm[:n_val], perm[n_val:]
+    with torch.random.fork_rng():
+        torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
+        net = torch.nn.Sequential(
+            torch.nn.Linear(x.shape[1], width), torch.nn.ReLU(),
+            torch.nn.Linear(width, width), torch.nn.ReLU(), torch.nn.Linear(width, 1),
+        )
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    loss_fn = torch.nn.BCEWithLogitsLoss()
+    best, best_state, since = float("inf"), None, 0
+    for _ in range(max_steps):
+        opt.zero_grad()
+        loss_fn(net(x[fit]).squeeze(-1), y[fit]).backward()
+        opt.step()
+        with torch.no_grad():
+            val_loss = float(loss_fn(net(x[val]).squeeze(-1), y[val]))
+        if val_loss < best - 1e-4:
+            best, since = val_loss, 0
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+        else:
+            since += 1
+            if since >= patience:
+                break
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    return net
 
 
 def coverage_standard_error(level: float, num_pairs: int) -> float:

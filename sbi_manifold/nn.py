@@ -333,6 +333,7 @@ class RatioNetwork(RatioEstimator):
         num_blocks: int = 2,
         x_standardize: Standardize | None = None,
         context_standardize: Standardize | None = None,
+        bilinear: bool = True,
     ) -> None:
         super().__init__(manifold, x_shape, context_shape)
         self.theta_features = theta_features or ParameterFeatures(manifold)
@@ -351,6 +352,13 @@ class RatioNetwork(RatioEstimator):
         self.head = ResidualMLP(
             self.theta_features.num_features + self.embedding_dim, 1, hidden_features, num_blocks
         )
+        self.bilinear = (
+            nn.Bilinear(self.theta_features.num_features, self.embedding_dim, 1, bias=False)
+            if bilinear
+            else None
+        )
+        if self.bilinear is not None:
+            nn.init.zeros_(self.bilinear.weight)
         self.config = RatioNetworkConfig(
             x_shape=self.x_shape,
             context_shape=self.context_shape,
@@ -458,8 +466,11 @@ class RatioNetwork(RatioEstimator):
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         """``theta (*S, D)``, ``embedding (*S', E)`` -> log r of shape ``broadcast(S, S')``."""
         theta_flat, emb_flat, batch = broadcast_theta_embedding(theta, embedding, self.theta_dim)
-        inputs = torch.cat([self.theta_features(theta_flat), emb_flat], dim=-1)
-        return self.head(inputs).reshape(batch)
+        features = self.theta_features(theta_flat)
+        out = self.head(torch.cat([features, emb_flat], dim=-1))
+        if self.bilinear is not None:
+            out = out + self.bilinear(features, emb_flat)
+        return out.reshape(batch)
 
 
 def _unit_bounds(manifold: Manifold) -> tuple[Tensor, Tensor]:

@@ -183,6 +183,10 @@ def test_shape_errors(box_depths):
         tsdf_from_depth(two, INTR, EXTS[:3])
     with pytest.raises(ValueError, match=r"\(V, H, W\)"):
         tsdf_from_depth(two[None], INTR, EXTS[:2])
+    with pytest.raises(ValueError, match="same shape"):
+        tsdf_from_depth([two[0], two[1][:-1]], INTR, EXTS[:2])
+    with pytest.raises(ValueError, match="origin"):
+        tsdf_from_depth(two, INTR, EXTS[:2], origin=(0.0, 0.0))
     # a (3, 3) matrix K works like the dataclass
     grid_k = tsdf_from_depth(two, INTR.as_matrix(), EXTS[:2]).grid
     assert np.array_equal(grid_k, tsdf_from_depth(two, INTR, EXTS[:2]).grid)

@@ -226,8 +226,10 @@ class HandController:
 
     @property
     def done(self) -> bool:
-        """True when every finger is in phase 3 (wrapped, blocked or fully closed)."""
-        return all(p >= 3 for p in self.phase.values())
+        """True when every finger is wrapped, blocked or fully closed (phase 3), or swung its
+        proximal phalanx to the closed limit without touching the object (it then wraps on in
+        free space, which changes nothing for the grasp)."""
+        return all(p >= 3 or self._missed[f] for f, p in self.phase.items())
 
     @property
     def missed(self) -> bool:

@@ -52,8 +52,9 @@ __all__ = [
 
 #: The renderer used by default. benchmarks/render_speed.py finds the two renderers' images
 #: identical (median |difference| 0.0002 mm, all pixels within 2 mm) and Open3D ray casting
-#: cheaper per core (22-31 vs 31-33 ms CPU per 640 x 480 image) and faster in wall time
-#: (it also uses a second core when there is one).
+#: cheaper per core: 21-27 vs 28-33 ms CPU per 640 x 480 image on training scenes and on a
+#: 10k-triangle mesh, a tie (31 ms) on a 64-sided cylinder of sliver triangles; it also
+#: spreads one image over all free cores and needs no visual shapes in pybullet.
 DEFAULT_RENDERER = "raycast"
 #: Near and far clipping planes (metres) of the pybullet camera.
 NEAR = 0.1

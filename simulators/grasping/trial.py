@@ -33,14 +33,13 @@ import numpy as np
 import pybullet as pb
 
 from .controller import ControllerConfig, HandController
-from .hand import HandGeometry, quat_to_matrix, write_hand_urdf, wxyz_to_xyzw
+from .hand import JOINT_LIMITS, HandGeometry, quat_to_matrix, write_hand_urdf, wxyz_to_xyzw
 
 __all__ = ["REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 
 #: The possible reasons of an outcome, in the order the trial can end.
 REASONS = ("collision", "no_contact", "slipped", "success")
 
-_OLD = False
 _PARK = (0.0, 0.0, 5.0)  # far above the scene: the hand waits here between trials
 
 
@@ -77,6 +76,10 @@ class TrialConfig:
         table_top: height of the table top in S (m); a pre-grasp with the palm centre below
             it counts as a collision.
         contact_travel: how far past the swept pose the hand may move in physics (m).
+        closing_check: decide trials whose closing fingers cannot reach the object as
+            "no_contact" by a kinematic check, without physics (``_closing_may_touch``).
+        closing_increments: samples of joint_1, joint_2, joint_3 in that check.
+        closing_margin: clearance from the object that counts as "may touch" (m).
         approach_speed: TCP speed of the physical approach (m/s).
         close_steps: maximum steps for the fingers to close.
         settle_steps: steps after all fingers are done, before the lift.
@@ -97,12 +100,15 @@ class TrialConfig:
     table_clearance: float = 0.012
     table_top: float = 0.0
     contact_travel: float = 0.01
+    closing_check: bool = True
+    closing_increments: tuple[int, int, int] = (12, 8, 6)
+    closing_margin: float = 0.01
     approach_speed: float = 0.1
     close_steps: int = 150
     settle_steps: int = 10
     lift_height: float = 0.10
-    lift_speed: float = 0.25
-    hold_steps: int = 48
+    lift_speed: float = 0.3
+    hold_steps: int = 40
     success_fraction: float = 0.5
     check_every: int = 2
     constraint_force: float = 500.0
@@ -145,8 +151,10 @@ class GraspTrial:
         self.hand = pb.loadURDF(write_hand_urdf(self.geometry), _PARK,
                                 flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
         for link in range(-1, pb.getNumJoints(self.hand, physicsClientId=c)):
+            # Friction anchors stop the slow creep of held objects that the iterative solver
+            # leaves at 30 iterations (measured: as many successes as 100 iterations without).
             pb.changeDynamics(self.hand, link, lateralFriction=self.geometry.finger_friction,
-                              physicsClientId=c)
+                              frictionAnchor=1, physicsClientId=c)
         self.tcp_offset = self.geometry.tcp_offset
         self.controller = HandController(c, self.hand, self.config.controller)
         self.constraint = pb.createConstraint(
@@ -227,7 +235,6 @@ class GraspTrial:
         near = pb.getClosestPoints(self.hand, self.table, cfg.table_clearance, physicsClientId=c)
         start_gap = min((pt[8] for pt in near), default=cfg.table_clearance)
         table_gap = max(0.0, min(cfg.table_clearance, start_gap - 1e-3))
-        if _OLD: table_gap = cfg.table_clearance
         n = int(np.ceil(cfg.pregrasp_distance / cfg.sweep_step))
         free = start
         for i in range(1, n + 1):
@@ -240,6 +247,41 @@ class GraspTrial:
                 return free, False
             free = tcp
         return free, False
+
+    def _closing_may_touch(self) -> bool:
+        """Kinematic closing check (no stepping): may the closing fingers touch the object?
+
+        Teleports all fingers along the sequence the controller follows in free space (joint_1
+        from open to closed, then joint_2, then joint_3) in ``closing_increments`` and queries
+        the object within ``closing_margin``. False only when no phalanx comes near the object
+        and no finger meets the table on the way (which would stall it and change its path):
+        the object, at rest and untouched, then cannot be touched by the physical closing
+        either, and the trial is a "no_contact" without physics. The hand is left open.
+        """
+        cfg = self.config
+        c = self.client
+        ctrl = self.controller
+        if ctrl.config.mode == "scissor":
+            return True
+        joints = ctrl.finger_joints.values()
+        start = ctrl.open_angles()
+        ends = {1: JOINT_LIMITS["joint_1"][1], 2: JOINT_LIMITS["joint_2"][1],
+                3: JOINT_LIMITS["joint_3"][0]}
+        try:
+            for k, n in zip((1, 2, 3), cfg.closing_increments, strict=True):
+                lo = start[next(iter(joints))[k - 1]]
+                for angle in np.linspace(lo, ends[k], n + 1)[1:]:
+                    for js in joints:
+                        pb.resetJointState(self.hand, js[k - 1], angle, physicsClientId=c)
+                    if pb.getClosestPoints(self.hand, self.obj, cfg.closing_margin,
+                                           physicsClientId=c):
+                        return True
+                    if pb.getClosestPoints(self.hand, self.table, cfg.sweep_margin,
+                                           physicsClientId=c):
+                        return True
+            return False
+        finally:
+            ctrl.reset_open()
 
     def _touching(self) -> tuple[set[int], set[int]]:
         """(hand links touching anything, hand links touching the object)."""
@@ -290,6 +332,10 @@ class GraspTrial:
             links, _ = self._touching()
             if links:
                 break
+        if cfg.closing_check and not near_object and not self._closing_may_touch():
+            if park:
+                self.park()
+            return Outcome(False, "no_contact", 0)
         hold = self._tcp_position() if steps else free
         pb.changeConstraint(self.constraint, tuple(hold), orn, maxForce=cfg.constraint_force,
                             physicsClientId=c)

@@ -232,7 +232,10 @@ def check_depths(
     """
     if depth_unit not in ("m", "mm"):
         raise ValueError(f"depth_unit must be 'm' or 'mm', got {depth_unit!r}")
-    arr = np.asarray(depths, dtype=np.float32)
+    try:
+        arr = np.asarray(depths, dtype=np.float32)
+    except ValueError as error:
+        raise ValueError(f"depths: the images must all have the same shape ({error})") from None
     if arr.ndim == 2:
         arr = arr[None]
     if arr.ndim != 3 or arr.shape[1] == 0 or arr.shape[2] == 0:
@@ -328,6 +331,9 @@ def tsdf_from_depth(
         raise ValueError(f"resolution must be >= 2, got {resolution}")
     if not size > 0:
         raise ValueError(f"size must be > 0, got {size}")
+    origin_arr = np.asarray(origin, dtype=np.float64)
+    if origin_arr.shape != (3,) or not np.all(np.isfinite(origin_arr)):
+        raise ValueError(f"origin must be 3 finite numbers, got {origin}")
     voxel = size / int(resolution)
     trunc = 4.0 * voxel if truncation is None else float(truncation)
     if not trunc > 0:
@@ -338,7 +344,7 @@ def tsdf_from_depth(
         resolution=int(resolution),
         sdf_trunc=trunc,
         color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
-        origin=np.asarray(origin, dtype=np.float64).reshape(3, 1),
+        origin=origin_arr.reshape(3, 1),
     )
     camera = o3d.camera.PinholeCameraIntrinsic(width, height, intr.fx, intr.fy, intr.cx, intr.cy)
     color = o3d.geometry.Image(np.zeros((height, width, 3), dtype=np.uint8))

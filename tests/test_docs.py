@@ -1,0 +1,98 @@
+"""The documentation cannot rot: tutorial code runs, and every picture it links to exists.
+
+- The ``python`` code blocks of the tutorials listed in ``RUN_ALL`` are run top to bottom in one
+  namespace, as a reader would paste them; a block that raises fails the test and names the
+  block.
+- The grasping tutorials' ``python`` blocks run too (one scene and 200 grasp trials, about
+  15 s); a block fenced ``py`` instead would be shown and not run.
+- Every image link ``![...](path)`` of every Markdown page under ``docs/`` points at a file that
+  exists, and every figure ``docs/make_figures.py`` writes is linked from some page.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+RUN_ALL = ["tutorials/manifold_inference.md"]
+CHEAP = ["tutorials/grasp_prior.md", "tutorials/grasp_simulator.md"]
+
+_BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
+_IMAGE = re.compile(r"!\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+
+
+def python_blocks(page: str) -> list[str]:
+    """The ``python`` fenced blocks of a docs page, in order."""
+    return _BLOCK.findall((DOCS / page).read_text(encoding="utf-8"))
+
+
+def run_blocks(page: str) -> dict:
+    """Run a page's python blocks in one namespace; returns the namespace."""
+    namespace: dict = {"__name__": "__docs__"}
+    threads = torch.get_num_threads()
+    try:
+        for i, block in enumerate(python_blocks(page)):
+            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+                warnings.simplefilter("ignore")
+                try:
+                    exec(compile(block, f"{page}[block {i}]", "exec"), namespace)
+                except Exception as error:  # noqa: BLE001 - re-raised with the block named
+                    raise AssertionError(
+                        f"{page}: code block {i} raised {type(error).__name__}: {error}\n"
+                        f"--- block {i} ---\n{block}"
+                    ) from error
+    finally:
+        torch.set_num_threads(threads)
+    return namespace
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", RUN_ALL)
+def test_tutorial_code_runs(page):
+    """Every python block of the statistician's tutorial runs (about 30 s on 2 cores)."""
+    assert len(python_blocks(page)) >= 10
+    ns = run_blocks(page)
+    # a few facts the text states about what the code printed
+    assert ns["theta_map"].norm().sub(1).abs() < 1e-5
+    assert float(ns["error"]) < 20.0  # MAP within 20 degrees of the exact posterior mode
+    assert ns["coverage"].coverage.shape == (3,)
+    assert type(ns["ensemble"]).__name__ == "EnsembleRatioEstimator"
+    assert ns["theta_sbi"].norm().sub(1).abs() < 1e-5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", CHEAP)
+def test_grasping_tutorial_code_runs(page):
+    assert python_blocks(page), f"{page} has no python block"
+    run_blocks(page)
+
+
+def _pages() -> list[Path]:
+    return sorted(DOCS.rglob("*.md"))
+
+
+def test_image_links_exist():
+    missing = []
+    for page in _pages():
+        for target in _IMAGE.findall(page.read_text(encoding="utf-8")):
+            if re.match(r"^[a-z]+://", target):
+                missing.append(f"{page.relative_to(DOCS)}: external image {target}")
+                continue
+            if not (page.parent / target).resolve().is_file():
+                missing.append(f"{page.relative_to(DOCS)}: {target}")
+    assert not missing, "image links to missing files:\n" + "\n".join(missing)
+
+
+def test_figures_of_make_figures_are_linked():
+    script = (DOCS / "make_figures.py").read_text(encoding="utf-8")
+    figures = set(re.findall(r"img/([\w\-]+\.png)", script))
+    assert figures, "docs/make_figures.py names no img/*.png"
+    linked = {Path(t).name for p in _pages() for t in _IMAGE.findall(p.read_text("utf-8"))}
+    assert figures <= linked, f"figures written but never shown: {sorted(figures - linked)}"
