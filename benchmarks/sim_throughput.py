@@ -52,9 +52,10 @@ def naive_trial(sim: GraspSimulator, scene, h: np.ndarray):
     """One trial the slow way: a fresh client with table, object and hand, then disconnect."""
     client = pb.connect(pb.DIRECT)
     try:
+        # Same body order as the simulator (hand first), so that the physics is the same.
+        trial = GraspTrial(client, config=sim.config.trial, geometry=sim.config.hand)
         world = World(client, scene.latent, sim.objects, sim.config.scene)
-        trial = GraspTrial(client, world.table_id, world.object_id, sim.config.trial,
-                           sim.config.hand)
+        trial.set_world(world.table_id, world.object_id)
         return trial.run(h[:3], h[3:], scene.latent.tau)
     finally:
         pb.disconnect(physicsClientId=client)

@@ -87,7 +87,7 @@ def coverage() -> Path:
     ns = tutorial()
     levels = np.linspace(0.05, 0.95, 19)
     pairs = (ns["theta_test"], ns["x_test"])
-    results = [expected_coverage(ns[name], pairs, levels=levels, num_samples=200)
+    results = [expected_coverage(ns[name], pairs, levels=levels, num_samples=100)
                for name in ("posterior", "bnre_posterior")]
     path = IMG / "coverage.png"
     coverage_plot(results, labels=["NRE", "BNRE"], path=path)

@@ -230,12 +230,17 @@ def c2st(
         idx = idx[torch.randperm(len(idx), generator=gen)]
         fold[idx] = torch.arange(len(idx)) % n_folds
     scores = []
-    for k in range(n_folds):
-        train, test = fold != k, fold == k
-        net = _fit_classifier(data[train], target[train], gen, max_steps, patience)
-        with torch.no_grad():
-            pred = (net(data[test]).squeeze(-1) > 0).float()
-        scores.append(float((pred == target[test]).float().mean()))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # such small networks train several times faster on one thread
+    try:
+        for k in range(n_folds):
+            train, test = fold != k, fold == k
+            net = _fit_classifier(data[train], target[train], gen, max_steps, patience)
+            with torch.no_grad():
+                pred = (net(data[test]).squeeze(-1) > 0).float()
+            scores.append(float((pred == target[test]).float().mean()))
+    finally:
+        torch.set_num_threads(threads)
     return float(np.mean(scores))
 
 

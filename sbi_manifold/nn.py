@@ -136,11 +136,12 @@ class ParameterFeatures(nn.Module):
         self.dims = [d for _, d in self.kinds]
         self.quaternion = quaternion
         self.euclidean = euclidean
+        starts = [sum(self.dims[:i]) for i in range(len(self.dims))]
         eu_index = [
-            i
-            for i, (start, (kind, d)) in enumerate(zip(self._starts(), self.kinds, strict=True))
+            start + j
+            for start, (kind, d) in zip(starts, self.kinds, strict=True)
             if kind == "euclidean"
-            for i in range(start, start + d)
+            for j in range(d)
         ]
         self.register_buffer("eu_index", torch.tensor(eu_index, dtype=torch.long))
         loc, scale = self._fit_euclidean(theta, bounds)
@@ -150,9 +151,6 @@ class ParameterFeatures(nn.Module):
         self.num_features = sum(
             quaternion_size if kind == "quaternion" else d for kind, d in self.kinds
         )
-
-    def _starts(self) -> list[int]:
-        return [sum(self.dims[:i]) for i in range(len(self.dims))]
 
     def _fit_euclidean(
         self, theta: Tensor | None, bounds: tuple[Tensor, Tensor] | None
@@ -200,7 +198,7 @@ class Standardize(nn.Module):
     Args:
         event_shape: event shape of one input.
         data: optional samples of shape ``(N, *event_shape)`` to fit mean and standard deviation;
-            without it the map only flattens.
+            without it the map is the identity until a state dict sets the statistics.
     """
 
     def __init__(self, event_shape: tuple[int, ...], data: Tensor | None = None) -> None:
@@ -274,6 +272,7 @@ class RatioNetworkConfig:
     z_score_x: bool = True
     z_score_context: bool = True
     custom_embedding: bool = False
+    bilinear: bool = False
 
     def to_dict(self) -> dict:
         """Plain-type dictionary (tuples become lists)."""
@@ -317,6 +316,9 @@ class RatioNetwork(RatioEstimator):
         hidden_features, num_blocks: size of the residual MLP head.
         x_standardize, context_standardize: :class:`Standardize` modules applied before the
             embedding nets (default: unfitted, i.e. the identity).
+        bilinear: add the interaction :math:`\phi(\theta)^\top W e` (initialised at 0) to the
+            MLP's output; it holds exponential-family log likelihoods such as
+            :math:`\kappa\, \theta^\top x` exactly.
 
     Use :meth:`from_data` to fit all standardisations on training data.
     """
@@ -333,17 +335,27 @@ class RatioNetwork(RatioEstimator):
         num_blocks: int = 2,
         x_standardize: Standardize | None = None,
         context_standardize: Standardize | None = None,
-        bilinear: bool = True,
+        bilinear: bool = False,
     ) -> None:
         super().__init__(manifold, x_shape, context_shape)
-        self.theta_features = theta_features or ParameterFeatures(manifold)
-        self.x_standardize = x_standardize or Standardize(self.x_shape)
-        self.embedding_net = embedding_net or nn.Flatten()
+        self.theta_features = (
+            theta_features if theta_features is not None else ParameterFeatures(manifold)
+        )
+        self.x_standardize = (
+            x_standardize if x_standardize is not None else Standardize(self.x_shape)
+        )
+        self.embedding_net = embedding_net if embedding_net is not None else nn.Flatten()
         ex = _output_size(nn.Sequential(self.x_standardize, self.embedding_net), self.x_shape)
         ec = 0
         if context_shape is not None:
-            self.context_standardize = context_standardize or Standardize(self.context_shape)
-            self.context_embedding_net = context_embedding_net or nn.Flatten()
+            self.context_standardize = (
+                context_standardize
+                if context_standardize is not None
+                else Standardize(self.context_shape)
+            )
+            self.context_embedding_net = (
+                context_embedding_net if context_embedding_net is not None else nn.Flatten()
+            )
             ec = _output_size(
                 nn.Sequential(self.context_standardize, self.context_embedding_net),
                 self.context_shape,
@@ -369,6 +381,7 @@ class RatioNetwork(RatioEstimator):
             z_score_x=x_standardize is not None,
             z_score_context=context_standardize is not None,
             custom_embedding=embedding_net is not None or context_embedding_net is not None,
+            bilinear=bilinear,
         )
 
     @classmethod
@@ -387,6 +400,7 @@ class RatioNetwork(RatioEstimator):
         bounds: tuple[Tensor, Tensor] | None = None,
         z_score_x: bool | None = None,
         z_score_context: bool | None = None,
+        bilinear: bool = False,
     ) -> RatioNetwork:
         """Build a network whose standardisations are fitted on training data.
 
@@ -395,9 +409,14 @@ class RatioNetwork(RatioEstimator):
             theta: training parameters ``(N, D)``.
             x: training observations ``(N, *x_shape)``.
             context: training contexts ``(N, *context_shape)`` or ``None``.
+            embedding_net, context_embedding_net: optional user modules (see
+                :class:`RatioNetwork`).
+            hidden_features, num_blocks: size of the residual MLP head.
+            quaternion_features, euclidean_features, bounds: options of
+                :class:`ParameterFeatures`.
             z_score_x, z_score_context: z-score the raw inputs; default ``True`` without a
                 user embedding net, ``False`` with one.
-            Other arguments as in :class:`RatioNetwork` and :class:`ParameterFeatures`.
+            bilinear: add the bilinear interaction term (see :class:`RatioNetwork`).
         """
         x_shape = tuple(x.shape[1:])
         context_shape = None if context is None else tuple(context.shape[1:])
@@ -419,6 +438,7 @@ class RatioNetwork(RatioEstimator):
             context_standardize=(
                 Standardize(context_shape, context) if (z_c and context is not None) else None
             ),
+            bilinear=bilinear,
         )
 
     @classmethod
@@ -441,27 +461,46 @@ class RatioNetwork(RatioEstimator):
             theta_features=features,
             hidden_features=config.hidden_features,
             num_blocks=config.num_blocks,
+            bilinear=config.bilinear,
         )
 
-    def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
-        """``x (*B, *x_shape)``, ``context (*B', *context_shape)`` -> ``(*broadcast, E)``."""
-        self.check_context(context)
+    def _embed_x(self, x: Tensor) -> Tensor:
         bx = batch_shape_of(x, self.x_shape, "x")
         ex = self.embedding_net(self.x_standardize(x).reshape(-1, *self.x_shape))
-        ex = ex.reshape(*bx, -1)
+        return ex.reshape(*bx, -1)
+
+    def _embed_context(self, context: Tensor) -> Tensor:
+        bc = batch_shape_of(context, self.context_shape, "context")
+        flat = self.context_standardize(context).reshape(-1, *self.context_shape)
+        return self.context_embedding_net(flat).reshape(*bc, -1)
+
+    def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
+        """``x (*B, *x_shape)``, ``context (*B', *context_shape)`` -> ``(*broadcast, E)``.
+
+        Each tensor is embedded on its own batch shape before broadcasting, so a context of
+        shape ``(G, 1, *C)`` against ``x`` of shape ``(G, K, *X)`` is embedded ``G`` times.
+        """
+        self.check_context(context)
+        ex = self._embed_x(x)
         if context is None:
             return ex
-        bc = batch_shape_of(context, self.context_shape, "context")
-        ec = self.context_embedding_net(
-            self.context_standardize(context).reshape(-1, *self.context_shape)
-        ).reshape(*bc, -1)
+        ec = self._embed_context(context)
         try:
-            batch = torch.broadcast_shapes(bx, bc)
+            batch = torch.broadcast_shapes(ex.shape[:-1], ec.shape[:-1])
         except RuntimeError as err:
             raise ValueError(
-                f"x batch shape {tuple(bx)} and context batch shape {tuple(bc)} do not broadcast."
+                f"x batch shape {tuple(ex.shape[:-1])} and context batch shape "
+                f"{tuple(ec.shape[:-1])} do not broadcast."
             ) from err
-        return torch.cat([ex.expand(*batch, ex.shape[-1]), ec.expand(*batch, ec.shape[-1])], dim=-1)
+        return torch.cat(
+            [ex.expand(*batch, ex.shape[-1]), ec.expand(*batch, ec.shape[-1])], dim=-1
+        )
+
+    def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
+        """``x (B, *X)``, ``contexts (U, *C)``, ``context_index (B,)`` -> ``(B, E)``; each of
+        the ``U`` contexts goes through the context network once."""
+        self.check_context(contexts)
+        return torch.cat([self._embed_x(x), self._embed_context(contexts)[context_index]], dim=-1)
 
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         """``theta (*S, D)``, ``embedding (*S', E)`` -> log r of shape ``broadcast(S, S')``."""

@@ -15,6 +15,9 @@ from sbi_manifold.plots import coverage_plot, rotation_scatter, sphere_scatter
 from simulators.toy import DirectionTask, RotationTask
 from simulators.toy.exact import ExactRatioEstimator
 
+# Tiny networks and batches: one thread is faster, and the machine is shared.
+torch.set_num_threads(1)
+
 LEVELS = (0.2, 0.5, 0.8, 0.95)
 
 

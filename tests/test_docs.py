@@ -3,8 +3,9 @@
 - The ``python`` code blocks of the tutorials listed in ``RUN_ALL`` are run top to bottom in one
   namespace, as a reader would paste them; a block that raises fails the test and names the
   block.
-- The grasping tutorials' ``python`` blocks run too (one scene and 200 grasp trials, about
-  15 s); a block fenced ``py`` instead would be shown and not run.
+- The ``python`` blocks of the home page and of the grasping tutorials run too (one scene and
+  200 grasp trials, about 15 s); a block fenced ``py`` instead would be shown and not run.
+- ``mkdocs build --strict`` passes: every page, link and API docstring renders (about 7 s).
 - Every image link ``![...](path)`` of every Markdown page under ``docs/`` points at a file that
   exists, and every figure ``docs/make_figures.py`` writes is linked from some page.
 """
@@ -13,7 +14,11 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
+import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -22,7 +27,7 @@ import torch
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 RUN_ALL = ["tutorials/manifold_inference.md"]
-CHEAP = ["tutorials/grasp_prior.md", "tutorials/grasp_simulator.md"]
+OTHERS = ["index.md", "tutorials/grasp_prior.md", "tutorials/grasp_simulator.md"]
 
 _BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 _IMAGE = re.compile(r"!\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
@@ -68,8 +73,8 @@ def test_tutorial_code_runs(page):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("page", CHEAP)
-def test_grasping_tutorial_code_runs(page):
+@pytest.mark.parametrize("page", OTHERS)
+def test_other_pages_code_runs(page):
     assert python_blocks(page), f"{page} has no python block"
     run_blocks(page)
 
@@ -96,3 +101,16 @@ def test_figures_of_make_figures_are_linked():
     assert figures, "docs/make_figures.py names no img/*.png"
     linked = {Path(t).name for p in _pages() for t in _IMAGE.findall(p.read_text("utf-8"))}
     assert figures <= linked, f"figures written but never shown: {sorted(figures - linked)}"
+
+
+@pytest.mark.slow
+def test_site_builds_strict(tmp_path):
+    mkdocs = Path(sys.executable).with_name("mkdocs")
+    if not mkdocs.exists() and shutil.which("mkdocs") is None:
+        pytest.skip("mkdocs is not installed (the docs extra)")
+    command = [str(mkdocs) if mkdocs.exists() else "mkdocs", "build", "--strict",
+               "--site-dir", str(tmp_path / "site")]
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    result = subprocess.run(command, cwd=DOCS.parent, capture_output=True, text=True, env=env,
+                            timeout=120)
+    assert result.returncode == 0, f"mkdocs build --strict failed:\n{result.stderr[-3000:]}"

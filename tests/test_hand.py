@@ -129,11 +129,27 @@ def test_fingers_close_in_sequence_in_free_space(client):
     angles = dict(zip(ctrl.revolute, ctrl.finger_angles(), strict=True))
     assert angles[j1] > 0.0495 + 0.05
     assert angles[j2] == pytest.approx(0.0, abs=0.02)
-    for _ in range(400):
+    for _ in range(600):
         pb.stepSimulation(physicsClientId=client)
         ctrl.update(set(), 1)
-        if ctrl.done:
+        if all(p == 3 for p in ctrl.phase.values()):
             break
-    assert ctrl.done and ctrl.missed
+    assert ctrl.done and ctrl.missed  # the proximal phalanges closed without touching anything
     angles = dict(zip(ctrl.revolute, ctrl.finger_angles(), strict=True))
     assert angles[j1] > 1.15 and angles[j2] > 1.4 and angles[j3] < -1.1
+
+
+def test_scissor_mode_turns_fingers_1_and_2_towards_each_other(client):
+    hand = _load(client)
+    pb.setGravity(0, 0, 0, physicsClientId=client)
+    pb.createConstraint(hand, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0), (0, 0, 0), (0, 0, 1),
+                        physicsClientId=client)
+    ctrl = HandController(client, hand, ControllerConfig(mode="scissor"))
+    ctrl.reset_open()
+    ctrl.start_closing(37.5)
+    for _ in range(60):
+        pb.stepSimulation(physicsClientId=client)
+    angles = dict(zip(ctrl.revolute, ctrl.finger_angles(), strict=True))
+    assert all(angles[j] > 0.15 for j in ctrl.scissor_joints)  # from -0.19 towards +0.19
+    j1, _, _ = ctrl.finger_joints["finger_middle"]
+    assert angles[j1] == pytest.approx(0.0495, abs=0.01)  # the middle finger stays open

@@ -10,6 +10,9 @@ from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from simulators.toy import DirectionTask, PoseTask, RotationTask
 from simulators.toy.exact import ExactRatioEstimator
 
+# Tiny networks and batches: one thread is faster, and the machine is shared.
+torch.set_num_threads(1)
+
 # Angles (radians) within which a MAP must land on the exact mode.
 TOL = 0.01
 

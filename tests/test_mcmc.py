@@ -9,6 +9,9 @@ from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from simulators.toy import DirectionTask, PoseTask, RotationTask
 from simulators.toy.exact import ExactRatioEstimator
 
+# Tiny networks and batches: one thread is faster, and the machine is shared.
+torch.set_num_threads(1)
+
 
 def _posterior(task):
     return ManifoldPosterior(ExactRatioEstimator(task), task.prior)

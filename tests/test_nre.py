@@ -7,7 +7,8 @@ import torch
 
 from sbi_manifold.distributions import HypersphericalUniform, PowerSpherical
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE, RatioEstimator
-from sbi_manifold.inference.nre import BNRELoss, NRELoss, TrainingHistory
+from sbi_manifold.inference.nre import BNRELoss, NRELoss
+from sbi_manifold.inference.training import TrainingHistory
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from sbi_manifold.nn import (
     ParameterFeatures,
@@ -187,9 +188,11 @@ def test_ensemble_training_returns_ensemble():
 def test_training_is_reproducible():
     theta, x = direction_task(400)
     outs = []
-    for _ in range(2):
+    for show_progress in (False, True):
         trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
-        est = trainer.train(max_epochs=2, seed=7)
+        state = torch.get_rng_state()
+        est = trainer.train(max_epochs=2, seed=7, show_progress=show_progress)
+        assert torch.equal(torch.get_rng_state(), state)  # the global generator is untouched
         outs.append(est(theta[:10], x[:10]).detach())
     torch.testing.assert_close(outs[0], outs[1], rtol=0, atol=0)
 
@@ -227,6 +230,11 @@ def test_bad_inputs_raise_clear_errors():
         trainer.train(loss="npe")
     with pytest.raises(ValueError, match="validation_fraction"):
         trainer.train(validation_fraction=1.5)
+    for bad, match in [({"batch_size": 1}, "batch_size"), ({"num_negatives": 0}, "num_negatives"),
+                       ({"max_epochs": 0}, "max_epochs"), ({"ensemble": 0}, "ensemble"),
+                       ({"learning_rate": -1.0}, "learning_rate")]:  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            trainer.train(**bad)
     conditional = ManifoldNRE(conditional_prior(), Sphere(2))
     with pytest.raises(ValueError, match="context is required"):
         conditional.append_simulations(theta, x)
@@ -319,3 +327,91 @@ def test_build_posterior_combines_ratio_and_prior(direction_estimator):
     assert torch.rad2deg(torch.acos(torch.dot(mode, xo).clamp(-1, 1))) < 12.0
     with pytest.raises(ValueError, match="no estimator"):
         ManifoldNRE(HypersphericalUniform(3), Sphere(2)).build_posterior()
+
+
+def grouped_task(num_contexts: int, per_context: int, kc: float = 5.0, seed: int = 0):
+    """Rows sharing contexts: c_m ~ U(S^2), theta ~ PS(c_m, kc), x ~ PS(theta, KAPPA)."""
+    torch.manual_seed(seed)
+    contexts = HypersphericalUniform(3).sample((num_contexts,))
+    index = torch.arange(num_contexts).repeat_interleave(per_context)
+    theta = conditional_prior(kc)(contexts[index]).sample()
+    x = PowerSpherical(theta, torch.full((len(theta),), KAPPA)).sample()
+    return theta, x, contexts, index
+
+
+def test_grouped_negatives_follow_each_rows_context():
+    trainer = ManifoldNRE(conditional_prior(50.0), Sphere(2))
+    contexts = HypersphericalUniform(3).sample((3,))
+    index = torch.tensor([2, 0, 2, 2, 1, 0])
+    negatives = trainer.sample_negatives(torch.zeros(6, 3), contexts, 500, index)
+    assert negatives.shape == (500, 6, 3)
+    cos = (negatives * contexts[index]).sum(-1).mean(0)
+    torch.testing.assert_close(cos, torch.full((6,), 50.0 / 52.0), atol=0.01, rtol=0)
+    assert not torch.equal(negatives[:, 0], negatives[:, 2])  # same context, independent draws
+
+
+def test_grouped_training_embeds_each_context_once_and_splits_by_context():
+    calls = []
+
+    class CountingNet(torch.nn.Module):
+        def forward(self, c):
+            if self.training:  # training batches only, not validation
+                calls.append(c.shape[0])
+            return c
+
+    theta, x, contexts, index = grouped_task(200, 15)
+    options = {"context_embedding_net": CountingNet()}
+    trainer = ManifoldNRE(conditional_prior(5.0), Sphere(2), options)
+    trainer.append_simulations(theta, x, contexts, context_index=index)
+    assert trainer.stored().contexts.shape == (200, 3)  # stored once per context
+    est = trainer.train(max_epochs=1, batch_size=150)
+    # a batch of 150 rows holds 10 or 11 groups of 15 (rows of a context are contiguous)
+    assert calls and max(calls) <= 11
+    assert est.history.num_train + est.history.num_validation == 3000
+    assert est.history.num_validation % 15 == 0  # whole contexts only
+    sims = trainer.stored()
+    train_idx, val_idx = sims.split(300)
+    assert not set(index[train_idx].tolist()) & set(index[val_idx].tolist())
+
+
+def test_grouped_training_recovers_the_posterior():
+    theta, x, contexts, index = grouped_task(300, 10)
+    trainer = ManifoldNRE(conditional_prior(5.0), Sphere(2))
+    est = trainer.append_simulations(theta, x, contexts, context_index=index).train(max_epochs=20)
+    grid = fibonacci_sphere(3000)
+    _, xo, co, _ = grouped_task(20, 1, seed=9)
+    log_prior = 5.0 * torch.log1p((grid[:, None] * co).sum(-1))
+    exact = KAPPA * torch.log1p((grid[:, None] * xo).sum(-1)) + log_prior
+    with torch.no_grad():
+        log_post = est.log_ratio_from_embedding(grid[:, None], est.embed(xo, co)) + log_prior
+    tv = 0.5 * (grid_posteriors(log_post, grid)[0] - grid_posteriors(exact, grid)[0]).abs().sum(0)
+    assert tv.mean() < 0.12
+
+
+def test_context_index_checks_and_nan_contexts():
+    theta, x, contexts, index = grouped_task(5, 4)
+    trainer = ManifoldNRE(conditional_prior(5.0), Sphere(2))
+    with pytest.raises(ValueError, match="context_index must lie in"):
+        trainer.append_simulations(theta, x, contexts, context_index=index + 1)
+    with pytest.raises(ValueError, match="integer tensor of shape"):
+        trainer.append_simulations(theta, x, contexts, context_index=index.float())
+    contexts[1] = float("nan")
+    with pytest.warns(UserWarning, match="excluded 4 of 20"):
+        trainer.append_simulations(theta, x, contexts, context_index=index)
+    trainer.append_simulations(theta, x, contexts.nan_to_num(1.0) / contexts.nan_to_num(1.0).norm(
+        dim=-1, keepdim=True), context_index=index)  # fmt: skip
+    sims = trainer.stored()
+    assert len(sims) == 36 and sims.contexts.shape == (10, 3)
+    assert int(sims.context_index.max()) == 9  # the second table is offset by the first
+
+
+def test_embed_grouped_equals_embed_of_gathered_contexts():
+    manifold = Product(Euclidean(3), Quaternion())
+    net = RatioNetwork(manifold, (4,), (2, 3), hidden_features=16)
+    x, contexts = torch.randn(9, 4), torch.randn(3, 2, 3)
+    index = torch.tensor([0, 2, 2, 1, 0, 0, 1, 2, 2])
+    torch.testing.assert_close(net.embed_grouped(x, contexts, index), net.embed(x, contexts[index]))
+    ensemble = EnsembleRatioEstimator([net, RatioNetwork(manifold, (4,), (2, 3))])
+    torch.testing.assert_close(
+        ensemble.embed_grouped(x, contexts, index), ensemble.embed(x, contexts[index])
+    )

@@ -73,3 +73,22 @@ def test_adapter_rejects_context_and_foreign_modules():
         est(theta, x, torch.zeros(100, 1))
     with pytest.raises(ValueError, match="sbi RatioEstimator"):
         SBIRatioEstimator(torch.nn.Linear(3, 1), Sphere(2))
+
+
+def test_adapted_estimator_checkpoint_round_trip(tmp_path):
+    from sbi_manifold.inference.checkpoint import load_estimator, save_estimator
+
+    theta, x = simulations(100)
+    sbi_est = NRE_A(show_progress_bars=False, classifier="mlp").append_simulations(
+        theta, x
+    ).train(max_num_epochs=1)
+    est = SBIRatioEstimator(sbi_est, Sphere(2)).eval()
+    save_estimator(est, tmp_path / "sbi.pt")
+    with pytest.raises(ValueError, match="template"):
+        load_estimator(tmp_path / "sbi.pt")
+    fresh = NRE_A(show_progress_bars=False, classifier="mlp").append_simulations(
+        theta, x
+    ).train(max_num_epochs=1)
+    loaded = load_estimator(tmp_path / "sbi.pt", template=SBIRatioEstimator(fresh, Sphere(2)))
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(theta, x), est(theta, x), rtol=0, atol=0)

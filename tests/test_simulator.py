@@ -88,6 +88,8 @@ def test_bad_input_raises(sim, scene):
         sim.simulate_many(np.zeros((3, 4)), scene)
     with pytest.raises(ValueError, match="unknown object set"):
         GraspSimulator("no-such-set")
+    with pytest.raises(FileNotFoundError):
+        GraspSimulator("/no/such/folder")
 
 
 def test_render_grasp_writes_a_png(sim, scene, tmp_path):

@@ -17,6 +17,9 @@ from simulators.toy.geometry import (
     uniform_sphere,
 )
 
+# Tiny networks and batches: one thread is faster, and the machine is shared.
+torch.set_num_threads(1)
+
 TASKS = [DirectionTask(), RotationTask(), PoseTask()]
 
 

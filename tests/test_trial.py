@@ -68,6 +68,7 @@ def test_grasp_far_from_the_object_never_succeeds(client, trial):
         away = p + 0.20 * np.array([np.cos(seed), np.sin(seed), 0]) + [0, 0, 0.03]
         out = trial.run(away, top_down_quaternion(0.3 * seed), world.latent.tau)
         assert not out.success and out.reason in ("no_contact", "collision")
+        assert out.steps == 0  # out of the fingers' reach: decided without physics
         world.remove()
 
 
@@ -115,4 +116,18 @@ def test_pybullet_data_object_can_be_grasped(client, trial):
             q = top_down_quaternion(yaw + latent.object_world_yaw())
             reasons.append(trial.run(centre, q, latent.tau).reason)
     assert "success" in reasons, reasons
+    world.remove()
+
+
+@pytest.mark.parametrize("tau", [35.0, 40.0])
+def test_latent_torque_sets_the_grip(client, trial, tau):
+    """Holding a box, each finger's joint_1 motor pushes at its limit 0.05 tau N m."""
+    world = _world(client, trial, 1)
+    latent = world.latent
+    centre = latent.object_position() + [0, 0, BOXES[latent.object_index].extents[2] / 2]
+    assert trial.run(centre, top_down_quaternion(0.2), tau, park=False).success
+    joints = [js[0] for js in trial.controller.finger_joints.values()]
+    torques = [s[3] for s in pb.getJointStates(trial.hand, joints, physicsClientId=client)]
+    assert max(abs(t) for t in torques) == pytest.approx(0.05 * tau, rel=1e-3)
+    assert min(abs(t) for t in torques) > 0.5 * 0.05 * tau
     world.remove()

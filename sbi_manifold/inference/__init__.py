@@ -3,15 +3,17 @@
 from sbi_manifold.inference.checkpoint import load_estimator, save_estimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
 from sbi_manifold.inference.estimator import RatioEstimator
-from sbi_manifold.inference.nre import BNRELoss, ManifoldNRE, NRELoss, TrainingHistory
+from sbi_manifold.inference.nre import BNRELoss, ManifoldNRE, NRELoss
 from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.inference.sbi_adapter import SBIRatioEstimator
+from sbi_manifold.inference.training import TrainConfig, TrainingHistory
 
 __all__ = [
     "RatioEstimator",
     "ManifoldNRE",
     "NRELoss",
     "BNRELoss",
+    "TrainConfig",
     "TrainingHistory",
     "EnsembleRatioEstimator",
     "SBIRatioEstimator",

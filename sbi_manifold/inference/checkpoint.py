@@ -93,7 +93,7 @@ def _history_to_plain(history: Any) -> Any:
 
 
 def _history_from_plain(history: Any) -> Any:
-    from sbi_manifold.inference.nre import TrainingHistory
+    from sbi_manifold.inference.training import TrainingHistory
 
     if history is None:
         return None
@@ -129,8 +129,12 @@ def _build_from_spec(spec: dict) -> RatioEstimator:
             "the checkpoint's RatioNetwork uses user embedding nets, which cannot be rebuilt "
             "from the file: pass template=<a RatioNetwork with the same embedding nets>."
         )
-    config = RatioNetworkConfig.from_dict(spec["config"])
-    return RatioNetwork.from_config(manifold_from_spec(spec["manifold"]), config)
+    try:
+        config = RatioNetworkConfig.from_dict(spec["config"])
+        manifold = manifold_from_spec(spec["manifold"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"the checkpoint's architecture description is invalid: {err}") from err
+    return RatioNetwork.from_config(manifold, config)
 
 
 def _differences(expected: Any, found: Any, where: str = "") -> list[str]:

@@ -80,6 +80,10 @@ class EnsembleRatioEstimator(RatioEstimator):
         batch = torch.broadcast_shapes(*(e.shape[:-1] for e in embs))
         return torch.cat([e.expand(*batch, e.shape[-1]) for e in embs], dim=-1)
 
+    def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
+        """Concatenated members' :meth:`RatioEstimator.embed_grouped`, shape ``(B, sum_i E_i)``."""
+        return torch.cat([e.embed_grouped(x, contexts, context_index) for e in self.estimators], -1)
+
     def member_log_ratios_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         """Members' log ratios, shape ``(n, *broadcast(S, S'))``."""
         if embedding.shape[-1] != self.embedding_dim:

@@ -23,6 +23,12 @@ reused for many parameters (MAP from many starts, MCMC chains, training batches 
   embedding of shape ``(*S', embedding_dim)`` (``*S`` and ``*S'`` broadcastable) to
   :math:`\log r` of shape ``broadcast(S, S')``; it is differentiable in ``theta``.
 
+``embed_grouped(x, contexts, context_index)`` embeds rows ``x`` of shape ``(B, *x_shape)``
+whose contexts are ``contexts[context_index]`` for a table ``contexts`` of shape
+``(U, *context_shape)``; the default gathers the contexts and calls ``embed``, and networks with an
+expensive context embedding override it to embed each of the ``U`` contexts once (training batches
+grouped by scene).
+
 ``forward(theta, x, context)`` composes both. For instance, 1000 parameters for one observation:
 ``emb = est.embed(x[None])`` (shape ``(1, E)``), then ``est.log_ratio_from_embedding(theta, emb)``
 with ``theta`` of shape ``(1000, D)`` gives ``(1000,)``.
@@ -109,8 +115,12 @@ class RatioEstimator(nn.Module):
         embedding_dim: size ``E`` of the vector returned by :meth:`embed`.
 
     Attributes:
-        manifold, theta_dim (``D``), x_shape, context_shape, embedding_dim, and ``history``
-        (training curves, set by the trainer; ``None`` before training).
+        manifold: the parameter manifold.
+        theta_dim: ``D``, the size of a point.
+        x_shape: event shape of one observation.
+        context_shape: event shape of one context, or ``None``.
+        embedding_dim: size of the embedding returned by :meth:`embed`.
+        history: training curves, set by the trainer (``None`` before training).
     """
 
     def __init__(
@@ -148,6 +158,19 @@ class RatioEstimator(nn.Module):
             Embedding of shape ``(*broadcast(B, B'), embedding_dim)``.
         """
         raise NotImplementedError
+
+    def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
+        """Embed rows whose contexts come from a table: ``embed(x, contexts[context_index])``.
+
+        Args:
+            x: observations of shape ``(B, *x_shape)``.
+            contexts: the distinct contexts, shape ``(U, *context_shape)``.
+            context_index: row ``b`` uses ``contexts[context_index[b]]``; shape ``(B,)``.
+
+        Returns:
+            Embedding of shape ``(B, embedding_dim)``. Override to embed each context once.
+        """
+        return self.embed(x, contexts[context_index])
 
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         r"""Evaluate :math:`\log r` from a precomputed embedding.

@@ -41,11 +41,8 @@ Negatives :math:`\theta'` for a positive :math:`(\theta_i, x_i, c_i)`:
 from __future__ import annotations
 
 import copy
-import math
-import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -55,12 +52,13 @@ from torch.distributions import Distribution
 
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
 from sbi_manifold.inference.estimator import RatioEstimator
+from sbi_manifold.inference.training import Simulations, TrainConfig, TrainingHistory, fit
 
 if TYPE_CHECKING:
     from sbi_manifold.inference.posterior import ManifoldPosterior
     from sbi_manifold.manifolds import Manifold
 
-__all__ = ["NRELoss", "BNRELoss", "TrainingHistory", "ManifoldNRE"]
+__all__ = ["NRELoss", "BNRELoss", "ManifoldNRE"]
 
 Prior = Distribution | Callable[[Tensor], Distribution]
 
@@ -94,34 +92,6 @@ class BNRELoss(NRELoss):
         return super().forward(log_r_joint, log_r_marginal) + self.lmbda * balance.square()
 
 
-@dataclass
-class TrainingHistory:
-    """Training record kept on a trained estimator as ``estimator.history``.
-
-    Attributes:
-        train_loss, validation_loss: mean loss per epoch.
-        best_epoch: epoch (0-based) whose weights were kept (lowest validation loss).
-        epochs: epochs run; seconds: wall time; stopped_early: early stopping fired.
-        num_train, num_validation: sizes of the two splits; seed and loss: as passed.
-    """
-
-    loss: str
-    seed: int
-    num_train: int
-    num_validation: int
-    train_loss: list[float] = field(default_factory=list)
-    validation_loss: list[float] = field(default_factory=list)
-    best_epoch: int = -1
-    best_validation_loss: float = math.inf
-    epochs: int = 0
-    seconds: float = 0.0
-    stopped_early: bool = False
-
-    def to_dict(self) -> dict:
-        """Plain-type dictionary (for checkpoints)."""
-        return asdict(self)
-
-
 def _is_conditional(prior: Any) -> bool:
     if isinstance(prior, Distribution):
         return False
@@ -144,8 +114,10 @@ class ManifoldNRE:
         estimator: ``None`` (a :class:`~sbi_manifold.nn.RatioNetwork` fitted on the data), a
             dict of keyword arguments for :meth:`RatioNetwork.from_data` (e.g.
             ``{"embedding_net": net, "hidden_features": 256}``), a builder
-            ``(theta, x, context) -> RatioEstimator``, or a :class:`RatioEstimator` instance
-            (ensemble members are copies with freshly initialised weights).
+            ``(theta, x, context) -> RatioEstimator`` called with the training rows (``context``:
+            one per row, or the distinct training contexts with ``context_index``), or a
+            :class:`RatioEstimator` instance (ensemble members are copies with freshly
+            initialised weights).
 
     Example::
 
@@ -161,20 +133,31 @@ class ManifoldNRE:
         self.estimator = estimator
         self._theta: list[Tensor] = []
         self._x: list[Tensor] = []
-        self._context: list[Tensor] = []
+        self._contexts: list[Tensor] = []  # context tables
+        self._context_index: list[Tensor] = []  # rows -> table rows, offsets applied
+        self._grouped = False
         self.num_excluded = 0
         self.trained_estimator: RatioEstimator | None = None
 
     # ------------------------------------------------------------------ data
     def append_simulations(
-        self, theta: Tensor, x: Tensor, context: Tensor | None = None
+        self,
+        theta: Tensor,
+        x: Tensor,
+        context: Tensor | None = None,
+        context_index: Tensor | None = None,
     ) -> ManifoldNRE:
-        """Store simulations; rows with a NaN or inf in theta, x or context are dropped.
+        """Store simulations; rows with a NaN or inf in theta, x or their context are dropped.
 
         Args:
             theta: parameters ``(N, D)`` on the manifold.
             x: observations ``(N, *x_shape)``.
-            context: contexts ``(N, *context_shape)``; required with a conditional prior.
+            context: contexts ``(N, *context_shape)``, one per row; or, with ``context_index``,
+                a table ``(M, *context_shape)`` of distinct contexts (e.g. one per scene).
+                Required with a conditional prior.
+            context_index: integers ``(N,)`` in ``[0, M)``: row ``i`` has context
+                ``context[context_index[i]]``. Each context is then stored once, training
+                batches are grouped by context and the validation split is made by context.
 
         Returns:
             ``self``, so calls chain. The number of dropped rows is added to
@@ -182,10 +165,13 @@ class ManifoldNRE:
         """
         theta, x = torch.as_tensor(theta), torch.as_tensor(x)
         context = None if context is None else torch.as_tensor(context)
-        self._check_shapes(theta, x, context)
+        if context_index is not None:
+            context_index = torch.as_tensor(context_index)
+        self._check_shapes(theta, x, context, context_index)
         valid = _finite_rows(theta) & _finite_rows(x)
         if context is not None:
-            valid &= _finite_rows(context)
+            index = torch.arange(len(theta)) if context_index is None else context_index.long()
+            valid &= _finite_rows(context)[index]
         dropped = int((~valid).sum())
         if dropped:
             warnings.warn(
@@ -195,17 +181,21 @@ class ManifoldNRE:
             )
             self.num_excluded += dropped
             theta, x = theta[valid], x[valid]
-            context = None if context is None else context[valid]
         if len(theta) == 0:
             raise ValueError("append_simulations: no valid simulations left.")
         self.manifold.check(theta, "theta")
+        if context is not None:
+            offset = sum(len(c) for c in self._contexts)
+            self._context_index.append(index[valid] + offset)
+            self._contexts.append(context.float())
+            self._grouped |= context_index is not None
         self._theta.append(theta.float())
         self._x.append(x.float())
-        if context is not None:
-            self._context.append(context.float())
         return self
 
-    def _check_shapes(self, theta: Tensor, x: Tensor, context: Tensor | None) -> None:
+    def _check_shapes(
+        self, theta: Tensor, x: Tensor, context: Tensor | None, context_index: Tensor | None
+    ) -> None:
         d = int(self.manifold.D)
         if theta.dim() != 2 or theta.shape[1] != d:
             raise ValueError(f"theta must have shape (N, {d}), got {tuple(theta.shape)}.")
@@ -217,64 +207,98 @@ class ManifoldNRE:
             )
         if self.conditional and context is None:
             raise ValueError("context is required: the prior is conditional, p(theta | context).")
-        if context is not None and (context.dim() < 2 or context.shape[0] != n):
+        if context_index is not None:
+            if context is None:
+                raise ValueError("context_index was given without a context table.")
+            if context_index.shape != (n,) or context_index.is_floating_point():
+                raise ValueError(
+                    f"context_index must be an integer tensor of shape ({n},), got "
+                    f"{context_index.dtype} of shape {tuple(context_index.shape)}."
+                )
+            if n and (int(context_index.min()) < 0 or int(context_index.max()) >= len(context)):
+                raise ValueError(f"context_index must lie in [0, {len(context)}).")
+        elif context is not None and (context.dim() < 2 or context.shape[0] != n):
             raise ValueError(
-                f"context must have shape (N, *context_shape) with N = {n}, "
-                f"got {tuple(context.shape)}."
+                f"context must have shape (N, *context_shape) with N = {n} (or pass "
+                f"context_index), got {tuple(context.shape)}."
             )
         if self._x and tuple(x.shape[1:]) != tuple(self._x[0].shape[1:]):
             raise ValueError(
                 f"x has event shape {tuple(x.shape[1:])} but earlier simulations had "
                 f"{tuple(self._x[0].shape[1:])}."
             )
-        if self._theta and (context is None) != (not self._context):
+        if self._theta and (context is None) != (not self._contexts):
             raise ValueError("context must be given for all simulations or for none.")
-        if self._context and tuple(context.shape[1:]) != tuple(self._context[0].shape[1:]):
+        if self._contexts and tuple(context.shape[1:]) != tuple(self._contexts[0].shape[1:]):
             raise ValueError(
                 f"context has event shape {tuple(context.shape[1:])} but earlier simulations "
-                f"had {tuple(self._context[0].shape[1:])}."
+                f"had {tuple(self._contexts[0].shape[1:])}."
             )
 
-    def simulations(self) -> tuple[Tensor, Tensor, Tensor | None]:
-        """All stored simulations ``(theta (N, D), x (N, *X), context (N, *C) or None)``."""
+    def stored(self) -> Simulations:
+        """The stored simulations, contexts kept as a table (see :class:`Simulations`)."""
         if not self._theta:
             raise ValueError("no simulations: call append_simulations(theta, x) first.")
-        context = torch.cat(self._context) if self._context else None
-        return torch.cat(self._theta), torch.cat(self._x), context
+        contexts = torch.cat(self._contexts) if self._contexts else None
+        index = torch.cat(self._context_index) if self._contexts else None
+        return Simulations(
+            torch.cat(self._theta), torch.cat(self._x), contexts, index, self._grouped
+        )
+
+    def simulations(self) -> tuple[Tensor, Tensor, Tensor | None]:
+        """All stored simulations ``(theta (N, D), x (N, *X), context (N, *C) or None)``,
+        contexts repeated per row."""
+        sims = self.stored()
+        context = None if sims.contexts is None else sims.contexts[sims.context_index]
+        return sims.theta, sims.x, context
 
     # ------------------------------------------------------------- negatives
     def sample_negatives(
-        self, theta: Tensor, context: Tensor | None = None, num_negatives: int = 1
+        self,
+        theta: Tensor,
+        context: Tensor | None = None,
+        num_negatives: int = 1,
+        context_index: Tensor | None = None,
     ) -> Tensor:
         r"""Draw contrastive parameters :math:`\theta'` for each row of a batch.
 
         Args:
             theta: the batch's parameters ``(B, D)``.
-            context: the batch's contexts ``(B, *C)`` (required with a conditional prior).
+            context: the batch's contexts ``(B, *C)``, or with ``context_index`` a table
+                ``(U, *C)`` (required with a conditional prior).
             num_negatives: ``K``, the number of negatives per positive.
+            context_index: ``(B,)`` rows of ``context`` of each row, or ``None``.
 
         Returns:
             ``(K, B, D)``: with an unconditional prior ``theta[j]`` for random ``j != i``;
             with a conditional prior fresh draws from ``prior(context)`` (row ``i`` from
-            :math:`p(\theta \mid c_i)`). Uses torch's global random state.
+            :math:`p(\theta \mid c_i)`, independent across rows). Uses torch's global random
+            state.
         """
-        b = theta.shape[0]
-        if self.conditional:
-            if context is None:
-                raise ValueError("context is required to sample from a conditional prior.")
-            dist = self.prior(context)
-            with torch.no_grad():
-                draws = dist.sample((num_negatives,))
-            if tuple(draws.shape) != (num_negatives, b, theta.shape[-1]):
-                raise ValueError(
-                    f"prior(context) must have batch_shape ({b},) and event_shape "
-                    f"({theta.shape[-1]},); its samples have shape {tuple(draws.shape[1:])}."
-                )
-            return draws.to(theta.dtype)
-        if b < 2:
-            raise ValueError("shuffling negatives needs a batch of at least 2 simulations.")
-        offsets = torch.randint(1, b, (num_negatives, b))
-        return theta[(torch.arange(b) + offsets) % b]
+        b, d = theta.shape
+        if not self.conditional:
+            if b < 2:
+                raise ValueError("shuffling negatives needs a batch of at least 2 simulations.")
+            offsets = torch.randint(1, b, (num_negatives, b))
+            return theta[(torch.arange(b) + offsets) % b]
+        if context is None:
+            raise ValueError("context is required to sample from a conditional prior.")
+        u = len(context)
+        if context_index is None:
+            rank, per_context = torch.zeros(b, dtype=torch.long), 1
+            context_index = torch.arange(b)
+        else:
+            rank = _rank_within_group(context_index)
+            per_context = int(rank.max()) + 1
+        with torch.no_grad():
+            draws = self.prior(context).sample((num_negatives * per_context,))
+        if tuple(draws.shape) != (num_negatives * per_context, u, d):
+            raise ValueError(
+                f"prior(context) must have batch_shape ({u},) and event_shape ({d},); its "
+                f"samples have shape {tuple(draws.shape[1:])}."
+            )
+        draws = draws.reshape(num_negatives, per_context, u, d)
+        return draws[:, rank, context_index].to(theta.dtype)
 
     # -------------------------------------------------------------- training
     def train(
@@ -298,24 +322,25 @@ class ManifoldNRE:
         Args:
             loss: ``"nre"`` or ``"bnre"``.
             ensemble: number of members; ``> 1`` returns an :class:`EnsembleRatioEstimator`
-                whose member ``i`` is trained with seed ``seed + i``.
+                whose member ``i`` is trained with seed ``seed + i`` (its own split too).
             batch_size: positives per gradient step.
-            learning_rate: Adam's step size (decayed by cosine annealing over the run).
-            max_epochs: epochs at most; default: as many as ``max_steps`` steps allow
-                (at least 20, at most 500).
+            learning_rate: Adam's step size, cosine-annealed to 1% of it over ``max_epochs``.
+            max_epochs: epochs at most; default: as many as ``max_steps`` gradient steps
+                allow, within [20, 500].
             validation_fraction: share of the data held out for early stopping.
             stop_after_epochs: stop when the validation loss has not improved for this many
-                epochs; the best weights are kept.
+                epochs; the best epoch's weights are kept.
             clip_max_norm: gradient norm clipping (``None`` turns it off).
-            seed: seed of the split, initialisation, batching and negatives.
+            seed: seed of the split, initialisation, batching and negatives; torch's global
+                random state is left as it was.
             show_progress: a tqdm bar over epochs.
-            num_negatives: negatives per positive (``K``).
-            max_steps: the default budget of gradient steps (see ``max_epochs``).
+            num_negatives: negatives per positive (``K``; sbi's ``num_atoms`` is ``K + 1``).
+            max_steps: the gradient-step budget behind the default ``max_epochs``.
             lmbda: BNRE's balance weight.
 
         Returns:
-            The trained estimator, with ``estimator.history`` a :class:`TrainingHistory` (a list
-            of them for an ensemble).
+            The trained estimator (eval mode), with ``estimator.history`` a
+            :class:`TrainingHistory` (for an ensemble, the list of the members').
         """
         if loss not in ("nre", "bnre"):
             raise ValueError(f"loss must be 'nre' or 'bnre', got {loss!r}.")
@@ -323,33 +348,60 @@ class ManifoldNRE:
             raise ValueError(f"ensemble must be >= 1, got {ensemble}.")
         if not 0.0 < validation_fraction < 1.0:
             raise ValueError(f"validation_fraction must be in (0, 1), got {validation_fraction}.")
-        if batch_size < 2 or num_negatives < 1:
-            raise ValueError("batch_size must be >= 2 and num_negatives >= 1.")
+        config = TrainConfig(
+            batch_size=batch_size,
+            learning_rate=learning_rate,
+            max_epochs=max_epochs,
+            stop_after_epochs=stop_after_epochs,
+            clip_max_norm=clip_max_norm,
+            num_negatives=num_negatives,
+            max_steps=max_steps,
+            show_progress=show_progress,
+        )
         loss_fn = NRELoss() if loss == "nre" else BNRELoss(lmbda)
-        theta, x, context = self.simulations()
-        n_val = max(1, int(round(validation_fraction * len(theta))))
-        if len(theta) - n_val < 2:
-            raise ValueError(f"too few simulations ({len(theta)}) to split off a validation set.")
+        sims = self.stored()
+        n_val = max(1, int(round(validation_fraction * len(sims))))
         members = []
         for i in range(ensemble):
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(seed + i)
-                members.append(
-                    self._train_one(
-                        theta, x, context, n_val, loss_fn, loss, batch_size, learning_rate,
-                        max_epochs, stop_after_epochs, clip_max_norm, seed + i, show_progress,
-                        num_negatives, max_steps,
+                train_idx, val_idx = sims.split(n_val)
+                if len(train_idx) < 2 or len(val_idx) < 1:
+                    raise ValueError(
+                        f"too few simulations ({len(sims)}) or contexts to split off a "
+                        "validation set."
                     )
+                val_negatives = self._validation_negatives(sims, train_idx, val_idx, config)
+                history = TrainingHistory(loss, seed + i, len(train_idx), len(val_idx))
+                estimator = self._build_estimator(sims, train_idx)
+                members.append(
+                    fit(estimator, sims, train_idx, val_idx, val_negatives,
+                        self.sample_negatives, loss_fn, config, history)
                 )  # fmt: skip
         if ensemble == 1:
             self.trained_estimator = members[0]
         else:
-            self.trained_estimator = EnsembleRatioEstimator(members)
+            self.trained_estimator = EnsembleRatioEstimator(members).eval()
             self.trained_estimator.history = [m.history for m in members]
         return self.trained_estimator
 
-    def _build_estimator(self, theta: Tensor, x: Tensor, context: Tensor | None) -> RatioEstimator:
+    def _validation_negatives(
+        self, sims: Simulations, train_idx: Tensor, val_idx: Tensor, config: TrainConfig
+    ) -> Tensor:
+        """Negatives drawn once, so that validation losses of different epochs compare."""
+        k = config.num_negatives
+        if self.conditional:
+            val = sims.rows(val_idx)
+            return self.sample_negatives(val.theta, val.contexts, k, val.context_index)
+        return sims.theta[train_idx[torch.randint(len(train_idx), (k, len(val_idx)))]]
+
+    def _build_estimator(self, sims: Simulations, train_idx: Tensor) -> RatioEstimator:
+        """A fresh estimator; the default network fits its standardisations on the training
+        rows (and on the distinct training contexts)."""
         from sbi_manifold.nn import RatioNetwork
+
+        train = sims.rows(train_idx)
+        theta, x, context = train.theta, train.x, train.contexts
 
         spec = self.estimator
         if spec is None or isinstance(spec, dict):
@@ -357,7 +409,7 @@ class ManifoldNRE:
         if isinstance(spec, RatioEstimator):
             est = copy.deepcopy(spec)
             for module in est.modules():
-                if hasattr(module, "reset_parameters"):
+                if module is not est and hasattr(module, "reset_parameters"):
                     module.reset_parameters()
             return est
         if callable(spec):
@@ -372,101 +424,6 @@ class ManifoldNRE:
             f"RatioEstimator, got {type(spec).__name__}."
         )
 
-    def _train_one(
-        self, theta, x, context, n_val, loss_fn, loss_name, batch_size, learning_rate,
-        max_epochs, stop_after_epochs, clip_max_norm, seed, show_progress, num_negatives,
-        max_steps,
-    ) -> RatioEstimator:  # fmt: skip
-        perm = torch.randperm(len(theta))
-        val_idx, train_idx = perm[:n_val], perm[n_val:]
-        n_train = len(train_idx)
-        est = self._build_estimator(
-            theta[train_idx], x[train_idx], None if context is None else context[train_idx]
-        )
-        steps_per_epoch = max(1, math.ceil(n_train / batch_size))
-        if max_epochs is None:
-            max_epochs = int(min(500, max(20, max_steps // steps_per_epoch)))
-        optimizer = torch.optim.Adam(est.parameters(), lr=learning_rate)
-        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
-            optimizer, T_max=max_epochs * steps_per_epoch, eta_min=learning_rate * 0.01
-        )
-        val = _take(theta, x, context, val_idx)
-        val_neg = self._validation_negatives(theta[train_idx], val[2], n_val, num_negatives)
-        history = TrainingHistory(loss_name, seed, n_train, n_val)
-        best_state = copy.deepcopy(est.state_dict())
-        start = time.perf_counter()
-        epochs = range(max_epochs)
-        bar = None
-        if show_progress:
-            from tqdm.auto import tqdm
-
-            bar = epochs = tqdm(epochs, desc="training", unit="epoch")
-        for epoch in epochs:
-            est.train()
-            total, count = 0.0, 0
-            order = train_idx[torch.randperm(n_train)]
-            for b in range(0, n_train, batch_size):
-                idx = order[b : b + batch_size]
-                if len(idx) < 2:
-                    continue
-                th, xx, cc = _take(theta, x, context, idx)
-                value = self._batch_loss(est, loss_fn, th, xx, cc, num_negatives)
-                optimizer.zero_grad()
-                value.backward()
-                if clip_max_norm is not None:
-                    nn.utils.clip_grad_norm_(est.parameters(), clip_max_norm)
-                optimizer.step()
-                scheduler.step()
-                total += float(value.detach()) * len(idx)
-                count += len(idx)
-            history.train_loss.append(total / max(count, 1))
-            history.validation_loss.append(self._validation_loss(est, loss_fn, val, val_neg))
-            history.epochs = epoch + 1
-            if history.validation_loss[-1] < history.best_validation_loss:
-                history.best_validation_loss = history.validation_loss[-1]
-                history.best_epoch = epoch
-                best_state = copy.deepcopy(est.state_dict())
-            if bar is not None:
-                bar.set_postfix(train=history.train_loss[-1], val=history.validation_loss[-1])
-            if epoch - history.best_epoch >= stop_after_epochs:
-                history.stopped_early = True
-                break
-        if bar is not None:
-            bar.close()
-        est.load_state_dict(best_state)
-        est.eval()
-        history.seconds = time.perf_counter() - start
-        est.history = history
-        return est
-
-    def _validation_negatives(
-        self, theta_train: Tensor, context_val: Tensor | None, n_val: int, k: int
-    ) -> Tensor:
-        """Negatives drawn once, so that validation losses of different epochs compare."""
-        if self.conditional:
-            return self.sample_negatives(theta_train[:n_val], context_val, k)
-        return theta_train[torch.randint(len(theta_train), (k, n_val))]
-
-    def _batch_loss(self, est, loss_fn, theta, x, context, num_negatives) -> Tensor:
-        emb = est.embed(x, context)  # once per batch, shared by positives and negatives
-        negatives = self.sample_negatives(theta, context, num_negatives)
-        return loss_fn(
-            est.log_ratio_from_embedding(theta, emb), est.log_ratio_from_embedding(negatives, emb)
-        )
-
-    def _validation_loss(self, est, loss_fn, val, val_neg) -> float:
-        est.eval()
-        theta, x, context = val
-        total = 0.0
-        with torch.no_grad():
-            for b in range(0, len(theta), 4096):
-                sl = slice(b, b + 4096)
-                emb = est.embed(x[sl], None if context is None else context[sl])
-                pos = est.log_ratio_from_embedding(theta[sl], emb)
-                neg = est.log_ratio_from_embedding(val_neg[:, sl], emb)
-                total += float(loss_fn(pos, neg)) * len(pos)
-        return total / len(theta)
-
     # ------------------------------------------------------------- posterior
     def build_posterior(self, estimator: RatioEstimator | None = None) -> ManifoldPosterior:
         """``ManifoldPosterior(estimator, prior, manifold)``; default: the last trained one."""
@@ -478,10 +435,16 @@ class ManifoldNRE:
         return ManifoldPosterior(estimator, self.prior, self.manifold)
 
 
+def _rank_within_group(index: Tensor) -> Tensor:
+    """``(B,)`` ints -> ``(B,)``: how many earlier rows share each row's value (0, 1, ...)."""
+    order = torch.argsort(index, stable=True)
+    sorted_index = index[order]
+    starts = torch.searchsorted(sorted_index, sorted_index, side="left")
+    rank = torch.empty_like(index)
+    rank[order] = torch.arange(len(index)) - starts
+    return rank
+
+
 def _finite_rows(value: Tensor) -> Tensor:
     """``(N, ...) -> (N,)`` bool: every entry of the row is finite."""
     return torch.isfinite(value.reshape(value.shape[0], -1)).all(dim=1)
-
-
-def _take(theta: Tensor, x: Tensor, context: Tensor | None, idx: Tensor):
-    return theta[idx], x[idx], None if context is None else context[idx]

@@ -67,7 +67,7 @@ class ControllerConfig:
     torque_scale: float = 0.05
     ratio_2: float = 0.6
     ratio_3: float = 0.4
-    close_speed: float = 3.0
+    close_speed: float = 4.0
     hold_force: float = 2.0
     stall_speed: float = 0.05
     min_phase_steps: int = 8
@@ -227,14 +227,16 @@ class HandController:
     @property
     def done(self) -> bool:
         """True when every finger is wrapped, blocked or fully closed (phase 3), or swung its
-        proximal phalanx to the closed limit without touching the object (it then wraps on in
-        free space, which changes nothing for the grasp)."""
+        proximal phalanx to the closed limit without touching the object (its middle and
+        distal phalanges go on wrapping while the hand lifts; the closing stage need not
+        wait for them)."""
         return all(p >= 3 or self._missed[f] for f, p in self.phase.items())
 
     @property
     def missed(self) -> bool:
         """True when every proximal phalanx swung to its closed limit without touching the
-        object: the phalanges then cross the hand's axis, so the object is out of reach."""
+        object: the proximal phalanges then cross the hand's axis, having swept the space
+        between the fingers, so an object of the sets' sizes (3 cm and more) is out of reach."""
         return all(self._missed.values())
 
     def finger_angles(self) -> np.ndarray:

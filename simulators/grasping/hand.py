@@ -23,8 +23,15 @@ places in the world S:
   axis runs between fingers 1 and 2.
 * The TCP lies on the palm's axis 0.0875 m in front of the palm origin of the public
   description; the finger knuckles sit 0.0214 m in front of it, so the TCP is 0.0661 m in
-  front of the knuckles (``TCP_OFFSET`` from the palm centre here is larger, because this
-  model's palm origin is the box centre, 0.0525 m behind the palm face).
+  front of the knuckles. This model's palm origin is the centre of the palm box, 0.0525 m
+  behind the palm face, so ``HandGeometry().tcp_offset`` = (0, 0, 0.1186) in the palm frame.
+* Relative to the public description's palm frame (approach along its +y, fingers 1 and 2 at
+  its x = -0.0455, middle finger at x = +0.0455): TCP x = -x, TCP y = z, TCP z = y.
+
+Open pose: joint_1 at its open limit leaves the proximal phalanx tilted outwards by
+``open_tilt`` = 0.35 rad, joint_2 and joint_3 at their open limits; the fingers reach
+0.095 m beyond the TCP along the approach. Phalanges (proximal, middle, distal): 57, 39 and
+56 mm long, 31 mm wide, 22 mm thick.
 
 A top-down grasp (``top_down_quaternion``) points the approach axis along -z of S.
 
@@ -83,8 +90,9 @@ class HandGeometry:
         link_lengths: proximal, middle and distal phalanx lengths.
         finger_width: phalanx width (along the joint axes).
         finger_thickness: phalanx thickness (along the closing direction).
-        open_tilt: outward tilt of the proximal phalanx at joint_1's open limit, so that the
-            open hand spans about 0.15 m between fingertips like the real one.
+        open_tilt: outward tilt of the proximal phalanx at joint_1's open limit (the open
+            fingers splay like the real ones; the fingertips' inner faces are then about
+            0.17 m apart, so that objects of up to about 0.15 m fit between them).
         masses: palm and link_0..link_3 masses.
         finger_friction: lateral friction of the phalanges (Bullet multiplies the coefficients
             of the two bodies, so the object's mu is the effective finger-object friction).

@@ -2,8 +2,13 @@
 
 ``render_grasp`` runs one trial of the grasp h in the scene's world, leaves the hand closed on
 the object (lifted, for a success), and renders RGB images with pybullet's TinyRenderer (CPU,
-no display) from two virtual cameras looking at the object; matplotlib (Agg backend) lays them
+no display) from two virtual cameras looking at the object, across the approach axis and
+from the object's side of the hand; matplotlib (Agg backend) lays them
 out with the outcome in the title and writes the PNG.
+
+From the shell (a training scene and the first successful grasp among prior samples)::
+
+    python -m simulators.grasping.render --seed 4 --out grasp.png
 """
 
 from __future__ import annotations
@@ -13,10 +18,11 @@ import os
 import numpy as np
 import pybullet as pb
 
+from .hand import quat_to_matrix
 from .simulator import GraspSimulator, Scene, check_grasps
 from .trial import Outcome
 
-__all__ = ["render_rgb", "render_grasp"]
+__all__ = ["render_rgb", "render_grasp", "main"]
 
 
 def render_rgb(client: int, eye, target, width: int = 640, height: int = 480,
@@ -37,6 +43,19 @@ def render_rgb(client: int, eye, target, width: int = 640, height: int = 480,
                                          lightDirection=[1.0, -0.5, 2.0],
                                          physicsClientId=client)
     return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
+
+
+def _view_directions(q: np.ndarray) -> list[np.ndarray]:
+    """Two horizontal unit directions (2,) to look from: across the approach axis, and from
+    the object's side of the hand (so that the palm does not hide the fingers)."""
+    R = quat_to_matrix(q)
+    a = R[:2, 2]
+    if np.linalg.norm(a) > 0.3:  # a side or tilted approach
+        front = a / np.linalg.norm(a)
+        return [np.array([-front[1], front[0]]), front]
+    y = R[:2, 1] if np.linalg.norm(R[:2, 1]) > 1e-6 else np.array([0.0, 1.0])
+    y = y / np.linalg.norm(y)  # top-down: look along the TCP y axis and along the x axis
+    return [y, np.array([y[1], -y[0]])]
 
 
 def render_grasp(sim: GraspSimulator, scene: Scene, h, path: str | os.PathLike,
@@ -64,11 +83,9 @@ def render_grasp(sim: GraspSimulator, scene: Scene, h, path: str | os.PathLike,
         raise ValueError(f"render_grasp takes one grasp of shape (7,), got {arr.shape[0]}")
     world = sim.world(scene.latent)
     outcome = sim.trial.run(arr[0, :3], arr[0, 3:], scene.latent.tau, park=False)
-    target = np.asarray(world.object_pose()[0], dtype=float) + np.array([0.0, 0.0, 0.05])
-    images = []
-    for azimuth in (np.pi / 4, -3 * np.pi / 4):
-        offset = distance * np.array([np.cos(azimuth) * 0.8, np.sin(azimuth) * 0.8, 0.6])
-        images.append(render_rgb(sim.client, target + offset, target, width, height))
+    target = np.asarray(world.object_pose()[0], dtype=float) + np.array([0.0, 0.0, 0.03])
+    images = [render_rgb(sim.client, target + distance * np.r_[0.8 * d, 0.6], target, width,
+                         height) for d in _view_directions(arr[0, 3:])]
     sim.trial.park()
     fig, axes = plt.subplots(1, 2, figsize=(2 * width / 100, height / 100 + 0.5), dpi=100)
     for ax, image in zip(axes, images, strict=True):
@@ -81,3 +98,32 @@ def render_grasp(sim: GraspSimulator, scene: Scene, h, path: str | os.PathLike,
     fig.savefig(path)
     plt.close(fig)
     return outcome
+
+
+def main(argv: list[str] | None = None) -> Outcome:
+    """Command line: render a scene with the first successful grasp of ``--grasps`` prior
+    samples (or the last one tried if none succeeds)."""
+    import argparse
+
+    import torch
+
+    parser = argparse.ArgumentParser(description="PNG of a grasp in a simulated scene")
+    parser.add_argument("--object-set", default="train")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--grasps", type=int, default=200)
+    parser.add_argument("--out", default="grasp.png")
+    args = parser.parse_args(argv)
+    torch.manual_seed(args.seed)
+    with GraspSimulator(args.object_set) as sim:
+        scene = sim.sample_scene(args.seed)
+        hs = sim.prior(scene).sample((args.grasps,)).double().numpy()
+        outcomes = sim.simulate_many(hs, scene)
+        wins = [i for i, o in enumerate(outcomes) if o.success]
+        h = hs[wins[0] if wins else -1]
+        outcome = render_grasp(sim, scene, h, args.out)
+    print(f"{args.out}: {scene.latent.object_name}, {outcome.reason}")
+    return outcome
+
+
+if __name__ == "__main__":
+    main()

@@ -24,6 +24,8 @@ reproduces it exactly.
 
 from __future__ import annotations
 
+import contextlib
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,7 +35,8 @@ import torch
 from .camera import CameraIntrinsics, camera_extrinsics
 from .depth import add_dex_noise, render_depths
 from .hand import HandGeometry
-from .objects import ObjectSet, object_set
+from .objects import ObjectSet
+from .objects import object_set as get_object_set
 from .prior import PriorConfig, grasp_prior
 from .scene import Latent, SceneConfig, World, sample_latent
 from .trial import GraspTrial, Outcome, TrialConfig
@@ -158,14 +161,15 @@ class GraspSimulator:
     """The grasping forward model: scenes, their grasp prior, and grasp trials.
 
     Args:
-        object_set: "train", "val", "test", a pybullet_data evaluation set name, a folder of
-            meshes / URDFs, or an ``ObjectSet`` (unknown names raise from ``objects``).
+        object_set: the object set: "train", "val", "test", "pybullet:random_urdfs",
+            "pybullet:objects" (evaluation only), a folder of meshes / URDFs, or an
+            ``ObjectSet``; unknown names raise ValueError, missing folders FileNotFoundError.
         config: simulator configuration.
     """
 
-    def __init__(self, object_set: str | ObjectSet = "train",
+    def __init__(self, object_set: str | os.PathLike | ObjectSet = "train",
                  config: SimulatorConfig | None = None) -> None:
-        self.objects = _object_set(object_set)
+        self.objects = get_object_set(object_set)
         self.config = config or SimulatorConfig()
         self.extrinsics = np.stack(camera_extrinsics(self.config.num_views,
                                                      self.config.scene.workspace_size))
@@ -173,16 +177,13 @@ class GraspSimulator:
         self._trial = GraspTrial(self.client, config=self.config.trial,
                                  geometry=self.config.hand)
         self._world: World | None = None
-        self._world_seed: int | None = None
 
     # ---------------------------------------------------------------- lifetime
     def close(self) -> None:
         """Disconnect the pybullet client (the simulator is unusable afterwards)."""
         if getattr(self, "client", None) is not None:
-            try:
+            with contextlib.suppress(Exception):  # already gone, e.g. at interpreter exit
                 pb.disconnect(physicsClientId=self.client)
-            except pb.error:
-                pass
             self.client = None
 
     def __enter__(self) -> GraspSimulator:
@@ -199,13 +200,11 @@ class GraspSimulator:
         """The pybullet world of ``latent``, built unless it is the current one."""
         if self.client is None:
             raise RuntimeError("GraspSimulator is closed")
-        if self._world is not None and self._world_seed == latent.seed \
-                and self._world.latent == latent:
+        if self._world is not None and self._world.latent == latent:
             return self._world
         if self._world is not None:
             self._world.remove()
         self._world = World(self.client, latent, self.objects, self.config.scene)
-        self._world_seed = latent.seed
         self._trial.set_world(self._world.table_id, self._world.object_id)
         return self._world
 
@@ -227,11 +226,16 @@ class GraspSimulator:
         origin = (-size / 2, -size / 2, 0.0)
         volume = tsdf_from_depth(depths, cfg.intrinsics, self.extrinsics, size=size,
                                  resolution=cfg.resolution, origin=origin)
-        low, high = volume.object_bbox()
+        try:
+            low, high = volume.object_bbox()
+            pose = volume.object_pose()
+        except ValueError as err:
+            raise ValueError(f"sample_scene(seed={seed}): the TSDF shows no object "
+                             f"({latent.object_name}): {err}") from err
         return Scene(
             seed=int(seed), latent=latent, tsdf=volume.grid,
             bbox=(np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)),
-            object_pose=np.asarray(volume.object_pose(), dtype=np.float32),
+            object_pose=np.asarray(pose, dtype=np.float32),
             depths=np.asarray(depths, dtype=np.float32), extrinsics=self.extrinsics.copy(),
             intrinsics=cfg.intrinsics, volume=volume, fine_resolution=cfg.fine_resolution)
 
@@ -262,9 +266,3 @@ class GraspSimulator:
     def trial(self) -> GraspTrial:
         """The trial runner (its hand body, controller and configuration)."""
         return self._trial
-
-
-def _object_set(spec: str | ObjectSet) -> ObjectSet:
-    if isinstance(spec, ObjectSet):
-        return spec
-    return object_set(spec)

@@ -13,16 +13,22 @@ approach axis a = R(q) e_z (``hand.APPROACH_AXIS``):
    or ``table_clearance`` short of the table; from there a fixed constraint (pybullet
    ``JOINT_FIXED`` to the world, moved by ``changeConstraint``) drives the TCP on in physics,
    at ``approach_speed``, until the hand touches anything (at most ``contact_travel``).
-   d = 0.20 m by default: the fingers reach 0.086 m beyond the TCP, so a shorter pre-grasp
+   d = 0.20 m by default: the fingers reach 0.095 m beyond the TCP, so a short pre-grasp
    would put grasps inside the object's box into collision before the approach starts.
 3. The fingers close (``controller.HandController``) with the final torque tau of the latent
-   variables. If no phalanx or the palm touches the object afterwards: ``"no_contact"``.
+   variables. If no phalanx or the palm touches the object afterwards: ``"no_contact"``. When
+   a kinematic replay of the closing (fingers teleported along the controller's free-space
+   sequence) brings no phalanx within ``closing_margin`` of the object and no finger onto the
+   table, the untouched object cannot be reached by the physical closing either, and the
+   trial is a ``"no_contact"`` without stepping.
 4. The hand rises by ``lift_height`` along +z of S and holds. The grasp is a ``"success"`` when
    the object has risen by at least ``success_fraction * lift_height`` and still touches the
    hand; otherwise ``"slipped"``.
 
-About 360 steps at 240 Hz for a full trial; the reset between trials teleports bodies back
-(``resetBasePositionAndOrientation``, ``resetJointState``) instead of rebuilding the world.
+At 240 Hz a full trial takes about 200 steps (close about 40-80, lift 80, hold 40), a
+"no_contact" decided in physics about 100, a "collision" none. Between trials the state saved
+right after the world was built (hand parked) is restored with ``pybullet.restoreState``, so
+the world is never rebuilt and trials do not depend on each other.
 """
 
 from __future__ import annotations
@@ -69,7 +75,7 @@ class TrialConfig:
         time_step: physics time step (s).
         solver_iterations: Bullet's constraint solver iterations per step.
         pregrasp_distance: pre-grasp offset d back along the approach axis (m); the fingers
-            reach 0.086 m beyond the TCP, so d must exceed that for grasps near the table.
+            reach 0.095 m beyond the TCP, so d must exceed that for grasps near the table.
         sweep_step: increment of the kinematic approach sweep (m).
         sweep_margin: clearance the sweep keeps from the object (m).
         table_clearance: clearance the sweep keeps from the table (m).

@@ -1,0 +1,372 @@
+r"""Compare sbi_manifold with sbi 0.27 on tasks with exact posteriors.
+
+Both libraries see the same simulations and train ratio estimators of comparable size (a
+residual MLP with 128 hidden units and 2 blocks here; sbi's ``resnet`` classifier with
+``hidden_features=128, num_blocks=2``). sbi works in a Euclidean parameterisation with the prior
+that matches the uniform law on the manifold:
+
+- task (a), a direction on S^2: spherical angles (polar in [0, pi], azimuth in [-pi, pi]) with
+  density sin(polar) / (4 pi);
+- task (b), a rotation: Euler ZYZ angles (alpha, gamma in [-pi, pi], beta in [0, pi]) with the
+  Haar density sin(beta) / (8 pi^2); and raw 4-vectors v ~ N(0, I_4), with the simulator
+  seeing v / |v|.
+
+Metrics, per task and method, over held-out observations: C2ST of 1000 posterior samples
+(ours: Riemannian MCMC; sbi: its own MCMC, ``slice_np_vectorized``) against exact reference
+samples (quaternions embedded sign-invariantly); the geodesic error of the MAP (ours: the
+Riemannian MAP; sbi: its own ``map()`` after ``set_default_x``) to the exact posterior mode;
+expected coverage at 0.5 / 0.8 / 0.95 of HPD regions (each method's learned ratio times the
+prior, sampled by importance resampling: running sbi's MCMC for hundreds of observations is
+too slow); the fraction of returned points (MAP and samples) off the manifold or outside the
+prior's support; wall times of training, one MAP and 1000 samples. A last measurement times
+the MAP protocol (1000 prior draws, 300 steps) on R^3 x S^3 with a small head.
+
+Run (about 15 minutes on one core)::
+
+    .venv/bin/python benchmarks/compare_sbi.py
+
+It writes ``benchmarks/results/compare_sbi.json`` and ``compare_sbi.md``; ``--quick`` runs a
+small smoke version and writes ``compare_sbi_quick.*`` instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+
+import torch
+from torch.distributions import Distribution, constraints
+
+from sbi_manifold.diagnostics import c2st, expected_coverage
+from sbi_manifold.distributions import (
+    PowerSphericalMixture,
+    ProductDistribution,
+    UniformBox,
+)
+from sbi_manifold.inference import ManifoldNRE, ManifoldPosterior, SBIRatioEstimator
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion
+from sbi_manifold.nn import RatioNetwork
+from simulators.toy import DirectionTask, RotationTask
+
+RESULTS = Path(__file__).parent / "results"
+LEVELS = (0.5, 0.8, 0.95)
+
+
+# ---- Euclidean parameterisations for sbi -----------------------------------------------------
+class AnglePrior(Distribution):
+    """Angles in a box; coordinates in ``sine`` have density prop. to sin (on [0, pi]).
+
+    Args:
+        low, high: the box (k,).
+        sine: indices of the coordinates with density sin(a) / 2 on [0, pi].
+    """
+
+    arg_constraints: dict = {}
+    has_rsample = False
+
+    def __init__(self, low: list[float], high: list[float], sine: list[int]) -> None:
+        self.low, self.high = torch.tensor(low), torch.tensor(high)
+        self.sine = sine
+        super().__init__(torch.Size(), torch.Size([len(low)]), validate_args=False)
+
+    @property
+    def support(self) -> constraints.Constraint:
+        return constraints.independent(constraints.interval(self.low, self.high), 1)
+
+    @property
+    def mean(self) -> torch.Tensor:
+        return 0.5 * (self.low + self.high)
+
+    @property
+    def variance(self) -> torch.Tensor:
+        return (self.high - self.low) ** 2 / 12
+
+    def sample(self, sample_shape=()) -> torch.Tensor:
+        shape = torch.Size(sample_shape) + self.event_shape
+        u = torch.rand(shape)
+        out = self.low + u * (self.high - self.low)
+        for i in self.sine:
+            out[..., i] = torch.arccos(1 - 2 * u[..., i])
+        return out
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        inside = ((value >= self.low) & (value <= self.high)).all(-1)
+        lp = -torch.log(self.high - self.low).sum() + torch.zeros(value.shape[:-1])
+        for i in self.sine:
+            lp = lp + torch.log(torch.sin(value[..., i]).clamp_min(1e-30) / 2) + math.log(math.pi)
+        return torch.where(inside, lp, torch.full_like(lp, float("-inf")))
+
+
+def sphere_to_angles(u: torch.Tensor) -> torch.Tensor:
+    polar = torch.arccos(u[..., 2].clamp(-1, 1))
+    return torch.stack([polar, torch.atan2(u[..., 1], u[..., 0])], -1)
+
+
+def angles_to_sphere(a: torch.Tensor) -> torch.Tensor:
+    s = torch.sin(a[..., 0])
+    xy = [s * torch.cos(a[..., 1]), s * torch.sin(a[..., 1])]
+    return torch.stack([*xy, torch.cos(a[..., 0])], -1)
+
+
+def _qmul(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    w1, x1, y1, z1 = p.unbind(-1)
+    w2, x2, y2, z2 = q.unbind(-1)
+    return torch.stack([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ], -1)
+
+
+def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
+    """ZYZ Euler angles (..., 3) -> unit quaternions of Rz(alpha) Ry(beta) Rz(gamma)."""
+    zero = torch.zeros_like(e[..., 0])
+
+    def rz(a):
+        return torch.stack([torch.cos(a / 2), zero, zero, torch.sin(a / 2)], -1)
+
+    ry = torch.stack([torch.cos(e[..., 1] / 2), zero, torch.sin(e[..., 1] / 2), zero], -1)
+    return _qmul(_qmul(rz(e[..., 0]), ry), rz(e[..., 2]))
+
+
+def quaternion_to_euler(q: torch.Tensor) -> torch.Tensor:
+    from simulators.toy.geometry import quaternion_to_matrix_torch
+
+    r = quaternion_to_matrix_torch(q / q.norm(dim=-1, keepdim=True))
+    beta = torch.arccos(r[..., 2, 2].clamp(-1, 1))
+    alpha = torch.atan2(r[..., 1, 2], r[..., 0, 2])
+    gamma = torch.atan2(r[..., 2, 1], -r[..., 2, 0])
+    return torch.stack([alpha, beta, gamma], -1)
+
+
+def _normalise(v: torch.Tensor) -> torch.Tensor:
+    return v / v.norm(dim=-1, keepdim=True)
+
+
+PI = math.pi
+PARAMS = {
+    "spherical angles": dict(
+        prior=lambda: AnglePrior([0.0, -PI], [PI, PI], sine=[0]), to_sbi=sphere_to_angles,
+        to_manifold=angles_to_sphere, on_manifold=None),
+    "Euler ZYZ": dict(
+        prior=lambda: AnglePrior([-PI, 0.0, -PI], [PI, PI, PI], sine=[1]),
+        to_sbi=quaternion_to_euler, to_manifold=euler_to_quaternion, on_manifold=None),
+    # sbi trains on v ~ N(0, I_4); its ratio is queried at q * E|v| (E|v| = 1.88 for chi_4).
+    "raw 4-vector": dict(
+        prior=lambda: torch.distributions.MultivariateNormal(torch.zeros(4), torch.eye(4)),
+        to_sbi=lambda q: 1.88 * q, to_manifold=_normalise,
+        on_manifold=lambda v: (v.norm(dim=-1) - 1).abs() <= 1e-6),
+}
+
+
+# ---- methods ----------------------------------------------------------------------------------
+def train_ours(task, theta, x, loss, cfg):
+    trainer = ManifoldNRE(task.prior, task.manifold)
+    trainer.append_simulations(theta, x)
+    est = trainer.train(loss=loss, seed=0, max_steps=cfg["max_steps"])
+    return trainer.build_posterior(est)
+
+
+def train_sbi(task, theta, x, method, param, cfg):
+    from sbi.inference import BNRE, NRE_A
+    from sbi.neural_nets import classifier_nn
+
+    spec = PARAMS[param]
+    prior = spec["prior"]()
+    theta_sbi = spec["to_sbi"](theta) if param != "raw 4-vector" else theta
+    builder = classifier_nn("resnet", hidden_features=128, num_blocks=2)
+    inference = (NRE_A if method == "NRE_A" else BNRE)(
+        prior=prior, classifier=builder, show_progress_bars=False
+    )
+    est = inference.append_simulations(theta_sbi, x).train(
+        training_batch_size=256, max_num_epochs=cfg["sbi_epochs"]
+    )
+    posterior = inference.build_posterior(
+        est, sample_with="mcmc", mcmc_method="slice_np_vectorized",
+        mcmc_parameters=dict(num_chains=50, thin=2, warmup_steps=50, init_strategy="resample"),
+    )
+    # The same learned ratio on the manifold, for coverage by importance resampling.
+    on_manifold = ManifoldPosterior(
+        SBIRatioEstimator(est, task.manifold, theta_transform=spec["to_sbi"]), task.prior
+    )
+    return posterior, on_manifold, spec
+
+
+def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
+    """All metrics of one trained model; kind is 'ours' or 'sbi'."""
+    row = {"task": task.name, "method": name}
+    c2sts, errors, off, map_t, samp_t = [], [], [], [], []
+    for i, xo in enumerate(obs):
+        if kind == "ours":
+            post = model
+            start = time.perf_counter()
+            est = post.map(xo, num_init_samples=1000, num_iter=300, seed=i)
+            map_t.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            samples = post.sample((cfg["num_samples"],), xo, method="mcmc", seed=i)
+            samp_t.append(time.perf_counter() - start)
+            raw = torch.cat([est[None], samples])
+            bad = ~_on_manifold(task.manifold, raw)
+        else:
+            posterior, _, spec = model
+            posterior.set_default_x(xo[None])
+            torch.manual_seed(i)
+            start = time.perf_counter()
+            est_sbi = posterior.map(num_init_samples=1000, num_iter=300, num_to_optimize=100,
+                                    show_progress_bars=False).reshape(1, -1)
+            map_t.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            samples_sbi = posterior.sample((cfg["num_samples"],), show_progress_bars=False)
+            samp_t.append(time.perf_counter() - start)
+            raw = torch.cat([est_sbi, samples_sbi])
+            if spec["on_manifold"] is not None:
+                bad = ~spec["on_manifold"](raw)
+            else:  # angles: invalid when outside the prior's box
+                bad = ~torch.isfinite(spec["prior"]().log_prob(raw))
+            est = task.manifold.projx(spec["to_manifold"](est_sbi[0]))
+            samples = task.manifold.projx(spec["to_manifold"](samples_sbi))
+        off.append(bad.float().mean())
+        errors.append(float(task.manifold.dist(est, modes[i])))
+        c2sts.append(c2st(samples, refs[i], manifold=task.manifold, seed=i))
+    cov_post = model if kind == "ours" else model[1]
+    start = time.perf_counter()
+    cov = expected_coverage(cov_post, pairs, LEVELS, num_samples=cfg["coverage_samples"])
+    row.update(
+        c2st=sum(c2sts) / len(c2sts), c2st_all=c2sts,
+        map_error_rad=sum(errors) / len(errors),
+        coverage=dict(zip([str(v) for v in LEVELS], cov.coverage.tolist(), strict=True)),
+        coverage_stderr=cov.stderr.tolist(),
+        off_manifold=float(torch.stack(off).mean()),
+        map_time_s=sum(map_t) / len(map_t), sample_time_s=sum(samp_t) / len(samp_t),
+        coverage_time_s=time.perf_counter() - start,
+    )
+    return row
+
+
+def _on_manifold(manifold, points, atol=1e-6):
+    return ((manifold.projx(points) - points).abs() <= atol).all(-1)
+
+
+def map_timing(repeats: int = 5) -> dict:
+    """The MAP protocol on R^3 x S^3 (1000 draws, 300 steps) with a small untrained head."""
+    manifold = Product(Euclidean(3), Quaternion())
+    out = {}
+    gen = torch.Generator().manual_seed(0)
+    priors = {
+        "box x uniform": ProductDistribution(
+            [UniformBox(-torch.ones(3), torch.ones(3)),
+             PowerSphericalMixture(Quaternion().random(1, generator=gen), torch.tensor(0.0))]),
+        "box x 20-mode antipodal PS mixture": ProductDistribution(
+            [UniformBox(-torch.ones(3), torch.ones(3)),
+             PowerSphericalMixture(Quaternion().random(20, generator=gen), torch.tensor(8.0),
+                                   antipodal=True)]),
+    }
+    for hidden in (64, 128):
+        torch.manual_seed(0)
+        net = RatioNetwork(manifold, (16,), hidden_features=hidden, num_blocks=2)
+        for pname, prior in priors.items():
+            post = ManifoldPosterior(net, prior)
+            x = torch.randn(16)
+            post.map(x, num_iter=10, seed=0)
+            for k in (1, 100):
+                times = []
+                for r in range(repeats):
+                    start = time.perf_counter()
+                    post.map(x, num_init_samples=1000, num_to_optimize=k, num_iter=300,
+                             learning_rate=(0.008, 0.005), seed=r)
+                    times.append(time.perf_counter() - start)
+                out[f"head {hidden}x2, {pname}, {k} optimised"] = min(times)
+    return out
+
+
+def run(cfg: dict) -> dict:
+    torch.set_num_threads(1)
+    tasks = [
+        (DirectionTask(concentration=10.0), ["spherical angles"]),
+        (RotationTask(noise=0.4), ["Euler ZYZ", "raw 4-vector"]),
+    ]
+    rows = []
+    for task, params in tasks:
+        theta, x = task.sample_joint(cfg["num_simulations"], seed=0)
+        _, obs = task.sample_joint(cfg["num_obs"], seed=1)
+        refs = [task.reference_posterior(xo, cfg["num_samples"], seed=2 + i)
+                for i, xo in enumerate(obs)]
+        modes = [task.posterior_mode(xo) for xo in obs]
+        pairs = task.sample_joint(cfg["coverage_pairs"], seed=3)
+        for loss in ("nre", "bnre"):
+            start = time.perf_counter()
+            post = train_ours(task, theta, x, loss, cfg)
+            train_time = time.perf_counter() - start
+            row = evaluate(task, f"sbi_manifold {loss.upper()}", "ours", post, obs, refs, modes,
+                           pairs, cfg)
+            rows.append({**row, "train_time_s": train_time})
+            print(json.dumps(rows[-1]), flush=True)
+        for param in params:
+            methods = ("NRE_A", "BNRE") if param != "raw 4-vector" else ("NRE_A",)
+            for method in methods:
+                start = time.perf_counter()
+                model = train_sbi(task, theta, x, method, param, cfg)
+                train_time = time.perf_counter() - start
+                row = evaluate(task, f"sbi {method} ({param})", "sbi", model, obs, refs, modes,
+                               pairs, cfg)
+                rows.append({**row, "train_time_s": train_time})
+                print(json.dumps(rows[-1]), flush=True)
+    return {"config": cfg, "rows": rows, "map_timing_s": map_timing(),
+            "machine": f"{platform.processor() or platform.machine()}, torch "
+                       f"{torch.__version__}, 1 thread"}
+
+
+def to_markdown(result: dict, command: str) -> str:
+    cfg = result["config"]
+    lines = [
+        "# sbi_manifold vs sbi 0.27 on tasks with exact posteriors", "",
+        f"Command: `{command}` ({result['machine']}).", "",
+        f"{cfg['num_simulations']} simulations per task, {cfg['num_obs']} test observations "
+        f"(C2ST and MAP, {cfg['num_samples']} samples each), {cfg['coverage_pairs']} pairs for "
+        f"coverage ({cfg['coverage_samples']} samples each). C2ST: 0.5 is perfect. MAP error: "
+        "geodesic distance (rad; rotation angle for quaternions) to the exact mode. Off manifold: "
+        "share of returned points (MAP and samples) off the manifold or outside the prior.", "",
+        "| task | method | C2ST | MAP err (rad) | cov 0.5 | cov 0.8 | cov 0.95 | off manifold "
+        "| train (s) | MAP (s) | 1000 samples (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["rows"]:
+        c = r["coverage"]
+        lines.append(
+            f"| {r['task']} | {r['method']} | {r['c2st']:.3f} | {r['map_error_rad']:.3f} | "
+            f"{c['0.5']:.3f} | {c['0.8']:.3f} | {c['0.95']:.3f} | {r['off_manifold']:.2f} | "
+            f"{r['train_time_s']:.0f} | {r['map_time_s']:.2f} | {r['sample_time_s']:.2f} |"
+        )
+    se = result["rows"][0]["coverage_stderr"]
+    lines += ["", f"Coverage standard errors at 0.5 / 0.8 / 0.95: "
+              f"{' / '.join(f'{s:.3f}' for s in se)}.", "",
+              "MAP protocol timing on R^3 x S^3 (1000 prior draws scored, 300 Riemannian Adam "
+              "steps, best of 5, one thread):", ""]
+    for k, v in result["map_timing_s"].items():
+        lines.append(f"- {k}: {v:.3f} s")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="a small smoke run")
+    args = parser.parse_args()
+    cfg = dict(num_simulations=10_000, num_obs=5, num_samples=1000, coverage_pairs=300,
+               coverage_samples=500, max_steps=10_000, sbi_epochs=200)
+    if args.quick:
+        cfg = dict(num_simulations=1000, num_obs=2, num_samples=300, coverage_pairs=30,
+                   coverage_samples=100, max_steps=300, sbi_epochs=3)
+    result = run(cfg)
+    stem = "compare_sbi_quick" if args.quick else "compare_sbi"
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2))
+    command = "python benchmarks/compare_sbi.py" + (" --quick" if args.quick else "")
+    (RESULTS / f"{stem}.md").write_text(to_markdown(result, command))
+    print(to_markdown(result, command))
+
+
+if __name__ == "__main__":
+    main()

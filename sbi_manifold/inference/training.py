@@ -1,0 +1,272 @@
+r"""The training loop of ratio estimators: Adam, cosine-annealed step size, early stopping.
+
+Each step takes a batch of positives :math:`(\theta_i, x_i, c_i)`, embeds :math:`(x_i, c_i)`
+once, draws :math:`K` negatives :math:`\theta'_{ik}` per positive and minimises the classifier
+loss of :mod:`sbi_manifold.inference.nre` on :math:`\ell(\theta_i, x_i, c_i)` and
+:math:`\ell(\theta'_{ik}, x_i, c_i)`. After every epoch the loss on a held-out validation set
+(with negatives drawn once, so that epochs compare) decides early stopping; the weights of the
+best epoch are kept.
+
+Simulations whose contexts are shared (many grasps per scene) are stored once per context and
+batched by context: an epoch visits the contexts in random order and each batch holds whole
+groups of rows, so that a network embeds each context of the batch once
+(:meth:`RatioEstimator.embed_grouped`); the validation split is then made by context too.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from sbi_manifold.inference.estimator import RatioEstimator
+
+__all__ = ["TrainConfig", "TrainingHistory", "Simulations", "Batch", "fit"]
+
+NegativeSampler = Callable[[Tensor, "Tensor | None", int, "Tensor | None"], Tensor]
+
+
+@dataclass
+class Batch:
+    """Rows of a batch: ``theta (B, D)``, ``x (B, *X)``, ``contexts`` and ``context_index``.
+
+    Without grouping ``contexts`` holds one row per simulation ``(B, *C)`` (or is ``None``) and
+    ``context_index`` is ``None``; with grouping ``contexts`` holds the ``U`` distinct contexts
+    and row ``b`` uses ``contexts[context_index[b]]``.
+    """
+
+    theta: Tensor
+    x: Tensor
+    contexts: Tensor | None
+    context_index: Tensor | None
+
+    def embed(self, estimator: RatioEstimator) -> Tensor:
+        """The estimator's embedding of the rows, ``(B, E)``."""
+        if self.context_index is None:
+            return estimator.embed(self.x, self.contexts)
+        return estimator.embed_grouped(self.x, self.contexts, self.context_index)
+
+
+@dataclass
+class Simulations:
+    """Stored simulations: ``theta (N, D)``, ``x (N, *X)``, a context table ``(M, *C)`` (or
+    ``None``) and ``context_index (N,)`` into it; ``grouped`` when contexts are shared."""
+
+    theta: Tensor
+    x: Tensor
+    contexts: Tensor | None
+    context_index: Tensor | None
+    grouped: bool
+
+    def __len__(self) -> int:
+        return len(self.theta)
+
+    def rows(self, idx: Tensor) -> Batch:
+        """The :class:`Batch` of rows ``idx``."""
+        theta, x = self.theta[idx], self.x[idx]
+        if self.contexts is None:
+            return Batch(theta, x, None, None)
+        index = self.context_index[idx]
+        if not self.grouped:
+            return Batch(theta, x, self.contexts[index], None)
+        unique, inverse = torch.unique(index, return_inverse=True)
+        return Batch(theta, x, self.contexts[unique], inverse)
+
+    def split(self, num_validation: int) -> tuple[Tensor, Tensor]:
+        """Random ``(train_idx, val_idx)``; by context when grouped (about ``num_validation``
+        validation rows, whole contexts only). Uses torch's global random state."""
+        n = len(self)
+        if not self.grouped:
+            perm = torch.randperm(n)
+            return perm[num_validation:], perm[:num_validation]
+        used = torch.unique(self.context_index)
+        order = used[torch.randperm(len(used))]
+        counts = torch.bincount(self.context_index, minlength=len(self.contexts))[order]
+        num_ctx = int(torch.searchsorted(counts.cumsum(0), torch.tensor(num_validation))) + 1
+        is_val = torch.zeros(len(self.contexts), dtype=torch.bool)
+        is_val[order[: min(num_ctx, len(order) - 1)]] = True
+        val = is_val[self.context_index]
+        return torch.nonzero(~val).squeeze(1), torch.nonzero(val).squeeze(1)
+
+    def epoch_order(self, train_idx: Tensor) -> Tensor:
+        """A random order of ``train_idx``; grouped by context (contexts in random order)."""
+        if not self.grouped:
+            return train_idx[torch.randperm(len(train_idx))]
+        context_rank = torch.randperm(len(self.contexts)).double()
+        key = context_rank[self.context_index[train_idx]] + torch.rand(len(train_idx)).double()
+        return train_idx[torch.argsort(key)]
+
+
+@dataclass
+class TrainConfig:
+    """Options of :func:`fit` (see :meth:`ManifoldNRE.train` for their meaning)."""
+
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    max_epochs: int | None = None
+    stop_after_epochs: int = 10
+    clip_max_norm: float | None = 5.0
+    num_negatives: int = 1
+    max_steps: int = 10_000
+    show_progress: bool = False
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 2:
+            raise ValueError(f"batch_size must be >= 2, got {self.batch_size}.")
+        if self.learning_rate <= 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}.")
+        if self.max_epochs is not None and self.max_epochs < 1:
+            raise ValueError(f"max_epochs must be >= 1 or None, got {self.max_epochs}.")
+        if self.stop_after_epochs < 1:
+            raise ValueError(f"stop_after_epochs must be >= 1, got {self.stop_after_epochs}.")
+        if self.num_negatives < 1:
+            raise ValueError(f"num_negatives must be >= 1, got {self.num_negatives}.")
+
+    def epochs_for(self, num_train: int) -> int:
+        """``max_epochs``, or by default as many as ``max_steps`` allow, within [20, 500]."""
+        if self.max_epochs is not None:
+            return self.max_epochs
+        steps_per_epoch = max(1, math.ceil(num_train / self.batch_size))
+        return int(min(500, max(20, self.max_steps // steps_per_epoch)))
+
+
+@dataclass
+class TrainingHistory:
+    """Training record kept on a trained estimator as ``estimator.history``.
+
+    Attributes:
+        train_loss, validation_loss: mean loss per epoch.
+        best_epoch: epoch (0-based) whose weights were kept (lowest validation loss).
+        epochs: epochs run; seconds: wall time; stopped_early: early stopping fired.
+        num_train, num_validation: sizes of the two splits; seed and loss: as passed.
+    """
+
+    loss: str
+    seed: int
+    num_train: int
+    num_validation: int
+    train_loss: list[float] = field(default_factory=list)
+    validation_loss: list[float] = field(default_factory=list)
+    best_epoch: int = -1
+    best_validation_loss: float = math.inf
+    epochs: int = 0
+    seconds: float = 0.0
+    stopped_early: bool = False
+
+    def to_dict(self) -> dict:
+        """Plain-type dictionary (for checkpoints)."""
+        return asdict(self)
+
+
+def _pair_loss(est: RatioEstimator, loss_fn: nn.Module, batch: Batch, negatives: Tensor) -> Tensor:
+    emb = batch.embed(est)  # once per batch, shared by positives and negatives
+    return loss_fn(
+        est.log_ratio_from_embedding(batch.theta, emb),
+        est.log_ratio_from_embedding(negatives, emb),
+    )
+
+
+def _validation_loss(
+    est: RatioEstimator,
+    loss_fn: nn.Module,
+    sims: Simulations,
+    val_idx: Tensor,
+    negatives: Tensor,
+    chunk: int = 4096,
+) -> float:
+    est.eval()
+    total = 0.0
+    with torch.no_grad():
+        for b in range(0, len(val_idx), chunk):
+            part = torch.arange(b, min(b + chunk, len(val_idx)))
+            value = _pair_loss(est, loss_fn, sims.rows(val_idx[part]), negatives[:, part])
+            total += float(value) * len(part)
+    return total / len(val_idx)
+
+
+def fit(
+    estimator: RatioEstimator,
+    sims: Simulations,
+    train_idx: Tensor,
+    val_idx: Tensor,
+    validation_negatives: Tensor,
+    sample_negatives: NegativeSampler,
+    loss_fn: nn.Module,
+    config: TrainConfig,
+    history: TrainingHistory,
+) -> RatioEstimator:
+    """Train ``estimator`` in place and return it in eval mode with ``history`` attached.
+
+    Args:
+        estimator: the network to train.
+        sims: all simulations.
+        train_idx, val_idx: indices of the training and validation rows.
+        validation_negatives: fixed negatives for the validation rows, ``(K, N_val, D)``.
+        sample_negatives: ``(theta (B, D), contexts, K, context_index) -> (K, B, D)``.
+        loss_fn: ``(log_r_joint (B,), log_r_marginal (K, B)) -> scalar``.
+        config: the loop's options.
+        history: an empty record to fill.
+
+    Uses torch's global random state (the caller seeds it).
+    """
+    n_train = len(train_idx)
+    max_epochs = config.epochs_for(n_train)
+    steps_per_epoch = max(1, math.ceil(n_train / config.batch_size))
+    optimizer = torch.optim.Adam(estimator.parameters(), lr=config.learning_rate)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+        optimizer, T_max=max_epochs * steps_per_epoch, eta_min=config.learning_rate * 0.01
+    )
+    best_state = copy.deepcopy(estimator.state_dict())
+    start = time.perf_counter()
+    epochs = range(max_epochs)
+    bar = None
+    if config.show_progress:
+        from tqdm.auto import tqdm
+
+        bar = epochs = tqdm(epochs, desc="training", unit="epoch")
+    for epoch in epochs:
+        estimator.train()
+        total, count = 0.0, 0
+        order = sims.epoch_order(train_idx)
+        for b in range(0, n_train, config.batch_size):
+            idx = order[b : b + config.batch_size]
+            if len(idx) < 2:  # shuffled negatives need two rows
+                continue
+            batch = sims.rows(idx)
+            negatives = sample_negatives(
+                batch.theta, batch.contexts, config.num_negatives, batch.context_index
+            )
+            value = _pair_loss(estimator, loss_fn, batch, negatives)
+            optimizer.zero_grad()
+            value.backward()
+            if config.clip_max_norm is not None:
+                nn.utils.clip_grad_norm_(estimator.parameters(), config.clip_max_norm)
+            optimizer.step()
+            scheduler.step()
+            total += float(value.detach()) * len(idx)
+            count += len(idx)
+        history.train_loss.append(total / max(count, 1))
+        history.validation_loss.append(
+            _validation_loss(estimator, loss_fn, sims, val_idx, validation_negatives)
+        )
+        history.epochs = epoch + 1
+        if history.validation_loss[-1] < history.best_validation_loss:
+            history.best_validation_loss = history.validation_loss[-1]
+            history.best_epoch = epoch
+            best_state = copy.deepcopy(estimator.state_dict())
+        if bar is not None:
+            bar.set_postfix(train=history.train_loss[-1], val=history.validation_loss[-1])
+        if epoch - history.best_epoch >= config.stop_after_epochs:
+            history.stopped_early = True
+            break
+    if bar is not None:
+        bar.close()
+    estimator.load_state_dict(best_state)
+    history.seconds = time.perf_counter() - start
+    estimator.history = history
+    return estimator.eval()
