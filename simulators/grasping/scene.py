@@ -104,11 +104,18 @@ class Latent:
 
     Attributes:
         seed: the integer seed everything was drawn from.
-        object_index, object_name: the object's index in its set and its name.
-        table_xy, table_yaw: the table's pose in S.
-        object_xy, object_yaw: the object's pose relative to the table frame T.
-        tau: final finger torque; lateral_friction: mu; eta; spinning_friction: eta * mu.
-        density (kg/m^3) and mass (kg).
+        object_index: the object's index in its set.
+        object_name: the object's name.
+        table_xy: the table's position (x, y) in S.
+        table_yaw: the table's yaw about z in S.
+        object_xy: the object's position (x, y) relative to the table frame T.
+        object_yaw: the object's yaw relative to T.
+        tau: final finger torque (N m, the paper's tau).
+        lateral_friction: mu.
+        eta: the ratio of spinning to lateral friction.
+        spinning_friction: eta * mu.
+        density: the object's density (kg/m^3).
+        mass: the object's mass (kg), density times mesh volume.
     """
 
     seed: int
