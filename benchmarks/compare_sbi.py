@@ -115,10 +115,15 @@ def angles_to_sphere(a: torch.Tensor) -> torch.Tensor:
 def _qmul(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     w1, x1, y1, z1 = p.unbind(-1)
     w2, x2, y2, z2 = q.unbind(-1)
-    return torch.stack([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ], -1)
+    return torch.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        -1,
+    )
 
 
 def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
@@ -149,16 +154,24 @@ def _normalise(v: torch.Tensor) -> torch.Tensor:
 PI = math.pi
 PARAMS = {
     "spherical angles": dict(
-        prior=lambda: AnglePrior([0.0, -PI], [PI, PI], sine=[0]), to_sbi=sphere_to_angles,
-        to_manifold=angles_to_sphere, on_manifold=None),
+        prior=lambda: AnglePrior([0.0, -PI], [PI, PI], sine=[0]),
+        to_sbi=sphere_to_angles,
+        to_manifold=angles_to_sphere,
+        on_manifold=None,
+    ),
     "Euler ZYZ": dict(
         prior=lambda: AnglePrior([-PI, 0.0, -PI], [PI, PI, PI], sine=[1]),
-        to_sbi=quaternion_to_euler, to_manifold=euler_to_quaternion, on_manifold=None),
+        to_sbi=quaternion_to_euler,
+        to_manifold=euler_to_quaternion,
+        on_manifold=None,
+    ),
     # sbi trains on v ~ N(0, I_4); its ratio is queried at q * E|v| (E|v| = 1.88 for chi_4).
     "raw 4-vector": dict(
         prior=lambda: torch.distributions.MultivariateNormal(torch.zeros(4), torch.eye(4)),
-        to_sbi=lambda q: 1.88 * q, to_manifold=_normalise,
-        on_manifold=lambda v: (v.norm(dim=-1) - 1).abs() <= 1e-6),
+        to_sbi=lambda q: 1.88 * q,
+        to_manifold=_normalise,
+        on_manifold=lambda v: (v.norm(dim=-1) - 1).abs() <= 1e-6,
+    ),
 }
 
 
@@ -185,7 +198,9 @@ def train_sbi(task, theta, x, method, param, cfg):
         training_batch_size=256, max_num_epochs=cfg["sbi_epochs"]
     )
     posterior = inference.build_posterior(
-        est, sample_with="mcmc", mcmc_method="slice_np_vectorized",
+        est,
+        sample_with="mcmc",
+        mcmc_method="slice_np_vectorized",
         mcmc_parameters=dict(num_chains=50, thin=2, warmup_steps=50, init_strategy="resample"),
     )
     # The same learned ratio on the manifold, for coverage by importance resampling.
@@ -215,8 +230,9 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
             posterior.set_default_x(xo[None])
             torch.manual_seed(i)
             start = time.perf_counter()
-            est_sbi = posterior.map(num_init_samples=1000, num_iter=300, num_to_optimize=100,
-                                    show_progress_bars=False).reshape(1, -1)
+            est_sbi = posterior.map(
+                num_init_samples=1000, num_iter=300, num_to_optimize=100, show_progress_bars=False
+            ).reshape(1, -1)
             map_t.append(time.perf_counter() - start)
             start = time.perf_counter()
             samples_sbi = posterior.sample((cfg["num_samples"],), show_progress_bars=False)
@@ -235,12 +251,14 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
     start = time.perf_counter()
     cov = expected_coverage(cov_post, pairs, LEVELS, num_samples=cfg["coverage_samples"])
     row.update(
-        c2st=sum(c2sts) / len(c2sts), c2st_all=c2sts,
+        c2st=sum(c2sts) / len(c2sts),
+        c2st_all=c2sts,
         map_error_rad=sum(errors) / len(errors),
         coverage=dict(zip([str(v) for v in LEVELS], cov.coverage.tolist(), strict=True)),
         coverage_stderr=cov.stderr.tolist(),
         off_manifold=float(torch.stack(off).mean()),
-        map_time_s=sum(map_t) / len(map_t), sample_time_s=sum(samp_t) / len(samp_t),
+        map_time_s=sum(map_t) / len(map_t),
+        sample_time_s=sum(samp_t) / len(samp_t),
         coverage_time_s=time.perf_counter() - start,
     )
     return row
@@ -257,12 +275,19 @@ def map_timing(repeats: int = 5) -> dict:
     gen = torch.Generator().manual_seed(0)
     priors = {
         "box x uniform": ProductDistribution(
-            [UniformBox(-torch.ones(3), torch.ones(3)),
-             PowerSphericalMixture(Quaternion().random(1, generator=gen), torch.tensor(0.0))]),
+            [
+                UniformBox(-torch.ones(3), torch.ones(3)),
+                PowerSphericalMixture(Quaternion().random(1, generator=gen), torch.tensor(0.0)),
+            ]
+        ),
         "box x 20-mode antipodal PS mixture": ProductDistribution(
-            [UniformBox(-torch.ones(3), torch.ones(3)),
-             PowerSphericalMixture(Quaternion().random(20, generator=gen), torch.tensor(8.0),
-                                   antipodal=True)]),
+            [
+                UniformBox(-torch.ones(3), torch.ones(3)),
+                PowerSphericalMixture(
+                    Quaternion().random(20, generator=gen), torch.tensor(8.0), antipodal=True
+                ),
+            ]
+        ),
     }
     for hidden in (64, 128):
         torch.manual_seed(0)
@@ -271,12 +296,18 @@ def map_timing(repeats: int = 5) -> dict:
             post = ManifoldPosterior(net, prior)
             x = torch.randn(16)
             post.map(x, num_iter=10, seed=0)
-            for k in (1, 100):
+            for k in (1, 10, 100):
                 times = []
                 for r in range(repeats):
                     start = time.perf_counter()
-                    post.map(x, num_init_samples=1000, num_to_optimize=k, num_iter=300,
-                             learning_rate=(0.008, 0.005), seed=r)
+                    post.map(
+                        x,
+                        num_init_samples=1000,
+                        num_to_optimize=k,
+                        num_iter=300,
+                        learning_rate=(0.008, 0.005),
+                        seed=r,
+                    )
                     times.append(time.perf_counter() - start)
                 out[f"head {hidden}x2, {pname}, {k} optimised"] = min(times)
     return out
@@ -292,16 +323,18 @@ def run(cfg: dict) -> dict:
     for task, params in tasks:
         theta, x = task.sample_joint(cfg["num_simulations"], seed=0)
         _, obs = task.sample_joint(cfg["num_obs"], seed=1)
-        refs = [task.reference_posterior(xo, cfg["num_samples"], seed=2 + i)
-                for i, xo in enumerate(obs)]
+        refs = [
+            task.reference_posterior(xo, cfg["num_samples"], seed=2 + i) for i, xo in enumerate(obs)
+        ]
         modes = [task.posterior_mode(xo) for xo in obs]
         pairs = task.sample_joint(cfg["coverage_pairs"], seed=3)
         for loss in ("nre", "bnre"):
             start = time.perf_counter()
             post = train_ours(task, theta, x, loss, cfg)
             train_time = time.perf_counter() - start
-            row = evaluate(task, f"sbi_manifold {loss.upper()}", "ours", post, obs, refs, modes,
-                           pairs, cfg)
+            row = evaluate(
+                task, f"sbi_manifold {loss.upper()}", "ours", post, obs, refs, modes, pairs, cfg
+            )
             rows.append({**row, "train_time_s": train_time})
             print(json.dumps(rows[-1]), flush=True)
         for param in params:
@@ -310,25 +343,33 @@ def run(cfg: dict) -> dict:
                 start = time.perf_counter()
                 model = train_sbi(task, theta, x, method, param, cfg)
                 train_time = time.perf_counter() - start
-                row = evaluate(task, f"sbi {method} ({param})", "sbi", model, obs, refs, modes,
-                               pairs, cfg)
+                row = evaluate(
+                    task, f"sbi {method} ({param})", "sbi", model, obs, refs, modes, pairs, cfg
+                )
                 rows.append({**row, "train_time_s": train_time})
                 print(json.dumps(rows[-1]), flush=True)
-    return {"config": cfg, "rows": rows, "map_timing_s": map_timing(),
-            "machine": f"{platform.processor() or platform.machine()}, torch "
-                       f"{torch.__version__}, 1 thread"}
+    return {
+        "config": cfg,
+        "rows": rows,
+        "map_timing_s": map_timing(),
+        "machine": f"{platform.processor() or platform.machine()}, torch "
+        f"{torch.__version__}, 1 thread",
+    }
 
 
 def to_markdown(result: dict, command: str) -> str:
     cfg = result["config"]
     lines = [
-        "# sbi_manifold vs sbi 0.27 on tasks with exact posteriors", "",
-        f"Command: `{command}` ({result['machine']}).", "",
+        "# sbi_manifold vs sbi 0.27 on tasks with exact posteriors",
+        "",
+        f"Command: `{command}` ({result['machine']}).",
+        "",
         f"{cfg['num_simulations']} simulations per task, {cfg['num_obs']} test observations "
         f"(C2ST and MAP, {cfg['num_samples']} samples each), {cfg['coverage_pairs']} pairs for "
         f"coverage ({cfg['coverage_samples']} samples each). C2ST: 0.5 is perfect. MAP error: "
         "geodesic distance (rad; rotation angle for quaternions) to the exact mode. Off manifold: "
-        "share of returned points (MAP and samples) off the manifold or outside the prior.", "",
+        "share of returned points (MAP and samples) off the manifold or outside the prior.",
+        "",
         "| task | method | C2ST | MAP err (rad) | cov 0.5 | cov 0.8 | cov 0.95 | off manifold "
         "| train (s) | MAP (s) | 1000 samples (s) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
@@ -341,10 +382,14 @@ def to_markdown(result: dict, command: str) -> str:
             f"{r['train_time_s']:.0f} | {r['map_time_s']:.2f} | {r['sample_time_s']:.2f} |"
         )
     se = result["rows"][0]["coverage_stderr"]
-    lines += ["", f"Coverage standard errors at 0.5 / 0.8 / 0.95: "
-              f"{' / '.join(f'{s:.3f}' for s in se)}.", "",
-              "MAP protocol timing on R^3 x S^3 (1000 prior draws scored, 300 Riemannian Adam "
-              "steps, best of 5, one thread):", ""]
+    lines += [
+        "",
+        f"Coverage standard errors at 0.5 / 0.8 / 0.95: {' / '.join(f'{s:.3f}' for s in se)}.",
+        "",
+        "MAP protocol timing on R^3 x S^3 (1000 prior draws scored, 300 Riemannian Adam "
+        "steps, best of 5, one thread):",
+        "",
+    ]
     for k, v in result["map_timing_s"].items():
         lines.append(f"- {k}: {v:.3f} s")
     return "\n".join(lines) + "\n"
@@ -354,11 +399,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a small smoke run")
     args = parser.parse_args()
-    cfg = dict(num_simulations=10_000, num_obs=5, num_samples=1000, coverage_pairs=300,
-               coverage_samples=500, max_steps=10_000, sbi_epochs=200)
+    cfg = dict(
+        num_simulations=10_000,
+        num_obs=5,
+        num_samples=1000,
+        coverage_pairs=300,
+        coverage_samples=500,
+        max_steps=10_000,
+        sbi_epochs=200,
+    )
     if args.quick:
-        cfg = dict(num_simulations=1000, num_obs=2, num_samples=300, coverage_pairs=30,
-                   coverage_samples=100, max_steps=300, sbi_epochs=3)
+        cfg = dict(
+            num_simulations=1000,
+            num_obs=2,
+            num_samples=300,
+            coverage_pairs=30,
+            coverage_samples=100,
+            max_steps=300,
+            sbi_epochs=3,
+        )
     result = run(cfg)
     stem = "compare_sbi_quick" if args.quick else "compare_sbi"
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -49,48 +49,67 @@ def infer(task, num_simulations: int, max_steps: int, seed: int) -> dict:
     dist = task.manifold.dist
     print(f"true parameter        {[round(v, 3) for v in theta_o.tolist()]}")
     print(f"MAP                   {[round(v, 3) for v in estimate.tolist()]}")
-    print(f"MAP to exact mode     {float(dist(estimate, mode)):.3f} rad;  "
-          f"MAP to truth {float(dist(estimate, theta_o)):.3f} rad")
+    print(
+        f"MAP to exact mode     {float(dist(estimate, mode)):.3f} rad;  "
+        f"MAP to truth {float(dist(estimate, theta_o)):.3f} rad"
+    )
 
     samples, info = posterior.sample((1000,), x_o, method="mcmc", seed=seed, return_info=True)
     reference = task.reference_posterior(x_o, 1000, seed=seed)
     print(f"MCMC: {info.summary()}")
-    print(f"C2ST against the exact posterior: {c2st(samples, reference, task.manifold):.3f} "
-          "(0.5 = indistinguishable)")
+    print(
+        f"C2ST against the exact posterior: {c2st(samples, reference, task.manifold):.3f} "
+        "(0.5 = indistinguishable)"
+    )
 
     pairs = task.sample_joint(150, seed=seed + 2)
-    coverage = expected_coverage(posterior, pairs, levels=(0.25, 0.5, 0.75, 0.9, 0.95),
-                                 num_samples=300)
+    coverage = expected_coverage(
+        posterior, pairs, levels=(0.25, 0.5, 0.75, 0.9, 0.95), num_samples=300
+    )
     for level, cov in zip(coverage.levels.tolist(), coverage.coverage.tolist(), strict=True):
         print(f"coverage of the {level:.2f} HPD region: {cov:.3f}")
-    return dict(samples=samples, reference=reference, truth=theta_o, estimate=estimate,
-                coverage=coverage)
+    return dict(
+        samples=samples, reference=reference, truth=theta_o, estimate=estimate, coverage=coverage
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description="Inference of a direction and a rotation.")
     parser.add_argument("--num-simulations", type=int, default=5000)
-    parser.add_argument("--max-steps", type=int, default=3000, help="training steps per task")
+    parser.add_argument("--max-steps", type=int, default=2000, help="training steps per task")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/manifold_inference.png"))
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    # Small networks: one thread is fastest, and it never fights other processes for cores.
+    torch.set_num_threads(1)
 
-    direction = infer(DirectionTask(concentration=10.0), args.num_simulations, args.max_steps,
-                      args.seed)
+    direction = infer(
+        DirectionTask(concentration=10.0), args.num_simulations, args.max_steps, args.seed
+    )
     rotation = infer(RotationTask(noise=0.4), args.num_simulations, args.max_steps, args.seed)
 
     fig = Figure(figsize=(13, 3.6))
     ax1 = fig.add_subplot(1, 3, 1, projection="mollweide")
-    sphere_scatter(direction["samples"], reference=direction["reference"],
-                   truth=direction["truth"], estimate=direction["estimate"], ax=ax1,
-                   title="direction: posterior samples (blue), exact (grey)")
+    sphere_scatter(
+        direction["samples"],
+        reference=direction["reference"],
+        truth=direction["truth"],
+        estimate=direction["estimate"],
+        ax=ax1,
+        title="direction: posterior samples (blue), exact (grey)",
+    )
     ax2 = fig.add_subplot(1, 3, 2, projection="mollweide")
-    rotation_scatter(rotation["samples"], truth=rotation["truth"], estimate=rotation["estimate"],
-                     ax=ax2, title="rotation: R e_x, R e_y, R e_z of the samples")
+    rotation_scatter(
+        rotation["samples"],
+        truth=rotation["truth"],
+        estimate=rotation["estimate"],
+        ax=ax2,
+        title="rotation: R e_x, R e_y, R e_z of the samples",
+    )
     ax3 = fig.add_subplot(1, 3, 3)
-    coverage_plot([direction["coverage"], rotation["coverage"]], labels=["direction", "rotation"],
-                  ax=ax3)
+    coverage_plot(
+        [direction["coverage"], rotation["coverage"]], labels=["direction", "rotation"], ax=ax3
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110, bbox_inches="tight")
     print(f"\nfigure saved to {args.out}")

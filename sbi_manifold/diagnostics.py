@@ -255,8 +255,11 @@ def _fit_classifier(
     with torch.random.fork_rng():
         torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
         net = torch.nn.Sequential(
-            torch.nn.Linear(x.shape[1], width), torch.nn.ReLU(),
-            torch.nn.Linear(width, width), torch.nn.ReLU(), torch.nn.Linear(width, 1),
+            torch.nn.Linear(x.shape[1], width),
+            torch.nn.ReLU(),
+            torch.nn.Linear(width, width),
+            torch.nn.ReLU(),
+            torch.nn.Linear(width, 1),
         )
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     loss_fn = torch.nn.BCEWithLogitsLoss()

@@ -104,7 +104,7 @@ def sphere_scatter(
         ax.scatter(*lon_lat(estimate.reshape(1, 3)), marker="x", s=80, color="k", label="estimate")
     ax.grid(True, linewidth=0.3)
     ax.tick_params(labelsize=6)
-    ax.legend(loc="lower right", fontsize=6, markerscale=2)
+    ax.legend(loc="lower right", fontsize=6, markerscale=1)
     if title:
         ax.set_title(title, fontsize=9)
     _save(fig, path)

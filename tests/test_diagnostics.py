@@ -74,8 +74,9 @@ def test_manifold_posterior_with_exact_ratio_is_calibrated_and_tempering_is_caug
 def test_pairs_as_a_list_of_tuples():
     task = DirectionTask()
     theta, x = task.sample_joint(20, seed=2)
-    res = expected_coverage(ExactPosterior(task), list(zip(theta, x, strict=True)), (0.5,),
-                            num_samples=50)
+    res = expected_coverage(
+        ExactPosterior(task), list(zip(theta, x, strict=True)), (0.5,), num_samples=50
+    )
     assert res.coverage.shape == (1,) and set(res.as_dict()) == {"levels", "coverage", "stderr"}
 
 
@@ -102,8 +103,9 @@ def test_c2st_is_sign_invariant_for_quaternions():
     flipped = torch.where(flipped[:, :1] > 0, -flipped, flipped)  # all with w <= 0
     assert abs(c2st(q, flipped, manifold=Quaternion()) - 0.5) < 0.07
     assert c2st(q, flipped) > 0.9  # as raw 4-vectors they look different
-    feats = sign_invariant_features(torch.cat([torch.zeros(2, 3), q[:2]], 1),
-                                    Product(Euclidean(3), Quaternion()))
+    feats = sign_invariant_features(
+        torch.cat([torch.zeros(2, 3), q[:2]], 1), Product(Euclidean(3), Quaternion())
+    )
     assert feats.shape == (2, 13)
 
 
@@ -113,10 +115,17 @@ def test_plots_are_written(tmp_path):
     res = expected_coverage(ExactPosterior(task), pairs, (0.25, 0.5, 0.75), num_samples=50)
     coverage_plot([res, res], labels=["a", "b"], path=tmp_path / "cov.png")
     pts = Sphere(2).random(100)
-    sphere_scatter(pts, reference=pts, truth=pts[0], estimate=pts[1], path=tmp_path / "s.png",
-                   title="directions")
-    rotation_scatter(Quaternion().random(50), truth=Quaternion().random(1)[0],
-                     path=tmp_path / "r.png")
+    sphere_scatter(
+        pts,
+        reference=pts,
+        truth=pts[0],
+        estimate=pts[1],
+        path=tmp_path / "s.png",
+        title="directions",
+    )
+    rotation_scatter(
+        Quaternion().random(50), truth=Quaternion().random(1)[0], path=tmp_path / "r.png"
+    )
     for name in ("cov.png", "s.png", "r.png"):
         assert (tmp_path / name).stat().st_size > 1000
 

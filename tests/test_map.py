@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from sbi_manifold.distributions import UniformBox
-from sbi_manifold.inference.map import factor_step_sizes, riemannian_map
+from sbi_manifold.inference.map import BlockGeometry, factor_step_sizes, riemannian_map
 from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from simulators.toy import DirectionTask, PoseTask, RotationTask
@@ -83,8 +83,10 @@ def test_map_stays_in_a_box_support():
     init = prior.sample((200,))
 
     def objective(theta):
-        return theta[:, 0] + prior.log_prob(theta.clamp(-1, 1)) + torch.where(
-            theta.abs().max(-1).values > 1, float("-inf"), 0.0
+        return (
+            theta[:, 0]
+            + prior.log_prob(theta.clamp(-1, 1))
+            + torch.where(theta.abs().max(-1).values > 1, float("-inf"), 0.0)
         )
 
     res = riemannian_map(objective, Euclidean(1), init, num_iter=200, learning_rate=0.05)
@@ -120,5 +122,19 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="init"):
         riemannian_map(lambda t: t.sum(-1), Sphere(2), torch.ones(5, 4))
     with pytest.raises(ValueError, match="every initial point"):
-        riemannian_map(lambda t: torch.full(t.shape[:1], float("nan")), Sphere(2),
-                       Sphere(2).random(5))
+        riemannian_map(
+            lambda t: torch.full(t.shape[:1], float("nan")), Sphere(2), Sphere(2).random(5)
+        )
+
+
+def test_block_geometry_matches_the_manifold_methods():
+    manifold = Product(Euclidean(3), Quaternion(), Sphere(2), Euclidean(1))
+    gen = torch.Generator().manual_seed(0)
+    x = manifold.random(50, generator=gen)
+    u = manifold.proju(x, torch.randn(50, manifold.D, generator=gen))
+    geo = BlockGeometry(manifold)
+    assert torch.allclose(geo.proju(x, 3 * u + x), manifold.proju(x, 3 * u + x), atol=1e-5)
+    assert torch.allclose(geo.expmap(x, u), manifold.expmap(x, u), atol=1e-5)
+    assert torch.allclose(geo.projx(2 * x), manifold.projx(2 * x), atol=1e-6)
+    assert torch.equal(geo.expmap(x, torch.zeros_like(u)), geo.projx(x))
+    assert BlockGeometry(Euclidean(2)).expmap(x[:, :2], u[:, :2]).equal(x[:, :2] + u[:, :2])

@@ -34,8 +34,9 @@ def test_metropolis_on_a_gaussian_in_the_plane():
 
     gen = torch.Generator().manual_seed(0)
     init = mu + s * torch.randn(100, 2, generator=gen)
-    res = metropolis(log_prob, Euclidean(2), init, num_samples=10_000, warmup=200, thin=2,
-                     generator=gen)
+    res = metropolis(
+        log_prob, Euclidean(2), init, num_samples=10_000, warmup=200, thin=2, generator=gen
+    )
     assert (res.samples.mean(0) - mu).abs().max() < 0.1
     assert (res.samples.std(0) / s - 1).abs().max() < 0.06
     assert 0.15 < float(res.acceptance_rate.mean()) < 0.5
@@ -70,8 +71,9 @@ def test_mcmc_pose_matches_the_reference_on_both_factors():
     task = PoseTask()
     _, x = task.sample_joint(1, seed=5)
     post = _posterior(task)
-    samples, info = post.sample((4000,), x[0], method="mcmc", mcmc_method="mala", seed=6,
-                                return_info=True)
+    samples, info = post.sample(
+        (4000,), x[0], method="mcmc", mcmc_method="mala", seed=6, return_info=True
+    )
     ref = task.reference_posterior(x[0], 20_000, seed=7)
     assert _on_manifold(task.manifold, samples)
     assert (samples[:, :3].mean(0) - ref[:, :3].mean(0)).abs().max() < 0.01
@@ -104,8 +106,9 @@ def test_sir_low_level():
 def test_initial_step_sizes_align_quaternion_signs():
     q = Quaternion().random(1, generator=torch.Generator().manual_seed(1)).expand(50, -1).clone()
     q[::2] *= -1  # the same rotation under both signs: no spread at all
-    sizes = initial_step_sizes(Product(Euclidean(3), Quaternion()),
-                               torch.cat([torch.randn(50, 3), q], 1))
+    sizes = initial_step_sizes(
+        Product(Euclidean(3), Quaternion()), torch.cat([torch.randn(50, 3), q], 1)
+    )
     assert sizes[1] == pytest.approx(1e-3)
     assert sizes[0] > 0.1
 
@@ -125,5 +128,6 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="step_size"):
         metropolis(lambda t: t.sum(-1), Sphere(2), Sphere(2).random(4), 10, step_size=[0.1, 0.2])
     with pytest.raises(ValueError, match="finite"):
-        metropolis(lambda t: torch.full(t.shape[:1], float("-inf")), Sphere(2),
-                   Sphere(2).random(4), 10)
+        metropolis(
+            lambda t: torch.full(t.shape[:1], float("-inf")), Sphere(2), Sphere(2).random(4), 10
+        )

@@ -30,9 +30,17 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from sbi_manifold.manifolds import Manifold
+from sbi_manifold.manifolds import Euclidean, Manifold, Sphere
 
-__all__ = ["MAPResult", "riemannian_map", "factor_step_sizes", "evaluate_in_chunks", "factor_row"]
+__all__ = [
+    "BlockGeometry",
+    "geometry",
+    "MAPResult",
+    "riemannian_map",
+    "factor_step_sizes",
+    "evaluate_in_chunks",
+    "factor_row",
+]
 
 
 @dataclass
@@ -83,6 +91,82 @@ def evaluate_in_chunks(fn: Callable[[Tensor], Tensor], theta: Tensor, chunk: int
         return torch.cat([fn(t) for t in torch.split(theta, chunk)])
 
 
+class BlockGeometry:
+    r"""``proju``, ``expmap`` and ``projx`` of a product of Euclidean and sphere factors, applied
+    to whole (N, D) tensors at once.
+
+    With the (D, F) indicator matrix :math:`B` of the sphere factors' coordinates, per-factor
+    inner products are :math:`((x \odot u) B) B^	op` (zero on Euclidean coordinates), so
+
+    .. math::
+
+        P_x u = u - ((x \odot u) B B^	op) \odot x, \qquad
+        \exp_x(u) = \cos(n) \odot x + \operatorname{sinc}(n) \odot u,\quad
+        n = \sqrt{(u \odot u) B}\, B^	op,
+
+    which is the flat step :math:`x + u` where :math:`n = 0`, i.e. on Euclidean coordinates.
+    This avoids splitting and joining tensors in the inner loops of MAP and MCMC.
+
+    Args:
+        manifold: a product of :class:`Euclidean` and :class:`Sphere` factors (quaternions
+            included), or one such factor.
+    """
+
+    def __init__(self, manifold: Manifold) -> None:
+        spheres = [isinstance(f, Sphere) for f in manifold.factors]
+        if not all(isinstance(f, (Sphere, Euclidean)) for f in manifold.factors):
+            raise ValueError(f"BlockGeometry needs Euclidean and Sphere factors, got {manifold!r}")
+        self.manifold = manifold
+        cols = []
+        start = 0
+        for f, is_sphere in zip(manifold.factors, spheres, strict=True):
+            if is_sphere:
+                col = torch.zeros(manifold.D)
+                col[start : start + f.D] = 1.0
+                cols.append(col)
+            start += f.D
+        self.has_sphere = bool(cols)
+        self.block = torch.stack(cols, 1) if cols else torch.zeros(manifold.D, 0)
+        self.block_t = self.block.T.contiguous()
+        self.flat = (1.0 - self.block.sum(1)).reshape(1, -1)
+
+    @staticmethod
+    def supports(manifold: Manifold) -> bool:
+        """Whether every factor is Euclidean or a sphere."""
+        return all(isinstance(f, (Sphere, Euclidean)) for f in manifold.factors)
+
+    def _spread(self, per_factor: Tensor) -> Tensor:
+        return per_factor @ self.block_t.to(per_factor.dtype)
+
+    def _sum(self, v: Tensor) -> Tensor:
+        return v @ self.block.to(v.dtype)
+
+    def proju(self, x: Tensor, u: Tensor) -> Tensor:
+        """Tangent projection of u (N, D) at x (N, D)."""
+        if not self.has_sphere:
+            return u
+        return u - self._spread(self._sum(x * u)) * x
+
+    def projx(self, x: Tensor) -> Tensor:
+        """Normalise the sphere factors of x (N, D)."""
+        if not self.has_sphere:
+            return x
+        return x / (self._spread(self._sum(x * x).sqrt()) + self.flat.to(x.dtype))
+
+    def expmap(self, x: Tensor, u: Tensor) -> Tensor:
+        """Exponential map of tangent vectors u (N, D) at x (N, D)."""
+        if not self.has_sphere:
+            return x + u
+        n = self._spread(self._sum(u * u).sqrt())
+        n_safe = n.clamp_min(1e-12)
+        return self.projx(torch.cos(n) * x + (torch.sin(n_safe) / n_safe) * u)
+
+
+def geometry(manifold: Manifold) -> BlockGeometry | Manifold:
+    """A :class:`BlockGeometry` where it applies, else the manifold itself (same methods)."""
+    return BlockGeometry(manifold) if BlockGeometry.supports(manifold) else manifold
+
+
 def _finite_or(values: Tensor, fill: float) -> Tensor:
     return torch.where(torch.isfinite(values), values, torch.full_like(values, fill))
 
@@ -124,7 +208,7 @@ def riemannian_map(
             f"num_to_optimize must be >= 1 and num_iter >= 0, got {num_to_optimize}, {num_iter}"
         )
     rates = factor_step_sizes(manifold, learning_rate)
-    factors = manifold.factors
+    geo = geometry(manifold)
 
     scores = _finite_or(evaluate_in_chunks(objective, init), float("-inf"))
     if not torch.isfinite(scores).any():
@@ -142,14 +226,6 @@ def riemannian_map(
         (grad,) = torch.autograd.grad(_finite_or(val, 0.0).sum(), points)
         return val.detach(), torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
 
-    def tangent(points: Tensor, vec: Tensor) -> Tensor:
-        parts = zip(factors, manifold.split(points), manifold.split(vec), strict=True)
-        return manifold.join([f.proju(p, v) for f, p, v in parts])
-
-    def move(points: Tensor, vec: Tensor) -> Tensor:
-        parts = zip(factors, manifold.split(points), manifold.split(vec), strict=True)
-        return manifold.join([f.expmap(p, v) for f, p, v in parts])
-
     val, grad = value_and_grad(x)
     best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
     history = [best_v.max()]
@@ -157,15 +233,15 @@ def riemannian_map(
     b1, b2 = betas
     with torch.no_grad():
         for t in range(1, num_iter + 1):
-            rgrad = tangent(prev_x, prev_g)
+            rgrad = geo.proju(prev_x, prev_g)
             if optimizer == "adam":
                 m1 = b1 * m1 + (1 - b1) * rgrad
                 m2 = b2 * m2 + (1 - b2) * rgrad * rgrad
                 direction = (m1 / (1 - b1**t)) / ((m2 / (1 - b2**t)).sqrt() + eps)
-                direction = tangent(prev_x, direction)
+                direction = geo.proju(prev_x, direction)
             else:
                 direction = rgrad
-            x = move(prev_x, lr * step_scale * direction)
+            x = geo.expmap(prev_x, lr * step_scale * direction)
             with torch.enable_grad():
                 val, grad = value_and_grad(x)
             bad = ~torch.isfinite(val)
@@ -176,7 +252,7 @@ def riemannian_map(
                 grad = torch.where(bad[:, None], prev_g, grad)
                 step_scale = torch.where(bad[:, None], 0.5 * step_scale, step_scale)
             if optimizer == "adam":
-                m1 = tangent(x, m1)  # vector transport by projection
+                m1 = geo.proju(x, m1)  # vector transport by projection
             improved = val > best_v
             best_x = torch.where(improved[:, None], x, best_x)
             best_v = torch.where(improved, val, best_v)

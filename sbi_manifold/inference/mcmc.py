@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from sbi_manifold.inference.map import factor_row
+from sbi_manifold.inference.map import factor_row, geometry
 from sbi_manifold.manifolds import Euclidean, Manifold, Quaternion
 
 __all__ = ["MCMCResult", "SIRResult", "sir", "metropolis", "initial_step_sizes"]
@@ -128,19 +128,6 @@ def initial_step_sizes(manifold: Manifold, points: Tensor, min_size: float = 1e-
     return sizes
 
 
-def _tangent_noise(manifold: Manifold, x: Tensor, generator: torch.Generator | None) -> Tensor:
-    xi = torch.randn(x.shape, generator=generator, dtype=x.dtype)
-    parts = zip(manifold.factors, manifold.split(x), manifold.split(xi), strict=True)
-    return manifold.join([f.proju(p, v) for f, p, v in parts])
-
-
-def _per_factor(manifold: Manifold, op: str, *args: Tensor) -> Tensor:
-    split = [manifold.split(a) for a in args]
-    return manifold.join(
-        [getattr(f, op)(*p) for f, *p in zip(manifold.factors, *split, strict=True)]
-    )
-
-
 def _sphere_logmap(manifold: Manifold, x: Tensor, y: Tensor) -> Tensor:
     """Logarithm map of the factors as plain spheres (no q ~ -q identification)."""
     out = []
@@ -209,6 +196,7 @@ def metropolis(
     per_chain = math.ceil(num_samples / chains)
     total = warmup + per_chain * thin
     use_grad = method == "mala"
+    geo = geometry(manifold)
 
     def evaluate(points: Tensor) -> tuple[Tensor, Tensor | None]:
         if not use_grad:
@@ -218,7 +206,7 @@ def metropolis(
         val = log_prob(points)
         finite = torch.isfinite(val)
         (g,) = torch.autograd.grad(torch.where(finite, val, 0.0).sum(), points)
-        g = _per_factor(manifold, "proju", points.detach(), torch.nan_to_num(g))
+        g = geo.proju(points.detach(), torch.nan_to_num(g))
         return val.detach(), g
 
     x = init.detach().clone()
@@ -230,9 +218,11 @@ def metropolis(
     kept = []
     for t in range(total):
         h = (sigma * log_s.exp()) ** 2
-        noise = _tangent_noise(manifold, x, generator) * h.sqrt()
+        # An isotropic ambient Gaussian projected on the tangent space is isotropic there.
+        xi = torch.randn(x.shape, generator=generator, dtype=x.dtype)
+        noise = geo.proju(x, xi) * h.sqrt()
         drift = 0.5 * h * grad if use_grad else 0.0
-        y = _per_factor(manifold, "expmap", x, drift + noise)
+        y = geo.expmap(x, drift + noise)
         lp_y, grad_y = evaluate(y)
         log_alpha = lp_y - lp
         if use_grad:

@@ -193,8 +193,11 @@ class ManifoldPosterior:
         """
         xb, cb = self._single(x, context)
         log_ratio = self._log_ratio_fn(xb, cb)
-        if not prior:
-            return log_ratio
+        return self._with_prior(log_ratio, cb) if prior else log_ratio
+
+    def _with_prior(
+        self, log_ratio: Callable[[Tensor], Tensor], cb: Tensor | None
+    ) -> Callable[[Tensor], Tensor]:
         prior_log_prob = support_safe_log_prob(self._prior_dist(cb))
 
         def log_post(theta: Tensor) -> Tensor:
@@ -244,7 +247,7 @@ class ManifoldPosterior:
         x: Tensor | None = None,
         context: Tensor | None = None,
         num_init_samples: int = 1000,
-        num_to_optimize: int = 100,
+        num_to_optimize: int = 10,
         num_iter: int = 300,
         learning_rate: float | Sequence[float] = 0.01,
         prior: bool = True,
@@ -261,7 +264,8 @@ class ManifoldPosterior:
         Args:
             x, context: the observation (default x when None) and its context.
             num_init_samples: number of prior draws scored.
-            num_to_optimize: number of best draws optimised together.
+            num_to_optimize: number of best draws optimised together (the paper keeps the
+                single best; a few more guard against a poor basin at little cost).
             num_iter: number of gradient steps.
             learning_rate: step size, or one per factor.
             prior: include log p(theta | c) (MAP); False gives the MLE.
@@ -344,7 +348,7 @@ class ManifoldPosterior:
                 proposals = self._sample_prior(cb, max(1000, oversampling_factor * num_chains))
                 init = sir(log_ratio, proposals, num_chains).samples
                 info = metropolis(
-                    self.potential(xb, cb),
+                    self._with_prior(log_ratio, cb),
                     self.manifold,
                     init,
                     num_samples=n,

@@ -127,8 +127,9 @@ class DirectionTask(ToyTask):
         def neg_log_post(a: float) -> float:
             return -(k * math.log1p(math.cos(a)) + k0 * math.log1p(math.cos(gamma - a)))
 
-        a = minimize_scalar(neg_log_post, bounds=(0.0, gamma), method="bounded",
-                            options={"xatol": 1e-10}).x
+        a = minimize_scalar(
+            neg_log_post, bounds=(0.0, gamma), method="bounded", options={"xatol": 1e-10}
+        ).x
         # Point at angle a from x along the great circle towards mu.
         ortho = mu - (x @ mu) * x
         ortho = ortho / np.linalg.norm(ortho)

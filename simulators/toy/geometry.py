@@ -129,7 +129,9 @@ def power_spherical_log_normalizer(dim: int, kappa: float) -> float:
     alpha = (dim - 1) / 2 + kappa
     beta = (dim - 1) / 2
     return -float(
-        (alpha + beta) * math.log(2) + beta * math.log(math.pi) + gammaln(alpha)
+        (alpha + beta) * math.log(2)
+        + beta * math.log(math.pi)
+        + gammaln(alpha)
         - gammaln(alpha + beta)
     )
 

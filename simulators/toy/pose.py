@@ -154,8 +154,12 @@ class PoseTask(ToyTask):
                 theta = torch.as_tensor(np.concatenate([position(q), q]))
                 return -float(self.log_likelihood(theta, xt))
 
-            opt = minimize(neg_profile, q, method="Nelder-Mead",
-                           options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20_000})
+            opt = minimize(
+                neg_profile,
+                q,
+                method="Nelder-Mead",
+                options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20_000},
+            )
             q = opt.x / np.linalg.norm(opt.x)
         q = q if q[0] >= 0 else -q
         return torch.as_tensor(np.concatenate([position(q), q]), dtype=torch.float32)

@@ -1,0 +1,346 @@
+r"""The grasp classifier :math:`d_\phi` of the paper as a ratio estimator of
+:math:`\log r(S \mid h, V) = \log p(S \mid h, V) - \log p(S \mid V)`.
+
+Roles in :mod:`sbi_manifold.inference`: the parameter is the hand configuration
+:math:`\theta = h = (x, q) \in \mathbb{R}^3 \times S^3` (flat, 7 numbers), the observation is the
+outcome :math:`S \in \{0, 1\}` (shape ``(1,)``) and the context is the scene :math:`c`, which
+carries the TSDF :math:`V` and what the prior :math:`p(h \mid V)` needs, packed in one flat
+vector (:func:`pack_context`)::
+
+    c = [V.ravel() (N^3), p = f(V) = (x, y, z, yaw) (4), bbox low (3), bbox high (3)]
+
+Architecture (paper, "Density ratio estimation"; encoder as VGN's):
+
+- :math:`V` (1 x 40^3) goes through four ``Conv3d`` layers (16, 32, 64, 64 channels, kernels 5,
+  3, 3, 3, stride 2, ReLU: 40 -> 20 -> 10 -> 5 -> 3) and a fully connected layer to an
+  embedding :math:`e(V)`. It is computed once per scene (:meth:`embed` / :meth:`embed_grouped`)
+  and reused for every grasp of that scene.
+- the head is an MLP with two hidden layers of 256 units on
+  :math:`[e(V), \phi(p), S, \phi(B), u, \psi(q)]` whose output is the logit, i.e. :math:`\log
+  \hat r`. Here :math:`u = B^{-1}(x) \in [-1, 1]^3` is the position rescaled through the prior's
+  box bijection :math:`B(u) = m + s \odot u` (centre :math:`m`, half-sides :math:`s` of the
+  position box of :math:`p(x \mid V)`); :math:`\phi(B) = (m / (l/2), s / (l/2))` gives the box
+  itself, so that the head can also place :math:`h` in the workspace (table height);
+  :math:`\phi(p)` is the object's position scaled by the workspace side :math:`l` and its yaw as
+  :math:`(\cos 2\psi, \sin 2\psi)` (a principal axis has period :math:`\pi`);
+  :math:`\psi(q)` is either the 10 sign-invariant entries of :math:`q q^\top` (default:
+  :math:`q` and :math:`-q` are the same rotation, and the prior is antipodal) or, as in the
+  paper, the 4 numbers of :math:`q`.
+- :math:`S` enters the head as an input, and the head's last layer has one output per outcome,
+  :math:`\log \hat r = (1 - S)\, \ell_0 + S\, \ell_1`. With a single output, a head that has
+  not yet learned to let the one scalar :math:`S` flip the meaning of every other feature
+  fits the majority outcome (failures, about 90% of the prior grasps) and scores failures
+  *above* successes for :math:`S = 1`; the two outputs make that dependence explicit.
+
+The conditional prior over the same packed contexts is :class:`ContextGraspPrior`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from sbi_manifold.inference import EnsembleRatioEstimator, load_estimator, save_estimator
+from sbi_manifold.inference.estimator import RatioEstimator, broadcast_theta_embedding
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion
+from sbi_manifold.nn import quaternion_outer_features
+from simulators.grasping.prior import PriorConfig, grasp_prior
+
+__all__ = [
+    "POSE_DIM",
+    "grasp_manifold",
+    "context_dim",
+    "pack_context",
+    "unpack_context",
+    "position_box",
+    "ContextGraspPrior",
+    "GraspNetworkConfig",
+    "VoxelEncoder",
+    "GraspRatioNetwork",
+    "save_model",
+    "load_model",
+]
+
+POSE_DIM = 4  # f(V) = (x, y, z, yaw)
+_BOX_DIM = 6  # bbox low (3), high (3)
+
+
+def grasp_manifold() -> Product:
+    """The hand-configuration manifold R^3 x S^3 (points of size 7)."""
+    return Product(Euclidean(3), Quaternion())
+
+
+def context_dim(resolution: int = 40) -> int:
+    """Size of a packed scene context: ``resolution**3 + 4 + 6``."""
+    return int(resolution) ** 3 + POSE_DIM + _BOX_DIM
+
+
+def pack_context(tsdf, object_pose, bbox_low, bbox_high) -> Tensor:
+    """One scene as a flat float32 context vector.
+
+    Args:
+        tsdf: the grid V, shape (N, N, N) (or (B, N, N, N)).
+        object_pose: f(V) = (x, y, z, yaw), shape (4,) (or (B, 4)).
+        bbox_low, bbox_high: the object voxels' box corners, shape (3,) (or (B, 3)), metres.
+
+    Returns:
+        Tensor of shape ``(N^3 + 10,)`` (or ``(B, N^3 + 10)``).
+    """
+    grid = torch.as_tensor(np.asarray(tsdf, dtype=np.float32))
+    if grid.dim() not in (3, 4) or len(set(grid.shape[-3:])) != 1:
+        raise ValueError(f"tsdf must have shape (N, N, N) or (B, N, N, N), got {tuple(grid.shape)}")
+    batch = grid.shape[:-3]
+    parts = [grid.reshape(*batch, -1)]
+    for name, value, size in (("object_pose", object_pose, POSE_DIM), ("bbox_low", bbox_low, 3),
+                              ("bbox_high", bbox_high, 3)):
+        t = torch.as_tensor(np.asarray(value, dtype=np.float32))
+        if tuple(t.shape) != (*batch, size):
+            raise ValueError(f"{name} must have shape {(*batch, size)}, got {tuple(t.shape)}")
+        parts.append(t)
+    return torch.cat(parts, dim=-1)
+
+
+def unpack_context(context: Tensor, resolution: int = 40) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Inverse of :func:`pack_context` for a batch ``(*B, N^3 + 10)``.
+
+    Returns:
+        ``(grid (*B, N, N, N), pose (*B, 4), low (*B, 3), high (*B, 3))``.
+    """
+    n = int(resolution)
+    if context.shape[-1] != context_dim(n):
+        raise ValueError(f"context must have last dimension {context_dim(n)} (a {n}^3 TSDF, "
+                         f"pose and box), got shape {tuple(context.shape)}")
+    grid, pose, low, high = context.split([n**3, POSE_DIM, 3, 3], dim=-1)
+    return grid.reshape(*context.shape[:-1], n, n, n), pose, low, high
+
+
+def position_box(low: Tensor, high: Tensor, config: PriorConfig) -> tuple[Tensor, Tensor]:
+    """Centre ``m`` and half-sides ``s`` of the prior's position box, as in ``prior.grasp_prior``
+    (padding added, sides at least ``min_extent``); shapes as ``low``."""
+    low, high = low - config.padding, high + config.padding
+    centre = (low + high) / 2
+    half = torch.clamp((high - low) / 2, min=config.min_extent / 2)
+    return centre, half
+
+
+class ContextGraspPrior:
+    """p(h | V) over packed contexts: ``(B, N^3 + 10) -> Distribution`` with batch_shape (B,)
+    and event_shape (7,) (the ``ConditionalPrior`` protocol). It reads only the boxes, so it
+    costs nothing next to the network.
+
+    Args:
+        config: the prior's parameters (kappa, padding, minimum box side).
+        resolution: N of the packed TSDF.
+    """
+
+    def __init__(self, config: PriorConfig | None = None, resolution: int = 40) -> None:
+        self.config = config or PriorConfig()
+        self.resolution = int(resolution)
+
+    def __call__(self, context: Tensor) -> torch.distributions.Distribution:
+        context = torch.as_tensor(context)
+        if context.dim() == 1:
+            context = context[None]
+        _, _, low, high = unpack_context(context, self.resolution)
+        return grasp_prior(low.double().numpy(), high.double().numpy(), self.config)
+
+    def __repr__(self) -> str:
+        return f"ContextGraspPrior({self.config})"
+
+
+@dataclass(frozen=True)
+class GraspNetworkConfig:
+    """Architecture of :class:`GraspRatioNetwork`.
+
+    Args:
+        resolution: N of the TSDF (40).
+        channels, kernels: the four Conv3d layers (stride 2 each).
+        embedding_features: size of the voxel embedding e(V).
+        hidden_features, num_hidden: the head's fully connected layers (2 x 256).
+        quaternion_features: ``"outer"`` (10 sign-invariant numbers) or ``"raw"`` (q itself).
+        workspace_size: side l of the TSDF cube (m), to scale positions.
+        prior: the prior whose position box rescales h.
+    """
+
+    resolution: int = 40
+    channels: tuple[int, ...] = (16, 32, 64, 64)
+    kernels: tuple[int, ...] = (5, 3, 3, 3)
+    embedding_features: int = 128
+    hidden_features: int = 256
+    num_hidden: int = 2
+    quaternion_features: str = "outer"
+    workspace_size: float = 0.30
+    prior: PriorConfig = field(default_factory=PriorConfig)
+
+    def __post_init__(self) -> None:
+        if self.quaternion_features not in ("outer", "raw"):
+            raise ValueError(f"quaternion_features must be 'outer' or 'raw', got "
+                             f"{self.quaternion_features!r}")
+        if len(self.channels) != len(self.kernels) or not self.channels:
+            raise ValueError("channels and kernels must be non-empty and of equal length")
+
+    def to_dict(self) -> dict:
+        """Plain-type dictionary (JSON)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> GraspNetworkConfig:
+        """Inverse of :meth:`to_dict`."""
+        values = dict(values)
+        values["channels"] = tuple(values["channels"])
+        values["kernels"] = tuple(values["kernels"])
+        values["prior"] = PriorConfig(**values.get("prior", {}))
+        return cls(**values)
+
+
+class VoxelEncoder(nn.Module):
+    """VGN-like 3D CNN: (B, N, N, N) grids -> (B, embedding_features).
+
+    Args:
+        config: the architecture (channels, kernels, resolution, embedding size).
+    """
+
+    def __init__(self, config: GraspNetworkConfig) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        size, in_ch = config.resolution, 1
+        for ch, k in zip(config.channels, config.kernels, strict=True):
+            layers += [nn.Conv3d(in_ch, ch, k, stride=2, padding=k // 2), nn.ReLU()]
+            size = (size + 2 * (k // 2) - k) // 2 + 1
+            in_ch = ch
+        self.conv = nn.Sequential(*layers)
+        self.fc = nn.Linear(in_ch * size**3, config.embedding_features)
+
+    def forward(self, grid: Tensor) -> Tensor:
+        """grid (B, N, N, N) -> (B, E)."""
+        out = self.conv(grid.unsqueeze(1))
+        return torch.relu(self.fc(out.flatten(1)))
+
+
+class GraspRatioNetwork(RatioEstimator):
+    r"""The paper's :math:`d_\phi` as a :class:`RatioEstimator`: ``forward(h, S, c) -> log r``.
+
+    Shapes: ``h`` (*, 7), ``S`` (*, 1) (float 0/1), ``c`` (*, N^3 + 10) packed by
+    :func:`pack_context`. :meth:`embed` returns ``[e(V), phi(p), S, m, s]`` of size
+    ``E + 5 + 1 + 6``; :meth:`log_ratio_from_embedding` rescales the position with the box
+    ``(m, s)`` stored in it.
+
+    Args:
+        config: the architecture.
+    """
+
+    def __init__(self, config: GraspNetworkConfig | None = None) -> None:
+        config = config or GraspNetworkConfig()
+        super().__init__(grasp_manifold(), (1,), (context_dim(config.resolution),),
+                         embedding_dim=config.embedding_features + 5 + 1 + 6)
+        self.config = config
+        self.encoder = VoxelEncoder(config)
+        q_size = 10 if config.quaternion_features == "outer" else 4
+        head_in = self.embedding_dim + 3 + q_size
+        layers: list[nn.Module] = []
+        for _ in range(config.num_hidden):
+            layers += [nn.Linear(head_in, config.hidden_features), nn.SiLU()]
+            head_in = config.hidden_features
+        layers.append(nn.Linear(head_in, 2))  # one logit per outcome, see the module docstring
+        self.head = nn.Sequential(*layers)
+
+    def _scene_features(self, context: Tensor) -> Tensor:
+        """(U, C) -> (U, E + 5 + 6): ``[e(V), phi(p), m, s]``."""
+        grid, pose, low, high = unpack_context(context, self.config.resolution)
+        half_side = self.config.workspace_size / 2
+        centre, half = position_box(low, high, self.config.prior)
+        position = torch.stack([pose[:, 0] / half_side, pose[:, 1] / half_side,
+                                pose[:, 2] / half_side - 1.0], dim=-1)
+        yaw = 2.0 * pose[:, 3:4]
+        return torch.cat([self.encoder(grid), position, torch.cos(yaw), torch.sin(yaw),
+                          centre, half], dim=-1)
+
+    def _join(self, scene: Tensor, outcome: Tensor) -> Tensor:
+        e = self.config.embedding_features + 5
+        return torch.cat([scene[..., :e], outcome, scene[..., e:]], dim=-1)
+
+    def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
+        """``S (*B, 1)``, ``c (*B', C)`` -> ``(*broadcast(B, B'), E + 12)``; each context row is
+        encoded once."""
+        self.check_context(context)
+        if x.shape[-1:] != (1,) or context.shape[-1:] != self.context_shape:
+            raise ValueError(f"x must have shape (*B, 1) and context (*B, {self.context_shape[0]})"
+                             f", got {tuple(x.shape)} and {tuple(context.shape)}")
+        flat = context.reshape(-1, context.shape[-1]).float()
+        scene = self._scene_features(flat).reshape(*context.shape[:-1], -1)
+        batch = torch.broadcast_shapes(x.shape[:-1], scene.shape[:-1])
+        return self._join(scene.expand(*batch, scene.shape[-1]), x.float().expand(*batch, 1))
+
+    def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
+        """``S (B, 1)``, ``contexts (U, C)``, ``context_index (B,)`` -> ``(B, E + 12)``; the CNN
+        runs on the ``U`` scenes only."""
+        self.check_context(contexts)
+        scene = self._scene_features(contexts.float())[context_index]
+        return self._join(scene, x.float())
+
+    def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
+        """``h (*S, 7)``, embedding ``(*S', E + 12)`` -> log r of shape ``broadcast(S, S')``."""
+        h, emb, batch = broadcast_theta_embedding(theta, embedding, self.theta_dim)
+        centre, half = emb[:, -6:-3], emb[:, -3:]
+        u = (h[:, :3] - centre) / half
+        q = h[:, 3:]
+        q_feat = quaternion_outer_features(q) if self.config.quaternion_features == "outer" else q
+        half_side = self.config.workspace_size / 2
+        box = torch.cat([centre / half_side, half / half_side], dim=-1)
+        outcome = emb[:, self.config.embedding_features + 5 : -6]
+        features = torch.cat([emb[:, :-6], box, u, q_feat], dim=-1)
+        logits = self.head(features)  # (n, 2): log r(S=0 | h, V), log r(S=1 | h, V)
+        out = (1 - outcome) * logits[:, :1] + outcome * logits[:, 1:]
+        return out.reshape(batch)
+
+
+def _template(config: GraspNetworkConfig, size: int | None) -> RatioEstimator:
+    """A bare network (``size`` None) or an ensemble of ``size`` members."""
+    if size is None:
+        return GraspRatioNetwork(config)
+    return EnsembleRatioEstimator([GraspRatioNetwork(config) for _ in range(size)])
+
+
+def save_model(estimator: RatioEstimator, config: GraspNetworkConfig,
+               path: str | os.PathLike) -> Path:
+    """Write a trained network or ensemble to the folder ``path``: ``model.pt`` (weights,
+    history) and ``model.json`` (architecture; ensemble size, null for a bare network); both
+    written atomically."""
+    root = Path(path)
+    root.mkdir(parents=True, exist_ok=True)
+    size = len(estimator) if isinstance(estimator, EnsembleRatioEstimator) else None
+    tmp = root / "model.pt.tmp"
+    save_estimator(estimator, tmp)
+    os.replace(tmp, root / "model.pt")
+    meta = {"config": config.to_dict(), "ensemble": size}
+    tmp_json = root / "model.json.tmp"
+    tmp_json.write_text(json.dumps(meta, indent=2))
+    os.replace(tmp_json, root / "model.json")
+    return root
+
+
+def load_model(path: str | os.PathLike) -> tuple[RatioEstimator, GraspNetworkConfig]:
+    """Read a folder written by :func:`save_model`; returns ``(estimator (eval), config)``.
+
+    Raises:
+        FileNotFoundError: ``model.json`` or ``model.pt`` is missing.
+        ValueError: the files are corrupt or do not match.
+    """
+    root = Path(path)
+    meta_file = root / "model.json"
+    if not meta_file.is_file():
+        raise FileNotFoundError(f"model folder {str(root)!r} has no model.json (train first)")
+    try:
+        meta = json.loads(meta_file.read_text())
+        config = GraspNetworkConfig.from_dict(meta["config"])
+        size = None if meta["ensemble"] is None else int(meta["ensemble"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"{str(meta_file)!r} is corrupt: {err}") from err
+    estimator = load_estimator(root / "model.pt", template=_template(config, size))
+    return estimator, config

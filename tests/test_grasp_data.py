@@ -1,0 +1,117 @@
+"""Grasp datasets: seeded, sharded, atomic and resumable; loading by scene; clear errors."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from simulators.grasping import GraspSimulator
+from simulators.grasping import data as data_module
+from simulators.grasping.data import DatasetConfig, GraspDataset, generate_dataset
+from simulators.grasping.network import context_dim
+from simulators.grasping.trial import REASONS
+
+CONFIG = DatasetConfig(num_scenes=3, grasps_per_scene=6, scenes_per_shard=1, seed=7)
+ARRAYS = ("seeds", "tsdf", "pose", "bbox", "grasps", "success", "reason", "objects")
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with GraspSimulator("train") as simulator:
+        yield simulator
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory, sim):
+    root = tmp_path_factory.mktemp("full")
+    summary = generate_dataset(root, CONFIG, show_progress=False, simulator=sim)
+    return root, summary
+
+
+def _same(a: GraspDataset, b: GraspDataset) -> bool:
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ARRAYS)
+
+
+def test_summary_and_files(full):
+    root, summary = full
+    assert summary["complete"] and summary["shards"] == 3
+    assert summary["scenes"] + len(summary["skipped_seeds"]) == 3
+    assert summary["grasps"] == 6 * summary["scenes"]
+    assert sum(summary["reasons"].values()) == summary["grasps"]
+    assert set(summary["reasons"]) == set(REASONS)
+    assert sorted(p.name for p in root.iterdir()) == [
+        "dataset.json", "shard-00000.npz", "shard-00001.npz", "shard-00002.npz"]
+    assert json.loads((root / "dataset.json").read_text())["complete"] is True
+
+
+def test_interrupted_then_resumed_equals_one_run(tmp_path, full, sim):
+    root, _ = full
+    part = tmp_path / "part"
+    first = generate_dataset(part, CONFIG, max_shards=1, show_progress=False, simulator=sim)
+    assert not first["complete"] and first["shards"] == 1
+    with pytest.raises(ValueError, match="incomplete"):
+        GraspDataset(part)
+    assert len(GraspDataset(part, allow_incomplete=True)) <= 1
+    done = generate_dataset(part, CONFIG, show_progress=False)  # a fresh simulator resumes
+    assert done["complete"]
+    assert _same(GraspDataset(part), GraspDataset(root))
+
+
+def test_write_is_atomic(tmp_path, sim, monkeypatch):
+    def broken(file, **arrays):
+        file.write(b"half a shard")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(data_module.np, "savez_compressed", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        generate_dataset(tmp_path, CONFIG, show_progress=False, simulator=sim)
+    assert not list(tmp_path.glob("shard-*.npz"))  # only the .tmp file was touched
+
+
+def test_dataset_shapes_and_batches(full):
+    root, _ = full
+    ds = GraspDataset(root)
+    s = len(ds)
+    theta, x, contexts, index = ds.simulations()
+    assert theta.shape == (6 * s, 7) and x.shape == (6 * s, 1)
+    assert contexts.shape == (s, context_dim(40)) and index.shape == (6 * s,)
+    torch.testing.assert_close(theta[:, 3:].norm(dim=1), torch.ones(6 * s))
+    assert float(x.sum()) == float(ds.success.sum())
+    batches = list(ds.batches(2, seed=0))
+    assert [len(b.contexts) for b in batches] == [min(2, s - i) for i in range(0, s, 2)]
+    for b in batches:
+        assert b.theta.shape[0] == 6 * len(b.contexts)
+        assert torch.equal(torch.bincount(b.context_index), torch.full((len(b.contexts),), 6))
+    assert sum(ds.reason_counts().values()) == 6 * s
+    assert ds[0].contexts.shape == (1, context_dim(40))
+
+
+def test_seeds_decide_the_data(tmp_path, full, sim):
+    root, _ = full
+    other = DatasetConfig(num_scenes=1, grasps_per_scene=6, scenes_per_shard=1, seed=8)
+    generate_dataset(tmp_path, other, show_progress=False, simulator=sim)
+    a, b = GraspDataset(tmp_path), GraspDataset(root)
+    assert not np.array_equal(a.grasps[0], b.grasps[0])
+
+
+def test_other_config_in_the_same_folder_is_refused(full, sim):
+    root, _ = full
+    with pytest.raises(ValueError, match="different config"):
+        generate_dataset(root, DatasetConfig(num_scenes=4, grasps_per_scene=6,
+                                             scenes_per_shard=1, seed=7),
+                         show_progress=False, simulator=sim)
+
+
+def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
+    root, _ = full
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for p in root.iterdir():
+        (copy / p.name).write_bytes(p.read_bytes())
+    shard = copy / "shard-00001.npz"
+    shard.write_bytes(shard.read_bytes()[:200])  # truncated
+    with pytest.raises(ValueError, match="shard-00001.npz.*corrupt"):
+        GraspDataset(copy)
+    with pytest.raises(FileNotFoundError, match="dataset.json"):
+        GraspDataset(tmp_path / "nothing")

@@ -1,0 +1,145 @@
+"""The grasp ratio network d_phi: shapes, context packing, sign invariance, prior box, learning."""
+
+import pytest
+import torch
+
+from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE
+from simulators.grasping.network import (
+    ContextGraspPrior,
+    GraspNetworkConfig,
+    GraspRatioNetwork,
+    context_dim,
+    grasp_manifold,
+    load_model,
+    pack_context,
+    position_box,
+    save_model,
+    unpack_context,
+)
+
+RES = 16  # a small grid keeps the tests fast; the default network uses 40
+
+
+def _contexts(num: int, generator: torch.Generator) -> torch.Tensor:
+    """Random packed scenes: noise grids, boxes of a few cm somewhere on the table."""
+    grids = torch.rand(num, RES, RES, RES, generator=generator) * 2 - 1
+    centre = (torch.rand(num, 3, generator=generator) - 0.5) * torch.tensor([0.2, 0.2, 0.0])
+    centre[:, 2] = 0.04
+    half = 0.01 + 0.03 * torch.rand(num, 3, generator=generator)
+    pose = torch.cat([centre, torch.rand(num, 1, generator=generator) - 0.5], dim=1)
+    return pack_context(grids.numpy(), pose.numpy(), (centre - half).numpy(),
+                        (centre + half).numpy())
+
+
+@pytest.fixture
+def net() -> GraspRatioNetwork:
+    return GraspRatioNetwork(GraspNetworkConfig(resolution=RES, embedding_features=32,
+                                                hidden_features=64))
+
+
+def test_pack_unpack_round_trip():
+    g = torch.Generator().manual_seed(1)
+    ctx = _contexts(3, g)
+    assert ctx.shape == (3, context_dim(RES))
+    grid, pose, low, high = unpack_context(ctx, RES)
+    assert grid.shape == (3, RES, RES, RES) and pose.shape == (3, 4)
+    assert torch.equal(pack_context(grid.numpy(), pose.numpy(), low.numpy(), high.numpy()), ctx)
+    with pytest.raises(ValueError, match="object_pose"):
+        pack_context(grid[0].numpy(), [0.0, 0.0, 0.0], low[0].numpy(), high[0].numpy())
+    with pytest.raises(ValueError, match="last dimension"):
+        unpack_context(ctx[:, :-1], RES)
+
+
+def test_default_architecture_is_the_papers():
+    net = GraspRatioNetwork()
+    convs = [m for m in net.encoder.conv if isinstance(m, torch.nn.Conv3d)]
+    assert [c.out_channels for c in convs] == [16, 32, 64, 64]
+    assert [c.kernel_size[0] for c in convs] == [5, 3, 3, 3]
+    assert all(c.stride == (2, 2, 2) for c in convs)
+    hidden = [m for m in net.head if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in hidden] == [256, 256, 2]  # one logit per outcome
+    assert net.context_shape == (40**3 + 10,) and net.x_shape == (1,)
+
+
+def test_shapes_and_grouped_embedding_agree(net):
+    g = torch.Generator().manual_seed(2)
+    ctx = _contexts(3, g)
+    prior = ContextGraspPrior(resolution=RES)
+    h = prior(ctx).sample((5,)).permute(1, 0, 2).reshape(15, 7)  # 5 grasps per scene
+    index = torch.arange(3).repeat_interleave(5)
+    s = (torch.rand(15, 1, generator=g) < 0.5).float()
+    direct = net(h, s, ctx[index])
+    grouped = net.log_ratio_from_embedding(h, net.embed_grouped(s, ctx, index))
+    assert direct.shape == (15,)
+    torch.testing.assert_close(direct, grouped)
+    # one scene embedded once against many grasps
+    one = net(h[:5], torch.ones(1), ctx[0])
+    assert one.shape == (5,)
+    torch.testing.assert_close(one, net(h[:5], torch.ones(5, 1), ctx[0].expand(5, -1)))
+    with pytest.raises(ValueError):
+        net(h, s, ctx[index, :-1])
+
+
+def test_quaternion_sign_invariance(net):
+    g = torch.Generator().manual_seed(3)
+    ctx = _contexts(1, g)
+    h = ContextGraspPrior(resolution=RES)(ctx).sample((8,)).reshape(8, 7)
+    flipped = torch.cat([h[:, :3], -h[:, 3:]], dim=1)
+    torch.testing.assert_close(net(h, torch.ones(1), ctx[0]), net(flipped, torch.ones(1), ctx[0]))
+    raw = GraspRatioNetwork(GraspNetworkConfig(resolution=RES, quaternion_features="raw"))
+    assert not torch.allclose(raw(h, torch.ones(1), ctx[0]), raw(flipped, torch.ones(1), ctx[0]))
+
+
+def test_position_box_matches_the_prior():
+    g = torch.Generator().manual_seed(4)
+    ctx = _contexts(4, g)
+    prior = ContextGraspPrior(resolution=RES)
+    dist = prior(ctx)
+    _, _, low, high = unpack_context(ctx, RES)
+    centre, half = position_box(low, high, prior.config)
+    x = dist.sample((200,))[..., :3]
+    u = (x - centre) / half
+    assert u.abs().max() <= 1.0 + 1e-5
+    torch.testing.assert_close(u, dist.distributions[0].to_unit(x), atol=1e-5, rtol=1e-5)
+    assert dist.batch_shape == (4,) and dist.event_shape == (7,)
+
+
+def test_ranks_successful_grasps_above_failures_after_overfitting():
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(5)
+    config = GraspNetworkConfig(resolution=RES, embedding_features=16, hidden_features=64)
+    ctx = _contexts(6, g)
+    prior = ContextGraspPrior(resolution=RES)
+    m = 64
+    h = prior(ctx).sample((m,)).permute(1, 0, 2).reshape(-1, 7)
+    index = torch.arange(6).repeat_interleave(m)
+    _, _, low, high = unpack_context(ctx, RES)
+    centre, _ = position_box(low, high, prior.config)
+    # success: approach axis pointing down and the TCP above the box centre
+    w, qx, qy, qz = h[:, 3:].unbind(-1)
+    approach_z = 1 - 2 * (qx**2 + qy**2)
+    success = (approach_z < -0.5) & (h[:, 2] > centre[index, 2])
+    trainer = ManifoldNRE(prior, grasp_manifold(), estimator=GraspRatioNetwork(config))
+    trainer.append_simulations(h, success[:, None].float(), ctx, context_index=index)
+    est = trainer.train(max_epochs=60, batch_size=128, learning_rate=3e-3, stop_after_epochs=60,
+                        validation_fraction=0.17, seed=0)
+    with torch.no_grad():
+        score = est.log_ratio_from_embedding(h, est.embed_grouped(torch.ones(len(h), 1), ctx,
+                                                                  index))
+    pos, neg = score[success], score[~success]
+    auc = (pos[:, None] > neg[None, :]).float().mean()
+    assert auc > 0.85, f"AUC {auc:.3f}"
+
+
+def test_save_and_load_model(tmp_path, net):
+    g = torch.Generator().manual_seed(6)
+    ctx = _contexts(1, g)
+    h = ContextGraspPrior(resolution=RES)(ctx).sample((4,)).reshape(4, 7)
+    other = GraspRatioNetwork(net.config)
+    ens = EnsembleRatioEstimator([net, other]).eval()
+    save_model(ens, net.config, tmp_path / "m")
+    loaded, config = load_model(tmp_path / "m")
+    assert config == net.config and isinstance(loaded, EnsembleRatioEstimator)
+    torch.testing.assert_close(loaded(h, torch.ones(1), ctx[0]), ens(h, torch.ones(1), ctx[0]))
+    with pytest.raises(FileNotFoundError, match="model.json"):
+        load_model(tmp_path / "missing")
