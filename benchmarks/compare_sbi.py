@@ -9,7 +9,7 @@ that matches the uniform law on the manifold:
   density sin(polar) / (4 pi);
 - task (b), a rotation: Euler ZYZ angles (alpha, gamma in [-pi, pi], beta in [0, pi]) with the
   Haar density sin(beta) / (8 pi^2); and raw 4-vectors v ~ N(0, I_4), with the simulator
-  seeing v / |v|.
+  seeing v / |v| (the same simulations: v is the simulated quaternion times a chi_4 radius).
 
 Metrics, per task and method, over held-out observations: C2ST of 1000 posterior samples
 (ours: Riemannian MCMC; sbi: its own MCMC, ``slice_np_vectorized``) against exact reference
@@ -179,7 +179,8 @@ PARAMS = {
 def train_ours(task, theta, x, loss, cfg):
     trainer = ManifoldNRE(task.prior, task.manifold)
     trainer.append_simulations(theta, x)
-    est = trainer.train(loss=loss, seed=0, max_steps=cfg["max_steps"])
+    # The same early-stopping patience as sbi's default (20 epochs).
+    est = trainer.train(loss=loss, seed=0, max_steps=cfg["max_steps"], stop_after_epochs=20)
     return trainer.build_posterior(est)
 
 
@@ -189,7 +190,12 @@ def train_sbi(task, theta, x, method, param, cfg):
 
     spec = PARAMS[param]
     prior = spec["prior"]()
-    theta_sbi = spec["to_sbi"](theta) if param != "raw 4-vector" else theta
+    if param == "raw 4-vector":
+        # v ~ N(0, I_4) is a uniform direction (the simulated q = v / |v|) times a chi_4 radius.
+        gen = torch.Generator().manual_seed(0)
+        theta_sbi = theta * torch.randn(len(theta), 4, generator=gen).norm(dim=-1, keepdim=True)
+    else:
+        theta_sbi = spec["to_sbi"](theta)
     builder = classifier_nn("resnet", hidden_features=128, num_blocks=2)
     inference = (NRE_A if method == "NRE_A" else BNRE)(
         prior=prior, classifier=builder, show_progress_bars=False
@@ -368,7 +374,12 @@ def to_markdown(result: dict, command: str) -> str:
         f"(C2ST and MAP, {cfg['num_samples']} samples each), {cfg['coverage_pairs']} pairs for "
         f"coverage ({cfg['coverage_samples']} samples each). C2ST: 0.5 is perfect. MAP error: "
         "geodesic distance (rad; rotation angle for quaternions) to the exact mode. Off manifold: "
-        "share of returned points (MAP and samples) off the manifold or outside the prior.",
+        "share of returned points (MAP and samples) off the manifold or outside the prior. "
+        "Samples: ours by Riemannian random-walk MCMC, sbi by its own slice sampler; MAP: ours "
+        "Riemannian Adam (1000 prior draws, 10 optimised, 300 steps), sbi its own `map()` (1000 "
+        "draws, 100 optimised, 300 steps). Coverage: each method's learned ratio times the "
+        "prior on the manifold, HPD ranks from importance-resampled draws (sbi's ratio through "
+        "`SBIRatioEstimator`, queried at the raw 4-vector q * E|v| = 1.88 q).",
         "",
         "| task | method | C2ST | MAP err (rad) | cov 0.5 | cov 0.8 | cov 0.95 | off manifold "
         "| train (s) | MAP (s) | 1000 samples (s) |",

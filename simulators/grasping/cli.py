@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE, ManifoldPosterior
+from sbi_manifold.inference.map import riemannian_map
 from simulators.grasping.data import DatasetConfig, GraspDataset, generate_dataset, scene_seed
 from simulators.grasping.network import (
     ContextGraspPrior,
@@ -52,18 +53,22 @@ from simulators.grasping.network import (
     grasp_manifold,
     load_model,
     pack_context,
+    position_box,
     save_model,
+    unpack_context,
 )
 
-__all__ = ["TrainOptions", "EvalConfig", "train_model", "grasp_posterior", "plan_grasp",
-           "evaluate_model", "format_results", "main"]
+__all__ = ["TrainOptions", "EvalConfig", "train_model", "grasp_posterior", "scene_context",
+           "position_clamp", "plan_grasp", "evaluate_model", "summarize", "format_results",
+           "main"]
 
 METHODS = ("map", "mle", "best_of_prior")
 
 
 @dataclass(frozen=True)
 class TrainOptions:
-    """Training of the ensemble (see ``ManifoldNRE.train``); member i uses seed ``seed + i``."""
+    """Training of the ensemble (see ``ManifoldNRE.train``); member i uses seed ``seed + i``;
+    ``rotations``: copies of every scene turned about the vertical (``data.rotate_scenes``)."""
 
     ensemble: int = 3
     epochs: int = 20
@@ -71,6 +76,7 @@ class TrainOptions:
     learning_rate: float = 1e-3
     stop_after_epochs: int = 5
     seed: int = 0
+    rotations: int = 4
 
 
 @dataclass(frozen=True)
@@ -107,9 +113,10 @@ def train_model(data: str | os.PathLike, out: str | os.PathLike,
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
     dataset = GraspDataset(data)
-    theta, x, contexts, index = dataset.simulations()
+    theta, x, contexts, index = dataset.simulations(options.rotations)
     log(f"training on {len(dataset)} scenes x {dataset.success.shape[1]} grasps "
-        f"({int(x.sum())} successes, {x.mean().item():.1%})")
+        f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}), each scene "
+        f"also turned by multiples of {360 // options.rotations} degrees: {len(contexts)} scenes")
     trainer = ManifoldNRE(ContextGraspPrior(config.prior, config.resolution), grasp_manifold(),
                           estimator=GraspRatioNetwork(config))
     trainer.append_simulations(theta, x, contexts, context_index=index)
@@ -147,9 +154,28 @@ def scene_context(scene) -> torch.Tensor:
     return pack_context(scene.tsdf, scene.object_pose, scene.bbox[0], scene.bbox[1])
 
 
+def position_clamp(context: torch.Tensor, config: GraspNetworkConfig):
+    """``h (K, 7) -> h`` with the position clamped to the prior's box of this scene (the
+    support of p(x | V)); the orientation is left alone."""
+    _, _, low, high = unpack_context(torch.as_tensor(context).reshape(1, -1), config.resolution)
+    centre, half = position_box(low, high, config.prior)
+    lo, hi = centre - half, centre + half
+
+    def clamp(h: torch.Tensor) -> torch.Tensor:
+        return torch.cat([torch.maximum(torch.minimum(h[:, :3], hi), lo), h[:, 3:]], dim=1)
+
+    return clamp
+
+
 def plan_grasp(posterior: ManifoldPosterior, context: torch.Tensor, method: str,
-               config: EvalConfig, seed: int) -> np.ndarray:
+               config: EvalConfig, seed: int,
+               network_config: GraspNetworkConfig | None = None) -> np.ndarray:
     """A grasp (7,) float64 for one scene, conditioned on S = 1.
+
+    MAP and MLE maximise ``f(P(h))``, ``f = log r(S=1 | h, V) (+ log p(h | V))``, where ``P``
+    clamps the position onto the prior's box: both estimates live on the support of the prior
+    (the MLE is taken over the same domain, without the prior's density), and a maximiser on
+    the box's boundary is reached by projection instead of by steps that keep leaving it.
 
     Args:
         posterior: from :func:`grasp_posterior`.
@@ -157,20 +183,24 @@ def plan_grasp(posterior: ManifoldPosterior, context: torch.Tensor, method: str,
         method: ``"map"``, ``"mle"`` or ``"best_of_prior"``.
         config: the protocol (prior draws, steps, step sizes, optimiser).
         seed: seed of the prior draws.
+        network_config: the network's config (its prior box); default: the default config.
     """
-    success = torch.ones(1)  # condition on S = 1
-    if method == "best_of_prior":
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            draws = posterior.prior_at(context).sample((config.num_init_samples,)).reshape(-1, 7)
-        h = draws[torch.argmax(posterior.log_ratio(draws, success, context))]
-    elif method in ("map", "mle"):
-        h = posterior.map(success, context, num_init_samples=config.num_init_samples,
-                          num_to_optimize=config.num_to_optimize, num_iter=config.num_iter,
-                          learning_rate=config.learning_rate, prior=method == "map",
-                          optimizer=config.optimizer, seed=seed)
-    else:
+    if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    success = torch.ones(1)  # condition on S = 1
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        draws = posterior.prior_at(context).sample((config.num_init_samples,)).reshape(-1, 7)
+    if method == "best_of_prior":
+        h = draws[torch.argmax(posterior.log_ratio(draws, success, context))]
+    else:
+        clamp = position_clamp(context, network_config or GraspNetworkConfig())
+        potential = posterior.potential(success, context, prior=method == "map")
+        result = riemannian_map(lambda theta: potential(clamp(theta)), posterior.manifold, draws,
+                                num_to_optimize=config.num_to_optimize,
+                                num_iter=config.num_iter, learning_rate=config.learning_rate,
+                                optimizer=config.optimizer)
+        h = clamp(result.point[None])[0]
     h = h.detach().double().numpy()
     h[3:] /= np.linalg.norm(h[3:])
     return h
@@ -185,7 +215,8 @@ def _auc(scores: np.ndarray, labels: np.ndarray) -> float | None:
     return float(greater)
 
 
-def _evaluate_scene(sim, posterior, scene, config: EvalConfig) -> dict:
+def _evaluate_scene(sim, posterior, scene, config: EvalConfig,
+                    network_config: GraspNetworkConfig) -> dict:
     ctx = scene_context(scene)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(scene.seed)
@@ -200,7 +231,8 @@ def _evaluate_scene(sim, posterior, scene, config: EvalConfig) -> dict:
     for m, method in enumerate(METHODS):
         attempts = []
         for attempt in range(config.max_recomputes + 1):
-            h = plan_grasp(posterior, ctx, method, config, seed=scene.seed * 100 + 10 * m + attempt)
+            h = plan_grasp(posterior, ctx, method, config, seed=scene.seed * 100 + 10 * m + attempt,
+                           network_config=network_config)
             outcome = sim.simulate(h, scene)
             attempts.append({"h": h.tolist(), "reason": outcome.reason})
             if outcome.reason != "collision":
@@ -252,7 +284,7 @@ def evaluate_model(estimator, network_config: GraspNetworkConfig,
                 scene = sim.sample_scene(seed)
             except ValueError:
                 continue
-            record = _evaluate_scene(sim, posterior, scene, config)
+            record = _evaluate_scene(sim, posterior, scene, config, network_config)
             if path is not None:
                 _atomic_json(path, record)
             records.append(record)
@@ -324,7 +356,8 @@ def _cmd_generate(args) -> None:
 
 def _cmd_train(args) -> None:
     options = TrainOptions(ensemble=args.ensemble, epochs=args.epochs, batch_size=args.batch_size,
-                           learning_rate=args.lr, stop_after_epochs=args.patience, seed=args.seed)
+                           learning_rate=args.lr, stop_after_epochs=args.patience, seed=args.seed,
+                           rotations=args.rotations)
     train_model(args.data, args.out, options, show_progress=not args.quiet)
     print(f"model written to {args.out}")
 
@@ -359,7 +392,7 @@ def _cmd_grasp(args) -> None:
         scene = sim.sample_scene(args.seed)
         for attempt in range(config.max_recomputes + 1):  # recompute on pre-grasp collision
             h = plan_grasp(posterior, scene_context(scene), args.method, config,
-                           seed=args.seed * 100 + attempt)
+                           seed=args.seed * 100 + attempt, network_config=net_config)
             if sim.simulate(h, scene).reason != "collision":
                 break
         outcome = render_grasp(sim, scene, h, out)
@@ -391,6 +424,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--patience", type=int, default=5)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--rotations", type=int, choices=(1, 2, 4), default=4,
+                   help="augment with the scenes turned by multiples of 360/R degrees")
     t.set_defaults(run=_cmd_train)
 
     for name, helptext in (("evaluate", "MAP/MLE grasps on unseen scenes, success rates"),
@@ -414,7 +449,8 @@ def _parser() -> argparse.ArgumentParser:
             e.add_argument("--method", choices=METHODS, default="map")
             e.set_defaults(run=_cmd_grasp)
     for p in sub.choices.values():
-        p.add_argument("--threads", type=int, default=2, help="torch threads (at most 2 here)")
+        p.add_argument("--threads", type=int, default=1,
+                       help="torch threads (1 is fastest for these small networks on 2 cores)")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
     return parser
 
