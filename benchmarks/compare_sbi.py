@@ -176,11 +176,13 @@ PARAMS = {
 
 
 # ---- methods ----------------------------------------------------------------------------------
-def train_ours(task, theta, x, loss, cfg):
+def train_ours(task, theta, x, loss, ensemble, cfg):
     trainer = ManifoldNRE(task.prior, task.manifold)
     trainer.append_simulations(theta, x)
     # The same early-stopping patience as sbi's default (20 epochs).
-    est = trainer.train(loss=loss, seed=0, max_steps=cfg["max_steps"], stop_after_epochs=20)
+    est = trainer.train(
+        loss=loss, ensemble=ensemble, seed=0, max_steps=cfg["max_steps"], stop_after_epochs=20
+    )
     return trainer.build_posterior(est)
 
 
@@ -334,18 +336,20 @@ def run(cfg: dict) -> dict:
         ]
         modes = [task.posterior_mode(xo) for xo in obs]
         pairs = task.sample_joint(cfg["coverage_pairs"], seed=3)
-        for loss in ("nre", "bnre"):
+        for loss, ensemble in (("nre", 1), ("bnre", 1), ("nre", 4)):
             start = time.perf_counter()
-            post = train_ours(task, theta, x, loss, cfg)
+            post = train_ours(task, theta, x, loss, ensemble, cfg)
             train_time = time.perf_counter() - start
-            row = evaluate(
-                task, f"sbi_manifold {loss.upper()}", "ours", post, obs, refs, modes, pairs, cfg
+            name = f"sbi_manifold {loss.upper()}" + (
+                f" x{ensemble} ensemble" if ensemble > 1 else ""
             )
+            row = evaluate(task, name, "ours", post, obs, refs, modes, pairs, cfg)
             rows.append({**row, "train_time_s": train_time})
             print(json.dumps(rows[-1]), flush=True)
         for param in params:
             methods = ("NRE_A", "BNRE") if param != "raw 4-vector" else ("NRE_A",)
             for method in methods:
+                torch.manual_seed(0)  # sbi draws its split and batches from torch's generator
                 start = time.perf_counter()
                 model = train_sbi(task, theta, x, method, param, cfg)
                 train_time = time.perf_counter() - start

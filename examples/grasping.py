@@ -42,10 +42,10 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--scenes", type=int, default=80, help="training scenes")
     p.add_argument("--grasps", type=int, default=64, help="prior grasps per training scene")
-    p.add_argument("--ensemble", type=int, default=2)
-    p.add_argument("--epochs", type=int, default=15)
-    p.add_argument("--test-scenes", type=int, default=12)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--ensemble", type=int, default=3)
+    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--test-scenes", type=int, default=20)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest here)")
     p.add_argument("--seed", type=int, default=0)
     return p.parse_args()
 
@@ -88,16 +88,36 @@ def main() -> None:
     _pictures(estimator, net_config, eval_config, results, out)
     print(f"({time.perf_counter() - t:.0f} s)")
 
-    s = results["summary"]
-    print(f"\nWhat the numbers mean: the estimator saw {summary['scenes']} scenes "
-          f"({summary['grasps']} grasps, {summary['success_rate']:.1%} of them successful), "
-          f"about 0.1% of a paper-scale training set, so it has learned the coarse rules "
-          f"(approach direction, height relative to the object) more than object shapes. "
-          f"The paper reports 91% (MAP) and 87.3% (MLE) after training on millions of grasps; "
-          f"here the MAP reaches {s['map']['with_recomputes']:.0%} against "
-          f"{s['random']['success_rate']:.0%} for a random prior draw, on "
-          f"{s['scenes']} scenes (one scene moves a rate by {1 / max(s['scenes'], 1):.0%}). "
-          f"Total time {time.perf_counter() - start:.0f} s.")
+    print(_interpretation(summary, results["summary"]))
+    print(f"total time {time.perf_counter() - start:.0f} s")
+
+
+def _interpretation(data: dict, s: dict) -> str:
+    """What the table means, in words that follow the measured numbers."""
+    if s["scenes"] == 0:
+        return "no test scene could be evaluated"
+    n = s["scenes"]
+    lines = [
+        "",
+        "What the numbers mean:",
+        f"- The estimator was trained on {data['scenes']} scenes ({data['grasps']} grasps, "
+        f"{data['success_rate']:.1%} successful): a laptop-sized budget, orders of magnitude "
+        "below the paper's. The paper reports 91% (MAP) and 87.3% (MLE) in simulation.",
+        f"- A random prior draw succeeds {s['random']['success_rate']:.1%} of the time on "
+        f"these scenes; ranking 1000 prior draws by the learned ratio gives "
+        f"{s['best_of_prior']['with_recomputes']:.0%}, and the AUC "
+        f"{s['auc_prior_grasps'] or float('nan'):.2f} says how well log r(S=1|h,V) orders "
+        "successful above failed grasps on unseen objects.",
+        f"- MAP {s['map']['with_recomputes']:.0%} and MLE {s['mle']['with_recomputes']:.0%}: "
+        + ("the 300 gradient steps improve on the best prior draw."
+           if s["map"]["with_recomputes"] > s["best_of_prior"]["with_recomputes"] else
+           "300 gradient steps follow the estimator wherever it is wrong too; trained on few "
+           "scenes, its slope across the object's box is mostly noise, so the steps tend to "
+           "end at the box's edges and do no better than the unoptimised best draw. More "
+           "training data, not more steps, closes that gap."),
+        f"- Each scene moves a rate by {1 / n:.0%}; {n} scenes give rough numbers only.",
+    ]
+    return "\n".join(lines)
 
 
 def _pictures(estimator, net_config, eval_config, results, out: Path) -> None:

@@ -19,6 +19,9 @@ def test_generate_train_evaluate_grasp(tmp_path, capsys):
     main(["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs", "1",
           "--quiet"])  # resumes: both members are loaded
     assert capsys.readouterr().out.count("loaded from") == 2
+    with pytest.raises(ValueError, match="other options"):
+        main(["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs",
+              "2", "--quiet"])
 
     small = ["--num-init", "32", "--iters", "3", "--recomputes", "1", "--quiet", "--threads", "1"]
     main(["evaluate", "--model", str(model), "--out", str(ev), "--scenes", "2",

@@ -115,3 +115,34 @@ def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
         GraspDataset(copy)
     with pytest.raises(FileNotFoundError, match="dataset.json"):
         GraspDataset(tmp_path / "nothing")
+
+
+def test_quarter_turns_match_the_turned_tsdf(full):
+    from simulators.grasping.data import rotate_scenes
+    from simulators.grasping.hand import quat_to_matrix
+    from simulators.grasping.tsdf import TSDFVolume
+
+    ds = GraspDataset(full[0])
+    for k in range(4):
+        grid, pose, bbox, grasps = rotate_scenes(k, ds.tsdf, ds.pose, ds.bbox, ds.grasps)
+        volume = TSDFVolume.from_grid(grid[0])
+        np.testing.assert_allclose(volume.object_pose(), pose[0], atol=1e-5)
+        low, high = volume.object_bbox()
+        np.testing.assert_allclose(np.stack([low, high]), bbox[0], atol=1e-9)
+        turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+        turn_k = np.linalg.matrix_power(turn, k)
+        before = quat_to_matrix(ds.grasps[0, 0, 3:].astype(float))
+        after = quat_to_matrix(grasps[0, 0, 3:].astype(float))
+        np.testing.assert_allclose(after, turn_k @ before, atol=1e-5)
+        np.testing.assert_allclose(grasps[0, :, :3], ds.grasps[0, :, :3] @ turn_k.T, atol=1e-6)
+    full_turn = (ds.tsdf, ds.pose, ds.bbox, ds.grasps)
+    for _ in range(4):
+        full_turn = rotate_scenes(1, *full_turn)
+    np.testing.assert_array_equal(full_turn[0], ds.tsdf)
+    np.testing.assert_allclose(full_turn[3][..., :3], ds.grasps[..., :3], atol=1e-6)
+    theta, x, contexts, index = ds.simulations(rotations=4)
+    s, m = ds.success.shape
+    assert theta.shape == (4 * s * m, 7) and contexts.shape[0] == 4 * s
+    assert torch.equal(x[: s * m], x[s * m : 2 * s * m]) and int(index.max()) == 4 * s - 1
+    with pytest.raises(ValueError, match="rotations"):
+        ds.simulations(rotations=3)

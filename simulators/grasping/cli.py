@@ -12,8 +12,10 @@ experiments"): with :math:`\hat r` the ensemble's ratio and :math:`p(h \mid V)` 
 
 - MAP: :math:`\arg\max_h \log \hat r(S{=}1 \mid h, V) + \log p(h \mid V)`; MLE: the same without
   the prior term. 1000 prior draws are scored, the best is kept and optimised for 300
-  Riemannian steps (position step 0.008, orientation step 0.005; Riemannian Adam by default,
-  the paper's plain gradient steps with ``--optimizer sgd``).
+  Riemannian steps h <- exp_h(alpha grad f) (position step 0.008, orientation step 0.005: the
+  paper's plain gradient steps; ``--optimizer adam`` takes Riemannian Adam steps instead, whose
+  step length does not shrink where the estimated log ratio is flat, so that with a weakly
+  trained estimator they run to the edges of the prior's box).
 - best-of-prior: the prior draw with the largest :math:`\hat r(S{=}1 \mid h, V)` (no gradient
   steps); random: the success rate of plain prior draws (the data's base rate).
 
@@ -90,7 +92,7 @@ class EvalConfig:
     num_to_optimize: int = 1
     num_iter: int = 300
     learning_rate: tuple[float, float] = (0.008, 0.005)
-    optimizer: str = "adam"
+    optimizer: str = "sgd"
     max_recomputes: int = 3
     baseline_grasps: int = 32
 
@@ -109,14 +111,26 @@ def train_model(data: str | os.PathLike, out: str | os.PathLike,
     Each member is trained by ``ManifoldNRE`` on the scene-grouped data (negatives drawn from
     the conditional prior p(h | V)) and saved to ``out/member-i`` when done; members already on
     disk are loaded instead. The ensemble is written to ``out`` (``network.save_model``).
+
+    Raises:
+        ValueError: ``out`` holds a training run with other options, network or data.
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
     dataset = GraspDataset(data)
+    run = json.loads(json.dumps({"options": asdict(options), "network": config.to_dict(),
+                                 "data": asdict(dataset.config)}))
+    meta = out / "train.json"
+    if meta.is_file() and json.loads(meta.read_text()) != run:
+        raise ValueError(f"{str(out)!r} holds a model trained with other options, network or "
+                         "data; use another --out or delete it")
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_json(meta, run)
     theta, x, contexts, index = dataset.simulations(options.rotations)
+    turned = (f", each also turned by multiples of {360 // options.rotations} degrees "
+              f"({len(contexts)} scenes)" if options.rotations > 1 else "")
     log(f"training on {len(dataset)} scenes x {dataset.success.shape[1]} grasps "
-        f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}), each scene "
-        f"also turned by multiples of {360 // options.rotations} degrees: {len(contexts)} scenes")
+        f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}){turned}")
     trainer = ManifoldNRE(ContextGraspPrior(config.prior, config.resolution), grasp_manifold(),
                           estimator=GraspRatioNetwork(config))
     trainer.append_simulations(theta, x, contexts, context_index=index)
@@ -403,7 +417,9 @@ def _cmd_grasp(args) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sbi-grasp", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="sbi-grasp", description="Bayesian grasping by neural ratio estimation: generate "
+        "training data, train the ratio estimator, evaluate planned grasps, show one grasp.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="simulate scenes and prior grasps into shards")
@@ -435,7 +451,7 @@ def _parser() -> argparse.ArgumentParser:
         e.add_argument("--object-set", default="test")
         e.add_argument("--num-init", type=int, default=1000)
         e.add_argument("--iters", type=int, default=300)
-        e.add_argument("--optimizer", choices=("adam", "sgd"), default="adam")
+        e.add_argument("--optimizer", choices=("sgd", "adam"), default="sgd")
         e.add_argument("--recomputes", type=int, default=3)
         if name == "evaluate":
             e.add_argument("--out", default=None)
