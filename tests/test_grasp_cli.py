@@ -13,11 +13,11 @@ def test_generate_train_evaluate_grasp(tmp_path, capsys):
           "--quiet", "--threads", "1"])
     assert json.loads((data / "dataset.json").read_text())["complete"]
 
-    main(["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs", "1",
-          "--batch-size", "8", "--quiet", "--threads", "1"])
+    train = ["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs",
+             "1", "--batch-size", "8", "--quiet", "--threads", "1"]
+    main(train)
     assert (model / "model.pt").is_file() and (model / "member-1" / "model.pt").is_file()
-    main(["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs", "1",
-          "--quiet"])  # resumes: both members are loaded
+    main(train)  # resumes: both members are loaded
     assert capsys.readouterr().out.count("loaded from") == 2
     with pytest.raises(ValueError, match="other options"):
         main(["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs",

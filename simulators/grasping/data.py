@@ -329,9 +329,10 @@ class GraspDataset(torch.utils.data.Dataset):
         allow_incomplete: accept a folder whose generation has not finished.
 
     Attributes:
-        config: its :class:`DatasetConfig`; ``seeds (S,)``, ``tsdf (S, N, N, N)``,
-        ``pose (S, 4)``, ``bbox (S, 2, 3)``, ``grasps (S, M, 7)``, ``success (S, M)``,
-        ``reason (S, M)``, ``objects (S,)``: the shards' arrays concatenated in scene order.
+        config: its :class:`DatasetConfig`.
+        seeds: (S,) scene seeds; the other arrays are the shards' concatenated in scene order:
+            ``tsdf (S, N, N, N)``, ``pose (S, 4)``, ``bbox (S, 2, 3)``, ``grasps (S, M, 7)``,
+            ``success (S, M)``, ``reason (S, M)``, ``objects (S,)``.
 
     ``dataset[j]`` is a :class:`SceneBatch` of scene j alone; :meth:`batches` groups scenes.
 

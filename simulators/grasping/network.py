@@ -17,10 +17,11 @@ Architecture (paper, "Density ratio estimation"; encoder as VGN's):
   and reused for every grasp of that scene.
 - the head is an MLP with two hidden layers of 256 units on
   :math:`[e(V), \phi(p), S, \phi(B), u, \psi(q)]` whose output is the classifier's logit,
-  i.e. :math:`\log \hat r`. Here :math:`u = B^{-1}(x) \in [-1, 1]^3` is the position rescaled through the prior's
-  box bijection :math:`B(u) = m + s \odot u` (centre :math:`m`, half-sides :math:`s` of the
-  position box of :math:`p(x \mid V)`); :math:`\phi(B) = (m / (l/2), s / (l/2))` gives the box
-  itself, so that the head can also place :math:`h` in the workspace (table height);
+  i.e. :math:`\log \hat r`. Here :math:`u = B^{-1}(x) \in [-1, 1]^3` is the position rescaled
+  through the prior's box bijection :math:`B(u) = m + s \odot u` (centre :math:`m`, half-sides
+  :math:`s` of the position box of :math:`p(x \mid V)`); :math:`\phi(B) = (m / (l/2), s /
+  (l/2))` gives the box itself, so that the head can also place :math:`h` in the workspace
+  (table height);
   :math:`\phi(p)` is the object's position scaled by the workspace side :math:`l` and its yaw
   :math:`\gamma` as :math:`(\cos 2\gamma, \sin 2\gamma)` (a principal axis has period
   :math:`\pi`);
