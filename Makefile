@@ -4,7 +4,7 @@ PYTHON ?= python3
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 
-.PHONY: setup demo test lint docs bench clean
+.PHONY: setup demo demo-manifold test lint docs clean
 
 setup: $(STAMP)
 
@@ -19,6 +19,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) examples/grasping.py
 
+demo-manifold: $(STAMP)
+	$(PY) examples/manifold_inference.py
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
@@ -27,9 +30,6 @@ test: $(STAMP) lint
 
 docs: $(STAMP)
 	$(VENV)/bin/mkdocs build --strict
-
-bench: $(STAMP)
-	$(PY) benchmarks/run_all.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

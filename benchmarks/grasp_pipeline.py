@@ -89,7 +89,8 @@ def main() -> None:
         f"Training: {data['scenes']} scenes x {args.grasps} prior grasps of the 'train' objects "
         f"({data['success_rate']:.1%} successful), each also turned by 90/180/270 degrees; "
         f"ensemble of {args.ensemble}, at most {args.epochs} epochs. Test: "
-        f"{args.test_scenes} scenes of the unseen 'test' objects (seeds 1000000...). MAP/MLE: "
+        f"{args.test_scenes} scenes of the unseen 'test' objects (scene seeds "
+        "data.scene_seed(1000, j)), the same for every row. MAP/MLE: "
         "1000 prior draws, the best kept, 300 steps of 0.008 (position) / 0.005 "
         "(orientation), position kept in the prior's box; sgd = the paper's plain Riemannian "
         "gradient steps, adam = Riemannian Adam. A grasp in collision at its pre-grasp pose is "
@@ -98,7 +99,8 @@ def main() -> None:
         "(1st try) | random prior draw | AUC of log r on prior grasps |",
         "|---|---|---|---|---|---|",
         *[_row(name, s) for name, s in runs.items()], "",
-        "Timings (s): " + ", ".join(f"{k} {v:.0f}" for k, v in timings.items()), "",
+        "Timings (s; a stage read back from --out costs about 0): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in timings.items()), "",
     ]
     (RESULTS / "grasp_pipeline.md").write_text("\n".join(lines))
     print("\n".join(lines))
