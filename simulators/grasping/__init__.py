@@ -4,6 +4,13 @@ depth images fused into a TSDF, the grasp prior p(h | V), and fast grasp trials.
 ``GraspSimulator`` is the entry point; see ``simulator.py``.
 """
 
+import os
+
+# Open3D's OpenMP threads spin-wait between frames and burn a whole core otherwise (TSDF fusion
+# measured 46 ms CPU per scene instead of 15 ms). It must be set before torch or Open3D start their
+# OpenMP runtime; a value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 from simulators.grasping.hand import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.simulator import GraspSimulator, Scene, SimulatorConfig, check_grasps
 from simulators.grasping.trial import REASONS, Outcome, TrialConfig
