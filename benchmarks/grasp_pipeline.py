@@ -22,9 +22,9 @@ from pathlib import Path
 
 import torch
 
-from simulators.grasping.cli import EvalConfig, TrainOptions, evaluate_model, train_model
 from simulators.grasping.data import DatasetConfig, generate_dataset
 from simulators.grasping.network import GraspNetworkConfig, load_model
+from simulators.grasping.pipeline import EvalConfig, TrainOptions, evaluate_model, train_model
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -26,15 +26,15 @@ from pathlib import Path
 
 import torch
 
-from simulators.grasping.cli import (
+from simulators.grasping.data import DatasetConfig, generate_dataset
+from simulators.grasping.network import GraspNetworkConfig
+from simulators.grasping.pipeline import (
     EvalConfig,
     TrainOptions,
     evaluate_model,
     format_results,
     train_model,
 )
-from simulators.grasping.data import DatasetConfig, generate_dataset
-from simulators.grasping.network import GraspNetworkConfig
 
 
 def _parse() -> argparse.Namespace:

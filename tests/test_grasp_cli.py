@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from simulators.grasping.cli import EvalConfig, format_results, main, summarize
+from simulators.grasping.cli import main
+from simulators.grasping.pipeline import EvalConfig, format_results, summarize
 
 
 def test_generate_train_evaluate_grasp(tmp_path, capsys):

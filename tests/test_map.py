@@ -2,9 +2,21 @@
 
 import pytest
 import torch
+from sbi.utils import BoxUniform
+from torch import nn
 
-from sbi_manifold.distributions import UniformBox
-from sbi_manifold.inference.map import BlockGeometry, factor_step_sizes, riemannian_map
+from sbi_manifold.distributions import (
+    HypersphericalUniform,
+    PowerSpherical,
+    ProductDistribution,
+    UniformBox,
+)
+from sbi_manifold.inference.map import (
+    BlockGeometry,
+    factor_step_sizes,
+    riemannian_map,
+    support_box,
+)
 from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from simulators.toy import DirectionTask, PoseTask, RotationTask
@@ -76,21 +88,152 @@ def test_map_pose_with_per_factor_steps(optimizer):
     assert (res.points[:, :3].abs() <= task.box).all()
 
 
-def test_map_stays_in_a_box_support():
-    # log p(theta) = theta on [-1, 1]: the maximiser is the boundary theta = 1; steps that leave
-    # the box are undone and shortened, so the estimate approaches 1 from inside.
-    prior = UniformBox(-torch.ones(1), torch.ones(1))
-    init = prior.sample((200,))
-
+def test_map_without_bounds_stays_in_a_support_it_cannot_project_onto():
+    # log f(theta) = theta on [-1, 1] with the box unknown to the optimiser: steps that reach
+    # -inf are undone and shortened, so the estimate approaches 1 from inside (the fallback).
     def objective(theta):
-        return (
-            theta[:, 0]
-            + prior.log_prob(theta.clamp(-1, 1))
-            + torch.where(theta.abs().max(-1).values > 1, float("-inf"), 0.0)
-        )
+        return theta[:, 0] + torch.where(theta.abs().max(-1).values > 1, float("-inf"), 0.0)
 
+    init = UniformBox(-torch.ones(1), torch.ones(1)).sample((200,))
     res = riemannian_map(objective, Euclidean(1), init, num_iter=200, learning_rate=0.05)
     assert 0.99 < float(res.point) <= 1.0
+
+
+class GaussianRatio(nn.Module):
+    """log r(theta, x) = -|theta - x|^2 / (2 sigma^2): an isotropic Gaussian likelihood."""
+
+    def __init__(self, sigma: float = 0.5):
+        super().__init__()
+        self.sigma = sigma
+
+    def forward(self, theta, x, context=None):
+        return -((theta - x) ** 2).sum(-1) / (2 * self.sigma**2)
+
+
+# Coordinates within which a MAP on the box's boundary must land on the exact mode.
+BOX_TOL = 1e-3
+
+
+@pytest.mark.parametrize("box", ["uniform_box", "sbi_box_uniform"])
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+@pytest.mark.parametrize("centre", [(2.0, 0.3), (1.5, -2.0)])
+def test_map_on_the_box_boundary_is_the_projected_likelihood_mode(box, optimizer, centre):
+    # Flat prior on [-1, 1]^2, isotropic Gaussian likelihood centred outside it: the posterior
+    # mode is the projection clamp(centre, -1, 1), on an edge (2, 0.3) or a corner (1.5, -2).
+    low, high = -torch.ones(2), torch.ones(2)
+    prior = UniformBox(low, high) if box == "uniform_box" else BoxUniform(low, high)
+    post = ManifoldPosterior(GaussianRatio(), prior, Euclidean(2))
+    x = torch.tensor(centre)
+    res = post.map(x, num_iter=300, optimizer=optimizer, seed=0, return_result=True)
+    assert (res.point - x.clamp(-1, 1)).abs().max() < BOX_TOL
+    assert torch.isfinite(prior.log_prob(res.points)).all()  # inside the support, high included
+    assert ((res.points >= low) & (res.points <= high)).all()
+    # The value on the edge beats every interior point the old undo-and-halve rule stalled at.
+    assert float(res.value) > float(post.log_prob(x.clamp(-1, 1) * 0.99, x))
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+def test_map_pose_with_the_mode_on_the_box_face(optimizer):
+    # R^3 x S^3: the markers seen far outside a small position box; the exact mode has the
+    # clipped position (x on the face x = b) and the orientation that best fits it.
+    task = PoseTask(box=0.2)
+    theta = torch.tensor([0.5, -0.1, 0.05, 0.9, 0.1, -0.3, 0.2], dtype=torch.float64)
+    theta[3:] /= theta[3:].norm()
+    x = task.simulator(theta, seed=0)
+    post = _posterior(task)
+    lr = (0.008, 0.005) if optimizer == "adam" else (1e-3, 1e-3)
+    res = post.map(x, learning_rate=lr, optimizer=optimizer, seed=1, return_result=True)
+    mode = task.posterior_mode(x)
+    assert float(mode[0]) == pytest.approx(task.box)
+    assert float((res.point[:3] - mode[:3]).abs().max()) < BOX_TOL
+    assert float(Quaternion().dist(res.point[3:], mode[3:])) < TOL
+    assert abs(float(res.point[0]) - task.box) < 1e-6  # exactly on the face
+    assert (res.points[:, :3].abs() <= task.box).all()
+    assert _on_manifold(task.manifold, res.points)
+
+
+def test_projected_steps_slide_along_the_edge():
+    # One start on the edge x = 1, far from the mode (1, 0.3) of a likelihood centred at
+    # (2, 0.3): the projected step keeps the start moving along the edge.
+    bounds = (-torch.ones(2), torch.ones(2))
+    centre = torch.tensor([[2.0, 0.3]])
+
+    def objective(theta):
+        return -((theta - centre) ** 2).sum(-1) / 0.5
+
+    init = torch.tensor([[1.0, -0.9]])
+    for optimizer, lr in (("sgd", 0.05), ("adam", 0.02)):
+        res = riemannian_map(
+            objective,
+            Euclidean(2),
+            init,
+            num_iter=300,
+            learning_rate=lr,
+            optimizer=optimizer,
+            bounds=bounds,
+        )
+        assert (res.point - torch.tensor([1.0, 0.3])).abs().max() < BOX_TOL
+
+
+def test_bounds_one_box_per_start_and_initial_points_projected():
+    # Two starts with boxes [0, 1] and [2, 3]: each climbs to its own upper bound; a start
+    # given outside its box is projected onto it first.
+    init = torch.tensor([[0.5], [5.0]])
+    bounds = (torch.tensor([[0.0], [2.0]]), torch.tensor([[1.0], [3.0]]))
+    res = riemannian_map(
+        lambda t: -((t[:, 0] - 10.0) ** 2),
+        Euclidean(1),
+        init,
+        num_to_optimize=2,
+        num_iter=100,
+        learning_rate=0.1,
+        bounds=bounds,
+    )
+    assert torch.allclose(res.points[:, 0], torch.tensor([3.0, 1.0]))
+
+
+def test_support_box_reads_boxes_off_priors():
+    manifold = Product(Euclidean(3), Quaternion())
+    box = UniformBox(torch.tensor([0.0, -1.0, 0.5]), torch.tensor([1.0, 1.0, 2.0]))
+    low, high = support_box(ProductDistribution([box, HypersphericalUniform(4)]), manifold)
+    assert torch.equal(low[:3], box.low) and torch.equal(high[:3], box.high)
+    assert torch.isinf(low[3:]).all() and (low[3:] < 0).all() and (high[3:] > 0).all()
+    # sbi's BoxUniform excludes `high`: the bound is the float just below it
+    low, high = support_box(BoxUniform(torch.zeros(2), torch.ones(2)), Euclidean(2))
+    assert (high < 1).all() and (high > 1 - 1e-6).all() and torch.equal(low, torch.zeros(2))
+    assert torch.isfinite(BoxUniform(torch.zeros(2), torch.ones(2)).log_prob(high))
+    # float64 priors, float32 iterates: bounds rounded inwards
+    wide = UniformBox(
+        torch.tensor([0.1], dtype=torch.float64), torch.tensor([0.7], dtype=torch.float64)
+    )
+    low, high = support_box(wide, Euclidean(1))
+    assert low.dtype == torch.float32 and float(low) >= 0.1 and float(high) <= 0.7
+    # batched (conditional) boxes keep their batch shape
+    batched = UniformBox(torch.zeros(5, 2), torch.ones(5, 2))
+    assert support_box(batched, Euclidean(2))[0].shape == (5, 2)
+    # no box: None; a box on coordinates the manifold curves is ignored
+    assert support_box(PowerSpherical(torch.tensor([0.0, 0.0, 1.0]), 5.0), Sphere(2)) is None
+    assert support_box(UniformBox(-torch.ones(3), torch.ones(3)), Sphere(2)) is None
+    with pytest.raises(ValueError, match="event_shape"):
+        support_box(box, manifold)
+
+
+def test_bad_bounds():
+    manifold = Product(Euclidean(1), Sphere(1))
+    init = torch.tensor([[0.0, 1.0, 0.0]])
+    fn = lambda t: -(t**2).sum(-1)  # noqa: E731
+    with pytest.raises(ValueError, match="Euclidean factors"):
+        riemannian_map(fn, manifold, init, bounds=(-torch.ones(3), torch.ones(3)))
+    with pytest.raises(ValueError, match="shape"):
+        riemannian_map(fn, manifold, init, bounds=(-torch.ones(2), torch.ones(2)))
+    inf = torch.tensor([torch.inf, torch.inf])
+    with pytest.raises(ValueError, match="low <= high"):
+        riemannian_map(
+            fn,
+            manifold,
+            init,
+            bounds=(torch.cat([torch.ones(1), -inf]), torch.cat([-torch.ones(1), inf])),
+        )
 
 
 def test_map_time_budget_7d_small_head():

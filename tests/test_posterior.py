@@ -4,9 +4,14 @@ import pytest
 import torch
 from torch import nn
 
-from sbi_manifold.distributions import PowerSpherical
+from sbi_manifold.distributions import (
+    HypersphericalUniform,
+    PowerSpherical,
+    ProductDistribution,
+    UniformBox,
+)
 from sbi_manifold.inference import ManifoldNRE, ManifoldPosterior
-from sbi_manifold.manifolds import Sphere
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from simulators.toy import DirectionTask, PoseTask
 from simulators.toy.exact import ExactRatioEstimator
 
@@ -84,6 +89,37 @@ def test_conditional_prior_sets_the_map():
     assert torch.isfinite(post.prior_at(mu).log_prob(samples)).all()
     with pytest.raises(ValueError, match="context"):
         post.map(x)
+
+
+class BoxContextRatio(nn.Module):
+    """log r = -|p - x_p|^2 / 2 s^2 + 4 (q . x_q)^2 on R^2 x S^3; the context only sets the box."""
+
+    def forward(self, theta, x, context=None):
+        p, q = theta[:, :2], theta[:, 2:]
+        return -((p - x[:, :2]) ** 2).sum(-1) / 0.5 + 4.0 * (q * x[:, 2:]).sum(-1) ** 2
+
+
+def test_map_and_mle_project_onto_the_box_of_the_context():
+    # Conditional prior p(theta | c) = U([c - 0.5, c + 0.5]) x U(S^3): the likelihood peaks at
+    # p = (2, 0.3) outside every box, so the MAP and the MLE (over the prior's support) are the
+    # projection of (2, 0.3) onto the box of the context given, and q = +-x_q.
+    def prior(context):
+        half = torch.full_like(context, 0.5)
+        box = UniformBox(context - half, context + half)
+        return ProductDistribution([box, HypersphericalUniform(4).expand(context.shape[:1])])
+
+    manifold = Product(Euclidean(2), Quaternion())
+    post = ManifoldPosterior(BoxContextRatio(), prior, manifold)
+    q = torch.tensor([0.5, 0.5, -0.5, 0.5])
+    x = torch.cat([torch.tensor([2.0, 0.3]), q])
+    for context in (torch.tensor([0.0, 0.0]), torch.tensor([1.0, 0.6])):
+        expected = torch.minimum(torch.maximum(x[:2], context - 0.5), context + 0.5)
+        for use_prior in (True, False):
+            est = post.map(x, context=context, prior=use_prior, seed=0)
+            assert (est[:2] - expected).abs().max() < 1e-3
+            assert float(Quaternion().dist(est[2:], q)) < 0.01
+            assert torch.isfinite(post.prior_at(context).log_prob(est))
+            manifold.check(est[None], atol=1e-6)
 
 
 def test_estimator_without_embed():

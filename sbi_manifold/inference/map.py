@@ -15,11 +15,22 @@ the Riemannian Adam direction (``optimizer="adam"``, Becigneul & Ganea 2019: mom
 carried along by vector transport, here the projection onto the new tangent space), which makes
 the step length insensitive to the scale of :math:`\nabla f`.
 
+Box constraints (a prior uniform on a box :math:`[l, u]` over a Euclidean factor, e.g. the
+position of a grasp) are handled by a *projected* step: after the exponential map the point is
+clamped component-wise onto the box,
+
+.. math:: \theta_{k+1} = \Pi_{[l, u]}\big(\exp_{\theta_k}(\alpha_i \, d_k)\big),
+    \qquad \Pi_{[l, u]}(\theta)_j = \min(\max(\theta_j, l_j), u_j),
+
+so the iterate stays on the support and keeps moving along the box's faces towards a maximiser
+on the boundary (projected gradient ascent). :func:`support_box` reads the box off a prior. Any
+other way of leaving the support (value :math:`-\infty` or NaN at a point the box does not
+exclude) is undone and that start's step size halved: a fallback for supports that are not boxes.
+
 Protocol: score all initial points once, keep the ``num_to_optimize`` best, optimise them in one
 batch (the loss is summed over independent starts, so each start sees its own gradient), keep the
-best iterate of each start, and return the best overall. A step that leaves the support of the
-objective (value :math:`-\infty` or NaN, e.g. outside a box prior) is undone and that start's
-step size halved. Returned points are projected onto the manifold.
+best iterate of each start, and return the best overall. Returned points are projected onto the
+manifold (and into the box).
 """
 
 from __future__ import annotations
@@ -29,7 +40,9 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
+from torch.distributions import Distribution, Independent, Uniform
 
+from sbi_manifold.distributions import ProductDistribution, UniformBox
 from sbi_manifold.manifolds import Euclidean, Manifold, Sphere
 
 __all__ = [
@@ -40,6 +53,8 @@ __all__ = [
     "factor_step_sizes",
     "evaluate_in_chunks",
     "factor_row",
+    "support_box",
+    "project_box",
 ]
 
 
@@ -96,13 +111,13 @@ class BlockGeometry:
     to whole (N, D) tensors at once.
 
     With the (D, F) indicator matrix :math:`B` of the sphere factors' coordinates, per-factor
-    inner products are :math:`((x \odot u) B) B^	op` (zero on Euclidean coordinates), so
+    inner products are :math:`((x \odot u) B) B^\top` (zero on Euclidean coordinates), so
 
     .. math::
 
-        P_x u = u - ((x \odot u) B B^	op) \odot x, \qquad
+        P_x u = u - ((x \odot u) B B^\top) \odot x, \qquad
         \exp_x(u) = \cos(n) \odot x + \operatorname{sinc}(n) \odot u,\quad
-        n = \sqrt{(u \odot u) B}\, B^	op,
+        n = \sqrt{(u \odot u) B}\, B^\top,
 
     which is the flat step :math:`x + u` where :math:`n = 0`, i.e. on Euclidean coordinates.
     This avoids splitting and joining tensors in the inner loops of MAP and MCMC.
@@ -167,6 +182,118 @@ def geometry(manifold: Manifold) -> BlockGeometry | Manifold:
     return BlockGeometry(manifold) if BlockGeometry.supports(manifold) else manifold
 
 
+Bounds = tuple[Tensor, Tensor]
+
+
+def _box_of(distribution: Distribution) -> Bounds | None:
+    """Closed bounds (float64, shape (*batch, D)) of a box distribution, or None."""
+    if isinstance(distribution, UniformBox):
+        return distribution.low.double(), distribution.high.double()
+    if (
+        isinstance(distribution, Independent)
+        and isinstance(distribution.base_dist, Uniform)
+        and len(distribution.event_shape) == 1
+        and distribution.reinterpreted_batch_ndims == 1
+    ):  # sbi's BoxUniform; torch's Uniform gives log(0) at high, so stop one float below it
+        base = distribution.base_dist
+        high = base.high.double()
+        return base.low.double(), torch.nextafter(high, torch.full_like(high, -torch.inf))
+    if isinstance(distribution, ProductDistribution):
+        parts = [_box_of(d) for d in distribution.distributions]
+        if all(part is None for part in parts):
+            return None
+        batch = tuple(distribution.batch_shape)
+        device = next(part[0].device for part in parts if part is not None)
+        lows, highs = [], []
+        for d, part in zip(distribution.distributions, parts, strict=True):
+            n = int(d.event_shape[0])
+            if part is None:
+                inf = torch.full((n,), torch.inf, dtype=torch.float64, device=device)
+                part = (-inf, inf)
+            lows.append(part[0].double().expand(*batch, n))
+            highs.append(part[1].double().expand(*batch, n))
+        return torch.cat(lows, -1), torch.cat(highs, -1)
+    return None
+
+
+def _round_inward(low: Tensor, high: Tensor, dtype: torch.dtype) -> Bounds:
+    """low, high cast to dtype, each rounded towards the inside of [low, high]."""
+    lo, hi = low.to(dtype), high.to(dtype)
+    lo = torch.where(lo.double() < low, torch.nextafter(lo, torch.full_like(lo, torch.inf)), lo)
+    hi = torch.where(hi.double() > high, torch.nextafter(hi, torch.full_like(hi, -torch.inf)), hi)
+    return lo, hi
+
+
+def _euclidean_coordinates(manifold: Manifold) -> Tensor:
+    """(D,) bool: True on the coordinates of Euclidean factors."""
+    return torch.cat([torch.full((f.D,), isinstance(f, Euclidean)) for f in manifold.factors])
+
+
+def support_box(
+    distribution: Distribution, manifold: Manifold, dtype: torch.dtype = torch.float32
+) -> Bounds | None:
+    r"""The box :math:`[l, u]` a prior's support spans on the Euclidean factors of ``manifold``.
+
+    Recognised boxes: :class:`~sbi_manifold.distributions.UniformBox`, sbi's ``BoxUniform``
+    (``Independent(Uniform)``, whose support excludes ``high``: the bound is the largest float
+    below it) and, factor by factor, :class:`~sbi_manifold.distributions.ProductDistribution`.
+    Coordinates that are not on a Euclidean factor of ``manifold``, or whose factor is not a box,
+    get :math:`l = -\infty, u = +\infty`. Bounds are cast to ``dtype`` and rounded inwards, so
+    every point of the closed box ``[low, high]`` has a finite prior density.
+
+    Args:
+        distribution: the prior (for a conditional prior: its distribution for one context).
+        manifold: the parameter manifold; ``manifold.D`` must equal the event size.
+        dtype: dtype of the returned bounds (that of the iterates).
+
+    Returns:
+        ``(low, high)`` of shape (*batch_shape, D), or None when no coordinate is bounded.
+    """
+    if tuple(distribution.event_shape) != (manifold.D,):
+        raise ValueError(
+            f"distribution has event_shape {tuple(distribution.event_shape)} but the manifold "
+            f"{manifold!r} has points of size {manifold.D}"
+        )
+    box = _box_of(distribution)
+    if box is None:
+        return None
+    flat = _euclidean_coordinates(manifold).to(box[0].device)
+    low = torch.where(flat, box[0], -torch.inf)
+    high = torch.where(flat, box[1], torch.inf)
+    if not (torch.isfinite(low).any() or torch.isfinite(high).any()):
+        return None
+    return _round_inward(low, high, dtype)
+
+
+def project_box(x: Tensor, bounds: Bounds | None) -> Tensor:
+    """Clamp points x (N, D) component-wise into the box ``bounds = (low, high)`` (broadcast
+    against x); x itself when ``bounds`` is None."""
+    if bounds is None:
+        return x
+    return torch.maximum(torch.minimum(x, bounds[1]), bounds[0])
+
+
+def _check_bounds(manifold: Manifold, bounds: Bounds, init: Tensor) -> Bounds:
+    """bounds as (1 or N, D) tensors of init's dtype, checked against the manifold."""
+    low, high = (torch.as_tensor(b, dtype=init.dtype, device=init.device) for b in bounds)
+    n, d = init.shape
+    if low.shape != high.shape or low.shape not in ((d,), (1, d), (n, d)):
+        raise ValueError(
+            f"bounds must be (low, high) of shape ({d},) or ({n}, {d}), got "
+            f"{tuple(low.shape)} and {tuple(high.shape)}"
+        )
+    low, high = low.reshape(-1, d), high.reshape(-1, d)
+    if (low > high).any() or torch.isnan(low).any() or torch.isnan(high).any():
+        raise ValueError("bounds must satisfy low <= high in every coordinate")
+    curved = ~_euclidean_coordinates(manifold).to(init.device)
+    if (torch.isfinite(low[:, curved]).any()) or torch.isfinite(high[:, curved]).any():
+        raise ValueError(
+            f"bounds may be finite only on the Euclidean factors of {manifold!r} (use -inf/inf "
+            "on the others)"
+        )
+    return low, high
+
+
 def _finite_or(values: Tensor, fill: float) -> Tensor:
     return torch.where(torch.isfinite(values), values, torch.full_like(values, fill))
 
@@ -181,6 +308,7 @@ def riemannian_map(
     optimizer: str = "adam",
     betas: tuple[float, float] = (0.9, 0.999),
     eps: float = 1e-8,
+    bounds: Bounds | None = None,
 ) -> MAPResult:
     r"""Maximise ``objective`` on ``manifold`` from the best of ``init`` by Riemannian ascent.
 
@@ -195,9 +323,12 @@ def riemannian_map(
             for R^3 x S^3.
         optimizer: ``"adam"`` (Riemannian Adam) or ``"sgd"`` (plain Riemannian gradient).
         betas, eps: Adam's coefficients.
+        bounds: ``(low, high)``, each of shape (D,) or (N, D) (one box per initial point), a
+            closed box on the Euclidean coordinates (``-inf``/``inf`` elsewhere, e.g. from
+            :func:`support_box`). The initial points and every step are projected onto it.
 
     Returns:
-        A :class:`MAPResult`; ``point`` lies on the manifold to 1e-6.
+        A :class:`MAPResult`; ``point`` lies on the manifold to 1e-6 and in ``bounds``.
     """
     if optimizer not in ("adam", "sgd"):
         raise ValueError(f"optimizer must be 'adam' or 'sgd', got {optimizer!r}")
@@ -209,12 +340,17 @@ def riemannian_map(
         )
     rates = factor_step_sizes(manifold, learning_rate)
     geo = geometry(manifold)
+    box = None if bounds is None else _check_bounds(manifold, bounds, init)
+    init = project_box(init, box)
 
     scores = _finite_or(evaluate_in_chunks(objective, init), float("-inf"))
     if not torch.isfinite(scores).any():
         raise ValueError("the objective is -inf or NaN at every initial point")
     k = min(int(num_to_optimize), init.shape[0])
-    x = init[torch.topk(scores, k).indices].detach().clone()
+    kept = torch.topk(scores, k).indices
+    x = init[kept].detach().clone()
+    if box is not None and box[0].shape[0] > 1:
+        box = (box[0][kept], box[1][kept])
     step_scale = torch.ones(k, 1, dtype=x.dtype)
     lr = factor_row(manifold, rates, x.dtype)
     m1 = torch.zeros_like(x)
@@ -241,12 +377,12 @@ def riemannian_map(
                 direction = geo.proju(prev_x, direction)
             else:
                 direction = rgrad
-            x = geo.expmap(prev_x, lr * step_scale * direction)
+            x = project_box(geo.expmap(prev_x, lr * step_scale * direction), box)
             with torch.enable_grad():
                 val, grad = value_and_grad(x)
             bad = ~torch.isfinite(val)
             if bad.any():
-                # Undo the step for starts that left the support and halve their step size.
+                # Left a support that is not the box: undo the step and halve the step size.
                 x = torch.where(bad[:, None], prev_x, x)
                 val = torch.where(bad, prev_v, val)
                 grad = torch.where(bad[:, None], prev_g, grad)
@@ -259,7 +395,7 @@ def riemannian_map(
             history.append(best_v.max())
             prev_x, prev_v, prev_g = x, val, grad
 
-    points = manifold.projx(best_x)
+    points = project_box(manifold.projx(best_x), box)
     values = _finite_or(evaluate_in_chunks(objective, points), float("-inf"))
     order = torch.argsort(values, descending=True)
     points, values = points[order], values[order]

@@ -389,7 +389,7 @@ class ManifoldNRE:
         self, sims: Simulations, train_idx: Tensor, val_idx: Tensor, config: TrainConfig
     ) -> Tensor:
         """Negatives drawn once, so that validation losses of different epochs compare."""
-        k = config.num_negatives
+        k = config.validation_negatives_for()
         if self.conditional:
             val = sims.rows(val_idx)
             return self.sample_negatives(val.theta, val.contexts, k, val.context_index)

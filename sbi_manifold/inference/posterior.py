@@ -12,7 +12,8 @@ whose logarithm :meth:`ManifoldPosterior.log_prob` returns (normalised only when
 :math:`\hat r` is exact). The observation (and context) are embedded once per call and the
 embedding reused for every :math:`\theta`, so MAP from many starts and batched MCMC cost one
 head evaluation per point. :meth:`~ManifoldPosterior.map` follows the paper's protocol
-(:mod:`sbi_manifold.inference.map`); :meth:`~ManifoldPosterior.sample` offers
+(:mod:`sbi_manifold.inference.map`), with projected steps on the box of a box-uniform prior
+factor (that of the given context for a conditional prior); :meth:`~ManifoldPosterior.sample` offers
 sampling-importance-resampling from the prior and Riemannian MCMC
 (:mod:`sbi_manifold.inference.mcmc`). Every returned point lies on the manifold.
 """
@@ -27,7 +28,12 @@ from torch import Tensor, nn
 from torch.distributions import Distribution
 
 from sbi_manifold.distributions import check_conditional_prior, is_conditional_prior
-from sbi_manifold.inference.map import MAPResult, evaluate_in_chunks, riemannian_map
+from sbi_manifold.inference.map import (
+    MAPResult,
+    evaluate_in_chunks,
+    riemannian_map,
+    support_box,
+)
 from sbi_manifold.inference.mcmc import MCMCResult, SIRResult, metropolis, sir
 from sbi_manifold.manifolds import Manifold
 
@@ -260,6 +266,12 @@ class ManifoldPosterior:
         Draws ``num_init_samples`` points from the prior, scores them once, optimises the
         ``num_to_optimize`` best for ``num_iter`` Riemannian steps (one step size per manifold
         factor, e.g. ``(0.008, 0.005)`` for R^3 x S^3) and returns the best point found.
+        Where the prior is uniform on a box over a Euclidean factor (``UniformBox``, sbi's
+        ``BoxUniform``, alone or inside a ``ProductDistribution``; for a conditional prior the
+        box of this context), every step is projected onto that box
+        (:func:`~sbi_manifold.inference.map.support_box`), so a maximiser on the box's boundary
+        is reached. The MLE is taken over the same support: the ratio estimator is only trained
+        where the prior puts mass.
 
         Args:
             x, context: the observation (default x when None) and its context.
@@ -274,7 +286,8 @@ class ManifoldPosterior:
             return_result: return the full :class:`~sbi_manifold.inference.map.MAPResult`.
 
         Returns:
-            The estimate, shape (D,), on the manifold to 1e-6 (or the MAPResult).
+            The estimate, shape (D,), on the manifold to 1e-6 and in the prior's box (or the
+            MAPResult).
         """
         if num_init_samples < 1:
             raise ValueError(f"num_init_samples must be >= 1, got {num_init_samples}")
@@ -282,6 +295,7 @@ class ManifoldPosterior:
         with seeded(seed):
             init = self._sample_prior(cb, num_init_samples)
         objective = self.potential(xb, cb, prior=prior)
+        bounds = self._prior_box(cb)
         result = riemannian_map(
             objective,
             self.manifold,
@@ -290,8 +304,22 @@ class ManifoldPosterior:
             num_iter=num_iter,
             learning_rate=learning_rate,
             optimizer=optimizer,
+            bounds=bounds,
         )
         return result if return_result else result.point
+
+    def _prior_box(self, cb: Tensor | None) -> tuple[Tensor, Tensor] | None:
+        """The (D,) bounds of the prior's box for one context (see ``support_box``), or None."""
+        box = support_box(self._prior_dist(cb), self.manifold)
+        if box is None:
+            return None
+        low, high = (b.reshape(-1, self.manifold.D).to(self._device) for b in box)
+        if low.shape[0] != 1:
+            raise ValueError(
+                f"the prior for one context must have a single batch element, got batch shape "
+                f"{tuple(box[0].shape[:-1])}"
+            )
+        return low[0], high[0]
 
     def _sample_prior(self, cb: Tensor | None, n: int) -> Tensor:
         with torch.no_grad():

@@ -114,6 +114,11 @@ class TrainConfig:
     num_negatives: int = 1
     max_steps: int = 10_000
     show_progress: bool = False
+    lr_schedule: str = "plateau"
+    lr_factor: float = 0.5
+    lr_patience: int | None = None
+    min_lr_ratio: float = 0.01
+    num_validation_negatives: int = 16
 
     def __post_init__(self) -> None:
         if self.batch_size < 2:
@@ -126,6 +131,33 @@ class TrainConfig:
             raise ValueError(f"stop_after_epochs must be >= 1, got {self.stop_after_epochs}.")
         if self.num_negatives < 1:
             raise ValueError(f"num_negatives must be >= 1, got {self.num_negatives}.")
+        if self.lr_schedule not in ("plateau", "cosine", "constant"):
+            raise ValueError(
+                f"lr_schedule must be 'plateau', 'cosine' or 'constant', got {self.lr_schedule!r}."
+            )
+        if not 0.0 < self.lr_factor < 1.0:
+            raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}.")
+        if self.lr_patience is not None and self.lr_patience < 1:
+            raise ValueError(f"lr_patience must be >= 1 or None, got {self.lr_patience}.")
+        if not 0.0 < self.min_lr_ratio <= 1.0:
+            raise ValueError(f"min_lr_ratio must be in (0, 1], got {self.min_lr_ratio}.")
+        if self.num_validation_negatives < 1:
+            raise ValueError(
+                f"num_validation_negatives must be >= 1, got {self.num_validation_negatives}."
+            )
+
+    @property
+    def plateau_patience(self) -> int:
+        """Epochs without improvement before the step size is cut: ``lr_patience``, or by
+        default a quarter of ``stop_after_epochs`` (at least 1), so that the step size is cut
+        a few times before early stopping can fire."""
+        if self.lr_patience is not None:
+            return self.lr_patience
+        return max(1, math.ceil(self.stop_after_epochs / 4))
+
+    def validation_negatives_for(self) -> int:
+        """Negatives per validation row: ``max(num_negatives, num_validation_negatives)``."""
+        return max(self.num_negatives, self.num_validation_negatives)
 
     def epochs_for(self, num_train: int) -> int:
         """``max_epochs``, or by default as many as ``max_steps`` allow, within [20, 500]."""
@@ -157,6 +189,7 @@ class TrainingHistory:
     epochs: int = 0
     seconds: float = 0.0
     stopped_early: bool = False
+    learning_rate: list[float] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         """Plain-type dictionary (for checkpoints)."""
@@ -189,6 +222,16 @@ def _validation_loss(
     return total / len(val_idx)
 
 
+def _cut_on_plateau(optimizer: torch.optim.Optimizer, since_best: int, config: TrainConfig) -> None:
+    """Multiply the step size by ``lr_factor`` every ``plateau_patience`` epochs without
+    improvement, down to ``min_lr_ratio`` times the initial one."""
+    if since_best % config.plateau_patience:
+        return
+    floor = config.learning_rate * config.min_lr_ratio
+    for group in optimizer.param_groups:
+        group["lr"] = max(group["lr"] * config.lr_factor, floor)
+
+
 def fit(
     estimator: RatioEstimator,
     sims: Simulations,
@@ -218,9 +261,13 @@ def fit(
     max_epochs = config.epochs_for(n_train)
     steps_per_epoch = max(1, math.ceil(n_train / config.batch_size))
     optimizer = torch.optim.Adam(estimator.parameters(), lr=config.learning_rate)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
-        optimizer, T_max=max_epochs * steps_per_epoch, eta_min=config.learning_rate * 0.01
-    )
+    scheduler = None
+    if config.lr_schedule == "cosine":
+        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+            optimizer,
+            T_max=max_epochs * steps_per_epoch,
+            eta_min=config.learning_rate * config.min_lr_ratio,
+        )
     best_state = copy.deepcopy(estimator.state_dict())
     start = time.perf_counter()
     epochs = range(max_epochs)
@@ -247,7 +294,8 @@ def fit(
             if config.clip_max_norm is not None:
                 nn.utils.clip_grad_norm_(estimator.parameters(), config.clip_max_norm)
             optimizer.step()
-            scheduler.step()
+            if scheduler is not None:
+                scheduler.step()
             total += float(value.detach()) * len(idx)
             count += len(idx)
         history.train_loss.append(total / max(count, 1))
@@ -255,10 +303,13 @@ def fit(
             _validation_loss(estimator, loss_fn, sims, val_idx, validation_negatives)
         )
         history.epochs = epoch + 1
+        history.learning_rate.append(optimizer.param_groups[0]["lr"])
         if history.validation_loss[-1] < history.best_validation_loss:
             history.best_validation_loss = history.validation_loss[-1]
             history.best_epoch = epoch
             best_state = copy.deepcopy(estimator.state_dict())
+        elif config.lr_schedule == "plateau":
+            _cut_on_plateau(optimizer, epoch - history.best_epoch, config)
         if bar is not None:
             bar.set_postfix(train=history.train_loss[-1], val=history.validation_loss[-1])
         if epoch - history.best_epoch >= config.stop_after_epochs:
