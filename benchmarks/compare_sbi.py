@@ -337,26 +337,27 @@ def run(cfg: dict) -> dict:
         modes = [task.posterior_mode(xo) for xo in obs]
         pairs = task.sample_joint(cfg["coverage_pairs"], seed=3)
         for loss, ensemble in (("nre", 1), ("bnre", 1), ("nre", 4)):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             post = train_ours(task, theta, x, loss, ensemble, cfg)
-            train_time = time.perf_counter() - start
+            train_time, train_cpu = time.perf_counter() - start, time.process_time() - cpu_start
             name = f"sbi_manifold {loss.upper()}" + (
                 f" x{ensemble} ensemble" if ensemble > 1 else ""
             )
             row = evaluate(task, name, "ours", post, obs, refs, modes, pairs, cfg)
-            rows.append({**row, "train_time_s": train_time})
+            rows.append({**row, "train_time_s": train_time, "train_cpu_s": train_cpu})
             print(json.dumps(rows[-1]), flush=True)
         for param in params:
             methods = ("NRE_A", "BNRE") if param != "raw 4-vector" else ("NRE_A",)
             for method in methods:
                 torch.manual_seed(0)  # sbi draws its split and batches from torch's generator
-                start = time.perf_counter()
+                start, cpu_start = time.perf_counter(), time.process_time()
                 model = train_sbi(task, theta, x, method, param, cfg)
                 train_time = time.perf_counter() - start
+                train_cpu = time.process_time() - cpu_start
                 row = evaluate(
                     task, f"sbi {method} ({param})", "sbi", model, obs, refs, modes, pairs, cfg
                 )
-                rows.append({**row, "train_time_s": train_time})
+                rows.append({**row, "train_time_s": train_time, "train_cpu_s": train_cpu})
                 print(json.dumps(rows[-1]), flush=True)
     return {
         "config": cfg,
@@ -386,20 +387,24 @@ def to_markdown(result: dict, command: str) -> str:
         "`SBIRatioEstimator`, queried at the raw 4-vector q * E|v| = 1.88 q).",
         "",
         "| task | method | C2ST | MAP err (rad) | cov 0.5 | cov 0.8 | cov 0.95 | off manifold "
-        "| train (s) | MAP (s) | 1000 samples (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| train (s) | train CPU (s) | MAP (s) | 1000 samples (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         c = r["coverage"]
         lines.append(
             f"| {r['task']} | {r['method']} | {r['c2st']:.3f} | {r['map_error_rad']:.3f} | "
             f"{c['0.5']:.3f} | {c['0.8']:.3f} | {c['0.95']:.3f} | {r['off_manifold']:.2f} | "
-            f"{r['train_time_s']:.0f} | {r['map_time_s']:.2f} | {r['sample_time_s']:.2f} |"
+            f"{r['train_time_s']:.0f} | {r.get('train_cpu_s', float('nan')):.0f} | "
+            f"{r['map_time_s']:.2f} | {r['sample_time_s']:.2f} |"
         )
     se = result["rows"][0]["coverage_stderr"]
     lines += [
         "",
         f"Coverage standard errors at 0.5 / 0.8 / 0.95: {' / '.join(f'{s:.3f}' for s in se)}.",
+        "",
+        "Wall times are those of a shared machine; train CPU is the process time of training "
+        "(one thread), the figure to compare across runs.",
         "",
         "MAP protocol timing on R^3 x S^3 (1000 prior draws scored, 300 Riemannian Adam "
         "steps, best of 5, one thread):",

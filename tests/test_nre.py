@@ -8,7 +8,7 @@ import torch
 from sbi_manifold.distributions import HypersphericalUniform, PowerSpherical
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE, RatioEstimator
 from sbi_manifold.inference.nre import BNRELoss, NRELoss
-from sbi_manifold.inference.training import TrainingHistory
+from sbi_manifold.inference.training import TrainConfig, TrainingHistory, fit
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from sbi_manifold.nn import (
     ParameterFeatures,
@@ -86,6 +86,47 @@ def test_history_and_early_stopping(direction_estimator):
     assert h.num_train + h.num_validation == 3000
     assert h.validation_loss[h.best_epoch] < math.log(2)  # better than chance
     assert trainer.trained_estimator is est and not est.training
+
+
+def test_step_size_is_cut_on_plateaus_and_early_stopping_keeps_the_best(direction_estimator):
+    # Default schedule: the step size halves every ceil(stop_after_epochs / 4) = 3 epochs
+    # without improvement, never below 1% of learning_rate; it never rises.
+    _, est = direction_estimator
+    h = est.history
+    lr = torch.tensor(h.learning_rate)
+    assert len(lr) == h.epochs and lr[0] == 1e-3
+    assert (lr.diff() <= 0).all() and lr.min() >= 1e-5
+    if h.stopped_early:  # the last stop_after_epochs epochs did not improve: 3 cuts
+        assert h.epochs - 1 - h.best_epoch == 10
+        assert lr[-1] <= lr[h.best_epoch] / 8 + 1e-12
+
+
+def test_train_config_schedule_options():
+    assert TrainConfig().plateau_patience == 3
+    assert TrainConfig(stop_after_epochs=20).plateau_patience == 5
+    assert TrainConfig(stop_after_epochs=1).plateau_patience == 1
+    assert TrainConfig(lr_patience=7).plateau_patience == 7
+    assert TrainConfig().validation_negatives_for() == 16
+    assert TrainConfig(num_negatives=32).validation_negatives_for() == 32
+    for bad in (dict(lr_schedule="step"), dict(lr_factor=1.0), dict(lr_patience=0),
+                dict(min_lr_ratio=0.0), dict(num_validation_negatives=0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            TrainConfig(**bad)
+
+
+def test_cosine_schedule_is_still_available():
+    theta, x = direction_task(400)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
+    sims = trainer.stored()
+    torch.manual_seed(0)
+    train_idx, val_idx = sims.split(40)
+    config = TrainConfig(max_epochs=3, lr_schedule="cosine")
+    negatives = trainer._validation_negatives(sims, train_idx, val_idx, config)
+    assert negatives.shape == (16, 40, 3)
+    est = fit(trainer._build_estimator(sims, train_idx), sims, train_idx, val_idx, negatives,
+              trainer.sample_negatives, NRELoss(), config, TrainingHistory("nre", 0, 360, 40))
+    lr = est.history.learning_rate  # annealed per step over 3 epochs x 2 steps
+    assert len(lr) == 3 and 1e-3 > lr[0] > lr[1] > lr[2] >= 1e-5
 
 
 def test_estimator_is_differentiable_and_embedding_split_agrees(direction_estimator):

@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pybullet as pb
 import pytest
+import torch
 
 from simulators.grasping.hand import top_down_quaternion
 from simulators.grasping.meshes import hull_mesh
@@ -131,3 +132,108 @@ def test_latent_torque_sets_the_grip(client, trial, tau):
     assert max(abs(t) for t in torques) == pytest.approx(0.05 * tau, rel=1e-3)
     assert min(abs(t) for t in torques) > 0.5 * 0.05 * tau
     world.remove()
+
+
+# ------------------------------------------------------------- independence of trials
+# Train scenes whose objects are compounds of convex parts (t_shape, mug), where Bullet's
+# per-part contact caches survive restoreState, and one convex object (capsule).
+HISTORY_SEEDS = (1, 3, 4, 0)
+
+
+class _Worlds:
+    """One world at a time in a client, rebuilt when another scene's grasp comes."""
+
+    def __init__(self, client, trial):
+        self.client, self.trial, self.world = client, trial, None
+
+    def run(self, latent, h):
+        """Outcome and final object pose (position (3,), xyzw (4,)) of grasp h (7,)."""
+        if self.world is None or self.world.latent != latent:
+            if self.world is not None:
+                self.world.remove()
+            self.world = World(self.client, latent, TRAIN)
+            self.trial.set_world(self.world.table_id, self.world.object_id)
+        out = self.trial.run(h[:3], h[3:], latent.tau, park=False)
+        pose = pb.getBasePositionAndOrientation(self.world.object_id, physicsClientId=self.client)
+        return out, np.concatenate(pose)
+
+    def close(self):
+        if self.world is not None:
+            self.world.remove()
+            self.world = None
+
+
+def _fresh_run(latent, h):
+    client = pb.connect(pb.DIRECT)
+    try:
+        return _Worlds(client, GraspTrial(client)).run(latent, h)
+    finally:
+        pb.disconnect(physicsClientId=client)
+
+
+TRAIN = object_set("train")
+
+
+def _prior_grasps(latent, n, seed):
+    """n grasps (n, 7) from the grasp prior over the object's true bounding box."""
+    from simulators.grasping.objects import world_mesh
+    from simulators.grasping.prior import grasp_prior
+
+    spec = TRAIN[latent.object_index]
+    world_vertices, _ = world_mesh(spec, latent.object_position(), latent.object_world_yaw())
+    prior = grasp_prior(world_vertices.min(axis=0), world_vertices.max(axis=0))
+    torch.manual_seed(seed)
+    h = prior.sample((n,)).double().numpy()
+    h[:, 3:] /= np.linalg.norm(h[:, 3:], axis=1, keepdims=True)
+    return h
+
+
+@pytest.fixture
+def own_client():
+    """A client of its own: one hand per client, as in the simulator."""
+    c = pb.connect(pb.DIRECT)
+    yield c
+    pb.disconnect(physicsClientId=c)
+
+
+def test_trial_outcome_does_not_depend_on_earlier_trials(own_client):
+    """Grasps with mixed outcomes give the same outcome and, bit for bit, the same final object
+    pose in order, in reverse order (other scenes and grasps in between) and each in a fresh
+    client."""
+    latents = [sample_latent(s, TRAIN) for s in HISTORY_SEEDS]
+    assert sum(not TRAIN[lat.object_index].is_convex for lat in latents) >= 2
+    worlds = _Worlds(own_client, GraspTrial(own_client))
+    chosen, first = [], []
+    for k, latent in enumerate(latents):  # the pass that picks grasps is history too
+        picked = {"success": 0, "slipped": 0}
+        for h in _prior_grasps(latent, 60, k):
+            out, pose = worlds.run(latent, h)
+            if picked.get(out.reason, 2) < 2:
+                chosen.append((latent, h))
+                first.append((out, pose))
+                picked[out.reason] += 1
+    in_order = [worlds.run(*lh) for lh in chosen]
+    reverse = [worlds.run(*lh) for lh in chosen[::-1]][::-1]
+    worlds.close()
+    fresh = [_fresh_run(*lh) for lh in chosen]
+    reasons = [out.reason for out, _ in fresh]
+    assert len(chosen) >= 8
+    assert reasons.count("success") >= 3 and reasons.count("slipped") >= 3, reasons
+    for runs in (first, in_order, reverse):
+        assert [out for out, _ in runs] == [out for out, _ in fresh]
+        np.testing.assert_allclose(np.stack([p for _, p in runs]),
+                                   np.stack([p for _, p in fresh]), rtol=0, atol=1e-9)
+
+
+def test_same_grasp_repeated_gives_one_outcome(own_client):
+    """Six trials of one grasp on a compound object in a row: one outcome, one final pose."""
+    latent = sample_latent(HISTORY_SEEDS[0], TRAIN)
+    worlds = _Worlds(own_client, GraspTrial(own_client))
+    h = _prior_grasps(latent, 60, 0)
+    outs = [worlds.run(latent, g)[0].reason for g in h]
+    lifted = [i for i, r in enumerate(outs) if r in ("success", "slipped")]
+    assert lifted, outs
+    runs = [worlds.run(latent, h[lifted[0]]) for _ in range(6)]
+    worlds.close()
+    assert len({out for out, _ in runs}) == 1
+    assert all(np.array_equal(pose, runs[0][1]) for _, pose in runs)

@@ -324,10 +324,13 @@ class ManifoldNRE:
             ensemble: number of members; ``> 1`` returns an :class:`EnsembleRatioEstimator`
                 whose member ``i`` is trained with seed ``seed + i`` (its own split too).
             batch_size: positives per gradient step.
-            learning_rate: Adam's step size, cosine-annealed to 1% of it over ``max_epochs``.
+            learning_rate: Adam's initial step size; it is halved after every
+                ``ceil(stop_after_epochs / 4)`` epochs without improvement of the validation
+                loss, down to 1% of it.
             max_epochs: epochs at most; default: as many as ``max_steps`` gradient steps
                 allow, within [20, 500].
-            validation_fraction: share of the data held out for early stopping.
+            validation_fraction: share of the data held out for early stopping (its loss
+                is estimated with ``max(num_negatives, 16)`` fixed negatives per row).
             stop_after_epochs: stop when the validation loss has not improved for this many
                 epochs; the best epoch's weights are kept.
             clip_max_norm: gradient norm clipping (``None`` turns it off).
@@ -388,7 +391,8 @@ class ManifoldNRE:
     def _validation_negatives(
         self, sims: Simulations, train_idx: Tensor, val_idx: Tensor, config: TrainConfig
     ) -> Tensor:
-        """Negatives drawn once, so that validation losses of different epochs compare."""
+        """``(K_v, N_val, D)`` negatives drawn once, so that validation losses of different
+        epochs compare; ``K_v = max(K, 16)`` to lower the estimate's variance."""
         k = config.validation_negatives_for()
         if self.conditional:
             val = sims.rows(val_idx)

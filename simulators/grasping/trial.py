@@ -28,7 +28,19 @@ approach axis a = R(q) e_z (``hand.APPROACH_AXIS``):
 At 240 Hz a full trial takes about 200 steps (close about 40-80, lift 80, hold 40), a
 "no_contact" decided in physics about 100, a "collision" none. Between trials the state saved
 right after the world was built (hand parked) is restored with ``pybullet.restoreState``, so
-the world is never rebuilt and trials do not depend on each other.
+the world is never rebuilt.
+
+Independence of trials. ``restoreState`` restores poses, velocities and joint states, but not
+Bullet's collision caches: the contact manifolds of a non-convex object (a compound of convex
+parts) stay alive with the contacts, warm-start impulses and solver order of the previous
+trial, and an identical grasp could then succeed after one trial and slip after another. So,
+before every restore, the object and the hand are first moved apart
+(``_OBJECT_PARK``, ``_PARK``) and one collision-detection pass
+(``pybullet.performCollisionDetection``) frees those manifolds; the state is restored after
+that. The motor targets and forces of all finger joints, the constraint's pose and force and
+the controller's state are set again at every placement of the hand. A trial is then a
+function of (h, tau, world) alone: the same grasp gives the same outcome and, bit for bit, the
+same final object pose, whatever ran before in this client or in a fresh one.
 """
 
 from __future__ import annotations
@@ -47,6 +59,7 @@ __all__ = ["REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 REASONS = ("collision", "no_contact", "slipped", "success")
 
 _PARK = (0.0, 0.0, 5.0)  # far above the scene: the hand waits here between trials
+_OBJECT_PARK = (0.0, 0.0, -5.0)  # far below the table: the object, while caches are cleared
 
 
 @dataclass(frozen=True)
@@ -181,14 +194,35 @@ class GraspTrial:
         if self._state is not None:
             pb.removeState(self._state, physicsClientId=c)
         self.table, self.obj = int(table), int(obj)
+        pose = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)
+        velocity = pb.getBaseVelocity(self.obj, physicsClientId=c)
+        self._clear_contacts()
+        pb.resetBasePositionAndOrientation(self.obj, *pose, physicsClientId=c)
+        pb.resetBaseVelocity(self.obj, *velocity, physicsClientId=c)
         self.park()
         self._state = pb.saveState(physicsClientId=c)
 
     def reset(self) -> None:
-        """Restore the saved state: object at rest, hand parked (no stepping)."""
+        """Restore the saved state: object at rest, hand parked, no contact history (no
+        stepping)."""
         if self._state is None:
             raise RuntimeError("GraspTrial: call set_world(table, obj) before running trials")
+        self._clear_contacts()
         pb.restoreState(self._state, physicsClientId=self.client)
+
+    def _clear_contacts(self) -> None:
+        """Free Bullet's contact manifolds of the hand, table and object (module docstring).
+
+        With the object far below the table and the hand far above, one collision-detection
+        pass drops every contact point and frees the per-part manifolds of compound objects,
+        which ``restoreState`` would leave in place (about 3 us). Poses are left where it
+        moved them: the caller restores or sets them.
+        """
+        c = self.client
+        pb.resetBasePositionAndOrientation(self.obj, _OBJECT_PARK, (0, 0, 0, 1),
+                                           physicsClientId=c)
+        pb.resetBasePositionAndOrientation(self.hand, _PARK, (0, 0, 0, 1), physicsClientId=c)
+        pb.performCollisionDetection(physicsClientId=c)
 
     def park(self) -> None:
         """Move the hand, open, out of the scene."""
