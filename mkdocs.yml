@@ -62,3 +62,4 @@ nav:
 exclude_docs: |
   make_figures.py
   griffe_rst.py
+  refresh_outputs.py

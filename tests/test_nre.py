@@ -108,8 +108,13 @@ def test_train_config_schedule_options():
     assert TrainConfig(lr_patience=7).plateau_patience == 7
     assert TrainConfig().validation_negatives_for() == 16
     assert TrainConfig(num_negatives=32).validation_negatives_for() == 32
-    for bad in (dict(lr_schedule="step"), dict(lr_factor=1.0), dict(lr_patience=0),
-                dict(min_lr_ratio=0.0), dict(num_validation_negatives=0)):
+    for bad in (
+        dict(lr_schedule="step"),
+        dict(lr_factor=1.0),
+        dict(lr_patience=0),
+        dict(min_lr_ratio=0.0),
+        dict(num_validation_negatives=0),
+    ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
 
@@ -123,8 +128,17 @@ def test_cosine_schedule_is_still_available():
     config = TrainConfig(max_epochs=3, lr_schedule="cosine")
     negatives = trainer._validation_negatives(sims, train_idx, val_idx, config)
     assert negatives.shape == (16, 40, 3)
-    est = fit(trainer._build_estimator(sims, train_idx), sims, train_idx, val_idx, negatives,
-              trainer.sample_negatives, NRELoss(), config, TrainingHistory("nre", 0, 360, 40))
+    est = fit(
+        trainer._build_estimator(sims, train_idx),
+        sims,
+        train_idx,
+        val_idx,
+        negatives,
+        trainer.sample_negatives,
+        NRELoss(),
+        config,
+        TrainingHistory("nre", 0, 360, 40),
+    )
     lr = est.history.learning_rate  # annealed per step over 3 epochs x 2 steps
     assert len(lr) == 3 and 1e-3 > lr[0] > lr[1] > lr[2] >= 1e-5
 
