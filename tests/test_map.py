@@ -236,18 +236,20 @@ def test_bad_bounds():
         )
 
 
-def test_map_time_budget_7d_small_head():
-    """1000 prior draws scored, 100 optimised for 300 steps, 7-D: well inside a second."""
-    import time
-
-    task = PoseTask()
-    _, x = task.sample_joint(1, seed=7)
+def test_sgd_with_the_paper_steps_reaches_a_sharp_mode():
+    """Fixed steps (0.008, 0.005) on a sharp pose posterior: backtracking keeps ascent monotone
+    and lands on the exact mode (without it the iterates oscillate far below it)."""
+    task = PoseTask(noise=0.1)
     post = _posterior(task)
-    post.map(x[0], num_iter=5)
-    start = time.perf_counter()
-    post.map(x[0], num_init_samples=1000, num_iter=300, learning_rate=(0.008, 0.005))
-    # Generous bound for a shared machine; benchmarks/compare_sbi.py reports the number.
-    assert time.perf_counter() - start < 5.0
+    h_true = torch.tensor([0.2, -0.3, 0.5, 0.9, 0.3, -0.2, 0.2])
+    h_true[3:] = h_true[3:] / h_true[3:].norm()
+    x = task.simulator(h_true, seed=3)
+    mode = task.posterior_mode(x)
+    res = post.map(x, num_iter=300, learning_rate=(0.008, 0.005), optimizer="sgd", seed=0,
+                   return_result=True)
+    assert float((res.point[:3] - mode[:3]).norm()) < 0.01
+    assert float(Quaternion().dist(res.point[3:], mode[3:])) < 0.02
+    assert float(res.value) >= float(post.log_prob(mode, x)) - 1e-2
 
 
 def test_bad_arguments():

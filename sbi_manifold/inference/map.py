@@ -26,6 +26,8 @@ so the iterate stays on the support and keeps moving along the box's faces towar
 on the boundary (projected gradient ascent). :func:`support_box` reads the box off a prior. Any
 other way of leaving the support (value :math:`-\infty` or NaN at a point the box does not
 exclude) is undone and that start's step size halved: a fallback for supports that are not boxes.
+With ``optimizer="sgd"`` a step that lowers the objective is undone the same way (backtracking):
+the paper's fixed step sizes would otherwise oscillate around a sharp mode.
 
 Protocol: score all initial points once, keep the ``num_to_optimize`` best, optimise them in one
 batch (the loss is summed over independent starts, so each start sees its own gradient), keep the
@@ -381,8 +383,14 @@ def riemannian_map(
             with torch.enable_grad():
                 val, grad = value_and_grad(x)
             bad = ~torch.isfinite(val)
+            if optimizer == "sgd":
+                # Fixed-length gradient steps overshoot where the objective is steep: a step
+                # that lowers the objective is undone and that start's step halved
+                # (backtracking), so plain gradient ascent never goes downhill.
+                bad = bad | (val < prev_v)
             if bad.any():
-                # Left a support that is not the box: undo the step and halve the step size.
+                # Left a support that is not the box, or (sgd) went downhill: undo the step and
+                # halve the step size.
                 x = torch.where(bad[:, None], prev_x, x)
                 val = torch.where(bad, prev_v, val)
                 grad = torch.where(bad[:, None], prev_g, grad)
