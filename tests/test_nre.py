@@ -119,6 +119,21 @@ def test_train_config_schedule_options():
             TrainConfig(**bad)
 
 
+def test_step_size_schedules():
+    total = 50
+    cosine = TrainConfig(max_epochs=5, lr_schedule="cosine")
+    opt = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=1e-3)
+    ref = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total, eta_min=1e-5)
+    for step in range(total):
+        assert math.isclose(cosine.step_size(step, total, 1.0), opt.param_groups[0]["lr"])
+        opt.step()
+        ref.step()
+    assert TrainConfig().schedule() == (False, True)  # no budget: plateau cuts only
+    assert TrainConfig(max_epochs=5).schedule() == (True, True)  # a budget: anneal over it too
+    assert TrainConfig(lr_schedule="constant").step_size(7, total, 1.0) == 1e-3
+    assert TrainConfig().step_size(0, total, 1e-6) == 1e-5  # the floor, 1% of learning_rate
+
+
 def test_cosine_schedule_is_still_available():
     theta, x = direction_task(400)
     trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)

@@ -13,6 +13,7 @@ from simulators.grasping.meshes import hull_mesh
 from simulators.grasping.objects import ObjectSet, make_spec, object_set
 from simulators.grasping.procedural import box_points
 from simulators.grasping.scene import World, sample_latent
+from simulators.grasping.simulator import GraspSimulator, check_grasps
 from simulators.grasping.trial import REASONS, GraspTrial
 
 BOX_SIZES = [(0.05, 0.06, 0.07), (0.04, 0.08, 0.05), (0.07, 0.05, 0.06), (0.06, 0.06, 0.09)]
@@ -237,3 +238,34 @@ def test_same_grasp_repeated_gives_one_outcome(own_client):
     worlds.close()
     assert len({out for out, _ in runs}) == 1
     assert all(np.array_equal(pose, runs[0][1]) for _, pose in runs)
+
+
+def test_check_grasps_leaves_its_input_alone():
+    """Normalising in place would move the caller's quaternion by an ulp at every call."""
+    rng = np.random.default_rng(0)
+    h = np.concatenate([rng.normal(size=(5, 3)), rng.normal(size=(5, 4))], axis=1)
+    h[:, 3:] /= np.linalg.norm(h[:, 3:], axis=1, keepdims=True)
+    h[:, 3:] *= 1 + 3e-8  # off unit norm like float32 prior samples, inside the tolerance
+    before = h.copy()
+    first = check_grasps(h)
+    assert np.array_equal(h, before)
+    assert np.array_equal(check_grasps(h), first) and np.array_equal(check_grasps(h[0]), first[:1])
+
+
+def test_simulator_repeats_a_grasp_exactly():
+    """Prior samples that lift the object, simulated again and again in one simulator and once
+    in a fresh one, give one outcome each, and the grasps are left as they were."""
+    with GraspSimulator("train") as sim:
+        scene = sim.sample_scene(2)
+        torch.manual_seed(0)
+        hs = sim.prior(scene).sample((60,)).double().numpy()
+        given = hs.copy()
+        outs = sim.simulate_many(hs, scene)
+        lifted = [i for i, o in enumerate(outs) if o.reason in ("success", "slipped")][:4]
+        assert lifted
+        repeats = [[sim.simulate(hs[i], scene) for _ in range(4)] for i in lifted]
+        assert np.array_equal(hs, given)
+    with GraspSimulator("train") as fresh:
+        once = [fresh.simulate(hs[i], scene) for i in lifted]
+    for i, runs, first in zip(lifted, repeats, once, strict=True):
+        assert runs == [outs[i]] * 4 and first == outs[i]

@@ -326,7 +326,8 @@ class ManifoldNRE:
             batch_size: positives per gradient step.
             learning_rate: Adam's initial step size; it is halved after every
                 ``ceil(stop_after_epochs / 4)`` epochs without improvement of the validation
-                loss, down to 1% of it.
+                loss and, when ``max_epochs`` is given, also cosine-annealed over those epochs;
+                never below 1% of it.
             max_epochs: epochs at most; default: as many as ``max_steps`` gradient steps
                 allow, within [20, 500].
             validation_fraction: share of the data held out for early stopping (its loss

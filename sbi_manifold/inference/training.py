@@ -18,7 +18,12 @@ Why these defaults (measured on the toy direction and rotation tasks, 10^4 simul
   :math:`\lceil P / 4 \rceil` epochs without improvement (:math:`P` = ``stop_after_epochs``),
   down to 1% of the initial one, so that it is cut three times before the patience runs out
   and each cut lets the loss settle lower (ReduceLROnPlateau in effect, Adam's state kept).
-  This took the rotation task's C2ST from 0.593 to 0.558 (NRE) for about twice the epochs.
+  On the rotation task this took the NRE's C2ST from 0.593 to 0.564 (seed 0) and from 0.580
+  to 0.549 (seed 1), for about twice the epochs; seed-to-seed noise is about 0.02.
+- When ``max_epochs`` is given, it is a budget the run will likely use up (expensive networks
+  trained for a few epochs), and the step size is also cosine-annealed over it to 1%, so that
+  budgeted runs still end at a small step size (in runs capped at 20 epochs the plateau cuts
+  did not fire and the result equals the plain cosine schedule).
 
 Simulations whose contexts are shared (many grasps per scene) are stored once per context and
 batched by context: an epoch visits the contexts in random order and each batch holds whole
@@ -41,6 +46,7 @@ from sbi_manifold.inference.estimator import RatioEstimator
 
 __all__ = ["TrainConfig", "TrainingHistory", "Simulations", "Batch", "fit"]
 
+SCHEDULES = ("auto", "plateau", "cosine", "cosine+plateau", "constant")
 NegativeSampler = Callable[[Tensor, "Tensor | None", int, "Tensor | None"], Tensor]
 
 
@@ -119,11 +125,13 @@ class Simulations:
 class TrainConfig:
     """Options of :func:`fit` (see :meth:`ManifoldNRE.train` for the shared ones).
 
-    ``lr_schedule``: ``"plateau"`` (default: multiply the step size by ``lr_factor`` after every
-    :attr:`plateau_patience` epochs without improvement, never below ``min_lr_ratio`` times
-    ``learning_rate``), ``"cosine"`` (annealed per step over ``max_epochs`` epochs down to
-    ``min_lr_ratio`` times it) or ``"constant"``. ``num_validation_negatives``: at least this many
-    fixed negatives per validation row.
+    ``lr_schedule``: ``"auto"`` (default: ``"cosine+plateau"`` when ``max_epochs`` is given, a
+    budget to anneal over, else ``"plateau"``), ``"plateau"`` (multiply the step size by
+    ``lr_factor`` after every :attr:`plateau_patience` epochs without improvement),
+    ``"cosine"`` (annealed per step over ``max_epochs`` epochs down to ``min_lr_ratio`` times
+    ``learning_rate``), ``"cosine+plateau"`` (both factors) or ``"constant"``; the step size
+    never falls below ``min_lr_ratio * learning_rate``. ``num_validation_negatives``: at least
+    this many fixed negatives per validation row.
     """
 
     batch_size: int = 256
@@ -134,7 +142,7 @@ class TrainConfig:
     num_negatives: int = 1
     max_steps: int = 10_000
     show_progress: bool = False
-    lr_schedule: str = "plateau"
+    lr_schedule: str = "auto"
     lr_factor: float = 0.5
     lr_patience: int | None = None
     min_lr_ratio: float = 0.01
@@ -151,10 +159,8 @@ class TrainConfig:
             raise ValueError(f"stop_after_epochs must be >= 1, got {self.stop_after_epochs}.")
         if self.num_negatives < 1:
             raise ValueError(f"num_negatives must be >= 1, got {self.num_negatives}.")
-        if self.lr_schedule not in ("plateau", "cosine", "constant"):
-            raise ValueError(
-                f"lr_schedule must be 'plateau', 'cosine' or 'constant', got {self.lr_schedule!r}."
-            )
+        if self.lr_schedule not in SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}.")
         if not 0.0 < self.lr_factor < 1.0:
             raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}.")
         if self.lr_patience is not None and self.lr_patience < 1:
@@ -174,6 +180,22 @@ class TrainConfig:
         if self.lr_patience is not None:
             return self.lr_patience
         return max(1, math.ceil(self.stop_after_epochs / 4))
+
+    def schedule(self) -> tuple[bool, bool]:
+        """``(anneal, cut_on_plateau)``: which factors of the step size are on."""
+        name = self.lr_schedule
+        if name == "auto":
+            name = "plateau" if self.max_epochs is None else "cosine+plateau"
+        return "cosine" in name, "plateau" in name
+
+    def step_size(self, step: int, total_steps: int, plateau_scale: float) -> float:
+        """The step size of gradient step ``step`` (0-based) of ``total_steps``: the cosine
+        factor (if on) times ``plateau_scale``, at least ``min_lr_ratio * learning_rate``."""
+        lr, floor = self.learning_rate, self.learning_rate * self.min_lr_ratio
+        if self.schedule()[0]:
+            cosine = 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
+            lr = floor + (lr - floor) * cosine
+        return max(lr * plateau_scale, floor)
 
     def validation_negatives_for(self) -> int:
         """Negatives per validation row: ``max(num_negatives, num_validation_negatives)``."""
@@ -242,16 +264,6 @@ def _validation_loss(
     return total / len(val_idx)
 
 
-def _cut_on_plateau(optimizer: torch.optim.Optimizer, since_best: int, config: TrainConfig) -> None:
-    """Multiply the step size by ``lr_factor`` every ``plateau_patience`` epochs without
-    improvement, down to ``min_lr_ratio`` times the initial one."""
-    if since_best % config.plateau_patience:
-        return
-    floor = config.learning_rate * config.min_lr_ratio
-    for group in optimizer.param_groups:
-        group["lr"] = max(group["lr"] * config.lr_factor, floor)
-
-
 def fit(
     estimator: RatioEstimator,
     sims: Simulations,
@@ -281,13 +293,8 @@ def fit(
     max_epochs = config.epochs_for(n_train)
     steps_per_epoch = max(1, math.ceil(n_train / config.batch_size))
     optimizer = torch.optim.Adam(estimator.parameters(), lr=config.learning_rate)
-    scheduler = None
-    if config.lr_schedule == "cosine":
-        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
-            optimizer,
-            T_max=max_epochs * steps_per_epoch,
-            eta_min=config.learning_rate * config.min_lr_ratio,
-        )
+    cut_on_plateau = config.schedule()[1]
+    plateau_scale, step = 1.0, 0
     best_state = copy.deepcopy(estimator.state_dict())
     start = time.perf_counter()
     epochs = range(max_epochs)
@@ -309,13 +316,15 @@ def fit(
                 batch.theta, batch.contexts, config.num_negatives, batch.context_index
             )
             value = _pair_loss(estimator, loss_fn, batch, negatives)
+            lr = config.step_size(step, max_epochs * steps_per_epoch, plateau_scale)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            step += 1
             optimizer.zero_grad()
             value.backward()
             if config.clip_max_norm is not None:
                 nn.utils.clip_grad_norm_(estimator.parameters(), config.clip_max_norm)
             optimizer.step()
-            if scheduler is not None:
-                scheduler.step()
             total += float(value.detach()) * len(idx)
             count += len(idx)
         history.train_loss.append(total / max(count, 1))
@@ -328,8 +337,8 @@ def fit(
             history.best_validation_loss = history.validation_loss[-1]
             history.best_epoch = epoch
             best_state = copy.deepcopy(estimator.state_dict())
-        elif config.lr_schedule == "plateau":
-            _cut_on_plateau(optimizer, epoch - history.best_epoch, config)
+        elif cut_on_plateau and (epoch - history.best_epoch) % config.plateau_patience == 0:
+            plateau_scale *= config.lr_factor
         if bar is not None:
             bar.set_postfix(train=history.train_loss[-1], val=history.validation_loss[-1])
         if epoch - history.best_epoch >= config.stop_after_epochs:

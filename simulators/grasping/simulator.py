@@ -127,7 +127,12 @@ class Scene:
 
 
 def check_grasps(h) -> np.ndarray:
-    """Validate grasps h = (x, y, z, qw, qx, qy, qz) and return them as float64 (N, 7).
+    """Validate grasps h = (x, y, z, qw, qx, qy, qz) and return them as a new float64 (N, 7)
+    array with unit quaternions; ``h`` itself is never modified.
+
+    The copy matters: normalising the caller's array in place would change its quaternion in
+    the last bits at every call (q / |q| is not idempotent in floating point), and the physics
+    of a grasp trial magnifies such a change into another outcome.
 
     Args:
         h: array-like or tensor, shape (7,) or (N, 7).
@@ -138,7 +143,7 @@ def check_grasps(h) -> np.ndarray:
     """
     if isinstance(h, torch.Tensor):
         h = h.detach().cpu().numpy()
-    arr = np.asarray(h, dtype=np.float64)
+    arr = np.array(h, dtype=np.float64)  # a copy (see the docstring)
     if arr.ndim == 1:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != 7:

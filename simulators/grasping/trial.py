@@ -31,9 +31,10 @@ right after the world was built (hand parked) is restored with ``pybullet.restor
 the world is never rebuilt.
 
 Independence of trials. ``restoreState`` restores poses, velocities and joint states, but not
-Bullet's collision caches: the contact manifolds of a non-convex object (a compound of convex
-parts) stay alive with the contacts, warm-start impulses and solver order of the previous
-trial, and an identical grasp could then succeed after one trial and slip after another. So,
+Bullet's collision caches: the per-part contact manifolds of a non-convex object (a compound
+of convex parts) survive it, those left by the previous trial change the contact solution of
+the next, and an identical grasp could then succeed after one trial and slip after another
+(measured on the train set's t-shapes and mugs; convex objects were not affected). So,
 before every restore, the object and the hand are first moved apart
 (``_OBJECT_PARK``, ``_PARK``) and one collision-detection pass
 (``pybullet.performCollisionDetection``) frees those manifolds; the state is restored after
