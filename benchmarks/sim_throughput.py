@@ -32,7 +32,7 @@ import numpy as np
 import pybullet as pb
 import torch
 
-from simulators.grasping import REASONS, GraspSimulator
+from simulators.grasping import REASONS, GraspSimulator, check_grasps
 from simulators.grasping.scene import World
 from simulators.grasping.trial import GraspTrial
 
@@ -50,6 +50,7 @@ def _since(start: tuple[float, float]) -> tuple[float, float]:
 
 def naive_trial(sim: GraspSimulator, scene, h: np.ndarray):
     """One trial the slow way: a fresh client with table, object and hand, then disconnect."""
+    h = check_grasps(h)[0]  # the same normalised quaternion simulate() uses
     client = pb.connect(pb.DIRECT)
     try:
         # Same body order as the simulator (hand first), so that the physics is the same.
