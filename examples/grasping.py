@@ -111,10 +111,12 @@ def _interpretation(data: dict, s: dict) -> str:
         f"- MAP {s['map']['with_recomputes']:.0%} and MLE {s['mle']['with_recomputes']:.0%}: "
         + ("the 300 gradient steps improve on the best prior draw."
            if s["map"]["with_recomputes"] > s["best_of_prior"]["with_recomputes"] else
-           "300 gradient steps follow the estimator wherever it is wrong too; trained on few "
-           "scenes, its slope across the object's box is mostly noise, so the steps tend to "
-           "end at the box's edges and do no better than the unoptimised best draw. More "
-           "training data, not more steps, closes that gap."),
+           "the 300 gradient steps do not beat the best prior draw ranked by r. They climb the "
+           "learned log r x prior wherever the estimator is wrong too: trained on this few "
+           "scenes, its slope across the object's box is unreliable (benchmarks/grasp_pipeline.py "
+           "found the optimised grasps gathering at the box's edges, where the training data "
+           "succeed less often). Ranking prior draws uses only the ordering of r, which the "
+           "AUC above shows is already informative."),
         f"- Each scene moves a rate by {1 / n:.0%}; {n} scenes give rough numbers only.",
     ]
     return "\n".join(lines)
