@@ -38,12 +38,12 @@ def python_blocks(page: str) -> list[str]:
     return _BLOCK.findall((DOCS / page).read_text(encoding="utf-8"))
 
 
-def run_blocks(page: str) -> dict:
-    """Run a page's python blocks in one namespace; returns the namespace."""
+def run_blocks(page: str, blocks: list[str] | None = None) -> dict:
+    """Run a page's python blocks (or the given ones) in one namespace; returns the namespace."""
     namespace: dict = {"__name__": "__docs__"}
     threads = torch.get_num_threads()
     try:
-        for i, block in enumerate(python_blocks(page)):
+        for i, block in enumerate(python_blocks(page) if blocks is None else blocks):
             with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
                 warnings.simplefilter("ignore")
                 try:
@@ -114,3 +114,16 @@ def test_site_builds_strict(tmp_path):
     result = subprocess.run(command, cwd=DOCS.parent, capture_output=True, text=True, env=env,
                             timeout=120)
     assert result.returncode == 0, f"mkdocs build --strict failed:\n{result.stderr[-3000:]}"
+
+
+@pytest.mark.slow
+def test_readme_quick_start_runs():
+    """The README's quick start runs as written and its comments hold: the MAP is near x_o (the
+    exact posterior is PS(x_o, 20), whose mode is x_o) and every sample lies on S^2."""
+    readme = (DOCS.parent / "README.md").read_text(encoding="utf-8")
+    namespace = run_blocks("README.md", _BLOCK.findall(readme))
+    x_o, samples = namespace["x_o"], namespace["samples"]
+    theta_map = namespace["posterior"].map(x_o)
+    angle = torch.rad2deg(torch.arccos(torch.clamp(theta_map @ x_o, -1.0, 1.0)))
+    assert float(angle) < 15.0
+    assert float((samples.norm(dim=-1) - 1).abs().max()) < 1e-5
