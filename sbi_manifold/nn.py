@@ -32,6 +32,7 @@ from torch import Tensor, nn
 from sbi_manifold.inference.estimator import (
     RatioEstimator,
     batch_shape_of,
+    broadcast_leading,
     broadcast_theta_embedding,
 )
 
@@ -485,16 +486,8 @@ class RatioNetwork(RatioEstimator):
         if context is None:
             return ex
         ec = self._embed_context(context)
-        try:
-            batch = torch.broadcast_shapes(ex.shape[:-1], ec.shape[:-1])
-        except RuntimeError as err:
-            raise ValueError(
-                f"x batch shape {tuple(ex.shape[:-1])} and context batch shape "
-                f"{tuple(ec.shape[:-1])} do not broadcast."
-            ) from err
-        return torch.cat(
-            [ex.expand(*batch, ex.shape[-1]), ec.expand(*batch, ec.shape[-1])], dim=-1
-        )
+        ex, ec, _ = broadcast_leading(ex, ec, "x", "context")
+        return torch.cat([ex, ec], dim=-1)
 
     def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
         """``x (B, *X)``, ``contexts (U, *C)``, ``context_index (B,)`` -> ``(B, E)``; each of

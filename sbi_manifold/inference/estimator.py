@@ -44,7 +44,7 @@ from torch import Tensor, nn
 if TYPE_CHECKING:
     from sbi_manifold.manifolds import Manifold
 
-__all__ = ["RatioEstimator", "broadcast_theta_embedding", "batch_shape_of"]
+__all__ = ["RatioEstimator", "broadcast_theta_embedding", "broadcast_leading", "batch_shape_of"]
 
 
 def batch_shape_of(value: Tensor, event_shape: tuple[int, ...], name: str) -> torch.Size:
@@ -90,16 +90,24 @@ def broadcast_theta_embedding(
         )
     if embedding.dim() < 1:
         raise ValueError("embedding must have shape (*batch, embedding_dim).")
+    theta_b, emb_b, batch = broadcast_leading(theta, embedding, "theta", "embedding")
+    return theta_b.reshape(-1, theta.shape[-1]), emb_b.reshape(-1, embedding.shape[-1]), batch
+
+
+def broadcast_leading(
+    a: Tensor, b: Tensor, a_name: str, b_name: str
+) -> tuple[Tensor, Tensor, torch.Size]:
+    """Expand ``a (*S, A)`` and ``b (*S', B)`` to ``(*batch, A)`` and ``(*batch, B)``, with
+    ``batch = broadcast(S, S')``; a ValueError naming both when the batch shapes do not broadcast.
+    """
     try:
-        batch = torch.broadcast_shapes(theta.shape[:-1], embedding.shape[:-1])
+        batch = torch.broadcast_shapes(a.shape[:-1], b.shape[:-1])
     except RuntimeError as err:
         raise ValueError(
-            f"theta batch shape {tuple(theta.shape[:-1])} and embedding batch shape "
-            f"{tuple(embedding.shape[:-1])} do not broadcast."
+            f"{a_name} batch shape {tuple(a.shape[:-1])} and {b_name} batch shape "
+            f"{tuple(b.shape[:-1])} do not broadcast."
         ) from err
-    theta_b = theta.expand(*batch, theta.shape[-1]).reshape(-1, theta.shape[-1])
-    emb_b = embedding.expand(*batch, embedding.shape[-1]).reshape(-1, embedding.shape[-1])
-    return theta_b, emb_b, batch
+    return a.expand(*batch, a.shape[-1]), b.expand(*batch, b.shape[-1]), batch
 
 
 class RatioEstimator(nn.Module):
