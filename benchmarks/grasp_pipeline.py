@@ -22,19 +22,25 @@ from pathlib import Path
 
 import torch
 
-from simulators.grasping.data import DatasetConfig, generate_dataset
+from simulators.grasping.data.generate import generate_dataset
+from simulators.grasping.data.shards import DatasetConfig
+from simulators.grasping.evaluate import EvalConfig, evaluate_model
 from simulators.grasping.network import GraspNetworkConfig, load_model
-from simulators.grasping.pipeline import EvalConfig, TrainOptions, evaluate_model, train_model
+from simulators.grasping.training import TrainOptions, train_model
 
 RESULTS = Path(__file__).parent / "results"
 
 
 def _row(name: str, summary: dict) -> str:
-    cells = [f"{summary[m]['with_recomputes']:.0%} ({summary[m]['first_attempt']:.0%})"
-             for m in ("map", "mle", "best_of_prior")]
+    cells = [
+        f"{summary[m]['with_recomputes']:.0%} ({summary[m]['first_attempt']:.0%})"
+        for m in ("map", "mle", "best_of_prior")
+    ]
     auc = summary.get("auc_prior_grasps")
-    return (f"| {name} | {' | '.join(cells)} | {summary['random']['success_rate']:.1%} | "
-            f"{'n/a' if auc is None else f'{auc:.3f}'} |")
+    return (
+        f"| {name} | {' | '.join(cells)} | {summary['random']['success_rate']:.1%} | "
+        f"{'n/a' if auc is None else f'{auc:.3f}'} |"
+    )
 
 
 def main() -> None:
@@ -53,15 +59,19 @@ def main() -> None:
     timings = {}
 
     t = time.perf_counter()
-    data = generate_dataset(out / "data", DatasetConfig(num_scenes=args.scenes,
-                                                        grasps_per_scene=args.grasps,
-                                                        seed=args.seed))
+    data = generate_dataset(
+        out / "data",
+        DatasetConfig(num_scenes=args.scenes, grasps_per_scene=args.grasps, seed=args.seed),
+    )
     timings["generate_s"] = time.perf_counter() - t
     t = time.perf_counter()
     net_config = GraspNetworkConfig()
-    estimator = train_model(out / "data", out / "model",
-                            TrainOptions(ensemble=args.ensemble, epochs=args.epochs,
-                                         seed=args.seed), net_config)
+    estimator = train_model(
+        out / "data",
+        out / "model",
+        TrainOptions(ensemble=args.ensemble, epochs=args.epochs, seed=args.seed),
+        net_config,
+    )
     timings["train_s"] = time.perf_counter() - t
 
     models = {f"{data['scenes']} scenes": (estimator, net_config, "model")}
@@ -77,15 +87,26 @@ def main() -> None:
             runs[f"{label}, {optimizer}"] = res["summary"]
             timings[f"evaluate_{tag}_{optimizer}_s"] = time.perf_counter() - t
 
-    payload = {"data": {k: v for k, v in data.items() if k != "skipped_seeds"},
-               "ensemble": args.ensemble, "epochs": args.epochs,
-               "history": [{"epochs": h.epochs, "best_validation_loss": h.best_validation_loss,
-                            "seconds": h.seconds} for h in estimator.history],
-               "runs": runs, "timings": timings}
+    payload = {
+        "data": {k: v for k, v in data.items() if k != "skipped_seeds"},
+        "ensemble": args.ensemble,
+        "epochs": args.epochs,
+        "history": [
+            {
+                "epochs": h.epochs,
+                "best_validation_loss": h.best_validation_loss,
+                "seconds": h.seconds,
+            }
+            for h in estimator.history
+        ],
+        "runs": runs,
+        "timings": timings,
+    }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "grasp_pipeline.json").write_text(json.dumps(payload, indent=2))
     lines = [
-        "# Grasp pipeline (benchmarks/grasp_pipeline.py)", "",
+        "# Grasp pipeline (benchmarks/grasp_pipeline.py)",
+        "",
         f"Training: {data['scenes']} scenes x {args.grasps} prior grasps of the 'train' objects "
         f"({data['success_rate']:.1%} successful), each also turned by 90/180/270 degrees; "
         f"ensemble of {args.ensemble}, at most {args.epochs} epochs. Test: "
@@ -94,13 +115,16 @@ def main() -> None:
         "1000 prior draws, the best kept, 300 steps of 0.008 (position) / 0.005 "
         "(orientation), position kept in the prior's box; sgd = the paper's plain Riemannian "
         "gradient steps, adam = Riemannian Adam. A grasp in collision at its pre-grasp pose is "
-        "recomputed up to 3 times. CPU, 1 thread, 2 shared cores.", "",
+        "recomputed up to 3 times. CPU, 1 thread, 2 shared cores.",
+        "",
         "| model, optimiser | MAP (1st try) | MLE (1st try) | best of 1000 prior by r "
         "(1st try) | random prior draw | AUC of log r on prior grasps |",
         "|---|---|---|---|---|---|",
-        *[_row(name, s) for name, s in runs.items()], "",
+        *[_row(name, s) for name, s in runs.items()],
+        "",
         "Timings (s; a stage read back from --out costs about 0): "
-        + ", ".join(f"{k} {v:.0f}" for k, v in timings.items()), "",
+        + ", ".join(f"{k} {v:.0f}" for k, v in timings.items()),
+        "",
     ]
     (RESULTS / "grasp_pipeline.md").write_text("\n".join(lines))
     print("\n".join(lines))

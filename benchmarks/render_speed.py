@@ -46,15 +46,15 @@ import numpy as np  # noqa: E402
 import open3d as o3d  # noqa: E402
 import pybullet  # noqa: E402
 
-from simulators.grasping.camera import CameraIntrinsics, camera_extrinsics  # noqa: E402
-from simulators.grasping.depth import (  # noqa: E402
+from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics  # noqa: E402
+from simulators.grasping.perception.depth import (  # noqa: E402
     DEFAULT_RENDERER,
     RaycastRenderer,
     add_dex_noise,
     box_mesh,
     render_depth_pybullet,
 )
-from simulators.grasping.tsdf import tsdf_from_depth  # noqa: E402
+from simulators.grasping.perception.tsdf import tsdf_from_depth  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -63,13 +63,18 @@ def prism_mesh(radius: float, z0: float, z1: float, sides: int) -> tuple[np.ndar
     """A closed regular prism (a cylinder for many sides) about the z axis."""
     angles = 2 * np.pi * np.arange(sides) / sides
     ring = np.c_[radius * np.cos(angles), radius * np.sin(angles)]
-    vertices = np.r_[np.c_[ring, np.full(sides, z0)], np.c_[ring, np.full(sides, z1)],
-                     [[0, 0, z0], [0, 0, z1]]]
+    vertices = np.r_[
+        np.c_[ring, np.full(sides, z0)], np.c_[ring, np.full(sides, z1)], [[0, 0, z0], [0, 0, z1]]
+    ]
     faces = []
     for i in range(sides):
         j = (i + 1) % sides
-        faces += [[i, j, sides + j], [i, sides + j, sides + i],
-                  [2 * sides, j, i], [2 * sides + 1, sides + i, sides + j]]
+        faces += [
+            [i, j, sides + j],
+            [i, sides + j, sides + i],
+            [2 * sides, j, i],
+            [2 * sides + 1, sides + i, sides + j],
+        ]
     return vertices, np.array(faces)
 
 
@@ -98,7 +103,9 @@ def pybullet_world(meshes) -> int:
     client = pybullet.connect(pybullet.DIRECT)
     for vertices, faces in meshes:
         visual = pybullet.createVisualShape(
-            pybullet.GEOM_MESH, vertices=vertices.tolist(), indices=faces.ravel().tolist(),
+            pybullet.GEOM_MESH,
+            vertices=vertices.tolist(),
+            indices=faces.ravel().tolist(),
             physicsClientId=client,
         )
         pybullet.createMultiBody(0.0, -1, visual, physicsClientId=client)
@@ -134,7 +141,8 @@ def compare_renderers(meshes, intr, exts, repeats: int) -> dict:
     caster, caster_1 = RaycastRenderer(meshes), RaycastRenderer(meshes, nthreads=1)
     per_image = {}
     wall, cpu, depth_pb = timed(
-        lambda: np.stack([render_depth_pybullet(client, intr, e) for e in exts]), repeats)
+        lambda: np.stack([render_depth_pybullet(client, intr, e) for e in exts]), repeats
+    )
     per_image["pybullet TinyRenderer"] = (wall, cpu)
     caster_1.render_many(intr, exts)  # build and cache the rays
     wall, cpu, depth_rc = timed(lambda: caster_1.render_many(intr, exts), repeats)
@@ -144,8 +152,10 @@ def compare_renderers(meshes, intr, exts, repeats: int) -> dict:
     wall, cpu, _ = timed(lambda: RaycastRenderer(meshes).render_many(intr, exts), repeats)
     per_image["raycast, all threads, new scene (BVH build)"] = (wall, cpu)
     pybullet.disconnect(client)
-    per_image = {k: {"wall_ms": round(1000 * w / n, 2), "cpu_ms": round(1000 * c / n, 2)}
-                 for k, (w, c) in per_image.items()}
+    per_image = {
+        k: {"wall_ms": round(1000 * w / n, 2), "cpu_ms": round(1000 * c / n, 2)}
+        for k, (w, c) in per_image.items()
+    }
     seen_pb, seen_rc = depth_pb > 0, depth_rc > 0
     both = seen_pb & seen_rc
     diff = np.abs(depth_pb - depth_rc)[both]
@@ -157,20 +167,30 @@ def compare_renderers(meshes, intr, exts, repeats: int) -> dict:
         "fraction_within_2mm": float(np.mean(diff < 0.002)),
     }
     agree = agreement["median_abs_diff_mm"] < 0.5 and agreement["fraction_within_2mm"] > 0.99
-    faster = ("raycast" if per_image["raycast, 1 thread, cached rays"]["cpu_ms"]
-              < per_image["pybullet TinyRenderer"]["cpu_ms"] else "pybullet")
-    return {"triangles": int(sum(len(f) for _, f in meshes)), "ms_per_image": per_image,
-            "agreement": agreement, "images_agree": bool(agree), "faster_per_core": faster}
+    faster = (
+        "raycast"
+        if per_image["raycast, 1 thread, cached rays"]["cpu_ms"]
+        < per_image["pybullet TinyRenderer"]["cpu_ms"]
+        else "pybullet"
+    )
+    return {
+        "triangles": int(sum(len(f) for _, f in meshes)),
+        "ms_per_image": per_image,
+        "agreement": agreement,
+        "images_agree": bool(agree),
+        "faster_per_core": faster,
+    }
 
 
 def training_scene_meshes(seeds=(0, 1, 2, 3)) -> list:
     """World-frame meshes of a few scenes of the simulator's training set (table + object)."""
     from simulators.grasping import GraspSimulator
-    from simulators.grasping.scene import sample_latent
+    from simulators.grasping.world.scene import sample_latent
 
     sim = GraspSimulator("train")
-    meshes = [sim.world(sample_latent(seed, sim.objects, sim.config.scene)).meshes()
-              for seed in seeds]
+    meshes = [
+        sim.world(sample_latent(seed, sim.objects, sim.config.scene)).meshes() for seed in seeds
+    ]
     sim.close()
     return meshes
 
@@ -186,10 +206,13 @@ def box_accuracy(intr: CameraIntrinsics, exts, resolution: int) -> dict:
     local = (volume.object_points() - t[:3, 3]) @ t[:3, :3]
     q = np.abs(local) - half
     dist = np.abs(np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0))
-    return {"image": f"{intr.width}x{intr.height}", "N": resolution,
-            "median_mm": round(1000 * float(np.median(dist)), 3),
-            "p99_mm": round(1000 * float(np.percentile(dist, 99)), 3),
-            "voxel_mm": round(1000 * volume.voxel_size, 2)}
+    return {
+        "image": f"{intr.width}x{intr.height}",
+        "N": resolution,
+        "median_mm": round(1000 * float(np.median(dist)), 3),
+        "p99_mm": round(1000 * float(np.percentile(dist, 99)), 3),
+        "voxel_mm": round(1000 * volume.voxel_size, 2),
+    }
 
 
 def main() -> None:
@@ -198,14 +221,18 @@ def main() -> None:
     args = parser.parse_args()
     intr = CameraIntrinsics()
     exts = camera_extrinsics(6)
-    scenes = {"cylinder (216 triangles)": scene_meshes(False),
-              "fine sphere (9800 triangles)": scene_meshes(True)}
-    comparisons = {name: compare_renderers(m, intr, exts, args.repeats)
-                   for name, m in scenes.items()}
+    scenes = {
+        "cylinder (216 triangles)": scene_meshes(False),
+        "fine sphere (9800 triangles)": scene_meshes(True),
+    }
+    comparisons = {
+        name: compare_renderers(m, intr, exts, args.repeats) for name, m in scenes.items()
+    }
     try:
         for seed, m in enumerate(training_scene_meshes()):
             comparisons[f"training scene, seed {seed}"] = compare_renderers(
-                m, intr, exts, args.repeats)
+                m, intr, exts, args.repeats
+            )
     except Exception as error:  # the simulator is optional here; its absence is recorded
         comparisons["training scenes"] = {"skipped": repr(error)}
     meshes = scenes["cylinder (216 triangles)"]
@@ -224,19 +251,31 @@ def main() -> None:
             render(i)  # warm the ray cache
             for n in (40, 120):
                 wall, cpu = scene_budget(render, i, exts, n, args.repeats, rng)
-                budget.append({"renderer": name, "image": f"{i.width}x{i.height}",
-                               "views": len(exts), "N": n, "wall_ms": round(1000 * wall, 1),
-                               "cpu_ms": round(1000 * cpu, 1)})
+                budget.append(
+                    {
+                        "renderer": name,
+                        "image": f"{i.width}x{i.height}",
+                        "views": len(exts),
+                        "N": n,
+                        "wall_ms": round(1000 * wall, 1),
+                        "cpu_ms": round(1000 * cpu, 1),
+                    }
+                )
     pybullet.disconnect(client)
-    accuracy = [box_accuracy(intr.scaled(scale), exts, n) for n in (40, 120)
-                for scale in (1.0, 0.5)]
+    accuracy = [
+        box_accuracy(intr.scaled(scale), exts, n) for n in (40, 120) for scale in (1.0, 0.5)
+    ]
 
     result = {
         "scenes": "table slab + object mesh; 6 views on the default camera circle, 640x480",
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "open3d": o3d.__version__, "pybullet_api": pybullet.getAPIVersion(),
-                    "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"),
-                    "load_average_1min": round(os.getloadavg()[0], 2)},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "open3d": o3d.__version__,
+            "pybullet_api": pybullet.getAPIVersion(),
+            "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"),
+            "load_average_1min": round(os.getloadavg()[0], 2),
+        },
         "repeats": args.repeats,
         "comparisons": comparisons,
         "default_renderer": DEFAULT_RENDERER,
@@ -255,8 +294,11 @@ def main() -> None:
         f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}.",
         "",
     ]
-    pb, rc1, rc = ("pybullet TinyRenderer", "raycast, 1 thread, cached rays",
-                   "raycast, all threads, cached rays")
+    pb, rc1, rc = (
+        "pybullet TinyRenderer",
+        "raycast, 1 thread, cached rays",
+        "raycast, all threads, cached rays",
+    )
     lines += [
         "| scene | triangles | pybullet CPU ms / image | raycast CPU ms / image (1 thread) | "
         "pybullet wall ms | raycast wall ms (all threads) | raycast wall ms (new BVH) | "
@@ -273,7 +315,8 @@ def main() -> None:
             f"{t[pb]['wall_ms']:.1f} | {t[rc]['wall_ms']:.1f} | "
             f"{t['raycast, all threads, new scene (BVH build)']['wall_ms']:.1f} | "
             f"{g['median_abs_diff_mm']:.4f} | {g['fraction_within_2mm']:.4f} | "
-            f"{g['fraction_pixels_seen_by_one_only']:.2g} | {c['faster_per_core']} |")
+            f"{g['fraction_pixels_seen_by_one_only']:.2g} | {c['faster_per_core']} |"
+        )
     lines.append("")
     lines += [
         f"Default renderer: {DEFAULT_RENDERER}.",
@@ -282,8 +325,10 @@ def main() -> None:
         "",
         "| renderer | image | N | wall ms per scene | CPU ms per scene |",
         "|---|---|---|---|---|",
-        *[f"| {b['renderer']} | {b['image']} | {b['N']} | {b['wall_ms']} | {b['cpu_ms']} |"
-          for b in budget],
+        *[
+            f"| {b['renderer']} | {b['image']} | {b['N']} | {b['wall_ms']} | {b['cpu_ms']} |"
+            for b in budget
+        ],
         "",
     ]
     lines += [
@@ -292,8 +337,10 @@ def main() -> None:
         "",
         "| image | N | voxel mm | median mm | 99th percentile mm |",
         "|---|---|---|---|---|",
-        *[f"| {a['image']} | {a['N']} | {a['voxel_mm']} | {a['median_mm']} | {a['p99_mm']} |"
-          for a in accuracy],
+        *[
+            f"| {a['image']} | {a['N']} | {a['voxel_mm']} | {a['median_mm']} | {a['p99_mm']} |"
+            for a in accuracy
+        ],
         "",
     ]
     (RESULTS / "render_speed.md").write_text("\n".join(lines))

@@ -33,8 +33,8 @@ import pybullet as pb
 import torch
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
-from simulators.grasping.scene import World
-from simulators.grasping.trial import GraspTrial
+from simulators.grasping.hand.trial import GraspTrial
+from simulators.grasping.world.scene import World
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -111,24 +111,34 @@ def main() -> dict:
 
     # The naive loop over the same trials.
     start = _clock()
-    naive = [naive_trial(sim, scene, h) for scene, hs in zip(scenes, grasps, strict=True)
-             for h in hs]
+    naive = [
+        naive_trial(sim, scene, h) for scene, hs in zip(scenes, grasps, strict=True) for h in hs
+    ]
     naive_wall, naive_cpu = _since(start)
     agree = float(np.mean([a.reason == b.reason for a, b in zip(flat, naive, strict=True)]))
     sim.close()
 
     counts = Counter(o.reason for o in flat)
     result = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
-                    "pybullet": pb.getAPIVersion()},
-        "scenes": args.scenes, "grasps_per_scene": args.grasps, "trials": n,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "pybullet": pb.getAPIVersion(),
+        },
+        "scenes": args.scenes,
+        "grasps_per_scene": args.grasps,
+        "trials": n,
         "object_set": args.object_set,
-        "scene_ms": {"wall_median": 1e3 * float(np.median(scene_wall)),
-                     "cpu_median": 1e3 * float(np.median(scene_cpu)),
-                     "wall_mean": 1e3 * float(np.mean(scene_wall)),
-                     "cpu_mean": 1e3 * float(np.mean(scene_cpu))},
-        "fine_tsdf_ms": {"wall_median": 1e3 * float(np.median(fine_wall)),
-                         "cpu_median": 1e3 * float(np.median(fine_cpu))},
+        "scene_ms": {
+            "wall_median": 1e3 * float(np.median(scene_wall)),
+            "cpu_median": 1e3 * float(np.median(scene_cpu)),
+            "wall_mean": 1e3 * float(np.mean(scene_wall)),
+            "cpu_mean": 1e3 * float(np.mean(scene_cpu)),
+        },
+        "fine_tsdf_ms": {
+            "wall_median": 1e3 * float(np.median(fine_wall)),
+            "cpu_median": 1e3 * float(np.median(fine_cpu)),
+        },
         "trials_per_s_per_core": n / fast_cpu,
         "trials_per_s_wall": n / fast_wall,
         "trials_per_s_per_core_second_pass": n / trial_cpu,
@@ -139,10 +149,13 @@ def main() -> dict:
         "naive_outcomes_agree": agree,
         "outcomes": {r: counts.get(r, 0) for r in REASONS},
         "outcome_fraction": {r: counts.get(r, 0) / n for r in REASONS},
-        "ms_per_trial_by_outcome": {r: (1e3 * float(np.mean(v)) if v else None)
-                                    for r, v in per_reason.items()},
-        "mean_steps_by_outcome": {r: (float(np.mean([o.steps for o in flat if o.reason == r]))
-                                      if counts.get(r) else None) for r in REASONS},
+        "ms_per_trial_by_outcome": {
+            r: (1e3 * float(np.mean(v)) if v else None) for r, v in per_reason.items()
+        },
+        "mean_steps_by_outcome": {
+            r: (float(np.mean([o.steps for o in flat if o.reason == r])) if counts.get(r) else None)
+            for r in REASONS
+        },
         "base_success_rate": counts.get("success", 0) / n,
         "targets": {"trials_per_s_per_core": 20, "speedup_vs_naive": 3, "scene_s": 0.3},
     }
@@ -183,10 +196,12 @@ def _markdown(r: dict) -> str:
     for reason in REASONS:
         ms = r["ms_per_trial_by_outcome"][reason]
         steps = r["mean_steps_by_outcome"][reason]
-        lines.append(f"| {reason} | {r['outcomes'][reason]} | "
-                     f"{100 * r['outcome_fraction'][reason]:.1f}% | "
-                     f"{'-' if ms is None else f'{ms:.2f}'} | "
-                     f"{'-' if steps is None else f'{steps:.0f}'} |")
+        lines.append(
+            f"| {reason} | {r['outcomes'][reason]} | "
+            f"{100 * r['outcome_fraction'][reason]:.1f}% | "
+            f"{'-' if ms is None else f'{ms:.2f}'} | "
+            f"{'-' if steps is None else f'{steps:.0f}'} |"
+        )
     return "\n".join(lines) + "\n"
 
 

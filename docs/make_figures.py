@@ -14,12 +14,12 @@ Figures (all under ``docs/img/``):
 - ``coverage``: img/coverage.png, expected coverage of the NRE and BNRE posteriors
   (``sbi_manifold.plots.coverage_plot``);
 - ``modes``: img/prior_modes.png, the 20 orientation modes of the grasp prior
-  (``simulators.grasping.prior.plot_prior_modes``);
+  (``simulators.grasping.vis.plot_prior_modes``);
 - ``grasp``: img/grasp_scene.png, a successful prior grasp in a training scene
-  (``simulators.grasping.render.render_grasp``);
+  (``simulators.grasping.vis.render_grasp``);
 - ``depth``: img/depth_views.png, the noisy depth images of that scene;
 - ``tsdf``: img/tsdf_slices.png, slices of its TSDF
-  (``simulators.grasping.tsdf_plots.plot_tsdf_slices``).
+  (``simulators.grasping.vis.plot_tsdf_slices``).
 
 The first three train the estimators of ``docs/tutorials/manifold_inference.md`` by running that
 page's code blocks (so the figures show exactly the tutorial's posteriors; about 30 s on two
@@ -63,9 +63,14 @@ def direction() -> Path:
 
     ns = tutorial()
     path = IMG / "direction_posterior.png"
-    sphere_scatter(ns["sir_samples"], reference=ns["reference"], truth=ns["theta_true"],
-                   estimate=ns["theta_map"], path=path,
-                   title="direction on S^2: NRE posterior (SIR, blue) over the exact one (grey)")
+    sphere_scatter(
+        ns["sir_samples"],
+        reference=ns["reference"],
+        truth=ns["theta_true"],
+        estimate=ns["theta_map"],
+        path=path,
+        title="direction on S^2: NRE posterior (SIR, blue) over the exact one (grey)",
+    )
     return path
 
 
@@ -74,9 +79,13 @@ def rotation() -> Path:
 
     ns = tutorial()
     path = IMG / "rotation_posterior.png"
-    rotation_scatter(ns["q_samples"], truth=ns["q_true"], estimate=ns["q_map"], path=path,
-                     title="rotation: R e_x (red), R e_y (green), R e_z (blue); "
-                           "star: truth, cross: MAP")
+    rotation_scatter(
+        ns["q_samples"],
+        truth=ns["q_true"],
+        estimate=ns["q_map"],
+        path=path,
+        title="rotation: R e_x (red), R e_y (green), R e_z (blue); star: truth, cross: MAP",
+    )
     return path
 
 
@@ -87,15 +96,17 @@ def coverage() -> Path:
     ns = tutorial()
     levels = np.linspace(0.05, 0.95, 19)
     pairs = (ns["theta_test"], ns["x_test"])
-    results = [expected_coverage(ns[name], pairs, levels=levels, num_samples=100)
-               for name in ("posterior", "bnre_posterior")]
+    results = [
+        expected_coverage(ns[name], pairs, levels=levels, num_samples=100)
+        for name in ("posterior", "bnre_posterior")
+    ]
     path = IMG / "coverage.png"
     coverage_plot(results, labels=["NRE", "BNRE"], path=path)
     return path
 
 
 def modes() -> Path:
-    from simulators.grasping.prior import plot_prior_modes
+    from simulators.grasping.vis import plot_prior_modes
 
     return Path(plot_prior_modes(str(IMG / "prior_modes.png")))
 
@@ -116,7 +127,7 @@ def grasp_scene():
 
 
 def grasp() -> Path:
-    from simulators.grasping.render import render_grasp
+    from simulators.grasping.vis import render_grasp
 
     sim, scene, h = grasp_scene()
     path = IMG / "grasp_scene.png"
@@ -145,12 +156,16 @@ def depth() -> Path:
 
 
 def tsdf() -> Path:
-    from simulators.grasping.tsdf_plots import plot_tsdf_slices
+    from simulators.grasping.vis import plot_tsdf_slices
 
     _, scene, _ = grasp_scene()
-    return Path(plot_tsdf_slices(scene.volume, IMG / "tsdf_slices.png",
-                                 title=f"TSDF V of scene {SCENE_SEED} "
-                                       f"({scene.latent.object_name}), N = 40"))
+    return Path(
+        plot_tsdf_slices(
+            scene.volume,
+            IMG / "tsdf_slices.png",
+            title=f"TSDF V of scene {SCENE_SEED} ({scene.latent.object_name}), N = 40",
+        )
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

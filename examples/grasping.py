@@ -26,15 +26,11 @@ from pathlib import Path
 
 import torch
 
-from simulators.grasping.data import DatasetConfig, generate_dataset
+from simulators.grasping.data.generate import generate_dataset
+from simulators.grasping.data.shards import DatasetConfig
+from simulators.grasping.evaluate import EvalConfig, evaluate_model, format_results
 from simulators.grasping.network import GraspNetworkConfig
-from simulators.grasping.pipeline import (
-    EvalConfig,
-    TrainOptions,
-    evaluate_model,
-    format_results,
-    train_model,
-)
+from simulators.grasping.training import TrainOptions, train_model
 
 
 def _parse() -> argparse.Namespace:
@@ -61,25 +57,31 @@ def main() -> None:
     out = Path(args.out)
     start = time.perf_counter()
 
-    t = _stage(f"1. training data: {args.scenes} scenes x {args.grasps} prior grasps "
-               f"('train' objects) -> {out / 'data'}")
-    data_config = DatasetConfig(object_set="train", num_scenes=args.scenes,
-                                grasps_per_scene=args.grasps, seed=args.seed)
+    t = _stage(
+        f"1. training data: {args.scenes} scenes x {args.grasps} prior grasps "
+        f"('train' objects) -> {out / 'data'}"
+    )
+    data_config = DatasetConfig(
+        object_set="train", num_scenes=args.scenes, grasps_per_scene=args.grasps, seed=args.seed
+    )
     summary = generate_dataset(out / "data", data_config)
     reasons = ", ".join(f"{k} {v / summary['grasps']:.1%}" for k, v in summary["reasons"].items())
-    print(f"{summary['scenes']} scenes, {summary['grasps']} grasps; outcomes: {reasons} "
-          f"({time.perf_counter() - t:.0f} s)")
+    print(
+        f"{summary['scenes']} scenes, {summary['grasps']} grasps; outcomes: {reasons} "
+        f"({time.perf_counter() - t:.0f} s)"
+    )
 
-    t = _stage(f"2. training an ensemble of {args.ensemble} ratio estimators "
-               f"(at most {args.epochs} epochs each) -> {out / 'model'}")
+    t = _stage(
+        f"2. training an ensemble of {args.ensemble} ratio estimators "
+        f"(at most {args.epochs} epochs each) -> {out / 'model'}"
+    )
     net_config = GraspNetworkConfig()
     options = TrainOptions(ensemble=args.ensemble, epochs=args.epochs, seed=args.seed)
     estimator = train_model(out / "data", out / "model", options, net_config)
     print(f"({time.perf_counter() - t:.0f} s)")
 
     t = _stage(f"3. planning grasps on {args.test_scenes} unseen scenes ('test' objects)")
-    eval_config = EvalConfig(object_set="test", num_scenes=args.test_scenes,
-                             seed=1000 + args.seed)
+    eval_config = EvalConfig(object_set="test", num_scenes=args.test_scenes, seed=1000 + args.seed)
     results = evaluate_model(estimator, net_config, eval_config, out=out / "eval")
     print(format_results(results["summary"]))
     print(f"({time.perf_counter() - t:.0f} s)")
@@ -109,14 +111,17 @@ def _interpretation(data: dict, s: dict) -> str:
         f"{s['auc_prior_grasps'] or float('nan'):.2f} says how well log r(S=1|h,V) orders "
         "successful above failed grasps on unseen objects.",
         f"- MAP {s['map']['with_recomputes']:.0%} and MLE {s['mle']['with_recomputes']:.0%}: "
-        + ("the 300 gradient steps improve on the best prior draw."
-           if s["map"]["with_recomputes"] > s["best_of_prior"]["with_recomputes"] else
-           "the 300 gradient steps do not beat the best prior draw ranked by r. They climb the "
-           "learned log r x prior wherever the estimator is wrong too: trained on this few "
-           "scenes, its slope across the object's box is unreliable (benchmarks/grasp_pipeline.py "
-           "found the optimised grasps gathering at the box's edges, where the training data "
-           "succeed less often). Ranking prior draws uses only the ordering of r, which the "
-           "AUC above shows is already informative."),
+        + (
+            "the 300 gradient steps improve on the best prior draw."
+            if s["map"]["with_recomputes"] > s["best_of_prior"]["with_recomputes"]
+            else "the 300 gradient steps do not beat the best prior draw ranked by r. "
+            "They climb the "
+            "learned log r x prior wherever the estimator is wrong too: trained on this few "
+            "scenes, its slope across the object's box is unreliable (benchmarks/grasp_pipeline.py "
+            "found the optimised grasps gathering at the box's edges, where the training data "
+            "succeed less often). Ranking prior draws uses only the ordering of r, which the "
+            "AUC above shows is already informative."
+        ),
         f"- Each scene moves a rate by {1 / n:.0%}; {n} scenes give rough numbers only.",
     ]
     return "\n".join(lines)
@@ -124,9 +129,8 @@ def _interpretation(data: dict, s: dict) -> str:
 
 def _pictures(estimator, net_config, eval_config, results, out: Path) -> None:
     """The MAP grasp of the first evaluated scene (PNG) and that scene's TSDF slices."""
-    from simulators.grasping.render import render_grasp
     from simulators.grasping.simulator import GraspSimulator
-    from simulators.grasping.tsdf_plots import plot_tsdf_slices
+    from simulators.grasping.vis import plot_tsdf_slices, render_grasp
 
     if not results["scenes"]:
         print("no scene to draw")
@@ -136,10 +140,15 @@ def _pictures(estimator, net_config, eval_config, results, out: Path) -> None:
         scene = sim.sample_scene(record["seed"])
         h = record["map"]["attempts"][-1]["h"]
         outcome = render_grasp(sim, scene, h, out / "map_grasp.png")
-    plot_tsdf_slices(scene.volume, out / "map_grasp_tsdf.png",
-                     title=f"TSDF V of test scene {scene.seed} ({scene.latent.object_name})")
-    print(f"{out / 'map_grasp.png'}: MAP grasp on {scene.latent.object_name} -> {outcome.reason}; "
-          f"{out / 'map_grasp_tsdf.png'}: its TSDF slices")
+    plot_tsdf_slices(
+        scene.volume,
+        out / "map_grasp_tsdf.png",
+        title=f"TSDF V of test scene {scene.seed} ({scene.latent.object_name})",
+    )
+    print(
+        f"{out / 'map_grasp.png'}: MAP grasp on {scene.latent.object_name} -> {outcome.reason}; "
+        f"{out / 'map_grasp_tsdf.png'}: its TSDF slices"
+    )
 
 
 if __name__ == "__main__":

@@ -7,10 +7,12 @@ import pytest
 import torch
 
 from simulators.grasping import GraspSimulator
-from simulators.grasping import data as data_module
-from simulators.grasping.data import DatasetConfig, GraspDataset, generate_dataset
-from simulators.grasping.network import context_dim
-from simulators.grasping.trial import REASONS
+from simulators.grasping.context import context_dim
+from simulators.grasping.data import shards as data_module
+from simulators.grasping.data.dataset import GraspDataset
+from simulators.grasping.data.generate import generate_dataset
+from simulators.grasping.data.shards import DatasetConfig
+from simulators.grasping.hand.trial import REASONS
 
 CONFIG = DatasetConfig(num_scenes=3, grasps_per_scene=6, scenes_per_shard=1, seed=7)
 ARRAYS = ("seeds", "tsdf", "pose", "bbox", "grasps", "success", "reason", "objects")
@@ -41,7 +43,11 @@ def test_summary_and_files(full):
     assert sum(summary["reasons"].values()) == summary["grasps"]
     assert set(summary["reasons"]) == set(REASONS)
     assert sorted(p.name for p in root.iterdir()) == [
-        "dataset.json", "shard-00000.npz", "shard-00001.npz", "shard-00002.npz"]
+        "dataset.json",
+        "shard-00000.npz",
+        "shard-00001.npz",
+        "shard-00002.npz",
+    ]
     assert json.loads((root / "dataset.json").read_text())["complete"] is True
 
 
@@ -98,9 +104,12 @@ def test_seeds_decide_the_data(tmp_path, full, sim):
 def test_other_config_in_the_same_folder_is_refused(full, sim):
     root, _ = full
     with pytest.raises(ValueError, match="different config"):
-        generate_dataset(root, DatasetConfig(num_scenes=4, grasps_per_scene=6,
-                                             scenes_per_shard=1, seed=7),
-                         show_progress=False, simulator=sim)
+        generate_dataset(
+            root,
+            DatasetConfig(num_scenes=4, grasps_per_scene=6, scenes_per_shard=1, seed=7),
+            show_progress=False,
+            simulator=sim,
+        )
 
 
 def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
@@ -118,9 +127,9 @@ def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
 
 
 def test_quarter_turns_match_the_turned_tsdf(full):
-    from simulators.grasping.data import rotate_scenes
-    from simulators.grasping.hand import quat_to_matrix
-    from simulators.grasping.tsdf import TSDFVolume
+    from simulators.grasping.data.dataset import rotate_scenes
+    from simulators.grasping.hand.model import quat_to_matrix
+    from simulators.grasping.perception.tsdf import TSDFVolume
 
     ds = GraspDataset(full[0])
     for k in range(4):

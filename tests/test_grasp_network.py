@@ -4,18 +4,14 @@ import pytest
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE
+from simulators.grasping.context import context_dim, grasp_manifold, pack_context, unpack_context
 from simulators.grasping.network import (
-    ContextGraspPrior,
     GraspNetworkConfig,
     GraspRatioNetwork,
-    context_dim,
-    grasp_manifold,
     load_model,
-    pack_context,
-    position_box,
     save_model,
-    unpack_context,
 )
+from simulators.grasping.prior import ContextGraspPrior, position_box
 
 RES = 16  # a small grid keeps the tests fast; the default network uses 40
 
@@ -27,14 +23,16 @@ def _contexts(num: int, generator: torch.Generator) -> torch.Tensor:
     centre[:, 2] = 0.04
     half = 0.01 + 0.03 * torch.rand(num, 3, generator=generator)
     pose = torch.cat([centre, torch.rand(num, 1, generator=generator) - 0.5], dim=1)
-    return pack_context(grids.numpy(), pose.numpy(), (centre - half).numpy(),
-                        (centre + half).numpy())
+    return pack_context(
+        grids.numpy(), pose.numpy(), (centre - half).numpy(), (centre + half).numpy()
+    )
 
 
 @pytest.fixture
 def net() -> GraspRatioNetwork:
-    return GraspRatioNetwork(GraspNetworkConfig(resolution=RES, embedding_features=32,
-                                                hidden_features=64))
+    return GraspRatioNetwork(
+        GraspNetworkConfig(resolution=RES, embedding_features=32, hidden_features=64)
+    )
 
 
 def test_pack_unpack_round_trip():
@@ -121,11 +119,18 @@ def test_ranks_successful_grasps_above_failures_after_overfitting():
     success = (approach_z < -0.5) & (h[:, 2] > centre[index, 2])
     trainer = ManifoldNRE(prior, grasp_manifold(), estimator=GraspRatioNetwork(config))
     trainer.append_simulations(h, success[:, None].float(), ctx, context_index=index)
-    est = trainer.train(max_epochs=60, batch_size=128, learning_rate=3e-3, stop_after_epochs=60,
-                        validation_fraction=0.17, seed=0)
+    est = trainer.train(
+        max_epochs=60,
+        batch_size=128,
+        learning_rate=3e-3,
+        stop_after_epochs=60,
+        validation_fraction=0.17,
+        seed=0,
+    )
     with torch.no_grad():
-        score = est.log_ratio_from_embedding(h, est.embed_grouped(torch.ones(len(h), 1), ctx,
-                                                                  index))
+        score = est.log_ratio_from_embedding(
+            h, est.embed_grouped(torch.ones(len(h), 1), ctx, index)
+        )
     pos, neg = score[success], score[~success]
     auc = (pos[:, None] > neg[None, :]).float().mean()
     assert auc > 0.85, f"AUC {auc:.3f}"

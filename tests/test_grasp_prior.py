@@ -8,16 +8,16 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from sbi_manifold.distributions import check_conditional_prior
-from simulators.grasping.hand import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.prior import (
     GraspPrior,
     GraspPriorFromTSDF,
     PriorConfig,
     grasp_prior,
     orientation_prior,
-    plot_prior_modes,
     prior_modes,
 )
+from simulators.grasping.vis import plot_prior_modes
 
 LOW, HIGH = [-0.03, -0.02, 0.0], [0.04, 0.03, 0.06]
 
@@ -49,8 +49,11 @@ def test_mode_approach_axes():
         for j in range(1, 4):
             rel = rots[4 * g].T @ rots[4 * g + j]
             angle = Rotation.from_matrix(rel).as_rotvec()
-            np.testing.assert_allclose(angle, APPROACH_AXIS * j * np.pi / 2 if j < 3 else
-                                       -APPROACH_AXIS * np.pi / 2, atol=1e-9)
+            np.testing.assert_allclose(
+                angle,
+                APPROACH_AXIS * j * np.pi / 2 if j < 3 else -APPROACH_AXIS * np.pi / 2,
+                atol=1e-9,
+            )
     top = top_down_quaternion()
     assert np.isclose(np.abs(prior_modes()[:4] @ top).max(), 1.0)
 

@@ -6,13 +6,13 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from simulators.grasping.controller import (
+from simulators.grasping.hand.controller import (
     MODES,
     ControllerConfig,
     HandController,
     joint_torque_limits,
 )
-from simulators.grasping.hand import (
+from simulators.grasping.hand.model import (
     APPROACH_AXIS,
     FINGERS,
     HandGeometry,
@@ -33,8 +33,9 @@ def client():
 
 
 def _load(client):
-    return pb.loadURDF(write_hand_urdf(), (0, 0, 1), flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                       physicsClientId=client)
+    return pb.loadURDF(
+        write_hand_urdf(), (0, 0, 1), flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client
+    )
 
 
 def test_urdf_has_eleven_revolute_joints_with_the_published_limits():
@@ -58,15 +59,19 @@ def test_urdf_has_eleven_revolute_joints_with_the_published_limits():
 def test_masses_follow_the_real_hand(client):
     hand = _load(client)
     assert pb.getDynamicsInfo(hand, -1, physicsClientId=client)[0] == pytest.approx(1.3)
-    total = sum(pb.getDynamicsInfo(hand, j, physicsClientId=client)[0]
-                for j in range(pb.getNumJoints(hand, physicsClientId=client)))
+    total = sum(
+        pb.getDynamicsInfo(hand, j, physicsClientId=client)[0]
+        for j in range(pb.getNumJoints(hand, physicsClientId=client))
+    )
     assert total == pytest.approx(3 * (0.05 + 0.15 + 0.15 + 0.05))
 
 
 def test_pybullet_loads_the_joints(client):
     hand = _load(client)
-    kinds = [pb.getJointInfo(hand, j, physicsClientId=client)[2]
-             for j in range(pb.getNumJoints(hand, physicsClientId=client))]
+    kinds = [
+        pb.getJointInfo(hand, j, physicsClientId=client)[2]
+        for j in range(pb.getNumJoints(hand, physicsClientId=client))
+    ]
     assert kinds.count(pb.JOINT_REVOLUTE) == 11
     assert kinds.count(pb.JOINT_FIXED) == 1
 
@@ -117,8 +122,9 @@ def test_fingers_close_in_sequence_in_free_space(client):
     """With nothing to touch, joint_1 closes first while joint_2/3 stay open, then they wrap."""
     hand = _load(client)
     pb.setGravity(0, 0, 0, physicsClientId=client)
-    pb.createConstraint(hand, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0), (0, 0, 0), (0, 0, 1),
-                        physicsClientId=client)
+    pb.createConstraint(
+        hand, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0), (0, 0, 0), (0, 0, 1), physicsClientId=client
+    )
     ctrl = HandController(client, hand)
     ctrl.reset_open()
     ctrl.start_closing(37.5)
@@ -142,8 +148,9 @@ def test_fingers_close_in_sequence_in_free_space(client):
 def test_scissor_mode_turns_fingers_1_and_2_towards_each_other(client):
     hand = _load(client)
     pb.setGravity(0, 0, 0, physicsClientId=client)
-    pb.createConstraint(hand, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0), (0, 0, 0), (0, 0, 1),
-                        physicsClientId=client)
+    pb.createConstraint(
+        hand, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0), (0, 0, 0), (0, 0, 1), physicsClientId=client
+    )
     ctrl = HandController(client, hand, ControllerConfig(mode="scissor"))
     ctrl.reset_open()
     ctrl.start_closing(37.5)

@@ -9,9 +9,9 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from simulators.grasping import meshes
-from simulators.grasping.meshes import hull_mesh, is_closed_mesh, mesh_volume
-from simulators.grasping.objects import (
+from simulators.grasping.world import meshes
+from simulators.grasping.world.meshes import hull_mesh, is_closed_mesh, mesh_volume
+from simulators.grasping.world.objects import (
     ObjectSet,
     fit_to_hand,
     load_object,
@@ -19,13 +19,13 @@ from simulators.grasping.objects import (
     object_set_names,
     world_mesh,
 )
-from simulators.grasping.procedural import (
+from simulators.grasping.world.primitives import (
     CYLINDER_SIDES,
-    FAMILIES,
     box_points,
     cylinder_points,
     sphere_points,
 )
+from simulators.grasping.world.procedural import FAMILIES
 
 
 @pytest.fixture(scope="module")
@@ -84,8 +84,9 @@ def test_volumes_match_closed_forms():
     assert mesh_volume(v, f) == pytest.approx(0.03 * 0.05 * 0.07, rel=1e-9)
     r, h, n = 0.02, 0.08, CYLINDER_SIDES
     v, f = hull_mesh(cylinder_points(r, h))
-    assert mesh_volume(v, f) == pytest.approx(0.5 * n * r**2 * math.sin(2 * math.pi / n) * h,
-                                              rel=1e-9)
+    assert mesh_volume(v, f) == pytest.approx(
+        0.5 * n * r**2 * math.sin(2 * math.pi / n) * h, rel=1e-9
+    )
     v, f = hull_mesh(sphere_points(0.04, rings=30, sides=60))
     exact = 4.0 / 3.0 * math.pi * 0.04**3
     assert 0.98 * exact < mesh_volume(v, f) < exact
@@ -97,8 +98,11 @@ def test_center_of_mass_and_inertia_of_a_box():
     np.testing.assert_allclose(com, [0.1, 0.2, 0.3], atol=1e-12)
     inertia = meshes.mesh_inertia(v, f, com)
     a, b, c = 0.02, 0.04, 0.06
-    np.testing.assert_allclose(np.diag(inertia), [(b * b + c * c) / 12, (a * a + c * c) / 12,
-                                                  (a * a + b * b) / 12], rtol=1e-9)
+    np.testing.assert_allclose(
+        np.diag(inertia),
+        [(b * b + c * c) / 12, (a * a + c * c) / 12, (a * a + b * b) / 12],
+        rtol=1e-9,
+    )
 
 
 def test_unknown_set_and_missing_paths(tmp_path):
@@ -136,8 +140,9 @@ def test_pybullet_data_objects_load(client):
     duck = objects[[i for i, n in enumerate(names) if "duck" in n][0]]
     assert not duck.is_convex and len(duck.parts) > 1
     assert duck.extents.max() <= 0.12 + 1e-9
-    body = load_object(client, duck, [0.3, 0.0, 0.0], 0.4, mass=0.1, lateral_friction=1.5,
-                       spinning_friction=0.003)
+    body = load_object(
+        client, duck, [0.3, 0.0, 0.0], 0.4, mass=0.1, lateral_friction=1.5, spinning_friction=0.003
+    )
     pb.performCollisionDetection(physicsClientId=client)
     hit = pb.rayTest([0.3, 0.0, 1.0], [0.3, 0.0, -1.0], physicsClientId=client)[0]
     assert hit[0] == body

@@ -6,14 +6,14 @@ import pytest
 pybullet = pytest.importorskip("pybullet")
 pytest.importorskip("open3d")
 
-from simulators.grasping.camera import (  # noqa: E402
+from simulators.grasping.perception.camera import (  # noqa: E402
     CameraIntrinsics,
     camera_centre,
     camera_extrinsics,
     check_extrinsic,
     look_at,
 )
-from simulators.grasping.depth import (  # noqa: E402
+from simulators.grasping.perception.depth import (  # noqa: E402
     DEFAULT_RENDERER,
     RaycastRenderer,
     add_dex_noise,
@@ -39,16 +39,19 @@ def add_box(client: int, half_extents, transform: np.ndarray) -> None:
     visual = pybullet.createVisualShape(
         pybullet.GEOM_BOX, halfExtents=list(half_extents), physicsClientId=client
     )
-    pybullet.createMultiBody(0.0, -1, visual, transform[:3, 3].tolist(), quat,
-                             physicsClientId=client)
+    pybullet.createMultiBody(
+        0.0, -1, visual, transform[:3, 3].tolist(), quat, physicsClientId=client
+    )
 
 
 @pytest.fixture(scope="module")
 def scene():
     """A tilted-yaw table box and a rotated box object, in pybullet and as meshes."""
     client = pybullet.connect(pybullet.DIRECT)
-    boxes = [([0.3, 0.3, 0.02], pose([0.005, -0.004, -0.02], 0.06)),
-             ([0.05, 0.015, 0.04], pose([0.02, -0.01, 0.04], 0.5))]
+    boxes = [
+        ([0.3, 0.3, 0.02], pose([0.005, -0.004, -0.02], 0.06)),
+        ([0.05, 0.015, 0.04], pose([0.02, -0.01, 0.04], 0.5)),
+    ]
     meshes = []
     for half, t in boxes:
         add_box(client, half, t)
@@ -177,14 +180,16 @@ def test_dex_noise_statistics():
     rng = np.random.default_rng(0)
     depth = np.ones((40, 40), dtype=np.float32)
     # multiplicative part alone: one Gamma(1000, 0.001) factor per image
-    factors = np.array([add_dex_noise(depth, rng, field_probability=0.0)[0, 0]
-                        for _ in range(4000)])
+    factors = np.array(
+        [add_dex_noise(depth, rng, field_probability=0.0)[0, 0] for _ in range(4000)]
+    )
     assert abs(factors.mean() - 1.0) < 0.002
     assert abs(factors.std() - np.sqrt(1000) * 0.001) < 0.002
     # additive field alone: sigma 0.005 m on the coarse grid, smooth after upsampling,
     # present in about half of the images
-    fields = np.stack([add_dex_noise(depth, rng, gamma_scale=1e-3, gamma_shape=1e3)
-                       for _ in range(400)])
+    fields = np.stack(
+        [add_dex_noise(depth, rng, gamma_scale=1e-3, gamma_shape=1e3) for _ in range(400)]
+    )
     residual = fields - fields[:, :1, :1]  # remove the per-image factor (constant per image)
     has_field = np.abs(residual).max(axis=(1, 2)) > 1e-6
     assert 0.4 < has_field.mean() < 0.6
@@ -200,4 +205,4 @@ def test_perception_reexports():
 
     for name in perception.__all__:
         assert hasattr(perception, name), name
-    assert perception.tsdf_from_depth.__module__ == "simulators.grasping.tsdf"
+    assert perception.tsdf_from_depth.__module__ == "simulators.grasping.perception.tsdf"

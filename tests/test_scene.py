@@ -9,8 +9,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from simulators.grasping.objects import object_set
-from simulators.grasping.scene import Latent, SceneConfig, World, sample_latent
+from simulators.grasping.world.objects import object_set
+from simulators.grasping.world.scene import Latent, SceneConfig, World, sample_latent
 
 
 @pytest.fixture(scope="module")
@@ -120,8 +120,7 @@ def test_world_meshes_and_bodies(objects, client):
 def test_reset_restores_the_pose_exactly(objects, client):
     world = World(client, sample_latent(11, objects), objects)
     start = pb.getBasePositionAndOrientation(world.object_id, physicsClientId=client)
-    pb.resetBaseVelocity(world.object_id, [0.3, -0.2, 1.0], [2.0, 1.0, 0.5],
-                         physicsClientId=client)
+    pb.resetBaseVelocity(world.object_id, [0.3, -0.2, 1.0], [2.0, 1.0, 0.5], physicsClientId=client)
     for _ in range(50):
         pb.stepSimulation(physicsClientId=client)
     moved = pb.getBasePositionAndOrientation(world.object_id, physicsClientId=client)

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from simulators.grasping import REASONS, GraspSimulator, Outcome, Scene, top_down_quaternion
-from simulators.grasping.render import render_grasp
+from simulators.grasping.vis import render_grasp
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +69,10 @@ def test_simulate_many_runs_in_one_world(sim, scene):
 def test_centred_top_down_grasp_succeeds(sim, scene):
     low, high = scene.bbox
     centre = np.r_[(low[:2] + high[:2]) / 2, 0.5 * high[2]]
-    outs = [sim.simulate(np.r_[centre, top_down_quaternion(yaw)], scene)
-            for yaw in np.linspace(0, np.pi, 4, endpoint=False)]
+    outs = [
+        sim.simulate(np.r_[centre, top_down_quaternion(yaw)], scene)
+        for yaw in np.linspace(0, np.pi, 4, endpoint=False)
+    ]
     assert any(o.success for o in outs), outs
 
 

@@ -7,13 +7,13 @@ import pybullet as pb
 import pytest
 import torch
 
-from simulators.grasping.hand import top_down_quaternion
-from simulators.grasping.meshes import hull_mesh
-from simulators.grasping.objects import ObjectSet, make_spec, object_set
-from simulators.grasping.procedural import box_points
-from simulators.grasping.scene import World, sample_latent
+from simulators.grasping.hand.model import top_down_quaternion
+from simulators.grasping.hand.trial import REASONS, GraspTrial
 from simulators.grasping.simulator import GraspSimulator, check_grasps
-from simulators.grasping.trial import REASONS, GraspTrial
+from simulators.grasping.world.meshes import hull_mesh
+from simulators.grasping.world.objects import ObjectSet, make_spec, object_set
+from simulators.grasping.world.primitives import box_points
+from simulators.grasping.world.scene import World, sample_latent
 
 BOX_SIZES = [(0.05, 0.06, 0.07), (0.04, 0.08, 0.05), (0.07, 0.05, 0.06), (0.06, 0.06, 0.09)]
 
@@ -42,8 +42,9 @@ def _world(client, trial, seed, objects=BOXES, index=None):
     latent = sample_latent(seed, objects)
     if index is not None:
         spec = objects[index]
-        latent = dataclasses.replace(latent, object_index=index, object_name=spec.name,
-                                     mass=spec.mass(latent.density))
+        latent = dataclasses.replace(
+            latent, object_index=index, object_name=spec.name, mass=spec.mass(latent.density)
+        )
     world = World(client, latent, objects)
     trial.set_world(world.table_id, world.object_id)
     return world
@@ -103,7 +104,8 @@ def test_pybullet_data_object_can_be_grasped(client, trial):
     """A third-party object (the duck of pybullet_data) loads and one top-down grasp lifts it."""
     objects = object_set("pybullet:objects")
     index = [s.name for s in (objects[i] for i in range(len(objects)))].index(
-        "pybullet:objects/duck_vhacd")
+        "pybullet:objects/duck_vhacd"
+    )
     world = _world(client, trial, 11, objects, index)
     latent = world.latent
     height = objects[index].extents[2]
@@ -173,8 +175,8 @@ TRAIN = object_set("train")
 
 def _prior_grasps(latent, n, seed):
     """n grasps (n, 7) from the grasp prior over the object's true bounding box."""
-    from simulators.grasping.objects import world_mesh
     from simulators.grasping.prior import grasp_prior
+    from simulators.grasping.world.objects import world_mesh
 
     spec = TRAIN[latent.object_index]
     world_vertices, _ = world_mesh(spec, latent.object_position(), latent.object_world_yaw())
@@ -218,8 +220,9 @@ def test_trial_outcome_does_not_depend_on_earlier_trials(own_client):
     assert reasons.count("success") >= 3 and reasons.count("slipped") >= 3, reasons
     for runs in (first, in_order, reverse):
         assert [out for out, _ in runs] == [out for out, _ in fresh]
-        np.testing.assert_allclose(np.stack([p for _, p in runs]),
-                                   np.stack([p for _, p in fresh]), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(
+            np.stack([p for _, p in runs]), np.stack([p for _, p in fresh]), rtol=0, atol=1e-9
+        )
 
 
 def test_same_grasp_repeated_gives_one_outcome(own_client):

@@ -5,9 +5,9 @@ import pytest
 
 pytest.importorskip("open3d")
 
-from simulators.grasping.camera import CameraIntrinsics, camera_extrinsics  # noqa: E402
-from simulators.grasping.depth import RaycastRenderer, add_dex_noise, box_mesh  # noqa: E402
-from simulators.grasping.tsdf import TSDFVolume, tsdf_from_depth  # noqa: E402
+from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics  # noqa: E402
+from simulators.grasping.perception.depth import RaycastRenderer, add_dex_noise, box_mesh  # noqa: E402
+from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth  # noqa: E402
 
 INTR = CameraIntrinsics()
 EXTS = camera_extrinsics(6)
@@ -70,8 +70,7 @@ def test_grid_convention(box_volume):
 def test_unobserved_voxels_are_one():
     """The core of a big box, more than a truncation behind every seen surface, is 1.0."""
     half = np.array([0.06, 0.06, 0.06])
-    volume = tsdf_from_depth(render([table(), box_mesh(half, pose([0, 0, 0.06], 0.0))]),
-                             INTR, EXTS)
+    volume = tsdf_from_depth(render([table(), box_mesh(half, pose([0, 0, 0.06], 0.0))]), INTR, EXTS)
     core = volume.grid[20, 20, 8]  # centre (0.004, 0.004, 0.064): 5.6 cm inside
     assert core == 1.0
     assert volume.grid[20, 20, 14] < 0  # 1.1 cm below the top face: behind the surface
@@ -85,8 +84,9 @@ def test_zero_crossing_on_box_faces(box_depths, resolution):
     dist = signed_box_distance(points, HALF, BOX_POSE)
     # every visible face (top and four sides) carries a zero crossing within a voxel of it
     local = (points - BOX_POSE[:3, 3]) @ BOX_POSE[:3, :3] / HALF
-    face = np.argmax(np.abs(local), axis=1) * 2 + (local[np.arange(len(local)),
-                                                         np.argmax(np.abs(local), axis=1)] > 0)
+    face = np.argmax(np.abs(local), axis=1) * 2 + (
+        local[np.arange(len(local)), np.argmax(np.abs(local), axis=1)] > 0
+    )
     for f in [0, 1, 2, 3, 5]:  # -x, +x, -y, +y, +z (the bottom, 4, rests on the table)
         on_face = face == f
         assert on_face.sum() > 5
@@ -217,7 +217,7 @@ def test_empty_scene_has_no_object():
 
 
 def test_plot_tsdf_slices(box_volume, tmp_path):
-    from simulators.grasping.tsdf_plots import plot_tsdf_slices
+    from simulators.grasping.vis import plot_tsdf_slices
 
     path = plot_tsdf_slices(box_volume, tmp_path / "tsdf.png")
     assert path.exists() and path.stat().st_size > 10_000

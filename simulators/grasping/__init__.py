@@ -11,9 +11,9 @@ import os
 # OpenMP runtime; a value the user set is kept.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from simulators.grasping.hand import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.hand.trial import REASONS, Outcome, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, Scene, SimulatorConfig, check_grasps
-from simulators.grasping.trial import REASONS, Outcome, TrialConfig
 
 __all__ = [
     "GraspSimulator",

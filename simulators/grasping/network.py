@@ -34,7 +34,8 @@ Architecture (paper, "Density ratio estimation"; encoder as VGN's):
   fits the majority outcome (failures, about 90% of the prior grasps) and scores failures
   *above* successes for :math:`S = 1`; the two outputs make that dependence explicit.
 
-The conditional prior over the same packed contexts is :class:`ContextGraspPrior`.
+The packed context is :mod:`simulators.grasping.context`; the conditional prior over the same
+contexts is :class:`simulators.grasping.prior.ContextGraspPrior`.
 """
 
 from __future__ import annotations
@@ -44,116 +45,22 @@ import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
 from sbi_manifold.inference import EnsembleRatioEstimator, load_estimator, save_estimator
 from sbi_manifold.inference.estimator import RatioEstimator, broadcast_theta_embedding
-from sbi_manifold.manifolds import Euclidean, Product, Quaternion
 from sbi_manifold.nn import quaternion_outer_features
-from simulators.grasping.prior import PriorConfig, grasp_prior
+from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
+from simulators.grasping.prior import PriorConfig, position_box
 
 __all__ = [
-    "POSE_DIM",
-    "grasp_manifold",
-    "context_dim",
-    "pack_context",
-    "unpack_context",
-    "position_box",
-    "ContextGraspPrior",
     "GraspNetworkConfig",
     "VoxelEncoder",
     "GraspRatioNetwork",
     "save_model",
     "load_model",
 ]
-
-POSE_DIM = 4  # f(V) = (x, y, z, yaw)
-_BOX_DIM = 6  # bbox low (3), high (3)
-
-
-def grasp_manifold() -> Product:
-    """The hand-configuration manifold R^3 x S^3 (points of size 7)."""
-    return Product(Euclidean(3), Quaternion())
-
-
-def context_dim(resolution: int = 40) -> int:
-    """Size of a packed scene context: ``resolution**3 + 4 + 6``."""
-    return int(resolution) ** 3 + POSE_DIM + _BOX_DIM
-
-
-def pack_context(tsdf, object_pose, bbox_low, bbox_high) -> Tensor:
-    """One scene as a flat float32 context vector.
-
-    Args:
-        tsdf: the grid V, shape (N, N, N) (or (B, N, N, N)).
-        object_pose: f(V) = (x, y, z, yaw), shape (4,) (or (B, 4)).
-        bbox_low, bbox_high: the object voxels' box corners, shape (3,) (or (B, 3)), metres.
-
-    Returns:
-        Tensor of shape ``(N^3 + 10,)`` (or ``(B, N^3 + 10)``).
-    """
-    grid = torch.as_tensor(np.asarray(tsdf, dtype=np.float32))
-    if grid.dim() not in (3, 4) or len(set(grid.shape[-3:])) != 1:
-        raise ValueError(f"tsdf must have shape (N, N, N) or (B, N, N, N), got {tuple(grid.shape)}")
-    batch = grid.shape[:-3]
-    parts = [grid.reshape(*batch, -1)]
-    for name, value, size in (("object_pose", object_pose, POSE_DIM), ("bbox_low", bbox_low, 3),
-                              ("bbox_high", bbox_high, 3)):
-        t = torch.as_tensor(np.asarray(value, dtype=np.float32))
-        if tuple(t.shape) != (*batch, size):
-            raise ValueError(f"{name} must have shape {(*batch, size)}, got {tuple(t.shape)}")
-        parts.append(t)
-    return torch.cat(parts, dim=-1)
-
-
-def unpack_context(context: Tensor, resolution: int = 40) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Inverse of :func:`pack_context` for a batch ``(*B, N^3 + 10)``.
-
-    Returns:
-        ``(grid (*B, N, N, N), pose (*B, 4), low (*B, 3), high (*B, 3))``.
-    """
-    n = int(resolution)
-    if context.shape[-1] != context_dim(n):
-        raise ValueError(f"context must have last dimension {context_dim(n)} (a {n}^3 TSDF, "
-                         f"pose and box), got shape {tuple(context.shape)}")
-    grid, pose, low, high = context.split([n**3, POSE_DIM, 3, 3], dim=-1)
-    return grid.reshape(*context.shape[:-1], n, n, n), pose, low, high
-
-
-def position_box(low: Tensor, high: Tensor, config: PriorConfig) -> tuple[Tensor, Tensor]:
-    """Centre ``m`` and half-sides ``s`` of the prior's position box, as in ``prior.grasp_prior``
-    (padding added, sides at least ``min_extent``); shapes as ``low``."""
-    low, high = low - config.padding, high + config.padding
-    centre = (low + high) / 2
-    half = torch.clamp((high - low) / 2, min=config.min_extent / 2)
-    return centre, half
-
-
-class ContextGraspPrior:
-    """p(h | V) over packed contexts: ``(B, N^3 + 10) -> Distribution`` with batch_shape (B,)
-    and event_shape (7,) (the ``ConditionalPrior`` protocol). It reads only the boxes, so it
-    costs nothing next to the network.
-
-    Args:
-        config: the prior's parameters (kappa, padding, minimum box side).
-        resolution: N of the packed TSDF.
-    """
-
-    def __init__(self, config: PriorConfig | None = None, resolution: int = 40) -> None:
-        self.config = config or PriorConfig()
-        self.resolution = int(resolution)
-
-    def __call__(self, context: Tensor) -> torch.distributions.Distribution:
-        context = torch.as_tensor(context)
-        if context.dim() == 1:
-            context = context[None]
-        _, _, low, high = unpack_context(context, self.resolution)
-        return grasp_prior(low.double().numpy(), high.double().numpy(), self.config)
-
-    def __repr__(self) -> str:
-        return f"ContextGraspPrior({self.config})"
 
 
 @dataclass(frozen=True)
@@ -182,8 +89,9 @@ class GraspNetworkConfig:
 
     def __post_init__(self) -> None:
         if self.quaternion_features not in ("outer", "raw"):
-            raise ValueError(f"quaternion_features must be 'outer' or 'raw', got "
-                             f"{self.quaternion_features!r}")
+            raise ValueError(
+                f"quaternion_features must be 'outer' or 'raw', got {self.quaternion_features!r}"
+            )
         if len(self.channels) != len(self.kernels) or not self.channels:
             raise ValueError("channels and kernels must be non-empty and of equal length")
 
@@ -239,8 +147,12 @@ class GraspRatioNetwork(RatioEstimator):
 
     def __init__(self, config: GraspNetworkConfig | None = None) -> None:
         config = config or GraspNetworkConfig()
-        super().__init__(grasp_manifold(), (1,), (context_dim(config.resolution),),
-                         embedding_dim=config.embedding_features + 5 + 1 + 6)
+        super().__init__(
+            grasp_manifold(),
+            (1,),
+            (context_dim(config.resolution),),
+            embedding_dim=config.embedding_features + 5 + 1 + 6,
+        )
         self.config = config
         self.encoder = VoxelEncoder(config)
         q_size = 10 if config.quaternion_features == "outer" else 4
@@ -257,11 +169,13 @@ class GraspRatioNetwork(RatioEstimator):
         grid, pose, low, high = unpack_context(context, self.config.resolution)
         half_side = self.config.workspace_size / 2
         centre, half = position_box(low, high, self.config.prior)
-        position = torch.stack([pose[:, 0] / half_side, pose[:, 1] / half_side,
-                                pose[:, 2] / half_side - 1.0], dim=-1)
+        position = torch.stack(
+            [pose[:, 0] / half_side, pose[:, 1] / half_side, pose[:, 2] / half_side - 1.0], dim=-1
+        )
         yaw = 2.0 * pose[:, 3:4]
-        return torch.cat([self.encoder(grid), position, torch.cos(yaw), torch.sin(yaw),
-                          centre, half], dim=-1)
+        return torch.cat(
+            [self.encoder(grid), position, torch.cos(yaw), torch.sin(yaw), centre, half], dim=-1
+        )
 
     def _join(self, scene: Tensor, outcome: Tensor) -> Tensor:
         e = self.config.embedding_features + 5
@@ -272,8 +186,10 @@ class GraspRatioNetwork(RatioEstimator):
         encoded once."""
         self.check_context(context)
         if x.shape[-1:] != (1,) or context.shape[-1:] != self.context_shape:
-            raise ValueError(f"x must have shape (*B, 1) and context (*B, {self.context_shape[0]})"
-                             f", got {tuple(x.shape)} and {tuple(context.shape)}")
+            raise ValueError(
+                f"x must have shape (*B, 1) and context (*B, {self.context_shape[0]})"
+                f", got {tuple(x.shape)} and {tuple(context.shape)}"
+            )
         flat = context.reshape(-1, context.shape[-1]).float()
         scene = self._scene_features(flat).reshape(*context.shape[:-1], -1)
         batch = torch.broadcast_shapes(x.shape[:-1], scene.shape[:-1])
@@ -309,8 +225,9 @@ def _template(config: GraspNetworkConfig, size: int | None) -> RatioEstimator:
     return EnsembleRatioEstimator([GraspRatioNetwork(config) for _ in range(size)])
 
 
-def save_model(estimator: RatioEstimator, config: GraspNetworkConfig,
-               path: str | os.PathLike) -> Path:
+def save_model(
+    estimator: RatioEstimator, config: GraspNetworkConfig, path: str | os.PathLike
+) -> Path:
     """Write a trained network or ensemble to the folder ``path``: ``model.pt`` (weights,
     history) and ``model.json`` (architecture; ensemble size, null for a bare network); both
     written atomically."""

@@ -9,8 +9,8 @@ Orientation: a mixture of 20 antipodal power-spherical components (De Cao & Aziz
     p(q) = (1/20) sum_i [ PS(q; nu_i, kappa) / 2 + PS(q; -nu_i, kappa) / 2 ],   kappa = 8,
 
 so p(q) = p(-q) (q and -q are the same rotation). The modes nu_i are TCP orientations in S.
-Hand frame (``simulators.grasping.hand``): the TCP's +z (``APPROACH_AXIS``) points from the palm
-into the object, and the fingers close along the TCP's x axis. The five main modes are one
+Hand frame (``simulators.grasping.hand.model``): the TCP's +z (``APPROACH_AXIS``) points from
+the palm into the object, and the fingers close along the TCP's x axis. The five main modes are one
 top-down approach (approach along -z of S, ``top_down_quaternion()``) and four side approaches
 (approach horizontal, along +x, +y, -x, -y of S: the top-down mode tilted by R_z(phi) R_y(-pi/2),
 phi = k pi/2); each is taken at four rotations by j pi/2 about its own approach axis,
@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -32,16 +31,19 @@ from scipy.spatial.transform import Rotation
 from torch import Tensor
 
 from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
-from simulators.grasping.hand import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.context import unpack_context
+from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.perception.tsdf import TSDFVolume
 
 __all__ = [
     "PriorConfig",
     "prior_modes",
+    "position_box",
     "orientation_prior",
     "grasp_prior",
     "GraspPrior",
     "GraspPriorFromTSDF",
-    "plot_prior_modes",
+    "ContextGraspPrior",
 ]
 
 
@@ -95,11 +97,20 @@ def orientation_prior(
     return PowerSphericalMixture(locs, concentration, antipodal=True, validate_args=validate_args)
 
 
-def _position_box(
+def position_box(low: Tensor, high: Tensor, config: PriorConfig) -> tuple[Tensor, Tensor]:
+    """Centre ``m`` and half-sides ``s`` of the position box of p(x | V): the object's box
+    ``[low, high]`` padded by ``config.padding`` on every side, each side at least
+    ``config.min_extent``. Shapes as ``low`` ((3,) or (B, 3))."""
+    low, high = low - config.padding, high + config.padding
+    centre = (low + high) / 2
+    half = torch.clamp((high - low) / 2, min=config.min_extent / 2)
+    return centre, half
+
+
+def _position_prior(
     low: Tensor, high: Tensor, config: PriorConfig, validate_args: bool | None
 ) -> UniformBox:
-    low, high = low - config.padding, high + config.padding
-    centre, half = (low + high) / 2, torch.clamp((high - low) / 2, min=config.min_extent / 2)
+    centre, half = position_box(low, high, config)
     return UniformBox(centre - half, centre + half, validate_args=validate_args)
 
 
@@ -126,14 +137,17 @@ def grasp_prior(
     low = torch.as_tensor(np.asarray(bbox_low, dtype=np.float64), dtype=dtype)
     high = torch.as_tensor(np.asarray(bbox_high, dtype=np.float64), dtype=dtype)
     if low.shape != high.shape or low.shape[-1:] != (3,) or low.dim() > 2:
-        raise ValueError(f"bbox_low and bbox_high must both have shape (3,) or (B, 3), got "
-                         f"{tuple(low.shape)} and {tuple(high.shape)}")
+        raise ValueError(
+            f"bbox_low and bbox_high must both have shape (3,) or (B, 3), got "
+            f"{tuple(low.shape)} and {tuple(high.shape)}"
+        )
     if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
         raise ValueError("bbox_low and bbox_high must be finite")
     if (high < low).any():
-        raise ValueError(f"bbox_high must be >= bbox_low, got low {low.tolist()} high "
-                         f"{high.tolist()}")
-    box = _position_box(low, high, config, validate_args)
+        raise ValueError(
+            f"bbox_high must be >= bbox_low, got low {low.tolist()} high {high.tolist()}"
+        )
+    box = _position_prior(low, high, config, validate_args)
     orientation = orientation_prior(config.concentration, validate_args)
     if box.batch_shape:
         orientation = orientation.expand(box.batch_shape)
@@ -188,10 +202,10 @@ class GraspPriorFromTSDF:
         if ctx.ndim == 5 and ctx.shape[1] == 1:
             ctx = ctx[:, 0]
         if ctx.ndim != 4 or len(set(ctx.shape[1:])) != 1:
-            raise ValueError(f"context must be grids (B, N, N, N) or (B, 1, N, N, N), or boxes "
-                             f"(B, 2, 3) or (B, 6); got shape {ctx.shape}")
-        from simulators.grasping.tsdf import TSDFVolume
-
+            raise ValueError(
+                f"context must be grids (B, N, N, N) or (B, 1, N, N, N), or boxes "
+                f"(B, 2, 3) or (B, 6); got shape {ctx.shape}"
+            )
         lows, highs = [], []
         for grid in ctx:
             try:
@@ -207,53 +221,26 @@ class GraspPriorFromTSDF:
         return grasp_prior(low, high, self.config)
 
 
-def plot_prior_modes(path: str = "docs/img/prior_modes.png", length: float = 0.12) -> str:
-    """Draw the 20 orientation modes and save a PNG; returns the path.
+class ContextGraspPrior:
+    """p(h | V) over packed contexts: ``(B, N^3 + 10) -> Distribution`` with batch_shape (B,)
+    and event_shape (7,) (the ``ConditionalPrior`` protocol). It reads only the boxes, so it
+    costs nothing next to the network.
 
-    One panel per main mode (top-down, then the four side approaches). In each, a grey cube
-    stands for the object at the origin; every mode is a small hand frame placed ``length``
-    back along its approach axis (staggered by 12 mm per rotation): the approach axis (+z of
-    the TCP) as a black arrow into the object and the closing direction (TCP x axis) as a
-    coloured bar, one colour per rotation j pi/2 about the approach axis.
+    Args:
+        config: the prior's parameters (kappa, padding, minimum box side).
+        resolution: N of the packed TSDF.
     """
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def __init__(self, config: PriorConfig | None = None, resolution: int = 40) -> None:
+        self.config = config or PriorConfig()
+        self.resolution = int(resolution)
 
-    modes = prior_modes()
-    titles = ["top-down", "side, along +x", "side, along +y", "side, along -x", "side, along -y"]
-    colours = ["tab:red", "tab:green", "tab:blue", "tab:orange"]
-    fig = plt.figure(figsize=(17, 4))
-    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * 0.03
-    for panel in range(5):
-        ax = fig.add_subplot(1, 5, panel + 1, projection="3d")
-        for a in range(8):
-            for b in range(a + 1, 8):
-                if np.sum(cube[a] != cube[b]) == 1:
-                    ax.plot(*zip(cube[a], cube[b], strict=False), color="0.6", lw=1)
-        for j in range(4):
-            rot = _to_scipy(modes[4 * panel + j]).as_matrix()
-            approach, closing = rot @ APPROACH_AXIS, rot[:, 0]
-            palm = -(length + 0.012 * j) * approach  # staggered so that the four bars show
-            ax.quiver(*palm, *(0.8 * length * approach), color="k", arrow_length_ratio=0.15)
-            bar = np.stack([palm - 0.05 * closing, palm + 0.05 * closing])
-            ax.plot(*bar.T, color=colours[j], lw=3, label=f"{j} x pi/2")
-            ax.scatter(*(palm + 0.05 * closing), color=colours[j], s=25)
-        ax.set_title(titles[panel])
-        ax.set_xlim(-0.15, 0.15)
-        ax.set_ylim(-0.15, 0.15)
-        ax.set_zlim(-0.15, 0.15)
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.set_zlabel("z")
-        ax.set_box_aspect((1, 1, 1))
-    fig.axes[0].legend(loc="upper left", fontsize=7, title="rotation about approach",
-                       title_fontsize=7)
-    fig.suptitle("Grasp prior: 20 orientation modes (black: approach axis, TCP +z; bar: closing "
-                 "direction, TCP x; dot marks its + end)")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return str(path)
+    def __call__(self, context: Tensor) -> torch.distributions.Distribution:
+        context = torch.as_tensor(context)
+        if context.dim() == 1:
+            context = context[None]
+        _, _, low, high = unpack_context(context, self.resolution)
+        return grasp_prior(low.double().numpy(), high.double().numpy(), self.config)
+
+    def __repr__(self) -> str:
+        return f"ContextGraspPrior({self.config})"

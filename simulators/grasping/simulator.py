@@ -32,15 +32,15 @@ import numpy as np
 import pybullet as pb
 import torch
 
-from .camera import CameraIntrinsics, camera_extrinsics
-from .depth import add_dex_noise, render_depths
-from .hand import HandGeometry
-from .objects import ObjectSet
-from .objects import object_set as get_object_set
-from .prior import PriorConfig, grasp_prior
-from .scene import Latent, SceneConfig, World, sample_latent
-from .trial import GraspTrial, Outcome, TrialConfig
-from .tsdf import TSDFVolume, tsdf_from_depth
+from simulators.grasping.hand.model import HandGeometry
+from simulators.grasping.hand.trial import GraspTrial, Outcome, TrialConfig
+from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
+from simulators.grasping.perception.depth import add_dex_noise, render_depths
+from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth
+from simulators.grasping.prior import PriorConfig, grasp_prior
+from simulators.grasping.world.objects import ObjectSet
+from simulators.grasping.world.objects import object_set as get_object_set
+from simulators.grasping.world.scene import Latent, SceneConfig, World, sample_latent
 
 __all__ = ["SimulatorConfig", "Scene", "GraspSimulator", "check_grasps"]
 
@@ -115,9 +115,14 @@ class Scene:
         """The fine ``TSDFVolume`` (fused on first access)."""
         if self._fine is None:
             v = self.volume
-            self._fine = tsdf_from_depth(self.depths, self.intrinsics, self.extrinsics,
-                                         size=v.size, resolution=self.fine_resolution,
-                                         origin=tuple(v.origin))
+            self._fine = tsdf_from_depth(
+                self.depths,
+                self.intrinsics,
+                self.extrinsics,
+                size=v.size,
+                resolution=self.fine_resolution,
+                origin=tuple(v.origin),
+            )
         return self._fine
 
     @property
@@ -147,8 +152,9 @@ def check_grasps(h) -> np.ndarray:
     if arr.ndim == 1:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != 7:
-        raise ValueError(f"h must have shape (7,) or (N, 7) (x, y, z, qw, qx, qy, qz), got "
-                         f"{np.shape(h)}")
+        raise ValueError(
+            f"h must have shape (7,) or (N, 7) (x, y, z, qw, qx, qy, qz), got {np.shape(h)}"
+        )
     bad = ~np.isfinite(arr).all(axis=1)
     if bad.any():
         raise ValueError(f"h contains NaN or infinite values (rows {np.flatnonzero(bad)[:5]})")
@@ -156,8 +162,10 @@ def check_grasps(h) -> np.ndarray:
     off = np.abs(norms - 1.0) > UNIT_TOLERANCE
     if off.any():
         i = int(np.flatnonzero(off)[0])
-        raise ValueError(f"the quaternion h[{i}, 3:7] = {arr[i, 3:].tolist()} is not unit norm "
-                         f"(|q| = {norms[i]:.6f}); normalise it")
+        raise ValueError(
+            f"the quaternion h[{i}, 3:7] = {arr[i, 3:].tolist()} is not unit norm "
+            f"(|q| = {norms[i]:.6f}); normalise it"
+        )
     arr[:, 3:] /= norms[:, None]
     return arr
 
@@ -172,15 +180,18 @@ class GraspSimulator:
         config: simulator configuration.
     """
 
-    def __init__(self, object_set: str | os.PathLike | ObjectSet = "train",
-                 config: SimulatorConfig | None = None) -> None:
+    def __init__(
+        self,
+        object_set: str | os.PathLike | ObjectSet = "train",
+        config: SimulatorConfig | None = None,
+    ) -> None:
         self.objects = get_object_set(object_set)
         self.config = config or SimulatorConfig()
-        self.extrinsics = np.stack(camera_extrinsics(self.config.num_views,
-                                                     self.config.scene.workspace_size))
+        self.extrinsics = np.stack(
+            camera_extrinsics(self.config.num_views, self.config.scene.workspace_size)
+        )
         self.client = pb.connect(pb.DIRECT)
-        self._trial = GraspTrial(self.client, config=self.config.trial,
-                                 geometry=self.config.hand)
+        self._trial = GraspTrial(self.client, config=self.config.trial, geometry=self.config.hand)
         self._world: World | None = None
 
     # ---------------------------------------------------------------- lifetime
@@ -222,27 +233,45 @@ class GraspSimulator:
         cfg = self.config
         latent = sample_latent(int(seed), self.objects, cfg.scene)
         world = self.world(latent)
-        depths = render_depths(cfg.intrinsics, list(self.extrinsics), meshes=world.meshes(),
-                               client_id=self.client, renderer=cfg.renderer)
+        depths = render_depths(
+            cfg.intrinsics,
+            list(self.extrinsics),
+            meshes=world.meshes(),
+            client_id=self.client,
+            renderer=cfg.renderer,
+        )
         if cfg.depth_noise:
             rng = np.random.default_rng([int(seed), 1])
             depths = np.stack([add_dex_noise(d, rng) for d in depths])
         size = cfg.scene.workspace_size
         origin = (-size / 2, -size / 2, 0.0)
-        volume = tsdf_from_depth(depths, cfg.intrinsics, self.extrinsics, size=size,
-                                 resolution=cfg.resolution, origin=origin)
+        volume = tsdf_from_depth(
+            depths,
+            cfg.intrinsics,
+            self.extrinsics,
+            size=size,
+            resolution=cfg.resolution,
+            origin=origin,
+        )
         try:
             low, high = volume.object_bbox()
             pose = volume.object_pose()
         except ValueError as err:
-            raise ValueError(f"sample_scene(seed={seed}): the TSDF shows no object "
-                             f"({latent.object_name}): {err}") from err
+            raise ValueError(
+                f"sample_scene(seed={seed}): the TSDF shows no object ({latent.object_name}): {err}"
+            ) from err
         return Scene(
-            seed=int(seed), latent=latent, tsdf=volume.grid,
+            seed=int(seed),
+            latent=latent,
+            tsdf=volume.grid,
             bbox=(np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)),
             object_pose=np.asarray(pose, dtype=np.float32),
-            depths=np.asarray(depths, dtype=np.float32), extrinsics=self.extrinsics.copy(),
-            intrinsics=cfg.intrinsics, volume=volume, fine_resolution=cfg.fine_resolution)
+            depths=np.asarray(depths, dtype=np.float32),
+            extrinsics=self.extrinsics.copy(),
+            intrinsics=cfg.intrinsics,
+            volume=volume,
+            fine_resolution=cfg.fine_resolution,
+        )
 
     def prior(self, scene: Scene) -> torch.distributions.Distribution:
         """p(h | V): uniform over the scene's object bounding box x the 20-mode orientation
@@ -254,8 +283,9 @@ class GraspSimulator:
         """Run one grasp trial of h = (x, y, z, qw, qx, qy, qz), shape (7,), in ``scene``."""
         arr = check_grasps(h)
         if arr.shape[0] != 1:
-            raise ValueError(f"simulate takes one grasp of shape (7,), got {arr.shape[0]}; "
-                             f"use simulate_many")
+            raise ValueError(
+                f"simulate takes one grasp of shape (7,), got {arr.shape[0]}; use simulate_many"
+            )
         return self._run(arr, scene)[0]
 
     def simulate_many(self, hs, scene: Scene) -> list[Outcome]:

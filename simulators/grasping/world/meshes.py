@@ -20,6 +20,8 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
+from simulators.grasping.world.primitives import box_points, cylinder_points, sphere_points
+
 __all__ = [
     "mesh_volume",
     "mesh_center_of_mass",
@@ -240,8 +242,6 @@ def _origin(element: ET.Element | None) -> np.ndarray:
 
 def _geometry(element: ET.Element, root: Path, scale: float) -> list[np.ndarray] | None:
     """Points of the convex pieces of a URDF geometry (object frame), or None if concave."""
-    from simulators.grasping.procedural import box_points, cylinder_points, sphere_points
-
     geo = element.find("geometry")
     if geo is None or len(geo) == 0:
         return []
@@ -317,8 +317,9 @@ def read_urdf(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, 
     raise ValueError(f"URDF file {path} has no link with a visual geometry")
 
 
-def read_object_file(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray,
-                                                                             list]:
+def read_object_file(
+    path: str | os.PathLike, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, list]:
     """An OBJ / STL / URDF file as (vertices, faces, convex pieces), lengths times ``scale``.
 
     An OBJ file with several objects or groups gives one convex piece per group (the format of

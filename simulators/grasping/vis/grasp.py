@@ -8,7 +8,7 @@ out with the outcome in the title and writes the PNG.
 
 From the shell (a training scene and the first successful grasp among prior samples)::
 
-    python -m simulators.grasping.render --seed 4 --out grasp.png
+    python -m simulators.grasping.vis --seed 4 --out grasp.png
 """
 
 from __future__ import annotations
@@ -18,15 +18,16 @@ import os
 import numpy as np
 import pybullet as pb
 
-from .hand import quat_to_matrix
-from .simulator import GraspSimulator, Scene, check_grasps
-from .trial import Outcome
+from simulators.grasping.hand.model import quat_to_matrix
+from simulators.grasping.hand.trial import Outcome
+from simulators.grasping.simulator import GraspSimulator, Scene, check_grasps
 
 __all__ = ["render_rgb", "render_grasp", "main"]
 
 
-def render_rgb(client: int, eye, target, width: int = 640, height: int = 480,
-               fov: float = 45.0) -> np.ndarray:
+def render_rgb(
+    client: int, eye, target, width: int = 640, height: int = 480, fov: float = 45.0
+) -> np.ndarray:
     """RGB image (H, W, 3) uint8 of a pybullet client, camera at ``eye`` looking at ``target``.
 
     Args:
@@ -35,13 +36,20 @@ def render_rgb(client: int, eye, target, width: int = 640, height: int = 480,
         width, height: image size in pixels.
         fov: vertical field of view in degrees.
     """
-    view = pb.computeViewMatrix(list(map(float, eye)), list(map(float, target)), [0, 0, 1],
-                                physicsClientId=client)
+    view = pb.computeViewMatrix(
+        list(map(float, eye)), list(map(float, target)), [0, 0, 1], physicsClientId=client
+    )
     proj = pb.computeProjectionMatrixFOV(fov, width / height, 0.02, 5.0, physicsClientId=client)
-    _, _, rgba, _, _ = pb.getCameraImage(width, height, view, proj,
-                                         renderer=pb.ER_TINY_RENDERER, shadow=0,
-                                         lightDirection=[1.0, -0.5, 2.0],
-                                         physicsClientId=client)
+    _, _, rgba, _, _ = pb.getCameraImage(
+        width,
+        height,
+        view,
+        proj,
+        renderer=pb.ER_TINY_RENDERER,
+        shadow=0,
+        lightDirection=[1.0, -0.5, 2.0],
+        physicsClientId=client,
+    )
     return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
 
 
@@ -58,8 +66,15 @@ def _view_directions(q: np.ndarray) -> list[np.ndarray]:
     return [y, np.array([y[1], -y[0]])]
 
 
-def render_grasp(sim: GraspSimulator, scene: Scene, h, path: str | os.PathLike,
-                 width: int = 480, height: int = 360, distance: float = 0.7) -> Outcome:
+def render_grasp(
+    sim: GraspSimulator,
+    scene: Scene,
+    h,
+    path: str | os.PathLike,
+    width: int = 480,
+    height: int = 360,
+    distance: float = 0.7,
+) -> Outcome:
     """Run grasp ``h`` in ``scene`` and write a PNG of the result.
 
     Args:
@@ -84,16 +99,21 @@ def render_grasp(sim: GraspSimulator, scene: Scene, h, path: str | os.PathLike,
     world = sim.world(scene.latent)
     outcome = sim.trial.run(arr[0, :3], arr[0, 3:], scene.latent.tau, park=False)
     target = np.asarray(world.object_pose()[0], dtype=float) + np.array([0.0, 0.0, 0.03])
-    images = [render_rgb(sim.client, target + distance * np.r_[0.8 * d, 0.6], target, width,
-                         height) for d in _view_directions(arr[0, 3:])]
+    images = [
+        render_rgb(sim.client, target + distance * np.r_[0.8 * d, 0.6], target, width, height)
+        for d in _view_directions(arr[0, 3:])
+    ]
     sim.trial.park()
     fig, axes = plt.subplots(1, 2, figsize=(2 * width / 100, height / 100 + 0.5), dpi=100)
     for ax, image in zip(axes, images, strict=True):
         ax.imshow(image)
         ax.set_axis_off()
     q = np.round(arr[0, 3:], 3).tolist()
-    fig.suptitle(f"{scene.latent.object_name}  h = ({', '.join(f'{v:.3f}' for v in arr[0, :3])}"
-                 f"; q = {q})  ->  {outcome.reason}", fontsize=9)
+    fig.suptitle(
+        f"{scene.latent.object_name}  h = ({', '.join(f'{v:.3f}' for v in arr[0, :3])}"
+        f"; q = {q})  ->  {outcome.reason}",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -123,7 +143,3 @@ def main(argv: list[str] | None = None) -> Outcome:
         outcome = render_grasp(sim, scene, h, args.out)
     print(f"{args.out}: {scene.latent.object_name}, {outcome.reason}")
     return outcome
-
-
-if __name__ == "__main__":
-    main()

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from .hand import FINGERS, JOINT_LIMITS
+from simulators.grasping.hand.model import FINGERS, JOINT_LIMITS
 
 __all__ = ["MODES", "ControllerConfig", "HandController", "joint_torque_limits"]
 
@@ -80,8 +80,9 @@ class ControllerConfig:
             raise ValueError(f"torque_scale must be positive, got {self.torque_scale}")
 
 
-def joint_torque_limits(tau: float, config: ControllerConfig | None = None
-                        ) -> tuple[float, float, float]:
+def joint_torque_limits(
+    tau: float, config: ControllerConfig | None = None
+) -> tuple[float, float, float]:
     """Motor torque limits (T_1, T_2, T_3) in N m of a finger's joints for the latent ``tau``.
 
     T_1 = torque_scale * tau, T_2 = ratio_2 * T_1, T_3 = ratio_3 * T_1 (module docstring).
@@ -109,23 +110,26 @@ class HandController:
             info = pb.getJointInfo(body, j, physicsClientId=client)
             names[info[1].decode()] = j
         #: joint indices per finger, (joint_1, joint_2, joint_3)
-        self.finger_joints = {f: tuple(names[f"{f}_joint_{k}"] for k in (1, 2, 3))
-                              for f in FINGERS}
+        self.finger_joints = {f: tuple(names[f"{f}_joint_{k}"] for k in (1, 2, 3)) for f in FINGERS}
         #: scissor joint indices of fingers 1 and 2
         self.scissor_joints = (names["palm_finger_1_joint"], names["palm_finger_2_joint"])
         # Links that count as "beyond joint k" of a finger: the child links of joints k..3.
-        self._links_beyond = {f: [set(js[k:]) for k in range(3)]
-                              for f, js in self.finger_joints.items()}
-        self.revolute = sorted(v for v in names.values()
-                               if pb.getJointInfo(body, v, physicsClientId=client)[2]
-                               == pb.JOINT_REVOLUTE)
+        self._links_beyond = {
+            f: [set(js[k:]) for k in range(3)] for f, js in self.finger_joints.items()
+        }
+        self.revolute = sorted(
+            v
+            for v in names.values()
+            if pb.getJointInfo(body, v, physicsClientId=client)[2] == pb.JOINT_REVOLUTE
+        )
         self._open = {}
         for js in self.finger_joints.values():
             for k, j in enumerate(js):
                 lo, hi = JOINT_LIMITS[f"joint_{k + 1}"]
                 self._open[j] = lo if k < 2 else hi
-        self._closed_sign = {js[k]: (1.0 if k < 2 else -1.0)
-                             for js in self.finger_joints.values() for k in range(3)}
+        self._closed_sign = {
+            js[k]: (1.0 if k < 2 else -1.0) for js in self.finger_joints.values() for k in range(3)
+        }
         self.phase = dict.fromkeys(FINGERS, 0)
         self._phase_steps = dict.fromkeys(FINGERS, 0)
         self._missed = dict.fromkeys(FINGERS, False)
@@ -152,8 +156,13 @@ class HandController:
             pb.resetJointState(self.body, j, a, 0.0, physicsClientId=c)
         joints = list(angles)
         pb.setJointMotorControlArray(
-            self.body, joints, pb.POSITION_CONTROL, targetPositions=[angles[j] for j in joints],
-            forces=[self.config.hold_force] * len(joints), physicsClientId=c)
+            self.body,
+            joints,
+            pb.POSITION_CONTROL,
+            targetPositions=[angles[j] for j in joints],
+            forces=[self.config.hold_force] * len(joints),
+            physicsClientId=c,
+        )
         self.phase = dict.fromkeys(FINGERS, 0)
         self._phase_steps = dict.fromkeys(FINGERS, 0)
         self._missed = dict.fromkeys(FINGERS, False)
@@ -164,9 +173,13 @@ class HandController:
 
     def _drive(self, joint: int, k: int) -> None:
         pb.setJointMotorControl2(
-            self.body, joint, pb.VELOCITY_CONTROL,
+            self.body,
+            joint,
+            pb.VELOCITY_CONTROL,
             targetVelocity=self._closed_sign[joint] * self.config.close_speed,
-            force=self._torque(k), physicsClientId=self.client)
+            force=self._torque(k),
+            physicsClientId=self.client,
+        )
 
     # ---------------------------------------------------------------- closing
     def start_closing(self, tau: float) -> None:
@@ -175,9 +188,13 @@ class HandController:
         if self.config.mode == "scissor":
             t = self.config.torque_scale * self.tau
             pb.setJointMotorControlArray(
-                self.body, list(self.scissor_joints), pb.VELOCITY_CONTROL,
-                targetVelocities=[self.config.close_speed] * 2, forces=[t, t],
-                physicsClientId=self.client)
+                self.body,
+                list(self.scissor_joints),
+                pb.VELOCITY_CONTROL,
+                targetVelocities=[self.config.close_speed] * 2,
+                forces=[t, t],
+                physicsClientId=self.client,
+            )
             self._scissor_driving = True
             # In scissor mode the middle finger stays open and fingers 1, 2 only rotate.
             self.phase = dict.fromkeys(FINGERS, 3)
@@ -207,14 +224,17 @@ class HandController:
             at_limit = False
             if not blocked:
                 if states is None:
-                    states = pb.getJointStates(self.body, self.revolute,
-                                               physicsClientId=self.client)
+                    states = pb.getJointStates(
+                        self.body, self.revolute, physicsClientId=self.client
+                    )
                     states = {j: s for j, s in zip(self.revolute, states, strict=True)}
                 pos, vel = states[js[k]][0], states[js[k]][1]
                 lo, hi = JOINT_LIMITS[f"joint_{k + 1}"]
                 at_limit = pos > hi - 0.02 if k < 2 else pos < lo + 0.02
-                stalled = (self._phase_steps[f] >= self.config.min_phase_steps
-                           and abs(vel) < self.config.stall_speed)
+                stalled = (
+                    self._phase_steps[f] >= self.config.min_phase_steps
+                    and abs(vel) < self.config.stall_speed
+                )
                 blocked = at_limit or stalled
             if blocked:
                 if k == 0 and not touching_links & self._links_beyond[f][0]:

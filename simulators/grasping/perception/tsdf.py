@@ -37,7 +37,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from simulators.grasping.camera import CameraIntrinsics, check_extrinsic
+from simulators.grasping.perception.camera import CameraIntrinsics, check_extrinsic
 
 __all__ = ["TSDFVolume", "tsdf_from_depth", "check_depths", "MIN_OBJECT_HEIGHT"]
 
@@ -217,9 +217,7 @@ class TSDFVolume:
         return np.array([*centroid, yaw], dtype=np.float32)
 
 
-def check_depths(
-    depths: np.ndarray | Sequence[np.ndarray], depth_unit: str = "m"
-) -> np.ndarray:
+def check_depths(depths: np.ndarray | Sequence[np.ndarray], depth_unit: str = "m") -> np.ndarray:
     """Validate depth images and return them in metres as (V, H, W) float32.
 
     Args:

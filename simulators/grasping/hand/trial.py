@@ -51,8 +51,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from .controller import ControllerConfig, HandController
-from .hand import JOINT_LIMITS, HandGeometry, quat_to_matrix, write_hand_urdf, wxyz_to_xyzw
+from simulators.grasping.hand.controller import ControllerConfig, HandController
+from simulators.grasping.hand.model import (
+    JOINT_LIMITS,
+    HandGeometry,
+    quat_to_matrix,
+    write_hand_urdf,
+    wxyz_to_xyzw,
+)
 
 __all__ = ["REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 
@@ -159,29 +165,56 @@ class GraspTrial:
         geometry: hand dimensions.
     """
 
-    def __init__(self, client: int, table: int | None = None, obj: int | None = None,
-                 config: TrialConfig | None = None, geometry: HandGeometry | None = None) -> None:
+    def __init__(
+        self,
+        client: int,
+        table: int | None = None,
+        obj: int | None = None,
+        config: TrialConfig | None = None,
+        geometry: HandGeometry | None = None,
+    ) -> None:
         self.client = client
         self.config = config or TrialConfig()
         self.geometry = geometry or HandGeometry()
         c = client
-        pb.setPhysicsEngineParameter(fixedTimeStep=self.config.time_step,
-                                     numSolverIterations=self.config.solver_iterations,
-                                     deterministicOverlappingPairs=1, physicsClientId=c)
-        self.hand = pb.loadURDF(write_hand_urdf(self.geometry), _PARK,
-                                flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=self.config.time_step,
+            numSolverIterations=self.config.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        self.hand = pb.loadURDF(
+            write_hand_urdf(self.geometry),
+            _PARK,
+            flags=pb.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=c,
+        )
         for link in range(-1, pb.getNumJoints(self.hand, physicsClientId=c)):
             # Friction anchors stop the slow creep of held objects that the iterative solver
             # leaves at 30 iterations (measured: as many successes as 100 iterations without).
-            pb.changeDynamics(self.hand, link, lateralFriction=self.geometry.finger_friction,
-                              frictionAnchor=1, physicsClientId=c)
+            pb.changeDynamics(
+                self.hand,
+                link,
+                lateralFriction=self.geometry.finger_friction,
+                frictionAnchor=1,
+                physicsClientId=c,
+            )
         self.tcp_offset = self.geometry.tcp_offset
         self.controller = HandController(c, self.hand, self.config.controller)
         self.constraint = pb.createConstraint(
-            self.hand, -1, -1, -1, pb.JOINT_FIXED, (0, 0, 0), tuple(self.tcp_offset), _PARK,
-            physicsClientId=c)
-        pb.changeConstraint(self.constraint, _PARK, maxForce=self.config.constraint_force,
-                            physicsClientId=c)
+            self.hand,
+            -1,
+            -1,
+            -1,
+            pb.JOINT_FIXED,
+            (0, 0, 0),
+            tuple(self.tcp_offset),
+            _PARK,
+            physicsClientId=c,
+        )
+        pb.changeConstraint(
+            self.constraint, _PARK, maxForce=self.config.constraint_force, physicsClientId=c
+        )
         self.table: int | None = None
         self.obj: int | None = None
         self._state: int | None = None
@@ -220,8 +253,7 @@ class GraspTrial:
         moved them: the caller restores or sets them.
         """
         c = self.client
-        pb.resetBasePositionAndOrientation(self.obj, _OBJECT_PARK, (0, 0, 0, 1),
-                                           physicsClientId=c)
+        pb.resetBasePositionAndOrientation(self.obj, _OBJECT_PARK, (0, 0, 0, 1), physicsClientId=c)
         pb.resetBasePositionAndOrientation(self.hand, _PARK, (0, 0, 0, 1), physicsClientId=c)
         pb.performCollisionDetection(physicsClientId=c)
 
@@ -237,8 +269,13 @@ class GraspTrial:
         pb.resetBasePositionAndOrientation(self.hand, tuple(base), orn, physicsClientId=c)
         pb.resetBaseVelocity(self.hand, (0, 0, 0), (0, 0, 0), physicsClientId=c)
         self.controller.reset_open()
-        pb.changeConstraint(self.constraint, tuple(tcp), orn,
-                            maxForce=self.config.constraint_force, physicsClientId=c)
+        pb.changeConstraint(
+            self.constraint,
+            tuple(tcp),
+            orn,
+            maxForce=self.config.constraint_force,
+            physicsClientId=c,
+        )
 
     def _tcp_position(self) -> np.ndarray:
         pos, orn = pb.getBasePositionAndOrientation(self.hand, physicsClientId=self.client)
@@ -280,8 +317,9 @@ class GraspTrial:
         free = start
         for i in range(1, n + 1):
             tcp = start + min(i * cfg.sweep_step, cfg.pregrasp_distance) * a
-            pb.resetBasePositionAndOrientation(self.hand, tuple(tcp - R @ self.tcp_offset), orn,
-                                               physicsClientId=c)
+            pb.resetBasePositionAndOrientation(
+                self.hand, tuple(tcp - R @ self.tcp_offset), orn, physicsClientId=c
+            )
             if pb.getClosestPoints(self.hand, self.obj, cfg.sweep_margin, physicsClientId=c):
                 return free, True
             if pb.getClosestPoints(self.hand, self.table, table_gap, physicsClientId=c):
@@ -306,19 +344,24 @@ class GraspTrial:
             return True
         joints = ctrl.finger_joints.values()
         start = ctrl.open_angles()
-        ends = {1: JOINT_LIMITS["joint_1"][1], 2: JOINT_LIMITS["joint_2"][1],
-                3: JOINT_LIMITS["joint_3"][0]}
+        ends = {
+            1: JOINT_LIMITS["joint_1"][1],
+            2: JOINT_LIMITS["joint_2"][1],
+            3: JOINT_LIMITS["joint_3"][0],
+        }
         try:
             for k, n in zip((1, 2, 3), cfg.closing_increments, strict=True):
                 lo = start[next(iter(joints))[k - 1]]
                 for angle in np.linspace(lo, ends[k], n + 1)[1:]:
                     for js in joints:
                         pb.resetJointState(self.hand, js[k - 1], angle, physicsClientId=c)
-                    if pb.getClosestPoints(self.hand, self.obj, cfg.closing_margin,
-                                           physicsClientId=c):
+                    if pb.getClosestPoints(
+                        self.hand, self.obj, cfg.closing_margin, physicsClientId=c
+                    ):
                         return True
-                    if pb.getClosestPoints(self.hand, self.table, cfg.sweep_margin,
-                                           physicsClientId=c):
+                    if pb.getClosestPoints(
+                        self.hand, self.table, cfg.sweep_margin, physicsClientId=c
+                    ):
                         return True
             return False
         finally:
@@ -366,8 +409,13 @@ class GraspTrial:
         n_approach = int(np.ceil(travel / (cfg.approach_speed * cfg.time_step)))
         for i in range(1, n_approach + 1):
             target = free + (i / n_approach) * travel * a
-            pb.changeConstraint(self.constraint, tuple(target), orn,
-                                maxForce=cfg.constraint_force, physicsClientId=c)
+            pb.changeConstraint(
+                self.constraint,
+                tuple(target),
+                orn,
+                maxForce=cfg.constraint_force,
+                physicsClientId=c,
+            )
             pb.stepSimulation(physicsClientId=c)
             steps += 1
             links, _ = self._touching()
@@ -378,8 +426,9 @@ class GraspTrial:
                 self.park()
             return Outcome(False, "no_contact", 0)
         hold = self._tcp_position() if steps else free
-        pb.changeConstraint(self.constraint, tuple(hold), orn, maxForce=cfg.constraint_force,
-                            physicsClientId=c)
+        pb.changeConstraint(
+            self.constraint, tuple(hold), orn, maxForce=cfg.constraint_force, physicsClientId=c
+        )
 
         # Close the fingers.
         self.controller.start_closing(tau)
@@ -409,8 +458,13 @@ class GraspTrial:
         for i in range(1, n_lift + cfg.hold_steps + 1):
             target = hold + min(i / n_lift, 1.0) * cfg.lift_height * up
             if i <= n_lift:
-                pb.changeConstraint(self.constraint, tuple(target), orn,
-                                    maxForce=cfg.constraint_force, physicsClientId=c)
+                pb.changeConstraint(
+                    self.constraint,
+                    tuple(target),
+                    orn,
+                    maxForce=cfg.constraint_force,
+                    physicsClientId=c,
+                )
             pb.stepSimulation(physicsClientId=c)
             steps += 1
             if i % 24 == 0 and not self._touching()[1]:

@@ -30,15 +30,15 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pybullet as pb
 
-from simulators.grasping.meshes import hull_mesh
-from simulators.grasping.objects import (
+from simulators.grasping.world.meshes import hull_mesh
+from simulators.grasping.world.objects import (
     ObjectSet,
     ObjectSpec,
     load_object,
     object_pose_in_world,
     world_mesh,
 )
-from simulators.grasping.procedural import box_points
+from simulators.grasping.world.primitives import box_points
 
 __all__ = ["SceneConfig", "Latent", "sample_latent", "World"]
 
@@ -92,8 +92,9 @@ class SceneConfig:
         for name in ("tau", "lateral_friction", "density", "table_yaw_deg", "object_yaw"):
             low, high = getattr(self, name)
             if not low <= high:
-                raise ValueError(f"SceneConfig.{name} must be (low, high) with low <= high, "
-                                 f"got {(low, high)}")
+                raise ValueError(
+                    f"SceneConfig.{name} must be (low, high) with low <= high, got {(low, high)}"
+                )
         if self.workspace_size <= 0 or self.table_xy_std < 0 or self.eta_std < 0:
             raise ValueError("SceneConfig: workspace_size must be > 0 and the stds >= 0")
 
@@ -204,16 +205,19 @@ def _object_xy(
         return rng.uniform(-half, half, size=2)
     bound = half - spec.xy_radius - config.workspace_margin
     if bound <= 0:
-        raise ValueError(f"object {spec.name!r} (xy radius {spec.xy_radius:.3f} m) does not fit "
-                         f"in the workspace of side {config.workspace_size} m")
+        raise ValueError(
+            f"object {spec.name!r} (xy radius {spec.xy_radius:.3f} m) does not fit "
+            f"in the workspace of side {config.workspace_size} m"
+        )
     c, s = math.cos(table_yaw), math.sin(table_yaw)
     for _ in range(config.max_position_tries):
         xy = rng.uniform(-half, half, size=2)
         world = table_xy + np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
         if np.all(np.abs(world) <= bound):
             return xy
-    raise ValueError(f"no position of {spec.name!r} inside the workspace after "
-                     f"{config.max_position_tries} tries")
+    raise ValueError(
+        f"no position of {spec.name!r} inside the workspace after {config.max_position_tries} tries"
+    )
 
 
 class World:
@@ -242,8 +246,9 @@ class World:
         self.config = config or SceneConfig()
         self.spec = objects if isinstance(objects, ObjectSpec) else objects[latent.object_index]
         if self.spec.name != latent.object_name:
-            raise ValueError(f"latent is for object {latent.object_name!r}, the set gives "
-                             f"{self.spec.name!r}")
+            raise ValueError(
+                f"latent is for object {latent.object_name!r}, the set gives {self.spec.name!r}"
+            )
         pb.setGravity(0.0, 0.0, -self.config.gravity, physicsClientId=self.client_id)
         self.table_id = self._build_table()
         self.object_position = latent.object_position()
@@ -272,23 +277,40 @@ class World:
     def _build_table(self) -> int:
         half = [s / 2.0 for s in self.config.table_size]
         col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=self.client_id)
-        vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.6, 0.6, 0.6, 1.0],
-                                   physicsClientId=self.client_id)
+        vis = pb.createVisualShape(
+            pb.GEOM_BOX,
+            halfExtents=half,
+            rgbaColor=[0.6, 0.6, 0.6, 1.0],
+            physicsClientId=self.client_id,
+        )
         position, orientation = self._table_pose()
-        table = pb.createMultiBody(0.0, col, vis, basePosition=position,
-                                   baseOrientation=orientation, physicsClientId=self.client_id)
-        pb.changeDynamics(table, -1, lateralFriction=self.config.table_lateral_friction,
-                          spinningFriction=0.0, rollingFriction=0.0,
-                          physicsClientId=self.client_id)
+        table = pb.createMultiBody(
+            0.0,
+            col,
+            vis,
+            basePosition=position,
+            baseOrientation=orientation,
+            physicsClientId=self.client_id,
+        )
+        pb.changeDynamics(
+            table,
+            -1,
+            lateralFriction=self.config.table_lateral_friction,
+            spinningFriction=0.0,
+            rollingFriction=0.0,
+            physicsClientId=self.client_id,
+        )
         return table
 
     def reset(self) -> None:
         """Put the object back at its initial pose, at rest (the table never moves)."""
         position, orientation = self._initial_base
-        pb.resetBasePositionAndOrientation(self.object_id, position, orientation,
-                                           physicsClientId=self.client_id)
-        pb.resetBaseVelocity(self.object_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0],
-                             physicsClientId=self.client_id)
+        pb.resetBasePositionAndOrientation(
+            self.object_id, position, orientation, physicsClientId=self.client_id
+        )
+        pb.resetBaseVelocity(
+            self.object_id, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=self.client_id
+        )
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Current pose of the object frame: position (3,) and quaternion (w, x, y, z) (4,).

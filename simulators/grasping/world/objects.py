@@ -44,15 +44,15 @@ import numpy as np
 import pybullet as pb
 from scipy.spatial import ConvexHull, QhullError
 
-from simulators.grasping import meshes
-from simulators.grasping.meshes import (
+from simulators.grasping.world import meshes
+from simulators.grasping.world.meshes import (
     hull_mesh,
     is_closed_mesh,
     mesh_center_of_mass,
     mesh_inertia,
     mesh_volume,
 )
-from simulators.grasping.procedural import FAMILIES, make_procedural
+from simulators.grasping.world.procedural import FAMILIES, make_procedural
 
 __all__ = [
     "ObjectSpec",
@@ -249,8 +249,13 @@ def _vhacd_parts(vertices: np.ndarray, faces: np.ndarray, key: str) -> tuple[np.
         client = pb.connect(pb.DIRECT)
         try:
             with _silenced_stdout():
-                pb.vhacd(str(src), str(tmp), str(cache_dir() / "vhacd.log"), resolution=100000,
-                         physicsClientId=client)
+                pb.vhacd(
+                    str(src),
+                    str(tmp),
+                    str(cache_dir() / "vhacd.log"),
+                    resolution=100000,
+                    physicsClientId=client,
+                )
         finally:
             pb.disconnect(client)
         os.replace(tmp, out)
@@ -284,9 +289,7 @@ def _part_file(part: np.ndarray) -> str:
     return str(path)
 
 
-def object_pose_in_world(
-    position: Sequence[float], yaw: float
-) -> tuple[np.ndarray, np.ndarray]:
+def object_pose_in_world(position: Sequence[float], yaw: float) -> tuple[np.ndarray, np.ndarray]:
     """Rotation (3, 3) and translation (3,) of the object frame for a position and a yaw (rad)."""
     c, s = np.cos(yaw), np.sin(yaw)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -320,7 +323,7 @@ def load_object(
     ``yaw`` (rad) about z; its inertial frame sits at the mesh's centre of mass, so PyBullet's
     ``getBasePositionAndOrientation`` (and ``resetBasePositionAndOrientation``) use the centre of
     mass, not the object frame (see
-    ``simulators.grasping.scene.World.object_pose`` for the object frame). The inertia is the
+    ``simulators.grasping.world.scene.World.object_pose`` for the object frame). The inertia is the
     mesh's (diagonal in object axes) times ``mass``; rolling friction is 0.
     """
     if mass <= 0 or not np.isfinite(mass):
@@ -399,8 +402,9 @@ class ObjectSet(Sequence[ObjectSpec]):
         if i < 0:
             i += self._size
         if not 0 <= i < self._size:
-            raise IndexError(f"index {index} out of range for object set {self.name!r} "
-                             f"of size {self._size}")
+            raise IndexError(
+                f"index {index} out of range for object set {self.name!r} of size {self._size}"
+            )
         if i not in self._cache:
             self._cache[i] = self._build(i)
         return self._cache[i]
@@ -422,8 +426,9 @@ def object_set_names() -> list[str]:
     return [*SPLIT_SIZES, "pybullet:random_urdfs", "pybullet:objects"]
 
 
-def object_set(name: str | os.PathLike | ObjectSet, size: int | None = None,
-               scale: float = 1.0) -> ObjectSet:
+def object_set(
+    name: str | os.PathLike | ObjectSet, size: int | None = None, scale: float = 1.0
+) -> ObjectSet:
     """An object set by name.
 
     Args:
@@ -442,13 +447,17 @@ def object_set(name: str | os.PathLike | ObjectSet, size: int | None = None,
     key = str(name)
     if key in SPLIT_SIZES:
         code = SPLIT_CODES[key]
-        return ObjectSet(key, size or SPLIT_SIZES[key],
-                         functools.partial(_procedural_object, key, code))
+        return ObjectSet(
+            key, size or SPLIT_SIZES[key], functools.partial(_procedural_object, key, code)
+        )
     if key == "pybullet:random_urdfs":
         root = meshes.pybullet_data_path() / "random_urdfs"
         # a few shipped meshes are broken (000..999: number 168 has only NaN vertices)
-        files = [root / f"{i:03d}" / f"{i:03d}.urdf" for i in range(1000)
-                 if b"nan" not in (root / f"{i:03d}" / f"{i:03d}.obj").read_bytes().lower()]
+        files = [
+            root / f"{i:03d}" / f"{i:03d}.urdf"
+            for i in range(1000)
+            if b"nan" not in (root / f"{i:03d}" / f"{i:03d}.obj").read_bytes().lower()
+        ]
         return _file_set(key, files, size, None)
     if key == "pybullet:objects":
         files = [meshes.pybullet_data_path() / f for f in PYBULLET_OBJECTS]
@@ -468,8 +477,15 @@ def _procedural_object(split: str, code: int, index: int) -> ObjectSpec:
     rng = np.random.default_rng(np.random.SeedSequence([SALT, code, index]))
     family = str(rng.choice(list(FAMILIES), p=list(FAMILIES.values())))
     vertices, faces, parts, convex = make_procedural(family, rng)
-    return make_spec(f"{split}/{index:04d}-{family}", vertices, faces, f"procedural:{family}",
-                     parts, is_convex=convex, fit=True)
+    return make_spec(
+        f"{split}/{index:04d}-{family}",
+        vertices,
+        faces,
+        f"procedural:{family}",
+        parts,
+        is_convex=convex,
+        fit=True,
+    )
 
 
 def _file_set(name: str, files: list[Path], size: int | None, scale: float | None) -> ObjectSet:
@@ -478,7 +494,8 @@ def _file_set(name: str, files: list[Path], size: int | None, scale: float | Non
     def build(i: int) -> ObjectSpec:
         path = files[i]
         vertices, faces, parts = meshes.read_object_file(path, 1.0 if scale is None else scale)
-        return make_spec(f"{name}/{path.stem}", vertices, faces, str(path), parts,
-                         fit=scale is None)
+        return make_spec(
+            f"{name}/{path.stem}", vertices, faces, str(path), parts, fit=scale is None
+        )
 
     return ObjectSet(name, len(files), build)

@@ -140,8 +140,13 @@ def _box_inertia(mass: float, size: tuple[float, float, float]) -> tuple[float, 
     return (mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12)
 
 
-def _link(name: str, mass: float, size: tuple[float, float, float],
-          centre: tuple[float, float, float], rgba: str = "0.2 0.2 0.22 1") -> str:
+def _link(
+    name: str,
+    mass: float,
+    size: tuple[float, float, float],
+    centre: tuple[float, float, float],
+    rgba: str = "0.2 0.2 0.22 1",
+) -> str:
     ixx, iyy, izz = _box_inertia(mass, size)
     xyz = " ".join(f"{v:.6f}" for v in centre)
     box = " ".join(f"{v:.6f}" for v in size)
@@ -158,8 +163,17 @@ def _link(name: str, mass: float, size: tuple[float, float, float],
     )
 
 
-def _joint(name: str, kind: str, parent: str, child: str, xyz, rpy=(0.0, 0.0, 0.0), axis=None,
-           limits: tuple[float, float] | None = None, effort: float = 100.0) -> str:
+def _joint(
+    name: str,
+    kind: str,
+    parent: str,
+    child: str,
+    xyz,
+    rpy=(0.0, 0.0, 0.0),
+    axis=None,
+    limits: tuple[float, float] | None = None,
+    effort: float = 100.0,
+) -> str:
     s = f'  <joint name="{name}" type="{kind}">\n'
     s += f'    <parent link="{parent}"/><child link="{child}"/>\n'
     s += '    <origin xyz="{}" rpy="{}"/>\n'.format(
@@ -168,8 +182,10 @@ def _joint(name: str, kind: str, parent: str, child: str, xyz, rpy=(0.0, 0.0, 0.
     if axis is not None:
         s += '    <axis xyz="{}"/>\n'.format(" ".join(f"{v:g}" for v in axis))
     if limits is not None:
-        s += (f'    <limit lower="{limits[0]}" upper="{limits[1]}" effort="{effort}" '
-              f'velocity="3.0"/>\n')
+        s += (
+            f'    <limit lower="{limits[0]}" upper="{limits[1]}" effort="{effort}" '
+            f'velocity="3.0"/>\n'
+        )
     s += "  </joint>\n"
     return s
 
@@ -193,30 +209,64 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
         link0 = f"{finger}_link_0"
         parts.append(_link(link0, m0, (t, w, g.knuckle_height), (0.0, 0.0, g.knuckle_height / 2)))
         if finger == "finger_middle":
-            parts.append(_joint("palm_finger_middle_joint", "fixed", "palm", link0, base,
-                                (0.0, 0.0, yaw)))
+            parts.append(
+                _joint("palm_finger_middle_joint", "fixed", "palm", link0, base, (0.0, 0.0, yaw))
+            )
         else:
             # Positive scissor angle turns the finger's closing direction towards the other
             # finger of the pair (local +z for finger 1, -z for finger 2).
             axis = (0, 0, 1) if finger == "finger_1" else (0, 0, -1)
-            parts.append(_joint(f"palm_{finger}_joint", "revolute", "palm", link0, base,
-                                (0.0, 0.0, yaw), axis, JOINT_LIMITS["scissor"]))
+            parts.append(
+                _joint(
+                    f"palm_{finger}_joint",
+                    "revolute",
+                    "palm",
+                    link0,
+                    base,
+                    (0.0, 0.0, yaw),
+                    axis,
+                    JOINT_LIMITS["scissor"],
+                )
+            )
         parent = link0
         # joint_1's zero is rotated so that its open limit leaves the proximal phalanx tilted
         # outwards by open_tilt: rotation about +y by a positive angle moves +z towards +x
         # (the closing direction).
-        offsets = [(0.0, 0.0, g.knuckle_height), (0.0, 0.0, g.link_lengths[0]),
-                   (0.0, 0.0, g.link_lengths[1])]
-        rpys = [(0.0, -(JOINT_LIMITS["joint_1"][0] + g.open_tilt), 0.0), (0.0, 0.0, 0.0),
-                (0.0, 0.0, 0.0)]
+        offsets = [
+            (0.0, 0.0, g.knuckle_height),
+            (0.0, 0.0, g.link_lengths[0]),
+            (0.0, 0.0, g.link_lengths[1]),
+        ]
+        rpys = [
+            (0.0, -(JOINT_LIMITS["joint_1"][0] + g.open_tilt), 0.0),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+        ]
         axes = [(0, 1, 0), (0, 1, 0), (0, -1, 0)]
         for k in range(3):
             child = f"{finger}_link_{k + 1}"
             length = g.link_lengths[k]
-            parts.append(_link(child, (m1, m2, m3)[k], (t, w, length), (0.0, 0.0, length / 2),
-                               ("0.15 0.15 0.16 1", "0.25 0.25 0.27 1", "0.15 0.15 0.16 1")[k]))
-            parts.append(_joint(f"{finger}_joint_{k + 1}", "revolute", parent, child,
-                                offsets[k], rpys[k], axes[k], JOINT_LIMITS[f"joint_{k + 1}"]))
+            parts.append(
+                _link(
+                    child,
+                    (m1, m2, m3)[k],
+                    (t, w, length),
+                    (0.0, 0.0, length / 2),
+                    ("0.15 0.15 0.16 1", "0.25 0.25 0.27 1", "0.15 0.15 0.16 1")[k],
+                )
+            )
+            parts.append(
+                _joint(
+                    f"{finger}_joint_{k + 1}",
+                    "revolute",
+                    parent,
+                    child,
+                    offsets[k],
+                    rpys[k],
+                    axes[k],
+                    JOINT_LIMITS[f"joint_{k + 1}"],
+                )
+            )
             parent = child
     parts.append("</robot>\n")
     return "".join(parts)
@@ -265,8 +315,10 @@ def xyzw_to_wxyz(q) -> np.ndarray:
 def quat_to_matrix(q) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
     w, x, y, z = (float(v) for v in q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )

@@ -13,8 +13,8 @@ The pipeline of the paper's observation model, one stage per module:
 This module re-exports the public names of the three.
 """
 
-from simulators.grasping.camera import CameraIntrinsics, camera_extrinsics, look_at
-from simulators.grasping.depth import (
+from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics, look_at
+from simulators.grasping.perception.depth import (
     DEFAULT_RENDERER,
     FAR,
     NEAR,
@@ -26,7 +26,12 @@ from simulators.grasping.depth import (
     render_depths,
     transform_mesh,
 )
-from simulators.grasping.tsdf import MIN_OBJECT_HEIGHT, TSDFVolume, check_depths, tsdf_from_depth
+from simulators.grasping.perception.tsdf import (
+    MIN_OBJECT_HEIGHT,
+    TSDFVolume,
+    check_depths,
+    tsdf_from_depth,
+)
 
 __all__ = [
     "CameraIntrinsics",

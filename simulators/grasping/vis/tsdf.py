@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.grasping.tsdf import TSDFVolume
+from simulators.grasping.perception.tsdf import TSDFVolume
 
 __all__ = ["plot_tsdf_slices"]
 
@@ -58,8 +58,12 @@ def plot_tsdf_slices(
     top = high[2] if high is not None else 0.12
     if heights is None:
         heights = tuple(np.linspace(1.5 * vox, max(top - 0.5 * vox, 2.5 * vox), 4))
-    extent_xy = [volume.origin[0], volume.origin[0] + volume.size,
-                 volume.origin[1], volume.origin[1] + volume.size]
+    extent_xy = [
+        volume.origin[0],
+        volume.origin[0] + volume.size,
+        volume.origin[1],
+        volume.origin[1] + volume.size,
+    ]
     kw = dict(cmap="RdBu", vmin=-1.0, vmax=1.0, origin="lower")
 
     ncols = max(len(heights), 3)
@@ -83,8 +87,10 @@ def plot_tsdf_slices(
     j = int(np.clip((centre[1] - volume.origin[1]) / vox, 0, n - 1))
     z_range = [volume.origin[2], volume.origin[2] + volume.size]
     for c, (sl, label, lo) in enumerate(
-        [(volume.grid[:, j, :], f"y = {centre[1]:.3f} m", 0), (volume.grid[i, :, :], f"x = "
-          f"{centre[0]:.3f} m", 1)]
+        [
+            (volume.grid[:, j, :], f"y = {centre[1]:.3f} m", 0),
+            (volume.grid[i, :, :], f"x = {centre[0]:.3f} m", 1),
+        ]
     ):
         ax = axes[1, c]
         ax.set_visible(True)
@@ -101,8 +107,12 @@ def plot_tsdf_slices(
         ax.scatter(points[:, 0], points[:, 1], s=2, c=points[:, 2], cmap="viridis")
         ax.add_patch(plt.Rectangle(low[:2], *(high[:2] - low[:2]), fill=False, color="k"))
         d = 0.5 * float(np.max(high[:2] - low[:2]))
-        ax.plot(pose[0] + d * np.array([-1, 1]) * np.cos(pose[3]),
-                pose[1] + d * np.array([-1, 1]) * np.sin(pose[3]), "r-", lw=1.5)
+        ax.plot(
+            pose[0] + d * np.array([-1, 1]) * np.cos(pose[3]),
+            pose[1] + d * np.array([-1, 1]) * np.sin(pose[3]),
+            "r-",
+            lw=1.5,
+        )
     ax.set_xlim(extent_xy[:2])
     ax.set_ylim(extent_xy[2:])
     ax.set_aspect("equal")

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from simulators.grasping.camera import CameraIntrinsics, camera_centre, check_extrinsic
+from simulators.grasping.perception.camera import CameraIntrinsics, camera_centre, check_extrinsic
 
 __all__ = [
     "DEFAULT_RENDERER",
@@ -271,17 +271,33 @@ def add_dex_noise(
         raise ValueError(f"add_dex_noise: rng must be a numpy.random.Generator, got {type(rng)}")
     depth = np.asarray(depth)
     if depth.ndim == 3:
-        return np.stack([add_dex_noise(d, rng, gamma_shape, gamma_scale, field_sigma,
-                                       field_probability, field_downsample) for d in depth])
+        return np.stack(
+            [
+                add_dex_noise(
+                    d,
+                    rng,
+                    gamma_shape,
+                    gamma_scale,
+                    field_sigma,
+                    field_probability,
+                    field_downsample,
+                )
+                for d in depth
+            ]
+        )
     if depth.ndim != 2:
-        raise ValueError(f"add_dex_noise: depth must have shape (H, W) or (V, H, W), "
-                         f"got {depth.shape}")
+        raise ValueError(
+            f"add_dex_noise: depth must have shape (H, W) or (V, H, W), got {depth.shape}"
+        )
     height, width = depth.shape
     valid = depth > 0
     noisy = depth.astype(np.float32) * np.float32(rng.gamma(gamma_shape, gamma_scale))
     if rng.random() < field_probability:
-        small = rng.normal(0.0, field_sigma, size=(max(height // field_downsample, 1),
-                                                   max(width // field_downsample, 1)))
+        small = rng.normal(
+            0.0,
+            field_sigma,
+            size=(max(height // field_downsample, 1), max(width // field_downsample, 1)),
+        )
         noisy += _upsample_bilinear(small.astype(np.float32), height, width)
     np.maximum(noisy, 0.0, out=noisy)
     noisy[~valid] = 0.0
@@ -305,8 +321,20 @@ def box_mesh(
         [[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
     )
     faces = np.array(
-        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]],
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],
+        ],
         dtype=np.int64,
     )
     return transform_mesh(corners, faces, transform)

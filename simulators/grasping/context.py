@@ -1,0 +1,77 @@
+r"""The scene context c of the grasp classifier, and the grasp manifold.
+
+A scene enters :mod:`sbi_manifold.inference` as one flat float32 vector that carries the TSDF
+:math:`V` and what the prior :math:`p(h \mid V)` needs::
+
+    c = [V.ravel() (N^3), p = f(V) = (x, y, z, yaw) (4), bbox low (3), bbox high (3)]
+
+The hand configuration :math:`h = (x, q)` lives on :math:`\mathbb{R}^3 \times S^3`
+(:func:`grasp_manifold`, flat points of 7 numbers).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion
+
+__all__ = ["POSE_DIM", "grasp_manifold", "context_dim", "pack_context", "unpack_context"]
+
+POSE_DIM = 4  # f(V) = (x, y, z, yaw)
+_BOX_DIM = 6  # bbox low (3), high (3)
+
+
+def grasp_manifold() -> Product:
+    """The hand-configuration manifold R^3 x S^3 (points of size 7)."""
+    return Product(Euclidean(3), Quaternion())
+
+
+def context_dim(resolution: int = 40) -> int:
+    """Size of a packed scene context: ``resolution**3 + 4 + 6``."""
+    return int(resolution) ** 3 + POSE_DIM + _BOX_DIM
+
+
+def pack_context(tsdf, object_pose, bbox_low, bbox_high) -> Tensor:
+    """One scene as a flat float32 context vector.
+
+    Args:
+        tsdf: the grid V, shape (N, N, N) (or (B, N, N, N)).
+        object_pose: f(V) = (x, y, z, yaw), shape (4,) (or (B, 4)).
+        bbox_low, bbox_high: the object voxels' box corners, shape (3,) (or (B, 3)), metres.
+
+    Returns:
+        Tensor of shape ``(N^3 + 10,)`` (or ``(B, N^3 + 10)``).
+    """
+    grid = torch.as_tensor(np.asarray(tsdf, dtype=np.float32))
+    if grid.dim() not in (3, 4) or len(set(grid.shape[-3:])) != 1:
+        raise ValueError(f"tsdf must have shape (N, N, N) or (B, N, N, N), got {tuple(grid.shape)}")
+    batch = grid.shape[:-3]
+    parts = [grid.reshape(*batch, -1)]
+    for name, value, size in (
+        ("object_pose", object_pose, POSE_DIM),
+        ("bbox_low", bbox_low, 3),
+        ("bbox_high", bbox_high, 3),
+    ):
+        t = torch.as_tensor(np.asarray(value, dtype=np.float32))
+        if tuple(t.shape) != (*batch, size):
+            raise ValueError(f"{name} must have shape {(*batch, size)}, got {tuple(t.shape)}")
+        parts.append(t)
+    return torch.cat(parts, dim=-1)
+
+
+def unpack_context(context: Tensor, resolution: int = 40) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Inverse of :func:`pack_context` for a batch ``(*B, N^3 + 10)``.
+
+    Returns:
+        ``(grid (*B, N, N, N), pose (*B, 4), low (*B, 3), high (*B, 3))``.
+    """
+    n = int(resolution)
+    if context.shape[-1] != context_dim(n):
+        raise ValueError(
+            f"context must have last dimension {context_dim(n)} (a {n}^3 TSDF, "
+            f"pose and box), got shape {tuple(context.shape)}"
+        )
+    grid, pose, low, high = context.split([n**3, POSE_DIM, 3, 3], dim=-1)
+    return grid.reshape(*context.shape[:-1], n, n, n), pose, low, high
