@@ -12,8 +12,10 @@ import pytest
 from simulators.grasping.world import meshes
 from simulators.grasping.world.meshes import hull_mesh, is_closed_mesh, mesh_volume
 from simulators.grasping.world.objects import (
+    ObjectFileError,
     ObjectSet,
     fit_to_hand,
+    folder_files,
     load_object,
     object_set,
     object_set_names,
@@ -127,8 +129,8 @@ def test_unknown_set_and_missing_paths(tmp_path):
     flat = tmp_path / "flat" / "flat.obj"
     flat.parent.mkdir()
     flat.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\nf 1 3 2\nf 2 3 4\n")
-    with pytest.raises(ValueError, match="degenerate"):
-        object_set(str(flat.parent))[0]
+    with pytest.raises(ObjectFileError, match=r"flat\.obj.*degenerate"):
+        object_set(str(flat.parent))  # checked when opened, not when first used
     assert "pybullet:objects" in object_set_names()
 
 
@@ -207,3 +209,117 @@ def test_fit_to_hand():
     assert fit_to_hand(np.array([[0, 0, 0], [0.05, 0.04, 0.03]])) == 1.0
     assert fit_to_hand(np.array([[0, 0, 0], [0.24, 0.05, 0.03]])) == pytest.approx(0.5)
     assert fit_to_hand(np.array([[0, 0, 0], [0.1, 0.1, 0.1]])) == pytest.approx(0.9)
+
+
+def _copy_pybullet_layout(root):
+    """A folder laid out like pybullet_data: URDFs beside (or above) the meshes they reference."""
+    import shutil
+
+    data = meshes.pybullet_data_path()
+    for name in ("duck_vhacd.urdf", "duck.obj", "duck_vhacd.obj"):
+        shutil.copy(data / name, root / name)
+    shutil.copytree(data / "objects", root / "objects")  # mug.urdf, mug.obj, mug_col.obj
+    for i in ("000", "001"):
+        shutil.copytree(data / "random_urdfs" / i, root / "random_urdfs" / i)
+    v, f = hull_mesh(box_points(0.04, 0.05, 0.06))
+    meshes.write_obj(root / "loose_box.obj", v, f)  # no URDF references it: an object
+
+
+def test_pybullet_data_style_folder_gives_one_object_per_urdf(tmp_path):
+    _copy_pybullet_layout(tmp_path)
+    labels = [f.relative_to(tmp_path).as_posix() for f in folder_files(tmp_path)]
+    assert labels == [
+        "duck_vhacd.urdf",
+        "loose_box.obj",
+        "objects/mug.urdf",
+        "random_urdfs/000/000.urdf",
+        "random_urdfs/001/001.urdf",
+    ]  # duck.obj, duck_vhacd.obj, mug.obj, mug_col.obj, 000.obj, 001.obj belong to a URDF
+    objects = object_set(tmp_path, fit=True)
+    names = [o.name.split("/", 3)[-1] for o in objects]
+    assert len(objects) == 5 and names[0].endswith("duck_vhacd") and names[2].endswith("mug")
+    duck = objects[0]
+    assert not duck.is_convex and len(duck.parts) > 1  # the collision mesh gives the pieces
+    for spec in objects:
+        assert 0.03 - 1e-9 <= spec.extents.max() <= 0.12 + 1e-9
+    assert len(object_set(tmp_path, size=2, fit=True)) == 2
+
+
+def _good_box(root):
+    v, f = hull_mesh(box_points(0.04, 0.05, 0.06))
+    meshes.write_obj(root / "good.obj", v, f)
+
+
+BROKEN = {
+    "garbage.obj": b"v 0 0 zero\nf 1 2 3\n",
+    "binary.stl": bytes(range(256)) * 4,
+    "nan.obj": b"v nan 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\nf 1 2 3\nf 1 3 4\nf 1 4 2\n"
+    b"f 2 4 3\n",
+    "no_mesh.urdf": b'<robot name="r"><link name="l"><visual><geometry>'
+    b'<mesh filename="meshes/gone.obj"/></geometry></visual></link></robot>',
+    "unclosed.urdf": b'<robot name="r"><link name="l">',
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN))
+def test_a_broken_file_in_a_folder_is_named_when_the_set_is_opened(tmp_path, name):
+    _good_box(tmp_path)
+    (tmp_path / name).write_bytes(BROKEN[name])
+    with pytest.raises(ObjectFileError, match=name.replace(".", r"\.")) as info:
+        object_set(tmp_path)
+    assert info.value.path == tmp_path / name
+    if name == "no_mesh.urdf":
+        assert "gone.obj" in str(info.value) and "does not exist" in str(info.value)
+    if name == "nan.obj":
+        assert "NaN" in str(info.value)
+
+
+def test_unreadable_file_is_named(tmp_path):
+    import os
+
+    _good_box(tmp_path)
+    locked = tmp_path / "locked.obj"
+    locked.write_text((tmp_path / "good.obj").read_text())
+    locked.chmod(0)
+    try:
+        if os.access(locked, os.R_OK):  # root reads anything: make it a folder instead
+            locked.chmod(0o644)
+            locked.unlink()
+            locked.mkdir()
+            (tmp_path / "locked.urdf").write_text(
+                '<robot name="r"><link name="l"><visual><geometry><mesh filename="locked.obj"/>'
+                "</geometry></visual></link></robot>"
+            )
+            target = "locked.urdf"
+        else:
+            target = "locked.obj"
+        with pytest.raises(ObjectFileError, match=target.replace(".", r"\.")):
+            object_set(tmp_path)
+    finally:
+        if locked.is_file():
+            locked.chmod(0o644)
+
+
+def test_folder_objects_of_the_wrong_size_are_refused_unless_fitted(tmp_path):
+    v, f = hull_mesh(box_points(40.0, 60.0, 20.0))  # millimetres read as metres
+    big = tmp_path / "big"
+    big.mkdir()
+    meshes.write_obj(big / "big_box.obj", v, f)
+    with pytest.raises(
+        ObjectFileError, match=r"big_box\.obj.*6000 x 4000 x 2000 cm.*scale=0\.002 or"
+    ):
+        object_set(big)
+    small = tmp_path / "small"
+    small.mkdir()
+    meshes.write_obj(small / "tiny.obj", v * 1e-4, f)  # 6 mm
+    with pytest.raises(ObjectFileError, match=r"tiny\.obj.*outside the hand's range"):
+        object_set(small)
+    fitted = object_set(big, fit=True)[0]
+    np.testing.assert_allclose(np.sort(fitted.extents), [0.04, 0.08, 0.12], atol=1e-9)
+    scaled = object_set(big, scale=0.001)[0]
+    np.testing.assert_allclose(np.sort(scaled.extents), [0.02, 0.04, 0.06], atol=1e-9)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("no meshes here")
+    with pytest.raises(ValueError, match="no object file"):
+        object_set(empty)

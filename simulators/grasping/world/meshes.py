@@ -34,6 +34,7 @@ __all__ = [
     "read_mesh",
     "write_obj",
     "read_urdf",
+    "urdf_mesh_files",
     "read_object_file",
     "pybullet_data_path",
 ]
@@ -218,6 +219,8 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"unsupported mesh format {path.suffix!r} ({path}); use OBJ or STL")
     if len(vertices) < 4 or len(faces) < 4:
         raise ValueError(f"mesh file {path} is empty or unreadable")
+    if not np.isfinite(vertices).all():
+        raise ValueError(f"mesh file {path} has NaN or infinite vertex coordinates")
     return weld(vertices, faces)
 
 
@@ -240,7 +243,7 @@ def _origin(element: ET.Element | None) -> np.ndarray:
     return mat
 
 
-def _geometry(element: ET.Element, root: Path, scale: float) -> list[np.ndarray] | None:
+def _geometry(element: ET.Element, urdf: Path, scale: float) -> list[np.ndarray] | None:
     """Points of the convex pieces of a URDF geometry (object frame), or None if concave."""
     geo = element.find("geometry")
     if geo is None or len(geo) == 0:
@@ -248,7 +251,7 @@ def _geometry(element: ET.Element, root: Path, scale: float) -> list[np.ndarray]
     shape, mat = geo[0], _origin(element)
     if shape.tag == "mesh":
         sc = np.array([float(t) for t in shape.get("scale", "1 1 1").split()]) * scale
-        file = _mesh_file(shape, root)
+        file = _mesh_file(shape, urdf)
         groups = read_obj_groups(file) if file.suffix.lower() == ".obj" else [read_mesh(file)]
         pieces = [v * sc for v, _ in groups]
         if len(pieces) == 1:
@@ -272,11 +275,35 @@ def _geometry(element: ET.Element, root: Path, scale: float) -> list[np.ndarray]
     return [p @ mat[:3, :3].T + mat[:3, 3] for p in pieces]
 
 
-def _mesh_file(shape: ET.Element, root: Path) -> Path:
+def _mesh_path(shape: ET.Element, urdf: Path) -> Path:
+    """Where the ``filename`` of a URDF ``<mesh>`` points, relative to the URDF's folder."""
     name = shape.get("filename", "")
     if name.startswith("package://"):
         name = name.split("/", 3)[-1]
-    return _check_file(root / name)
+    if not name:
+        raise ValueError(f"URDF file {urdf} has a <mesh> without a filename")
+    return urdf.parent / name
+
+
+def _mesh_file(shape: ET.Element, urdf: Path) -> Path:
+    path = _mesh_path(shape, urdf)
+    if not path.is_file():
+        raise FileNotFoundError(f"URDF file {urdf} references mesh {path}, which does not exist")
+    return path
+
+
+def _parse_urdf(path: Path) -> ET.ElementTree:
+    try:
+        return ET.parse(path)
+    except ET.ParseError as err:
+        raise ValueError(f"cannot parse URDF file {path}: {err}") from err
+
+
+def urdf_mesh_files(path: str | os.PathLike) -> list[Path]:
+    """The mesh files (visual and collision) a URDF references, resolved; missing ones too."""
+    path = _check_file(path)
+    root = _parse_urdf(path).getroot()
+    return [_mesh_path(m, path).resolve() for m in root.iter("mesh")]
 
 
 def read_urdf(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, list]:
@@ -286,21 +313,17 @@ def read_urdf(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, 
     convex pieces (an empty list means: decompose the visual mesh). ``scale`` multiplies both.
     """
     path = _check_file(path)
-    try:
-        tree = ET.parse(path)
-    except ET.ParseError as err:
-        raise ValueError(f"cannot parse URDF file {path}: {err}") from err
-    for link in tree.getroot().iter("link"):
+    for link in _parse_urdf(path).getroot().iter("link"):
         visual = link.find("visual")
         if visual is None or visual.find("geometry") is None:
             continue
         shape, mat = visual.find("geometry")[0], _origin(visual)
         if shape.tag == "mesh":
             sc = np.array([float(t) for t in shape.get("scale", "1 1 1").split()]) * scale
-            vertices, faces = read_mesh(_mesh_file(shape, path.parent))
+            vertices, faces = read_mesh(_mesh_file(shape, path))
             vertices = vertices * sc
         else:
-            points = _geometry(visual, path.parent, scale)
+            points = _geometry(visual, path, scale)
             if not points:
                 continue
             vertices, faces = hull_mesh(points[0])
@@ -308,7 +331,7 @@ def read_urdf(path: str | os.PathLike, scale: float = 1.0) -> tuple[np.ndarray, 
         vertices = vertices @ mat[:3, :3].T + mat[:3, 3]
         pieces: list[np.ndarray] = []
         for col in link.findall("collision"):
-            got = _geometry(col, path.parent, scale)
+            got = _geometry(col, path, scale)
             if got is None:
                 pieces = []
                 break
