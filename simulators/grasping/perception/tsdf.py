@@ -39,11 +39,15 @@ import numpy as np
 
 from simulators.grasping.perception.camera import CameraIntrinsics, check_extrinsic
 
-__all__ = ["TSDFVolume", "tsdf_from_depth", "check_depths", "MIN_OBJECT_HEIGHT"]
+__all__ = ["TSDFVolume", "NoObjectError", "tsdf_from_depth", "check_depths", "MIN_OBJECT_HEIGHT"]
 
 #: Object points must lie at least this far (metres) above the table top (see object_points).
 MIN_OBJECT_HEIGHT = 0.015
 _MILLIMETRE_MEDIAN = 10.0  # a median depth above 10 "metres" is almost surely in millimetres
+
+
+class NoObjectError(ValueError):
+    """The TSDF shows no object (too few surface points above the table)."""
 
 
 class TSDFVolume:
@@ -174,7 +178,7 @@ class TSDFVolume:
     def _require_object_points(self, min_height: float | None) -> np.ndarray:
         points = self.object_points(min_height)
         if len(points) < 3:
-            raise ValueError(
+            raise NoObjectError(
                 f"the TSDF holds no object: {len(points)} surface points above the table "
                 f"(empty scene, object outside the workspace, or depth images that miss it)"
             )
