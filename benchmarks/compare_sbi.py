@@ -50,6 +50,7 @@ from sbi_manifold.distributions import (
 from sbi_manifold.inference import ManifoldNRE, ManifoldPosterior, SBIRatioEstimator
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion
 from sbi_manifold.nn import RatioNetwork
+from sbi_manifold.rotations import quaternion_multiply, quaternion_to_matrix
 from simulators.toy import DirectionTask, RotationTask
 
 RESULTS = Path(__file__).parent / "results"
@@ -112,20 +113,6 @@ def angles_to_sphere(a: torch.Tensor) -> torch.Tensor:
     return torch.stack([*xy, torch.cos(a[..., 0])], -1)
 
 
-def _qmul(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-    w1, x1, y1, z1 = p.unbind(-1)
-    w2, x2, y2, z2 = q.unbind(-1)
-    return torch.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        -1,
-    )
-
-
 def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
     """ZYZ Euler angles (..., 3) -> unit quaternions of Rz(alpha) Ry(beta) Rz(gamma)."""
     zero = torch.zeros_like(e[..., 0])
@@ -134,13 +121,11 @@ def euler_to_quaternion(e: torch.Tensor) -> torch.Tensor:
         return torch.stack([torch.cos(a / 2), zero, zero, torch.sin(a / 2)], -1)
 
     ry = torch.stack([torch.cos(e[..., 1] / 2), zero, torch.sin(e[..., 1] / 2), zero], -1)
-    return _qmul(_qmul(rz(e[..., 0]), ry), rz(e[..., 2]))
+    return quaternion_multiply(quaternion_multiply(rz(e[..., 0]), ry), rz(e[..., 2]))
 
 
 def quaternion_to_euler(q: torch.Tensor) -> torch.Tensor:
-    from simulators.toy.geometry import quaternion_to_matrix_torch
-
-    r = quaternion_to_matrix_torch(q / q.norm(dim=-1, keepdim=True))
+    r = quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True))
     beta = torch.arccos(r[..., 2, 2].clamp(-1, 1))
     alpha = torch.atan2(r[..., 1, 2], r[..., 0, 2])
     gamma = torch.atan2(r[..., 2, 1], -r[..., 2, 0])

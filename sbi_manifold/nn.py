@@ -24,20 +24,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.inference.estimator import (
+from sbi_manifold.estimator import (
     RatioEstimator,
     batch_shape_of,
     broadcast_leading,
     broadcast_theta_embedding,
 )
-
-if TYPE_CHECKING:
-    from sbi_manifold.manifolds import Manifold
+from sbi_manifold.manifolds import Euclidean, Manifold, Product, Quaternion, Sphere
+from sbi_manifold.rotations import quaternion_to_matrix
 
 __all__ = [
     "quaternion_outer_features",
@@ -76,27 +74,19 @@ def quaternion_rotation_features(q: Tensor) -> Tensor:
     Returns:
         Row-major entries of ``R(q)``, shape ``(*, 9)``.
     """
-    w, x, y, z = q.unbind(-1)
-    rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ]  # fmt: skip
-    return torch.stack(rows, dim=-1)
+    return quaternion_to_matrix(q).flatten(-2)
 
 
 def manifold_factor_kinds(manifold: Manifold) -> list[tuple[str, int]]:
     """List ``(kind, D)`` for each factor, kind in ``{"euclidean", "sphere", "quaternion"}``."""
-    from sbi_manifold import manifolds as m
-
-    factors = list(manifold.factors) if isinstance(manifold, m.Product) else [manifold]
+    factors = list(manifold.factors) if isinstance(manifold, Product) else [manifold]
     kinds = []
     for factor in factors:
-        if isinstance(factor, m.Quaternion):
+        if isinstance(factor, Quaternion):
             kinds.append(("quaternion", int(factor.D)))
-        elif isinstance(factor, m.Sphere):
+        elif isinstance(factor, Sphere):
             kinds.append(("sphere", int(factor.D)))
-        elif isinstance(factor, m.Euclidean):
+        elif isinstance(factor, Euclidean):
             kinds.append(("euclidean", int(factor.D)))
         else:
             raise ValueError(f"manifold factor {factor!r} has no feature map.")

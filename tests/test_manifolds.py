@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from sbi_manifold.manifolds import Euclidean, Manifold, Product, Quaternion, Sphere
+from sbi_manifold.rotations import axis_angle_to_quaternion, quaternion_multiply
 
 MANIFOLDS = [
     Euclidean(3),
@@ -28,26 +29,6 @@ def _tangent(m: Manifold, x: torch.Tensor, max_norm: float) -> torch.Tensor:
     u = m.proju(x, torch.randn_like(x))
     n = u.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     return u / n * max_norm * torch.rand_like(n)
-
-
-def _quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    w1, x1, y1, z1 = a.unbind(-1)
-    w2, x2, y2, z2 = b.unbind(-1)
-    return torch.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        -1,
-    )
-
-
-def _axis_angle(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    axis = axis / axis.norm(dim=-1, keepdim=True)
-    half = (angle / 2).unsqueeze(-1)
-    return torch.cat([torch.cos(half), torch.sin(half) * axis], -1)
 
 
 @pytest.mark.parametrize("m", MANIFOLDS, ids=repr)
@@ -87,7 +68,7 @@ def test_quaternion_dist_is_rotation_angle() -> None:
     angles = torch.linspace(0.0, 2 * math.pi, 41, dtype=torch.float64)
     axis = torch.randn(41, 3, dtype=torch.float64)
     base = q.random(41, dtype=torch.float64)
-    rotated = _quat_mul(base, _axis_angle(axis, angles))
+    rotated = quaternion_multiply(base, axis_angle_to_quaternion(axis, angles))
     expected = torch.minimum(angles, 2 * math.pi - angles)
     torch.testing.assert_close(q.dist(base, rotated), expected, atol=1e-10, rtol=0)
     # Sign invariant in both arguments, and twice the norm of the logarithm.
@@ -102,7 +83,9 @@ def test_quaternion_dist_accurate_near_zero_in_float32(angle: float) -> None:
     q = Quaternion()
     base = q.random(500, dtype=torch.float64)
     axis = torch.randn(500, 3, dtype=torch.float64)
-    rotated = _quat_mul(base, _axis_angle(axis, torch.full((500,), angle, dtype=torch.float64)))
+    rotated = quaternion_multiply(
+        base, axis_angle_to_quaternion(axis, torch.full((500,), angle, dtype=torch.float64))
+    )
     a32, b32 = base.float(), rotated.float()
     err = (q.dist(a32, b32).double() - angle).abs().max()
     assert err < 2e-6, f"float32 rotation angle off by {err:.2e} at {angle} rad"

@@ -12,13 +12,12 @@ from sbi_manifold.distributions import (
     UniformBox,
 )
 from sbi_manifold.inference.map import (
-    BlockGeometry,
     factor_step_sizes,
     riemannian_map,
     support_box,
 )
 from sbi_manifold.inference.posterior import ManifoldPosterior
-from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
+from sbi_manifold.manifolds import BlockGeometry, Euclidean, Product, Quaternion, Sphere
 from simulators.toy import DirectionTask, PoseTask, RotationTask
 from simulators.toy.exact import ExactRatioEstimator
 
@@ -245,8 +244,9 @@ def test_sgd_with_the_paper_steps_reaches_a_sharp_mode():
     h_true[3:] = h_true[3:] / h_true[3:].norm()
     x = task.simulator(h_true, seed=3)
     mode = task.posterior_mode(x)
-    res = post.map(x, num_iter=300, learning_rate=(0.008, 0.005), optimizer="sgd", seed=0,
-                   return_result=True)
+    res = post.map(
+        x, num_iter=300, learning_rate=(0.008, 0.005), optimizer="sgd", seed=0, return_result=True
+    )
     assert float((res.point[:3] - mode[:3]).norm()) < 0.01
     assert float(Quaternion().dist(res.point[3:], mode[3:])) < 0.02
     assert float(res.value) >= float(post.log_prob(mode, x)) - 1e-2

@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.toy import DirectionTask, PoseTask, RotationTask, get_task
 from simulators.toy.exact import ExactRatioEstimator
 from simulators.toy.geometry import (
     bingham_sample,
     power_spherical_sample,
-    quaternion_to_matrix,
-    quaternion_to_matrix_torch,
     rotation_form,
     uniform_sphere,
 )
@@ -33,7 +32,7 @@ def test_rotation_matrix_is_orthogonal_and_matches_torch():
     r = quaternion_to_matrix(q)
     assert np.allclose(r @ np.swapaxes(r, -1, -2), np.eye(3), atol=1e-12)
     assert np.allclose(np.linalg.det(r), 1.0)
-    assert np.allclose(quaternion_to_matrix_torch(torch.tensor(q)).numpy(), r)
+    assert np.allclose(quaternion_to_matrix(torch.tensor(q)).numpy(), r)
     assert np.allclose(quaternion_to_matrix(-q), r)
 
 

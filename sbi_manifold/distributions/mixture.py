@@ -168,10 +168,18 @@ class PowerSphericalMixture(Distribution):
         return torch.logsumexp(torch.stack([plus, minus], dim=-1), dim=-1) - math.log(2.0)
 
     def log_prob(self, value: Tensor) -> Tensor:
-        """Log density at points ``value`` (..., d) broadcastable with the batch."""
+        """Log density at points ``value`` (..., d) broadcastable with the batch.
+
+        When no parameter of the mixture requires a gradient (a prior), the value and its
+        gradient in ``value`` come from :class:`_MixtureLogProb` in one pass (about 3x faster
+        under autograd, which matters in the MAP's inner loop); otherwise autograd runs through
+        :meth:`component_log_prob`.
+        """
         if self._validate_args:
             self._validate_sample(value)
-        return torch.logsumexp(torch.log(self.weights) + self.component_log_prob(value), dim=-1)
+        if any(t.requires_grad for t in (self.locs, self.concentration, self.weights)):
+            return torch.logsumexp(torch.log(self.weights) + self.component_log_prob(value), dim=-1)
+        return _MixtureLogProb.apply(value, self)
 
     def sample(self, sample_shape: torch.Size | tuple = ()) -> Tensor:
         """Samples (*sample_shape, *batch, d): pick a component, then draw from it."""
@@ -207,3 +215,71 @@ class PowerSphericalMixture(Distribution):
         ) * (1.0 - mu2)
         second = (self.weights.unsqueeze(-1) * second).sum(-2)
         return second - self.mean**2
+
+
+def _gram_halves(value: Tensor, locs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    r"""(a, b, x) with :math:`a = \|x - \nu_k\|^2`, :math:`b = \|x + \nu_k\|^2` (..., K) from one
+    matrix product :math:`t = x \nu^\top`: :math:`\|x\|^2 + \|\nu\|^2 \mp 2t`.
+
+    Negating x negates t exactly (IEEE rounding is symmetric), so a and b swap bit for bit and
+    the antipodal mixture stays exactly symmetric.
+    """
+    x = value.unsqueeze(-2)
+    t = (x @ locs.transpose(-1, -2)).squeeze(-2)
+    sq = (value * value).sum(-1, keepdim=True) + (locs * locs).sum(-1)
+    return (sq - 2.0 * t).clamp_min(0.0), (sq + 2.0 * t).clamp_min(0.0), x
+
+
+class _MixtureLogProb(torch.autograd.Function):
+    r"""log p(x) of a :class:`PowerSphericalMixture` and its gradient in x, in one pass.
+
+    With :math:`\ell^\pm_k = \log C'_k + \kappa_k \log((1 \pm t_k)/2)`, :math:`t_k = \nu_k^\top
+    x`, and :math:`(1 + t_k)/2 = b_k / 4`, :math:`(1 - t_k)/2 = a_k / 4` on the sphere, the
+    gradient is that of the :math:`\log(1 \pm t)` form,
+
+    .. math:: \nabla_x \log p = \sum_k \Big(\rho^+_k \frac{2\kappa_k}{b_k}
+              - \rho^-_k \frac{2 \kappa_k}{a_k}\Big) \nu_k,
+
+    with :math:`\rho^\pm_k` the posterior responsibilities of the halves (only :math:`+` without
+    ``antipodal``); a half with zero density contributes zero. Its tangential part is the
+    Riemannian gradient of :meth:`PowerSphericalMixture.component_log_prob`'s form.
+    """
+
+    @staticmethod
+    def forward(ctx, value: Tensor, mix: PowerSphericalMixture) -> Tensor:  # noqa: D102
+        kappa = mix.concentration
+        a, b, _ = _gram_halves(value, mix.locs)
+        tiny = torch.finfo(value.dtype).tiny
+        norm = _log_normalizer_half(kappa, mix.dim) + torch.log(mix.weights)
+        # log1p near the mode keeps full precision where the density peaks.
+        log_plus = torch.where(
+            a < b, torch.log1p(-a.clamp(max=2.0) / 4.0), torch.log(b.clamp_min(tiny) / 4.0)
+        )
+        plus = norm + torch.where((b <= tiny) & (kappa > 0), -math.inf, kappa * log_plus)
+        if mix.antipodal:
+            log_minus = torch.where(
+                b < a, torch.log1p(-b.clamp(max=2.0) / 4.0), torch.log(a.clamp_min(tiny) / 4.0)
+            )
+            minus = norm + torch.where((a <= tiny) & (kappa > 0), -math.inf, kappa * log_minus)
+            # A two-term log-sum-exp is commutative in floating point: exact symmetry.
+            both = torch.logsumexp(torch.stack([plus, minus], -1), -1) - math.log(2.0)
+            lp = torch.logsumexp(both, -1)
+        else:
+            lp = torch.logsumexp(plus, -1)
+        if ctx.needs_input_grad[0]:
+            rho_plus = torch.exp(plus - lp.unsqueeze(-1) - (math.log(2.0) if mix.antipodal else 0))
+            coef = torch.where(rho_plus > 0, rho_plus * 2.0 * kappa / b.clamp_min(tiny), 0.0)
+            if mix.antipodal:
+                rho_minus = torch.exp(minus - lp.unsqueeze(-1) - math.log(2.0))
+                coef = coef - torch.where(
+                    rho_minus > 0, rho_minus * 2.0 * kappa / a.clamp_min(tiny), 0.0
+                )
+            grad = (coef.unsqueeze(-2) @ mix.locs).squeeze(-2)
+            ctx.save_for_backward(grad)
+            ctx.value_shape = value.shape
+        return lp
+
+    @staticmethod
+    def backward(ctx, grad_output: Tensor) -> tuple[Tensor, None]:  # noqa: D102
+        (grad,) = ctx.saved_tensors
+        return (grad_output.unsqueeze(-1) * grad).sum_to_size(ctx.value_shape), None

@@ -22,8 +22,11 @@ from typing import Any
 
 import torch
 
+from sbi_manifold.estimator import RatioEstimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
-from sbi_manifold.inference.estimator import RatioEstimator
+from sbi_manifold.inference.training import TrainingHistory
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
+from sbi_manifold.nn import RatioNetwork, RatioNetworkConfig
 
 __all__ = ["save_estimator", "load_estimator", "estimator_spec", "manifold_spec"]
 
@@ -33,38 +36,32 @@ VERSION = 1
 
 def manifold_spec(manifold: Any) -> dict:
     """Plain description ``{"product": bool, "factors": [[kind, D], ...]}`` of a manifold."""
-    from sbi_manifold import manifolds as m
-
     factors = []
     for factor in manifold.factors:
-        if isinstance(factor, m.Quaternion):
+        if isinstance(factor, Quaternion):
             factors.append(["quaternion", 4])
-        elif isinstance(factor, m.Sphere):
+        elif isinstance(factor, Sphere):
             factors.append(["sphere", int(factor.D)])
-        elif isinstance(factor, m.Euclidean):
+        elif isinstance(factor, Euclidean):
             factors.append(["euclidean", int(factor.D)])
         else:
             raise ValueError(f"cannot describe manifold factor {factor!r} in a checkpoint.")
-    return {"product": isinstance(manifold, m.Product), "factors": factors}
+    return {"product": isinstance(manifold, Product), "factors": factors}
 
 
 def manifold_from_spec(spec: dict) -> Any:
     """Inverse of :func:`manifold_spec`."""
-    from sbi_manifold import manifolds as m
-
     build = {
-        "quaternion": lambda d: m.Quaternion(),
-        "sphere": lambda d: m.Sphere(d - 1),
-        "euclidean": lambda d: m.Euclidean(d),
+        "quaternion": lambda d: Quaternion(),
+        "sphere": lambda d: Sphere(d - 1),
+        "euclidean": lambda d: Euclidean(d),
     }
     factors = [build[kind](int(d)) for kind, d in spec["factors"]]
-    return m.Product(*factors) if spec["product"] else factors[0]
+    return Product(*factors) if spec["product"] else factors[0]
 
 
 def estimator_spec(estimator: RatioEstimator) -> dict:
     """Plain description of an estimator's architecture (see the module docstring)."""
-    from sbi_manifold.nn import RatioNetwork
-
     if isinstance(estimator, EnsembleRatioEstimator):
         return {
             "class": "EnsembleRatioEstimator",
@@ -93,8 +90,6 @@ def _history_to_plain(history: Any) -> Any:
 
 
 def _history_from_plain(history: Any) -> Any:
-    from sbi_manifold.inference.training import TrainingHistory
-
     if history is None:
         return None
     if isinstance(history, list):
@@ -115,8 +110,6 @@ def save_estimator(estimator: RatioEstimator, path: str | os.PathLike) -> None:
 
 
 def _build_from_spec(spec: dict) -> RatioEstimator:
-    from sbi_manifold.nn import RatioNetwork, RatioNetworkConfig
-
     if spec["class"] == "EnsembleRatioEstimator":
         return EnsembleRatioEstimator([_build_from_spec(s) for s in spec["members"]])
     if spec["class"] != "RatioNetwork" or "config" not in spec:

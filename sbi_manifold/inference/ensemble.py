@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.inference.estimator import RatioEstimator
+from sbi_manifold.estimator import RatioEstimator
 
 __all__ = ["EnsembleRatioEstimator"]
 

@@ -1,4 +1,4 @@
-r"""Riemannian maximisation of a log density on a product manifold (MAP and MLE).
+r"""Riemannian maximisation of a log density on a product manifold (MAP and MLE), with geoopt.
 
 To maximise :math:`f(\theta) = \log \hat r(\theta, x) + \log p(\theta)` (MAP; without the prior
 term, the MLE) over :math:`\mathcal{M} = \mathcal{M}_1 \times \dots \times \mathcal{M}_m`
@@ -10,29 +10,42 @@ moves along its geodesic,
 .. math:: \theta_{k+1} = \exp_{\theta_k}(\alpha_i \, d_k),
 
 with its own step size :math:`\alpha_i` (the paper: 0.008 for position, 0.005 for orientation).
-The direction :math:`d_k` is the Riemannian gradient (``optimizer="sgd"``, the paper's rule) or
-the Riemannian Adam direction (``optimizer="adam"``, Becigneul & Ganea 2019: moment estimates
-carried along by vector transport, here the projection onto the new tangent space), which makes
-the step length insensitive to the scale of :math:`\nabla f`.
+The steps are geoopt's: every factor is one ``geoopt.ManifoldParameter`` (``geoopt.Euclidean``
+or ``geoopt.SphereExact``, whose retraction is the exponential map) in its own parameter group
+with its own step size, and the direction :math:`d_k` is
+
+- ``optimizer="sgd"``: the Riemannian gradient (``geoopt.optim.RiemannianSGD``, the paper's
+  rule);
+- ``optimizer="adam"``: Riemannian Adam (``geoopt.optim.RiemannianAdam``, Becigneul & Ganea
+  2019): the first moment is carried along by vector transport and the second moment is the
+  squared Riemannian norm per factor, so the step length is insensitive to the scale of
+  :math:`\nabla f` and the direction stays tangent.
 
 Box constraints (a prior uniform on a box :math:`[l, u]` over a Euclidean factor, e.g. the
-position of a grasp) are handled by a *projected* step: after the exponential map the point is
-clamped component-wise onto the box,
-
-.. math:: \theta_{k+1} = \Pi_{[l, u]}\big(\exp_{\theta_k}(\alpha_i \, d_k)\big),
-    \qquad \Pi_{[l, u]}(\theta)_j = \min(\max(\theta_j, l_j), u_j),
-
-so the iterate stays on the support and keeps moving along the box's faces towards a maximiser
-on the boundary (projected gradient ascent). :func:`support_box` reads the box off a prior. Any
-other way of leaving the support (value :math:`-\infty` or NaN at a point the box does not
-exclude) is undone and that start's step size halved: a fallback for supports that are not boxes.
-With ``optimizer="sgd"`` a step that lowers the objective is undone the same way (backtracking):
-the paper's fixed step sizes would otherwise oscillate around a sharp mode.
+position of a grasp; :mod:`sbi_manifold.distributions.support`) are handled by a *projected*
+step: after each optimiser step the point is clamped onto the box,
+:math:`\theta_{k+1} = \Pi_{[l, u]}(\exp_{\theta_k}(\alpha_i d_k))`, so the iterate stays on the
+support and slides along the box's faces towards a maximiser on the boundary. Any other way of
+leaving the support (value :math:`-\infty` or NaN at a point the box does not exclude) is
+undone; with ``"sgd"`` that start's step size is halved, with ``"adam"`` the start stops there
+(Adam's normalised steps would repeat the same step). With ``"sgd"`` a step that lowers the
+objective is undone the same way (backtracking): the paper's fixed steps would otherwise
+oscillate around a sharp mode. The per-start step sizes of SGD are applied by scaling each
+start's gradient, which is exactly a per-start learning rate for plain gradient steps.
 
 Protocol: score all initial points once, keep the ``num_to_optimize`` best, optimise them in one
 batch (the loss is summed over independent starts, so each start sees its own gradient), keep the
 best iterate of each start, and return the best overall. Returned points are projected onto the
 manifold (and into the box).
+
+Batches of problems: ``init`` of shape ``(B, N, D)`` and an objective mapping ``(B, K, D)`` to
+``(B, K)`` solve ``B`` independent problems (one per observation) in the same steps; the sum
+over all starts of all problems is one loss, so every start still sees its own gradient.
+
+Speed (``benchmarks/map_speed.py``, one thread, R^3 x S^3, 1000 draws scored, 10 optimised,
+300 steps, 20-mode antipodal mixture prior, 64x2 head): the geoopt steps cost what the
+hand-written block geometry they replace cost, within the run-to-run noise (the time goes to the
+network's forward and backward pass and the prior's density; see the benchmark's results).
 """
 
 from __future__ import annotations
@@ -40,20 +53,24 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+import geoopt
 import torch
 from torch import Tensor
-from torch.distributions import Distribution, Independent, Uniform
 
-from sbi_manifold.distributions import ProductDistribution, UniformBox
-from sbi_manifold.manifolds import Euclidean, Manifold, Sphere
+from sbi_manifold.distributions.support import (
+    Bounds,
+    euclidean_coordinates,
+    project_box,
+    support_box,
+)
+from sbi_manifold.manifolds import Euclidean, Manifold, Sphere, factor_row
 
 __all__ = [
-    "BlockGeometry",
-    "geometry",
     "MAPResult",
     "riemannian_map",
     "factor_step_sizes",
     "evaluate_in_chunks",
+    "geoopt_factors",
     "factor_row",
     "support_box",
     "project_box",
@@ -65,11 +82,13 @@ class MAPResult:
     """Outcome of :func:`riemannian_map`.
 
     Attributes:
-        point: the best point, shape (D,).
-        value: its objective value, a scalar tensor.
-        points: the best iterate of every optimised start, shape (K, D), best first.
-        values: their objective values, shape (K,), descending.
-        history: the best objective value over all starts after each step, (num_iter + 1,).
+        point: the best point, shape (D,) (or (B, D) for a batch of problems).
+        value: its objective value, shape () (or (B,)).
+        points: the best iterate of every optimised start, shape (K, D) (or (B, K, D)), best
+            first.
+        values: their objective values, shape (K,) (or (B, K)), descending.
+        history: the best objective value over all starts after each step, shape
+            (num_iter + 1,) (or (B, num_iter + 1)).
     """
 
     point: Tensor
@@ -96,199 +115,46 @@ def factor_step_sizes(manifold: Manifold, learning_rate: float | Sequence[float]
     return rates
 
 
-def factor_row(manifold: Manifold, values: Sequence[float], dtype: torch.dtype) -> Tensor:
-    """A (1, D) row holding values[i] on the coordinates of factor i."""
-    pairs = zip(manifold.dims, values, strict=True)
-    return torch.cat([torch.full((1, d), float(v), dtype=dtype) for d, v in pairs], 1)
-
-
-def evaluate_in_chunks(fn: Callable[[Tensor], Tensor], theta: Tensor, chunk: int = 8192) -> Tensor:
-    """fn over theta (N, D) in chunks of rows without gradients, shape (N,)."""
+def evaluate_in_chunks(
+    fn: Callable[[Tensor], Tensor], theta: Tensor, chunk: int = 8192, dim: int = 0
+) -> Tensor:
+    """fn over theta in chunks along ``dim`` without gradients: (N, D) -> (N,), or along
+    dim=1, (B, N, D) -> (B, N)."""
     with torch.no_grad():
-        return torch.cat([fn(t) for t in torch.split(theta, chunk)])
+        return torch.cat([fn(t) for t in torch.split(theta, chunk, dim=dim)], dim=dim)
 
 
-class BlockGeometry:
-    r"""``proju``, ``expmap`` and ``projx`` of a product of Euclidean and sphere factors, applied
-    to whole (N, D) tensors at once.
-
-    With the (D, F) indicator matrix :math:`B` of the sphere factors' coordinates, per-factor
-    inner products are :math:`((x \odot u) B) B^\top` (zero on Euclidean coordinates), so
-
-    .. math::
-
-        P_x u = u - ((x \odot u) B B^\top) \odot x, \qquad
-        \exp_x(u) = \cos(n) \odot x + \operatorname{sinc}(n) \odot u,\quad
-        n = \sqrt{(u \odot u) B}\, B^\top,
-
-    which is the flat step :math:`x + u` where :math:`n = 0`, i.e. on Euclidean coordinates.
-    This avoids splitting and joining tensors in the inner loops of MAP and MCMC.
-
-    Args:
-        manifold: a product of :class:`Euclidean` and :class:`Sphere` factors (quaternions
-            included), or one such factor.
-    """
-
-    def __init__(self, manifold: Manifold) -> None:
-        spheres = [isinstance(f, Sphere) for f in manifold.factors]
-        if not all(isinstance(f, (Sphere, Euclidean)) for f in manifold.factors):
-            raise ValueError(f"BlockGeometry needs Euclidean and Sphere factors, got {manifold!r}")
-        self.manifold = manifold
-        cols = []
-        start = 0
-        for f, is_sphere in zip(manifold.factors, spheres, strict=True):
-            if is_sphere:
-                col = torch.zeros(manifold.D)
-                col[start : start + f.D] = 1.0
-                cols.append(col)
-            start += f.D
-        self.has_sphere = bool(cols)
-        self.block = torch.stack(cols, 1) if cols else torch.zeros(manifold.D, 0)
-        self.block_t = self.block.T.contiguous()
-        self.flat = (1.0 - self.block.sum(1)).reshape(1, -1)
-
-    @staticmethod
-    def supports(manifold: Manifold) -> bool:
-        """Whether every factor is Euclidean or a sphere."""
-        return all(isinstance(f, (Sphere, Euclidean)) for f in manifold.factors)
-
-    def _spread(self, per_factor: Tensor) -> Tensor:
-        return per_factor @ self.block_t.to(per_factor.dtype)
-
-    def _sum(self, v: Tensor) -> Tensor:
-        return v @ self.block.to(v.dtype)
-
-    def proju(self, x: Tensor, u: Tensor) -> Tensor:
-        """Tangent projection of u (N, D) at x (N, D)."""
-        if not self.has_sphere:
-            return u
-        return u - self._spread(self._sum(x * u)) * x
-
-    def projx(self, x: Tensor) -> Tensor:
-        """Normalise the sphere factors of x (N, D)."""
-        if not self.has_sphere:
-            return x
-        return x / (self._spread(self._sum(x * x).sqrt()) + self.flat.to(x.dtype))
-
-    def expmap(self, x: Tensor, u: Tensor) -> Tensor:
-        """Exponential map of tangent vectors u (N, D) at x (N, D)."""
-        if not self.has_sphere:
-            return x + u
-        n = self._spread(self._sum(u * u).sqrt())
-        n_safe = n.clamp_min(1e-12)
-        return self.projx(torch.cos(n) * x + (torch.sin(n_safe) / n_safe) * u)
-
-
-def geometry(manifold: Manifold) -> BlockGeometry | Manifold:
-    """A :class:`BlockGeometry` where it applies, else the manifold itself (same methods)."""
-    return BlockGeometry(manifold) if BlockGeometry.supports(manifold) else manifold
-
-
-Bounds = tuple[Tensor, Tensor]
-
-
-def _box_of(distribution: Distribution) -> Bounds | None:
-    """Closed bounds (float64, shape (*batch, D)) of a box distribution, or None."""
-    if isinstance(distribution, UniformBox):
-        return distribution.low.double(), distribution.high.double()
-    if (
-        isinstance(distribution, Independent)
-        and isinstance(distribution.base_dist, Uniform)
-        and len(distribution.event_shape) == 1
-        and distribution.reinterpreted_batch_ndims == 1
-    ):  # sbi's BoxUniform; torch's Uniform gives log(0) at high, so stop one float below it
-        base = distribution.base_dist
-        high = base.high.double()
-        return base.low.double(), torch.nextafter(high, torch.full_like(high, -torch.inf))
-    if isinstance(distribution, ProductDistribution):
-        parts = [_box_of(d) for d in distribution.distributions]
-        if all(part is None for part in parts):
-            return None
-        batch = tuple(distribution.batch_shape)
-        device = next(part[0].device for part in parts if part is not None)
-        lows, highs = [], []
-        for d, part in zip(distribution.distributions, parts, strict=True):
-            n = int(d.event_shape[0])
-            if part is None:
-                inf = torch.full((n,), torch.inf, dtype=torch.float64, device=device)
-                part = (-inf, inf)
-            lows.append(part[0].double().expand(*batch, n))
-            highs.append(part[1].double().expand(*batch, n))
-        return torch.cat(lows, -1), torch.cat(highs, -1)
-    return None
-
-
-def _round_inward(low: Tensor, high: Tensor, dtype: torch.dtype) -> Bounds:
-    """low, high cast to dtype, each rounded towards the inside of [low, high]."""
-    lo, hi = low.to(dtype), high.to(dtype)
-    lo = torch.where(lo.double() < low, torch.nextafter(lo, torch.full_like(lo, torch.inf)), lo)
-    hi = torch.where(hi.double() > high, torch.nextafter(hi, torch.full_like(hi, -torch.inf)), hi)
-    return lo, hi
-
-
-def _euclidean_coordinates(manifold: Manifold) -> Tensor:
-    """(D,) bool: True on the coordinates of Euclidean factors."""
-    return torch.cat([torch.full((f.D,), isinstance(f, Euclidean)) for f in manifold.factors])
-
-
-def support_box(
-    distribution: Distribution, manifold: Manifold, dtype: torch.dtype = torch.float32
-) -> Bounds | None:
-    r"""The box :math:`[l, u]` a prior's support spans on the Euclidean factors of ``manifold``.
-
-    Recognised boxes: :class:`~sbi_manifold.distributions.UniformBox`, sbi's ``BoxUniform``
-    (``Independent(Uniform)``, whose support excludes ``high``: the bound is the largest float
-    below it) and, factor by factor, :class:`~sbi_manifold.distributions.ProductDistribution`.
-    Coordinates that are not on a Euclidean factor of ``manifold``, or whose factor is not a box,
-    get :math:`l = -\infty, u = +\infty`. Bounds are cast to ``dtype`` and rounded inwards, so
-    every point of the closed box ``[low, high]`` has a finite prior density.
-
-    Args:
-        distribution: the prior (for a conditional prior: its distribution for one context).
-        manifold: the parameter manifold; ``manifold.D`` must equal the event size.
-        dtype: dtype of the returned bounds (that of the iterates).
-
-    Returns:
-        ``(low, high)`` of shape (*batch_shape, D), or None when no coordinate is bounded.
-    """
-    if tuple(distribution.event_shape) != (manifold.D,):
-        raise ValueError(
-            f"distribution has event_shape {tuple(distribution.event_shape)} but the manifold "
-            f"{manifold!r} has points of size {manifold.D}"
-        )
-    box = _box_of(distribution)
-    if box is None:
-        return None
-    flat = _euclidean_coordinates(manifold).to(box[0].device)
-    low = torch.where(flat, box[0], -torch.inf)
-    high = torch.where(flat, box[1], torch.inf)
-    if not (torch.isfinite(low).any() or torch.isfinite(high).any()):
-        return None
-    return _round_inward(low, high, dtype)
-
-
-def project_box(x: Tensor, bounds: Bounds | None) -> Tensor:
-    """Clamp points x (N, D) component-wise into the box ``bounds = (low, high)`` (broadcast
-    against x); x itself when ``bounds`` is None."""
-    if bounds is None:
-        return x
-    return torch.maximum(torch.minimum(x, bounds[1]), bounds[0])
+def geoopt_factors(manifold: Manifold) -> list[geoopt.Manifold]:
+    """The geoopt manifold of each factor: ``Euclidean(ndim=1)`` for R^n, ``SphereExact()``
+    (retraction = exponential map) for spheres and quaternions, else ``factor.to_geoopt()``."""
+    out = []
+    for f in manifold.factors:
+        if isinstance(f, Euclidean):
+            out.append(geoopt.Euclidean(ndim=1))
+        elif isinstance(f, Sphere):
+            out.append(geoopt.SphereExact())
+        else:
+            out.append(f.to_geoopt())
+    return out
 
 
 def _check_bounds(manifold: Manifold, bounds: Bounds, init: Tensor) -> Bounds:
-    """bounds as (1 or N, D) tensors of init's dtype, checked against the manifold."""
+    """bounds as (B or 1, N or 1, D) tensors of init's dtype (init (B, N, D)), checked."""
     low, high = (torch.as_tensor(b, dtype=init.dtype, device=init.device) for b in bounds)
-    n, d = init.shape
-    if low.shape != high.shape or low.shape not in ((d,), (1, d), (n, d)):
+    b, n, d = init.shape
+    allowed = {(d,), (1, d), (n, d), (b, 1, d), (b, n, d), (1, 1, d)}
+    if low.shape != high.shape or tuple(low.shape) not in allowed:
         raise ValueError(
-            f"bounds must be (low, high) of shape ({d},) or ({n}, {d}), got "
+            f"bounds must be (low, high) of shape ({d},) or ({n}, {d}) (one box per initial "
+            f"point), or for {b} problems ({b}, 1, {d}) or ({b}, {n}, {d}); got "
             f"{tuple(low.shape)} and {tuple(high.shape)}"
         )
-    low, high = low.reshape(-1, d), high.reshape(-1, d)
+    if low.dim() < 3:
+        low, high = low.reshape(1, -1, d), high.reshape(1, -1, d)
     if (low > high).any() or torch.isnan(low).any() or torch.isnan(high).any():
         raise ValueError("bounds must satisfy low <= high in every coordinate")
-    curved = ~_euclidean_coordinates(manifold).to(init.device)
-    if (torch.isfinite(low[:, curved]).any()) or torch.isfinite(high[:, curved]).any():
+    curved = ~euclidean_coordinates(manifold).to(init.device)
+    if torch.isfinite(low[..., curved]).any() or torch.isfinite(high[..., curved]).any():
         raise ValueError(
             f"bounds may be finite only on the Euclidean factors of {manifold!r} (use -inf/inf "
             "on the others)"
@@ -298,6 +164,11 @@ def _check_bounds(manifold: Manifold, bounds: Bounds, init: Tensor) -> Bounds:
 
 def _finite_or(values: Tensor, fill: float) -> Tensor:
     return torch.where(torch.isfinite(values), values, torch.full_like(values, fill))
+
+
+def _gather_rows(values: Tensor, index: Tensor) -> Tensor:
+    """values (B, N, D) at index (B, K) -> (B, K, D)."""
+    return values.gather(1, index[..., None].expand(*index.shape, values.shape[-1]))
 
 
 def riemannian_map(
@@ -316,99 +187,147 @@ def riemannian_map(
 
     Args:
         objective: maps points (K, D) to values (K,) to maximise (e.g. an unnormalised log
-            posterior); differentiable in its input, rows independent.
+            posterior); for a batch of problems, (B, K, D) to (B, K). Differentiable in its
+            input, rows independent.
         manifold: the manifold (a product, or a single factor).
-        init: candidate starting points (N, D) on the manifold, e.g. prior draws.
-        num_to_optimize: how many of the best candidates are optimised (at most N).
+        init: candidate starting points (N, D) on the manifold, e.g. prior draws; or (B, N, D)
+            for B problems at once.
+        num_to_optimize: how many of the best candidates are optimised (at most N), per
+            problem.
         num_iter: number of gradient steps.
         learning_rate: one step size for all factors, or one per factor, e.g. (0.008, 0.005)
             for R^3 x S^3.
-        optimizer: ``"adam"`` (Riemannian Adam) or ``"sgd"`` (plain Riemannian gradient).
+        optimizer: ``"adam"`` (geoopt's RiemannianAdam) or ``"sgd"`` (RiemannianSGD, plain
+            Riemannian gradient steps with backtracking).
         betas, eps: Adam's coefficients.
-        bounds: ``(low, high)``, each of shape (D,) or (N, D) (one box per initial point), a
-            closed box on the Euclidean coordinates (``-inf``/``inf`` elsewhere, e.g. from
-            :func:`support_box`). The initial points and every step are projected onto it.
+        bounds: ``(low, high)``, each of shape (D,) or (N, D) (one box per initial point), or
+            (B, 1, D) / (B, N, D) for a batch of problems: a closed box on the Euclidean
+            coordinates (``-inf``/``inf`` elsewhere, e.g. from :func:`support_box`). The initial
+            points and every step are projected onto it.
 
     Returns:
         A :class:`MAPResult`; ``point`` lies on the manifold to 1e-6 and in ``bounds``.
+
+    Raises:
+        ValueError: bad arguments, or an objective that is -inf or NaN at every initial point
+            (of some problem, named by its index).
     """
     if optimizer not in ("adam", "sgd"):
         raise ValueError(f"optimizer must be 'adam' or 'sgd', got {optimizer!r}")
-    if init.dim() != 2 or init.shape[1] != manifold.D:
-        raise ValueError(f"init must have shape (N, {manifold.D}), got {tuple(init.shape)}")
+    if not isinstance(init, Tensor) or init.dim() not in (2, 3) or init.shape[-1] != manifold.D:
+        shape = tuple(init.shape) if isinstance(init, Tensor) else type(init).__name__
+        raise ValueError(
+            f"init must have shape (N, {manifold.D}) or (B, N, {manifold.D}), got {shape}"
+        )
+    if init.shape[-2] == 0 or (init.dim() == 3 and init.shape[0] == 0):
+        raise ValueError(f"init must hold at least one point, got shape {tuple(init.shape)}")
     if num_to_optimize < 1 or num_iter < 0:
         raise ValueError(
             f"num_to_optimize must be >= 1 and num_iter >= 0, got {num_to_optimize}, {num_iter}"
         )
+    batched = init.dim() == 3
+    fn = objective if batched else (lambda t: objective(t[0])[None])
+    init = init if batched else init[None]
     rates = factor_step_sizes(manifold, learning_rate)
-    geo = geometry(manifold)
     box = None if bounds is None else _check_bounds(manifold, bounds, init)
     init = project_box(init, box)
 
-    scores = _finite_or(evaluate_in_chunks(objective, init), float("-inf"))
-    if not torch.isfinite(scores).any():
-        raise ValueError("the objective is -inf or NaN at every initial point")
-    k = min(int(num_to_optimize), init.shape[0])
-    kept = torch.topk(scores, k).indices
-    x = init[kept].detach().clone()
-    if box is not None and box[0].shape[0] > 1:
-        box = (box[0][kept], box[1][kept])
-    step_scale = torch.ones(k, 1, dtype=x.dtype)
-    lr = factor_row(manifold, rates, x.dtype)
-    m1 = torch.zeros_like(x)
-    m2 = torch.zeros_like(x)
+    scores = _finite_or(evaluate_in_chunks(fn, init, dim=1), float("-inf"))
+    dead = ~torch.isfinite(scores).any(-1)
+    if dead.any():
+        where = f" of problem {int(torch.nonzero(dead)[0])}" if batched else ""
+        raise ValueError(f"the objective is -inf or NaN at every initial point{where}")
+    k = min(int(num_to_optimize), init.shape[1])
+    kept = torch.topk(scores, k, dim=-1).indices
+    x = _gather_rows(init, kept).detach()
+    if box is not None and box[0].shape[1] > 1:
+        box = tuple(_gather_rows(b.expand(init.shape[0], -1, -1), kept) for b in box)
 
-    def value_and_grad(points: Tensor) -> tuple[Tensor, Tensor]:
-        points = points.detach().requires_grad_(True)
-        val = objective(points)
-        (grad,) = torch.autograd.grad(_finite_or(val, 0.0).sum(), points)
-        return val.detach(), torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+    params = [
+        geoopt.ManifoldParameter(part.clone(), manifold=m)
+        for part, m in zip(manifold.split(x), geoopt_factors(manifold), strict=True)
+    ]
+    groups = [{"params": [p], "lr": r} for p, r in zip(params, rates, strict=True)]
+    if optimizer == "adam":
+        opt: torch.optim.Optimizer = geoopt.optim.RiemannianAdam(groups, betas=betas, eps=eps)
+    else:
+        opt = geoopt.optim.RiemannianSGD(groups, lr=rates[0])
+    boxes = [None] * len(params) if box is None else _split_box(manifold, box)
+    scale = torch.ones(x.shape[:-1] + (1,), dtype=x.dtype, device=x.device)
+    active = torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
 
-    val, grad = value_and_grad(x)
+    for p in params:
+        p.grad = torch.zeros_like(p)
+
+    def evaluate() -> tuple[Tensor, list[Tensor]]:
+        val = fn(torch.cat(params, -1))
+        # Gradients with respect to the points only: the objective's own parameters (network
+        # weights) need none, and backward() would compute them too.
+        grads = torch.autograd.grad((-_finite_or(val, 0.0)).sum(), params)
+        grads = [torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0) for g in grads]
+        return val.detach(), grads
+
+    val, grads = evaluate()
     best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
-    history = [best_v.max()]
-    prev_x, prev_v, prev_g = x, val, grad
-    b1, b2 = betas
-    with torch.no_grad():
-        for t in range(1, num_iter + 1):
-            rgrad = geo.proju(prev_x, prev_g)
-            if optimizer == "adam":
-                m1 = b1 * m1 + (1 - b1) * rgrad
-                m2 = b2 * m2 + (1 - b2) * rgrad * rgrad
-                direction = (m1 / (1 - b1**t)) / ((m2 / (1 - b2**t)).sqrt() + eps)
-                direction = geo.proju(prev_x, direction)
-            else:
-                direction = rgrad
-            x = project_box(geo.expmap(prev_x, lr * step_scale * direction), box)
-            with torch.enable_grad():
-                val, grad = value_and_grad(x)
+    history = [best_v.max(-1).values]
+    prev = [p.detach().clone() for p in params]
+    prev_v, prev_g = val, grads
+    for _ in range(num_iter):
+        with torch.no_grad():
+            for p, g in zip(params, prev_g, strict=True):
+                p.grad.copy_(g * scale if optimizer == "sgd" else g)
+        opt.step()
+        with torch.no_grad():
+            for p, b, old in zip(params, boxes, prev, strict=True):
+                if b is not None:
+                    p.copy_(project_box(p, b))
+                if optimizer == "adam":
+                    p.copy_(torch.where(active[..., None], p, old))
+        val, grads = evaluate()
+        with torch.no_grad():
             bad = ~torch.isfinite(val)
             if optimizer == "sgd":
                 # Fixed-length gradient steps overshoot where the objective is steep: a step
-                # that lowers the objective is undone and that start's step halved
-                # (backtracking), so plain gradient ascent never goes downhill.
+                # that lowers the objective is undone and that start's step halved.
                 bad = bad | (val < prev_v)
             if bad.any():
-                # Left a support that is not the box, or (sgd) went downhill: undo the step and
-                # halve the step size.
-                x = torch.where(bad[:, None], prev_x, x)
+                for p, old in zip(params, prev, strict=True):
+                    p.copy_(torch.where(bad[..., None], old, p))
                 val = torch.where(bad, prev_v, val)
-                grad = torch.where(bad[:, None], prev_g, grad)
-                step_scale = torch.where(bad[:, None], 0.5 * step_scale, step_scale)
-            if optimizer == "adam":
-                m1 = geo.proju(x, m1)  # vector transport by projection
+                grads = [
+                    torch.where(bad[..., None], a, b) for a, b in zip(prev_g, grads, strict=True)
+                ]
+                if optimizer == "sgd":
+                    scale = torch.where(bad[..., None], 0.5 * scale, scale)
+                else:
+                    active = active & ~bad
+            now = torch.cat([p.detach() for p in params], -1)
             improved = val > best_v
-            best_x = torch.where(improved[:, None], x, best_x)
+            best_x = torch.where(improved[..., None], now, best_x)
             best_v = torch.where(improved, val, best_v)
-            history.append(best_v.max())
-            prev_x, prev_v, prev_g = x, val, grad
+            history.append(best_v.max(-1).values)
+            prev = [p.detach().clone() for p in params]
+            prev_v, prev_g = val, grads
 
     points = project_box(manifold.projx(best_x), box)
-    values = _finite_or(evaluate_in_chunks(objective, points), float("-inf"))
-    order = torch.argsort(values, descending=True)
-    points, values = points[order], values[order]
+    values = _finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
+    order = torch.argsort(values, dim=-1, descending=True)
+    points, values = _gather_rows(points, order), values.gather(1, order)
     _check_on_manifold(manifold, points)
-    return MAPResult(points[0], values[0], points, values, torch.stack(history))
+    result = MAPResult(points[:, 0], values[:, 0], points, values, torch.stack(history, -1))
+    if not batched:
+        result = MAPResult(*(t[0] for t in (result.point, result.value, result.points,
+                                             result.values, result.history)))  # fmt: skip
+    return result
+
+
+def _split_box(manifold: Manifold, box: Bounds) -> list[Bounds | None]:
+    """Per-factor bounds (None for factors without a finite bound)."""
+    out: list[Bounds | None] = []
+    for low, high in zip(manifold.split(box[0]), manifold.split(box[1]), strict=True):
+        finite = torch.isfinite(low).any() or torch.isfinite(high).any()
+        out.append((low, high) if finite else None)
+    return out
 
 
 def _check_on_manifold(manifold: Manifold, points: Tensor, atol: float = 1e-6) -> None:

@@ -36,8 +36,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from sbi_manifold.inference.map import factor_row, geometry
-from sbi_manifold.manifolds import Euclidean, Manifold, Quaternion
+from sbi_manifold.manifolds import Euclidean, Manifold, Quaternion, factor_row, geometry
 
 __all__ = ["MCMCResult", "SIRResult", "sir", "metropolis", "initial_step_sizes"]
 

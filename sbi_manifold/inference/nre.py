@@ -43,53 +43,23 @@ from __future__ import annotations
 import copy
 import warnings
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
-import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import Tensor
 from torch.distributions import Distribution
 
+from sbi_manifold.estimator import RatioEstimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
-from sbi_manifold.inference.estimator import RatioEstimator
+from sbi_manifold.inference.losses import BNRELoss, NRELoss
+from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.inference.training import Simulations, TrainConfig, TrainingHistory, fit
-
-if TYPE_CHECKING:
-    from sbi_manifold.inference.posterior import ManifoldPosterior
-    from sbi_manifold.manifolds import Manifold
+from sbi_manifold.manifolds import Manifold
+from sbi_manifold.nn import RatioNetwork
 
 __all__ = ["NRELoss", "BNRELoss", "ManifoldNRE"]
 
 Prior = Distribution | Callable[[Tensor], Distribution]
-
-
-class NRELoss(nn.Module):
-    r"""Binary cross-entropy of the ratio classifier.
-
-    ``forward(log_r_joint, log_r_marginal)`` with ``log_r_joint`` of shape ``(B,)`` (positives)
-    and ``log_r_marginal`` of shape ``(K, B)`` or ``(B,)`` (negatives) returns
-    :math:`-\tfrac12 \overline{\log \sigma(\ell_+)} - \tfrac12 \overline{\log \sigma(-\ell_-)}`.
-    """
-
-    def forward(self, log_r_joint: Tensor, log_r_marginal: Tensor) -> Tensor:
-        return -0.5 * (F.logsigmoid(log_r_joint).mean() + F.logsigmoid(-log_r_marginal).mean())
-
-
-class BNRELoss(NRELoss):
-    r"""Balanced NRE loss: :class:`NRELoss` plus
-    :math:`\lambda (\overline{\sigma(\ell_+)} + \overline{\sigma(\ell_-)} - 1)^2`.
-
-    Args:
-        lmbda: weight :math:`\lambda` of the balance term (100 in Delaunoy et al. 2022).
-    """
-
-    def __init__(self, lmbda: float = 100.0) -> None:
-        super().__init__()
-        self.lmbda = float(lmbda)
-
-    def forward(self, log_r_joint: Tensor, log_r_marginal: Tensor) -> Tensor:
-        balance = torch.sigmoid(log_r_joint).mean() + torch.sigmoid(log_r_marginal).mean() - 1
-        return super().forward(log_r_joint, log_r_marginal) + self.lmbda * balance.square()
 
 
 def _is_conditional(prior: Any) -> bool:
@@ -403,8 +373,6 @@ class ManifoldNRE:
     def _build_estimator(self, sims: Simulations, train_idx: Tensor) -> RatioEstimator:
         """A fresh estimator; the default network fits its standardisations on the training
         rows (and on the distinct training contexts)."""
-        from sbi_manifold.nn import RatioNetwork
-
         train = sims.rows(train_idx)
         theta, x, context = train.theta, train.x, train.contexts
 
@@ -432,8 +400,6 @@ class ManifoldNRE:
     # ------------------------------------------------------------- posterior
     def build_posterior(self, estimator: RatioEstimator | None = None) -> ManifoldPosterior:
         """``ManifoldPosterior(estimator, prior, manifold)``; default: the last trained one."""
-        from sbi_manifold.inference.posterior import ManifoldPosterior
-
         estimator = estimator if estimator is not None else self.trained_estimator
         if estimator is None:
             raise ValueError("no estimator: call train() first or pass estimator=.")

@@ -20,8 +20,7 @@ sampling-importance-resampling from the prior and Riemannian MCMC
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -36,19 +35,9 @@ from sbi_manifold.inference.map import (
 )
 from sbi_manifold.inference.mcmc import MCMCResult, SIRResult, metropolis, sir
 from sbi_manifold.manifolds import Manifold
+from sbi_manifold.utils.random import seeded
 
 __all__ = ["ManifoldPosterior", "seeded", "support_safe_log_prob"]
-
-
-@contextmanager
-def seeded(seed: int | None) -> Iterator[None]:
-    """Run a block with torch's global generator forked and seeded (a no-op for None)."""
-    if seed is None:
-        yield
-        return
-    with torch.random.fork_rng():
-        torch.manual_seed(int(seed))
-        yield
 
 
 def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:

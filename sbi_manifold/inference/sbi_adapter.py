@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.inference.estimator import (
+from sbi_manifold.estimator import (
     RatioEstimator,
     batch_shape_of,
     broadcast_theta_embedding,

@@ -42,7 +42,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.inference.estimator import RatioEstimator
+from sbi_manifold.estimator import RatioEstimator
 
 __all__ = ["TrainConfig", "TrainingHistory", "Simulations", "Batch", "fit"]
 

@@ -22,7 +22,7 @@ from torch.distributions import Distribution
 
 from sbi_manifold.inference.posterior import support_safe_log_prob
 from sbi_manifold.manifolds import Manifold
-from simulators.toy.geometry import as_rng
+from sbi_manifold.utils.random import as_numpy_rng as as_rng
 
 __all__ = ["ToyTask"]
 

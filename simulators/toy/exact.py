@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from sbi_manifold.inference.estimator import RatioEstimator
+from sbi_manifold.estimator import RatioEstimator
 from simulators.toy.base import ToyTask
 
 __all__ = ["ExactRatioEstimator"]

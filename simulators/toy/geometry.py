@@ -1,16 +1,8 @@
 r"""Geometry and exact samplers behind the toy tasks (numpy float64, torch where differentiable).
 
-- Rotation matrix of a unit quaternion :math:`q = (w, x, y, z)`, written homogeneously,
-
-  .. math::
-
-      R(q) = \begin{pmatrix}
-      w^2+x^2-y^2-z^2 & 2(xy-wz) & 2(xz+wy) \\
-      2(xy+wz) & w^2-x^2+y^2-z^2 & 2(yz-wx) \\
-      2(xz-wy) & 2(yz+wx) & w^2-x^2-y^2+z^2
-      \end{pmatrix},
-
-  so that every entry is a quadratic form in :math:`q` and :math:`a^\top R(q) b = q^\top
+- The rotation matrix :math:`R(q)` of a unit quaternion (:func:`sbi_manifold.rotations.
+  quaternion_to_matrix`, written homogeneously) has entries that are quadratic forms in
+  :math:`q`, and :math:`a^\top R(q) b = q^\top
   K(a, b) q` for a symmetric :math:`4 \times 4` matrix :math:`K(a, b)` (:func:`rotation_form`).
 - Power-spherical law on :math:`S^{d-1}` (De Cao & Aziz 2020): density
   :math:`C(\kappa)(1 + \mu^\top x)^\kappa` with respect to the surface measure,
@@ -29,14 +21,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
 from scipy.special import gammaln
-from torch import Tensor
+
+from sbi_manifold.rotations import quaternion_to_matrix
 
 __all__ = [
-    "as_rng",
-    "quaternion_to_matrix",
-    "quaternion_to_matrix_torch",
     "rotation_form",
     "uniform_sphere",
     "power_spherical_sample",
@@ -45,56 +34,8 @@ __all__ = [
 ]
 
 
-def as_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
-    """A numpy generator from a seed, a generator (returned as is) or None (fresh entropy)."""
-    if isinstance(seed, np.random.Generator):
-        return seed
-    if seed is not None and not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be an int, a numpy Generator or None, got {type(seed)}")
-    return np.random.default_rng(seed)
-
-
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of quaternions q (..., 4), (w, x, y, z), any norm > 0.
-
-    The quaternion is normalised first, so R is always orthogonal.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    rows = [
-        [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
-    ]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-
-def quaternion_to_matrix_torch(q: Tensor) -> Tensor:
-    """Differentiable rotation matrices (..., 3, 3) of unit quaternions q (..., 4).
-
-    The homogeneous form is used as is (no normalisation), so it is exact on the sphere and
-    its gradient is the ambient one.
-    """
-    w, x, y, z = q.unbind(-1)
-    rows = [
-        [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
-    ]
-    return torch.stack([torch.stack(r, dim=-1) for r in rows], dim=-2)
-
-
 def _homogeneous_form(a: np.ndarray, b: np.ndarray, q: np.ndarray) -> float:
-    w, x, y, z = q
-    r = np.array(
-        [
-            [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
-        ]
-    )
-    return float(a @ r @ b)
+    return float(a @ quaternion_to_matrix(q) @ b)
 
 
 def rotation_form(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -29,11 +29,10 @@ from torch import Tensor
 from torch.distributions import Distribution
 
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.toy.base import ToyTask
 from simulators.toy.geometry import (
     bingham_sample,
-    quaternion_to_matrix,
-    quaternion_to_matrix_torch,
     rotation_form,
     uniform_sphere,
 )
@@ -97,7 +96,7 @@ class PoseTask(ToyTask):
     def log_likelihood(self, theta: Tensor, x: Tensor) -> Tensor:
         v = torch.as_tensor(self.markers, dtype=theta.dtype)
         p, q = theta[..., :3], theta[..., 3:]
-        world = p.unsqueeze(-2) + torch.einsum("...ij,kj->...ki", quaternion_to_matrix_torch(q), v)
+        world = p.unsqueeze(-2) + torch.einsum("...ij,kj->...ki", quaternion_to_matrix(q), v)
         obs = x.to(theta.dtype).reshape(*x.shape[:-1], len(v), 3)
         sq = ((obs - world) ** 2).sum((-1, -2))
         k = len(v)

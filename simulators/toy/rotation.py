@@ -26,11 +26,10 @@ from torch import Tensor
 from torch.distributions import Distribution
 
 from sbi_manifold.manifolds import Quaternion
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.toy.base import ToyTask
 from simulators.toy.geometry import (
     bingham_sample,
-    quaternion_to_matrix,
-    quaternion_to_matrix_torch,
     rotation_form,
     uniform_sphere,
 )
@@ -83,7 +82,7 @@ class RotationTask(ToyTask):
 
     def log_likelihood(self, theta: Tensor, x: Tensor) -> Tensor:
         v = torch.as_tensor(self.references, dtype=theta.dtype)
-        rotated = torch.einsum("...ij,kj->...ki", quaternion_to_matrix_torch(theta), v)
+        rotated = torch.einsum("...ij,kj->...ki", quaternion_to_matrix(theta), v)
         obs = x.to(theta.dtype).reshape(*x.shape[:-1], len(v), 3)
         sq = ((obs - rotated) ** 2).sum((-1, -2))
         k = len(v)

@@ -1,0 +1,55 @@
+r"""Losses of ratio classifiers, on logits :math:`\ell = \log \hat r`.
+
+Both classes are weighted equally and the :math:`K` negatives per positive are averaged:
+
+- :class:`NRELoss`, binary cross-entropy (Hermans et al. 2020, "Likelihood-free MCMC with
+  amortized approximate ratio estimators"):
+  :math:`-\tfrac12 \mathbb{E}_{\text{joint}}[\log \sigma(\ell)] - \tfrac12
+  \mathbb{E}_{\text{marg}}[\log \sigma(-\ell)]`, minimised by :math:`\ell^* = \log r`.
+- :class:`BNRELoss` (Delaunoy et al. 2022, "Towards reliable simulation-based inference with
+  balanced neural ratio estimation"): the same plus the balance term
+  :math:`\lambda\, (\mathbb{E}_{\text{joint}}[d] + \mathbb{E}_{\text{marg}}[d] - 1)^2`,
+  :math:`d = \sigma(\ell)`, :math:`\lambda = 100`, which pushes the estimator towards
+  conservative posteriors.
+
+The losses take logits, not the estimator, so that the caller decides how the negatives are
+drawn (from :math:`p(\theta \mid c)` for a conditional prior) and a user can swap the loss
+without touching the estimator.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["NRELoss", "BNRELoss"]
+
+
+class NRELoss(nn.Module):
+    r"""Binary cross-entropy of the ratio classifier.
+
+    ``forward(log_r_joint, log_r_marginal)`` with ``log_r_joint`` of shape ``(B,)`` (positives)
+    and ``log_r_marginal`` of shape ``(K, B)`` or ``(B,)`` (negatives) returns
+    :math:`-\tfrac12 \overline{\log \sigma(\ell_+)} - \tfrac12 \overline{\log \sigma(-\ell_-)}`.
+    """
+
+    def forward(self, log_r_joint: Tensor, log_r_marginal: Tensor) -> Tensor:
+        return -0.5 * (F.logsigmoid(log_r_joint).mean() + F.logsigmoid(-log_r_marginal).mean())
+
+
+class BNRELoss(NRELoss):
+    r"""Balanced NRE loss: :class:`NRELoss` plus
+    :math:`\lambda (\overline{\sigma(\ell_+)} + \overline{\sigma(\ell_-)} - 1)^2`.
+
+    Args:
+        lmbda: weight :math:`\lambda` of the balance term (100 in Delaunoy et al. 2022).
+    """
+
+    def __init__(self, lmbda: float = 100.0) -> None:
+        super().__init__()
+        self.lmbda = float(lmbda)
+
+    def forward(self, log_r_joint: Tensor, log_r_marginal: Tensor) -> Tensor:
+        balance = torch.sigmoid(log_r_joint).mean() + torch.sigmoid(log_r_marginal).mean() - 1
+        return super().forward(log_r_joint, log_r_marginal) + self.lmbda * balance.square()

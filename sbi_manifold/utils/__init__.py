@@ -1,0 +1,13 @@
+"""Small helpers shared by the library and the simulators: seeded randomness, atomic writes."""
+
+from sbi_manifold.utils.io import atomic_write, atomic_write_bytes, atomic_write_text
+from sbi_manifold.utils.random import as_generator, as_numpy_rng, seeded
+
+__all__ = [
+    "seeded",
+    "as_generator",
+    "as_numpy_rng",
+    "atomic_write",
+    "atomic_write_text",
+    "atomic_write_bytes",
+]

@@ -1,0 +1,66 @@
+"""Seeded randomness and atomic writes."""
+
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from sbi_manifold.utils import (
+    as_generator,
+    as_numpy_rng,
+    atomic_write,
+    atomic_write_text,
+    seeded,
+)
+
+
+def test_seeded_repeats_and_leaves_the_global_stream_alone():
+    torch.manual_seed(123)
+    expected_next = torch.rand(3)
+    torch.manual_seed(123)
+    with seeded(7):
+        a = torch.rand(5)
+    with seeded(7):
+        b = torch.rand(5)
+    assert torch.equal(a, b)
+    assert torch.equal(torch.rand(3), expected_next)  # the caller's stream is untouched
+    with seeded(None):  # no-op
+        torch.rand(1)
+    with pytest.raises(ValueError, match="seed must be an int"):
+        with seeded("7"):
+            pass
+
+
+def test_generators_from_seeds():
+    assert torch.equal(
+        torch.rand(4, generator=as_generator(3)), torch.rand(4, generator=as_generator(3))
+    )
+    g = torch.Generator()
+    assert as_generator(g) is g and as_generator(None) is None
+    assert as_numpy_rng(5).integers(1000) == as_numpy_rng(5).integers(1000)
+    rng = np.random.default_rng(0)
+    assert as_numpy_rng(rng) is rng
+    with pytest.raises(ValueError):
+        as_generator(1.5)
+    with pytest.raises(ValueError):
+        as_numpy_rng("x")
+
+
+def test_atomic_write_replaces_or_keeps(tmp_path):
+    path = tmp_path / "f.txt"
+    atomic_write_text(path, "old")
+    with pytest.raises(RuntimeError):
+        with atomic_write(path, "w") as f:
+            f.write("half")
+            raise RuntimeError("interrupted")
+    assert path.read_text() == "old"
+    assert sorted(os.listdir(tmp_path)) == ["f.txt"]  # no temporary file left behind
+    with atomic_write(path) as f:
+        torch.save({"a": torch.ones(2)}, f)
+    assert torch.equal(torch.load(path, weights_only=True)["a"], torch.ones(2))
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask  # not mkstemp's 0600
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        atomic_write_text(tmp_path / "no" / "f.txt", "x")
