@@ -1,4 +1,4 @@
-"""Grasp datasets: seeded, sharded, atomic and resumable; loading by scene; clear errors."""
+"""Grasp datasets: seeded, sharded, atomic and resumable; loading by scene; runs that must fail."""
 
 import json
 
@@ -10,9 +10,13 @@ from simulators.grasping import GraspSimulator
 from simulators.grasping.context import context_dim
 from simulators.grasping.data import shards as data_module
 from simulators.grasping.data.dataset import GraspDataset
-from simulators.grasping.data.generate import generate_dataset
+from simulators.grasping.data.generate import GenerationError, generate_dataset
+from simulators.grasping.data.lock import DatasetLockedError
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.hand.trial import REASONS
+from simulators.grasping.world.meshes import hull_mesh
+from simulators.grasping.world.objects import ObjectFileError, ObjectSet, ObjectSpec, make_spec
+from simulators.grasping.world.primitives import box_points
 
 CONFIG = DatasetConfig(num_scenes=3, grasps_per_scene=6, scenes_per_shard=1, seed=7)
 ARRAYS = ("seeds", "tsdf", "pose", "bbox", "grasps", "success", "reason", "objects")
@@ -59,20 +63,48 @@ def test_interrupted_then_resumed_equals_one_run(tmp_path, full, sim):
     with pytest.raises(ValueError, match="incomplete"):
         GraspDataset(part)
     assert len(GraspDataset(part, allow_incomplete=True)) <= 1
-    done = generate_dataset(part, CONFIG, show_progress=False)  # a fresh simulator resumes
+    done = generate_dataset(part, CONFIG, show_progress=False, workers=1)  # a fresh simulator
     assert done["complete"]
     assert _same(GraspDataset(part), GraspDataset(root))
+    for k in range(3):
+        name = f"shard-{k:05d}.npz"
+        assert (part / name).read_bytes() == (root / name).read_bytes()
 
 
 def test_write_is_atomic(tmp_path, sim, monkeypatch):
-    def broken(file, **arrays):
-        file.write(b"half a shard")
-        raise RuntimeError("disk full")
+    def broken(fd):
+        raise OSError("disk full")
 
-    monkeypatch.setattr(data_module.np, "savez_compressed", broken)
-    with pytest.raises(RuntimeError, match="disk full"):
+    monkeypatch.setattr(data_module.os, "fsync", broken)
+    with pytest.raises(OSError, match="disk full"):
         generate_dataset(tmp_path, CONFIG, show_progress=False, simulator=sim)
-    assert not list(tmp_path.glob("shard-*.npz"))  # only the .tmp file was touched
+    assert not list(tmp_path.glob("shard-*"))  # no shard, and the half-written .tmp removed
+    assert not (tmp_path / "generate.lock").exists()
+
+
+def test_shard_bytes_depend_on_the_data_alone(full):
+    root, _ = full
+    arrays = data_module.read_shard(root / "shard-00000.npz")
+    scenes = [
+        {
+            "seed": arrays["seeds"][i],
+            "tsdf": arrays["tsdf"][i],
+            "pose": arrays["pose"][i],
+            "bbox": arrays["bbox"][i],
+            "grasps": arrays["grasps"][i],
+            "success": arrays["success"][i],
+            "reason": arrays["reason"][i],
+            "object": arrays["objects"][i],
+        }
+        for i in range(len(arrays["seeds"]))
+    ]
+    data = data_module.encode_shard(scenes, list(arrays["skipped"]), 40, 6)
+    assert data == (root / "shard-00000.npz").read_bytes()  # no timestamp, no process id
+    empty = data_module.encode_shard([], [5, 6], 40, 6)
+    path = root.parent / "empty.npz"
+    path.write_bytes(empty)
+    read = data_module.read_shard(path)
+    assert read["tsdf"].shape == (0, 40, 40, 40) and read["skipped"].tolist() == [5, 6]
 
 
 def test_dataset_shapes_and_batches(full):
@@ -155,3 +187,94 @@ def test_quarter_turns_match_the_turned_tsdf(full):
     assert torch.equal(x[: s * m], x[s * m : 2 * s * m]) and int(index.max()) == 4 * s - 1
     with pytest.raises(ValueError, match="rotations"):
         ds.simulations(rotations=3)
+
+
+# ------------------------------------------------------------------ runs that must not succeed
+
+
+def test_a_folder_of_only_broken_objects_fails_before_anything_is_written(tmp_path):
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    (objects / "garbage.obj").write_text("v 0 0 zero\nf 1 2 3\n")
+    (objects / "gone.urdf").write_text(
+        '<robot name="r"><link name="l"><visual><geometry><mesh filename="gone.obj"/>'
+        "</geometry></visual></link></robot>"
+    )
+    config = DatasetConfig(object_set=str(objects), num_scenes=2, grasps_per_scene=2)
+    with pytest.raises(ObjectFileError, match=r"garbage\.obj"):
+        generate_dataset(tmp_path / "data", config, show_progress=False)
+    assert not (tmp_path / "data").exists()
+
+
+def test_bad_options_are_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match="num_scenes"):
+        DatasetConfig(num_scenes=0)
+    with pytest.raises(ValueError, match="grasps_per_scene must be an int"):
+        DatasetConfig(grasps_per_scene=2.5)
+    with pytest.raises(ValueError, match="unknown object set 'kitchen'"):
+        generate_dataset(tmp_path, DatasetConfig(object_set="kitchen"), show_progress=False)
+    with pytest.raises(ValueError, match="unknown executor"):
+        generate_dataset(tmp_path, CONFIG, show_progress=False, executor="slurm")
+    with pytest.raises(ValueError, match="workers"):
+        generate_dataset(tmp_path, CONFIG, show_progress=False, workers=0)
+    assert list(tmp_path.iterdir()) == []
+
+
+def _one_object_simulator(spec):
+    return GraspSimulator(ObjectSet(spec.name.split("/")[0], 1, lambda i: spec))
+
+
+def test_an_object_that_fails_stops_the_run_and_is_named(tmp_path):
+    v, f = hull_mesh(box_points(0.04, 0.05, 0.06))
+    good = make_spec("odd/box", v, f, "test")
+    vertices = good.vertices.copy()
+    vertices[0] = np.nan  # built by hand, past make_spec's checks: no place fits it
+    spec = ObjectSpec("odd/nan-box", vertices, good.faces, True, "test")
+    config = DatasetConfig(num_scenes=2, grasps_per_scene=2, scenes_per_shard=1)
+    with _one_object_simulator(spec) as sim:
+        with pytest.raises(GenerationError, match="odd/nan-box"):
+            generate_dataset(tmp_path, config, show_progress=False, simulator=sim)
+    assert not list(tmp_path.glob("shard-*"))  # not skipped as if the TSDF were empty
+    assert json.loads((tmp_path / "dataset.json").read_text())["complete"] is False
+
+
+def test_a_run_that_keeps_no_scene_is_an_error(tmp_path):
+    v, f = hull_mesh(box_points(0.10, 0.10, 0.002))  # a plate the TSDF cannot tell from the table
+    plate = make_spec("plates/plate", v, f, "test")
+    config = DatasetConfig(num_scenes=2, grasps_per_scene=2, scenes_per_shard=1)
+    with _one_object_simulator(plate) as sim:
+        with pytest.raises(GenerationError, match="kept no scene.*2 scene seeds"):
+            generate_dataset(tmp_path, config, show_progress=False, simulator=sim)
+    summary = json.loads((tmp_path / "dataset.json").read_text())
+    assert summary["complete"] is False
+    assert len(list(tmp_path.glob("shard-*.npz"))) == 2  # the skipped seeds are recorded
+
+
+_HOLD_LOCK = """
+import sys, time
+from simulators.grasping.data.lock import DatasetLock
+DatasetLock(sys.argv[1]).acquire()
+print("held", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_second_generator_is_refused_and_a_dead_ones_lock_taken_over(tmp_path, sim):
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _HOLD_LOCK, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(DatasetLockedError, match=f"process {holder.pid} .*generate.lock"):
+            generate_dataset(tmp_path, CONFIG, show_progress=False, simulator=sim)
+        assert not (tmp_path / "dataset.json").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    lock = tmp_path / "generate.lock"
+    assert str(holder.pid) in lock.read_text()  # left behind by a process that is gone
+    summary = generate_dataset(tmp_path, CONFIG, max_shards=1, show_progress=False, simulator=sim)
+    assert summary["shards"] == 1 and not lock.exists()

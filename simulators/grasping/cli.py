@@ -42,8 +42,17 @@ def _cmd_generate(args) -> None:
         grasps_per_scene=args.grasps,
         scenes_per_shard=args.shard_size,
         seed=args.seed,
+        object_scale=args.object_scale,
+        fit_objects=args.fit_objects,
     )
-    summary = generate_dataset(args.out, config, show_progress=not args.quiet)
+    summary = generate_dataset(
+        args.out,
+        config,
+        show_progress=not args.quiet,
+        executor=args.executor,
+        workers=args.workers,
+        address=args.address,
+    )
     print(json.dumps({k: v for k, v in summary.items() if k != "skipped_seeds"}, indent=2))
 
 
@@ -126,6 +135,13 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--grasps", type=int, default=64, help="prior grasps per scene")
     g.add_argument("--shard-size", type=int, default=10, help="scenes per shard file")
     g.add_argument("--seed", type=int, default=0, help="base seed of the scenes")
+    g.add_argument("--object-scale", type=float, default=1.0, help="length factor of a folder")
+    g.add_argument(
+        "--fit-objects", action="store_true", help="fit a folder's objects to the hand's sizes"
+    )
+    g.add_argument("--executor", choices=("local", "ray"), default="local")
+    g.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    g.add_argument("--address", default=None, help="Ray cluster address (--executor ray)")
     g.set_defaults(run=_cmd_generate)
 
     t = sub.add_parser("train", help="train the ratio-estimator ensemble")

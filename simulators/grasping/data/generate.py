@@ -4,6 +4,20 @@ grasps, and store them by scene in shards (:mod:`simulators.grasping.data.shards
 For scene :math:`j` (seed ``scene_seed(j)``) the simulator draws the latent :math:`z`, renders
 the depth images and fuses :math:`V`; then :math:`M` grasps :math:`h_{jk} \sim p(h \mid V_j)`
 are drawn and simulated, :math:`S_{jk} \sim p(S \mid h_{jk}, z_j)`.
+
+A run never loses data silently:
+
+1. the config and the object set are validated (a folder's objects are all read and checked)
+   before anything is written;
+2. the folder is locked (:mod:`simulators.grasping.data.lock`): a second generator on it is
+   refused, a lock left by a dead process is taken over;
+3. ``dataset.json`` is written with ``complete: false``, leftover temporary files of a killed
+   run are removed, and the missing shards are simulated by an executor
+   (:mod:`simulators.grasping.data.executors`) and written, each atomically, as they finish;
+4. a scene whose TSDF shows no object is skipped and its seed recorded; any other error stops the
+   run (the shards written so far stay and are resumed later) and names the scene's object;
+5. once every shard exists, ``dataset.json`` gets the summary and ``complete: true``, unless no
+   scene at all was kept: that is an error, and the dataset stays incomplete.
 """
 
 from __future__ import annotations
@@ -13,104 +27,120 @@ from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
-import torch
-
+from simulators.grasping.data.executors import (
+    GenerationError,
+    check_executor,
+    open_objects,
+    run_shards,
+)
+from simulators.grasping.data.lock import DatasetLock
 from simulators.grasping.data.shards import (
     DatasetConfig,
     read_config,
     read_shard,
-    scene_seed,
     shard_path,
+    write_bytes_atomic,
     write_json_atomic,
-    write_shard,
 )
-from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.hand.trial import REASONS
 
-__all__ = ["generate_dataset", "summarize_dataset"]
+__all__ = ["generate_dataset", "summarize_dataset", "GenerationError"]
 
 
-def _simulate_scene(sim, seed: int, num_grasps: int) -> dict:
-    """One scene and its M simulated prior grasps (grasps seeded by the scene seed)."""
-    scene = sim.sample_scene(seed)
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        hs = sim.prior(scene).sample((num_grasps,)).double().numpy()
-    outcomes = sim.simulate_many(hs, scene)
-    return {
-        "seed": seed,
-        "tsdf": np.asarray(scene.tsdf, dtype=np.float32),
-        "pose": np.asarray(scene.object_pose, dtype=np.float32),
-        "bbox": np.stack([scene.bbox[0], scene.bbox[1]]).astype(np.float64),
-        "grasps": hs.astype(np.float32),
-        "success": np.array([o.success for o in outcomes], dtype=bool),
-        "reason": np.array([REASONS.index(o.reason) for o in outcomes], dtype=np.int8),
-        "object": scene.latent.object_name,
-    }
-
-
-def generate_dataset(root: str | os.PathLike, config: DatasetConfig | None = None,
-                     max_shards: int | None = None, show_progress: bool = True,
-                     simulator=None) -> dict:
-    """Generate (or resume) a dataset in the folder ``root``.
+def generate_dataset(
+    root: str | os.PathLike,
+    config: DatasetConfig | None = None,
+    max_shards: int | None = None,
+    show_progress: bool = True,
+    simulator=None,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+) -> dict:
+    """Generate (or resume) a dataset in the folder ``root`` (the steps: module docstring).
 
     Args:
         root: the dataset folder (created).
         config: what to generate; a folder holding another config is refused.
         max_shards: write at most this many new shards, then return (to budget a run or to
             test resuming); ``None`` writes all missing ones.
-        show_progress: a tqdm bar over scenes.
-        simulator: a ``GraspSimulator`` to use (default: a new one on ``config.object_set``).
+        show_progress: a tqdm bar over scenes, advanced as shards finish.
+        simulator: a ``GraspSimulator`` on the config's object set to run on, in this process.
+        executor: ``"local"`` (a process pool, the default) or ``"ray"``
+            (:mod:`~simulators.grasping.data.executors`).
+        workers: processes of the pool, or CPUs of a local Ray instance (default: all cores).
+        address: the address of a Ray cluster to join (``executor="ray"``).
 
     Returns:
         The summary (also written to ``dataset.json`` once every shard exists): scenes, grasps,
         skipped seeds, success rate, outcome-reason counts, ``complete``.
 
     Raises:
-        ValueError: ``root`` holds a dataset with a different config, or a corrupt shard.
+        ValueError: a bad config or executor option, ``root`` holds a dataset with a different
+            config, or a corrupt shard. ``objects.ObjectFileError``: a folder's object cannot be
+            used. ``lock.DatasetLockedError``: another generator is writing ``root``.
+        GenerationError: a scene failed (its object is named), or the run kept no scene.
     """
     from tqdm.auto import tqdm
 
-
     config = config or DatasetConfig()
+    if not isinstance(config, DatasetConfig):
+        raise ValueError(f"config must be a DatasetConfig, got {type(config).__name__}")
+    check_executor(executor, workers, address, simulator)
+    if max_shards is not None and int(max_shards) < 0:
+        raise ValueError(f"max_shards must be >= 0, got {max_shards}")
+    if simulator is None:
+        open_objects(config)  # a folder's objects are checked here, before anything is written
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise ValueError(f"{str(root)!r} exists and is not a folder")
     root.mkdir(parents=True, exist_ok=True)
+    with DatasetLock(root):
+        _start(root, config)
+        missing = [k for k in range(config.num_shards) if not shard_path(root, k).is_file()]
+        todo = missing if max_shards is None else missing[: int(max_shards)]
+        bar = tqdm(
+            total=sum(len(config.shard_scenes(k)) for k in todo),
+            unit="scene",
+            desc=f"generating {root.name}",
+            disable=not show_progress,
+        )
+        try:
+            results = run_shards(config, todo, executor, workers, address, simulator)
+            try:
+                for shard, data in results:
+                    write_bytes_atomic(shard_path(root, shard), data)
+                    bar.update(len(config.shard_scenes(shard)))
+            finally:
+                results.close()  # stops the workers if a shard failed
+        finally:
+            bar.close()
+        return summarize_dataset(root, require_scenes=True)
+
+
+def _start(root: Path, config: DatasetConfig) -> None:
+    """Check or write ``dataset.json``; remove temporary files left by a killed run."""
     if (root / "dataset.json").is_file():
         existing = read_config(root)
         if existing != config:
-            raise ValueError(f"{str(root)!r} holds a dataset with a different config "
-                             f"({existing}; asked for {config}): use another folder or the same "
-                             "options")
+            raise ValueError(
+                f"{str(root)!r} holds a dataset with a different config "
+                f"({existing}; asked for {config}): use another folder or the same options"
+            )
     else:
         write_json_atomic(root / "dataset.json", {"config": asdict(config), "complete": False})
-    missing = [k for k in range(config.num_shards) if not shard_path(root, k).is_file()]
-    todo = missing if max_shards is None else missing[: max(0, int(max_shards))]
-    own = simulator is None
-    sim = GraspSimulator(config.object_set) if own else simulator
-    try:
-        bar = tqdm(total=sum(len(config.shard_scenes(k)) for k in todo), unit="scene",
-                   desc=f"generating {root.name}", disable=not show_progress)
-        for shard in todo:
-            scenes, skipped = [], []
-            for j in config.shard_scenes(shard):
-                seed = scene_seed(config.seed, j)
-                try:
-                    scenes.append(_simulate_scene(sim, seed, config.grasps_per_scene))
-                except ValueError:  # the TSDF shows no object: the scene has no prior
-                    skipped.append(seed)
-                bar.update(1)
-            write_shard(shard_path(root, shard), scenes, skipped,
-                         sim.config.resolution, config.grasps_per_scene)
-        bar.close()
-    finally:
-        if own:
-            sim.close()
-    return summarize_dataset(root)
+    for tmp in root.glob("*.tmp"):  # only the lock's holder writes here: these are orphans
+        tmp.unlink(missing_ok=True)
 
 
-def summarize_dataset(root: str | os.PathLike) -> dict:
-    """Summary of the shards on disk (and ``dataset.json`` updated when all exist)."""
+def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> dict:
+    """Summary of the shards on disk (and ``dataset.json`` updated when all exist).
+
+    Args:
+        root: the dataset folder.
+        require_scenes: raise :class:`GenerationError` if every shard exists but none holds a
+            scene (``dataset.json`` then stays ``complete: false``).
+    """
     root = Path(root)
     config = read_config(root)
     present = [k for k in range(config.num_shards) if shard_path(root, k).is_file()]
@@ -133,8 +163,14 @@ def summarize_dataset(root: str | os.PathLike) -> dict:
         "success_rate": counts["success"] / grasps if grasps else 0.0,
         "reasons": {r: counts[r] for r in REASONS},
     }
+    if summary["complete"] and scenes == 0:
+        summary["complete"] = False
+        if require_scenes:
+            raise GenerationError(
+                f"the generation in {str(root)!r} kept no scene: the TSDF of all "
+                f"{len(skipped)} scene seeds showed no object (object set "
+                f"{config.object_set!r}); check that its objects are visible on the table"
+            )
     if summary["complete"]:
         write_json_atomic(root / "dataset.json", summary)
     return summary
-
-

@@ -1,0 +1,2 @@
+"""Training data: simulate (:mod:`.generate`) -> store (:mod:`.shards`) -> load
+(:mod:`.dataset`)."""

@@ -1,0 +1,194 @@
+r"""The generated data in memory, grouped by scene, as ``ManifoldNRE`` takes it.
+
+Augmentation (:func:`rotate_scenes`): a rotation :math:`R_k` by :math:`k \pi / 2` about the
+vertical axis through the workspace centre maps the voxel grid onto itself, and the scene
+distribution (table yaw, object yaw and position, and closely the ring of cameras) is
+invariant under it, so :math:`(S, R_k h, R_k V)` is a draw of the same joint as
+:math:`(S, h, V)`. ``GraspDataset.simulations(rotations=4)`` adds the three rotated copies of
+every scene: four times the data, and a classifier that cannot learn a preferred direction in
+the workspace from a few scenes.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from simulators.grasping.context import pack_context
+from simulators.grasping.data.shards import SHARD_KEYS, read_config, read_shard, shard_path
+from simulators.grasping.hand.trial import REASONS
+
+__all__ = ["rotate_scenes", "SceneBatch", "GraspDataset"]
+
+
+def _quarter_turn_quaternion(k: int) -> np.ndarray:
+    angle = k * np.pi / 2
+    return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+
+def _quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a b of (w, x, y, z) quaternions, b of shape (..., 4)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        axis=-1,
+    )
+
+
+def rotate_scenes(
+    k: int, tsdf: np.ndarray, pose: np.ndarray, bbox: np.ndarray, grasps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Scenes and grasps turned by ``k`` quarter turns about the workspace's vertical axis.
+
+    The workspace is centred on x = y = 0, so the turn (x, y) -> (-y, x) maps voxel centres onto
+    voxel centres: ``grid'[i, j] = grid[j, N - 1 - i]`` (``np.rot90`` on the x, y axes).
+
+    Args:
+        k: number of quarter turns (counter-clockwise seen from above).
+        tsdf: (S, N, N, N); pose: (S, 4) (x, y, z, yaw, yaw of an axis in [-pi/2, pi/2));
+        bbox: (S, 2, 3); grasps: (S, M, 7).
+
+    Returns:
+        The turned ``(tsdf, pose, bbox, grasps)``, same shapes and dtypes.
+    """
+    k = int(k) % 4
+    if k == 0:
+        return tsdf, pose, bbox, grasps
+    c, s = np.cos(k * np.pi / 2).round(), np.sin(k * np.pi / 2).round()
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    grid = np.ascontiguousarray(np.rot90(tsdf, k, axes=(1, 2)))
+    new_pose = pose.astype(np.float64).copy()
+    new_pose[:, :3] = pose[:, :3] @ rot.T
+    new_pose[:, 3] = (pose[:, 3] + k * np.pi / 2 + np.pi / 2) % np.pi - np.pi / 2
+    corners = bbox.astype(np.float64) @ rot.T
+    new_bbox = np.stack([corners.min(axis=1), corners.max(axis=1)], axis=1)
+    new_grasps = grasps.astype(np.float64).copy()
+    new_grasps[..., :3] = grasps[..., :3] @ rot.T
+    new_grasps[..., 3:] = _quaternion_product(_quarter_turn_quaternion(k), grasps[..., 3:])
+    return (
+        grid.astype(tsdf.dtype),
+        new_pose.astype(pose.dtype),
+        new_bbox.astype(bbox.dtype),
+        new_grasps.astype(grasps.dtype),
+    )
+
+
+@dataclass
+class SceneBatch:
+    """Grasps of several scenes: ``contexts (U, C)`` packed scenes, ``theta (B, 7)`` grasps,
+    ``x (B, 1)`` outcomes S (float 0/1) and ``context_index (B,)`` into ``contexts``."""
+
+    contexts: Tensor
+    theta: Tensor
+    x: Tensor
+    context_index: Tensor
+
+
+class GraspDataset(torch.utils.data.Dataset):
+    """A generated dataset in memory, one item per scene.
+
+    Args:
+        root: the folder written by :func:`generate_dataset`.
+        allow_incomplete: accept a folder whose generation has not finished.
+
+    Attributes:
+        config: its :class:`DatasetConfig`.
+        seeds: (S,) scene seeds; the other arrays are the shards' concatenated in scene order:
+            ``tsdf (S, N, N, N)``, ``pose (S, 4)``, ``bbox (S, 2, 3)``, ``grasps (S, M, 7)``,
+            ``success (S, M)``, ``reason (S, M)``, ``objects (S,)``.
+
+    ``dataset[j]`` is a :class:`SceneBatch` of scene j alone; :meth:`batches` groups scenes.
+
+    Raises:
+        FileNotFoundError: no dataset in ``root``; ValueError: a corrupt or missing shard.
+    """
+
+    def __init__(self, root: str | os.PathLike, allow_incomplete: bool = False) -> None:
+        self.root = Path(root)
+        self.config = read_config(self.root)
+        shards = []
+        for k in range(self.config.num_shards):
+            path = shard_path(self.root, k)
+            if not path.is_file():
+                if allow_incomplete:
+                    continue
+                raise ValueError(
+                    f"dataset {str(self.root)!r} is incomplete: {path.name} is "
+                    "missing; run the generation again to finish it"
+                )
+            shards.append(read_shard(path))
+        if not shards or sum(len(s["seeds"]) for s in shards) == 0:
+            raise ValueError(f"dataset {str(self.root)!r} holds no scenes")
+        for key in SHARD_KEYS:
+            setattr(self, key, np.concatenate([s[key] for s in shards]))
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+    def contexts(self) -> Tensor:
+        """Packed scene contexts (S, N^3 + 10) (``context.pack_context``)."""
+        return pack_context(self.tsdf, self.pose, self.bbox[:, 0], self.bbox[:, 1])
+
+    def simulations(self, rotations: int = 1) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """``(theta (R S M, 7), x (R S M, 1), contexts (R S, C), context_index (R S M,))``, the
+        arguments of ``ManifoldNRE.append_simulations(theta, x, contexts, context_index)``.
+
+        Args:
+            rotations: R in {1, 2, 4}: also the scenes turned by multiples of 2 pi / R about
+                the vertical axis (:func:`rotate_scenes`), each a scene of its own.
+        """
+        if rotations not in (1, 2, 4):
+            raise ValueError(f"rotations must be 1, 2 or 4, got {rotations}")
+        s, m = self.success.shape
+        thetas, contexts = [], []
+        for r in range(rotations):
+            grid, pose, bbox, grasps = rotate_scenes(
+                r * 4 // rotations, self.tsdf, self.pose, self.bbox, self.grasps
+            )
+            thetas.append(torch.as_tensor(grasps.reshape(s * m, 7)))
+            contexts.append(pack_context(grid, pose, bbox[:, 0], bbox[:, 1]))
+        x = torch.as_tensor(self.success.reshape(s * m, 1).astype(np.float32))
+        index = torch.arange(rotations * s).repeat_interleave(m)
+        return torch.cat(thetas), x.repeat(rotations, 1), torch.cat(contexts), index
+
+    def __getitem__(self, j: int) -> SceneBatch:
+        return self._batch(np.array([j]))
+
+    def _batch(self, scenes: np.ndarray) -> SceneBatch:
+        m = self.success.shape[1]
+        contexts = pack_context(
+            self.tsdf[scenes], self.pose[scenes], self.bbox[scenes, 0], self.bbox[scenes, 1]
+        )
+        theta = torch.as_tensor(self.grasps[scenes].reshape(-1, 7))
+        x = torch.as_tensor(self.success[scenes].reshape(-1, 1).astype(np.float32))
+        return SceneBatch(contexts, theta, x, torch.arange(len(scenes)).repeat_interleave(m))
+
+    def batches(
+        self, scenes_per_batch: int, seed: int = 0, shuffle: bool = True
+    ) -> Iterator[SceneBatch]:
+        """Batches of ``scenes_per_batch`` whole scenes (in a seeded random order)."""
+        if scenes_per_batch < 1:
+            raise ValueError(f"scenes_per_batch must be >= 1, got {scenes_per_batch}")
+        order = np.arange(len(self))
+        if shuffle:
+            order = np.random.default_rng(seed).permutation(order)
+        for b in range(0, len(order), scenes_per_batch):
+            yield self._batch(order[b : b + scenes_per_batch])
+
+    def reason_counts(self) -> dict[str, int]:
+        """Number of grasps per outcome reason."""
+        counts = Counter(REASONS[int(r)] for r in self.reason.ravel())
+        return {r: counts[r] for r in REASONS}

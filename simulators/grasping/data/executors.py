@@ -1,0 +1,262 @@
+r"""Where the shards are simulated: in this process, a local process pool, or a Ray cluster.
+
+The unit of work is one shard: :func:`simulate_shard` ``(config, k) -> bytes`` is a pure function
+of the config and the shard index (every scene and its grasps are seeded by the scene seed; a
+trial is a pure function of (h, scene)), and returns the shard file's bytes
+(:func:`~simulators.grasping.data.shards.encode_shard`). The executors only decide where it runs;
+the driver writes each shard as it arrives. So every executor writes the same files, byte for
+byte, and a run stopped at any point resumes from the shards on disk.
+
+- ``"local"`` (default): a pool of ``workers`` processes (default: all cores), started with
+  ``spawn`` (a fork of a process holding PyBullet or OpenMP state is not safe); one worker is this
+  process itself, with no pool.
+- ``"ray"``: Ray's task API, one task per shard with ``num_cpus=1``. With ``address`` it joins a
+  running cluster (``ray start --head`` on one machine, ``ray start --address ...`` on the others;
+  this package must be installed on every node and the dataset's object set readable there);
+  without it, it uses the Ray instance this process already started, or starts a local one of
+  ``workers`` CPUs and shuts it down afterwards.
+
+Each worker process keeps one ``GraspSimulator`` per object set for all its shards, with one
+torch thread.
+
+Only "the TSDF shows no object" (``perception.tsdf.NoObjectError``) skips a scene; any other
+error stops the run with a :class:`GenerationError` naming the scene, its seed and its object.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Iterator
+
+import numpy as np
+import torch
+
+from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
+from simulators.grasping.hand.trial import REASONS
+from simulators.grasping.perception.tsdf import NoObjectError
+from simulators.grasping.simulator import GraspSimulator
+from simulators.grasping.world.objects import object_set
+
+__all__ = [
+    "EXECUTORS",
+    "GenerationError",
+    "simulate_scene",
+    "simulate_shard",
+    "check_executor",
+    "run_shards",
+    "open_objects",
+]
+
+EXECUTORS = ("local", "ray")
+
+_SIMULATORS: dict[tuple, GraspSimulator] = {}  # one per object set, per worker process
+
+
+class GenerationError(RuntimeError):
+    """A scene failed for another reason than an empty TSDF; the message names its object."""
+
+
+def open_objects(config: DatasetConfig):
+    """The config's object set (a folder's objects are all read and checked now)."""
+    return object_set(config.object_set, scale=config.object_scale, fit=config.fit_objects)
+
+
+def _simulator(config: DatasetConfig) -> GraspSimulator:
+    key = (config.object_set, config.object_scale, config.fit_objects)
+    if key not in _SIMULATORS:
+        torch.set_num_threads(1)
+        _SIMULATORS[key] = GraspSimulator(open_objects(config))
+    return _SIMULATORS[key]
+
+
+def _shows_no_object(err: BaseException) -> bool:
+    """Whether ``err`` is, or was raised from, a :class:`NoObjectError`."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        if isinstance(err, NoObjectError):
+            return True
+        seen.add(id(err))
+        err = err.__cause__ or err.__context__
+    return False
+
+
+def _object_name(sim: GraspSimulator, seed: int) -> str:
+    """The object of scene ``seed``, for an error message (best effort: it may be the cause)."""
+    try:
+        from simulators.grasping.world.scene import sample_latent
+
+        return sample_latent(int(seed), sim.objects, sim.config.scene).object_name
+    except Exception as err:  # the object itself may be what fails to build
+        return f"unknown ({type(err).__name__}: {err})"
+
+
+def simulate_scene(sim: GraspSimulator, seed: int, num_grasps: int) -> dict | None:
+    """One scene and its M simulated prior grasps, or None if its TSDF shows no object.
+
+    The grasps are drawn with torch's generator seeded by the scene seed.
+
+    Raises:
+        GenerationError: anything else went wrong (the message names the object).
+    """
+    try:
+        scene = sim.sample_scene(seed)
+    except Exception as err:
+        if _shows_no_object(err):
+            return None
+        raise GenerationError(
+            f"scene seed {seed} (object {_object_name(sim, seed)}) failed while sampling the "
+            f"scene: {type(err).__name__}: {err}"
+        ) from err
+    try:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            hs = sim.prior(scene).sample((num_grasps,)).double().numpy()
+        outcomes = sim.simulate_many(hs, scene)
+    except Exception as err:
+        raise GenerationError(
+            f"scene seed {seed} (object {scene.latent.object_name}) failed while drawing or "
+            f"simulating its grasps: {type(err).__name__}: {err}"
+        ) from err
+    return {
+        "seed": seed,
+        "tsdf": np.asarray(scene.tsdf, dtype=np.float32),
+        "pose": np.asarray(scene.object_pose, dtype=np.float32),
+        "bbox": np.stack([scene.bbox[0], scene.bbox[1]]).astype(np.float64),
+        "grasps": hs.astype(np.float32),
+        "success": np.array([o.success for o in outcomes], dtype=bool),
+        "reason": np.array([REASONS.index(o.reason) for o in outcomes], dtype=np.int8),
+        "object": scene.latent.object_name,
+    }
+
+
+def simulate_shard(
+    config: DatasetConfig, shard: int, simulator: GraspSimulator | None = None
+) -> bytes:
+    """The bytes of shard ``shard`` of ``config`` (module docstring).
+
+    Args:
+        config: the dataset's config.
+        shard: the shard index.
+        simulator: a simulator on the config's object set (default: this process's own).
+    """
+    sim = simulator if simulator is not None else _simulator(config)
+    scenes, skipped = [], []
+    for j in config.shard_scenes(shard):
+        seed = scene_seed(config.seed, j)
+        scene = simulate_scene(sim, seed, config.grasps_per_scene)
+        if scene is None:
+            skipped.append(seed)
+        else:
+            scenes.append(scene)
+    return encode_shard(scenes, skipped, sim.config.resolution, config.grasps_per_scene)
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
+
+
+def _in_process(config, shards, simulator) -> Iterator[tuple[int, bytes]]:
+    for k in shards:
+        yield k, simulate_shard(config, k, simulator)
+
+
+def _process_pool(config, shards, workers) -> Iterator[tuple[int, bytes]]:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    pool = ProcessPoolExecutor(
+        workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
+    )
+    try:
+        pending = {pool.submit(simulate_shard, config, k): k for k in shards}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in sorted(done, key=pending.__getitem__):
+                yield pending.pop(future), future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray(config, shards, workers, address) -> Iterator[tuple[int, bytes]]:
+    import ray
+
+    own = not ray.is_initialized()
+    if own:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(simulate_shard)
+        refs = {task.remote(config, k): k for k in shards}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1)
+                k = refs.pop(done[0])
+                yield k, ray.get(done[0])
+        finally:
+            for ref in refs:
+                ray.cancel(ref, force=True)
+    finally:
+        if own:
+            ray.shutdown()
+
+
+def check_executor(
+    executor: str,
+    workers: int | None = None,
+    address: str | None = None,
+    simulator: GraspSimulator | None = None,
+) -> None:
+    """Raise ValueError for an unknown executor or options that do not go with it."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; valid: {EXECUTORS}")
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
+    ):
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    if address and executor != "ray":
+        raise ValueError("address is for the ray executor only")
+    if simulator is not None and executor != "local":
+        raise ValueError("a simulator of this process can only run the local executor")
+    if executor == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as err:
+            raise ValueError(
+                "the ray executor needs Ray: pip install 'sbi-manifold[grasping]' "
+                "(or pip install ray)"
+            ) from err
+
+
+def run_shards(
+    config: DatasetConfig,
+    shards: Iterable[int],
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    simulator: GraspSimulator | None = None,
+) -> Iterator[tuple[int, bytes]]:
+    """Simulate ``shards`` of ``config``: an iterator of ``(shard, bytes)`` in the order they
+    finish (closing it early stops the workers).
+
+    Args:
+        config: the dataset's config.
+        shards: shard indices to simulate.
+        executor: ``"local"`` or ``"ray"`` (module docstring).
+        workers: processes (local) or CPUs of a local Ray instance (default: all cores).
+        address: a Ray cluster's address (``"auto"``, ``"ray://host:10001"``, ``"host:6379"``).
+        simulator: run in this process on this simulator (local executor only).
+
+    Raises:
+        ValueError: an unknown executor or a bad number of workers.
+    """
+    check_executor(executor, workers, address, simulator)
+    shards = list(shards)
+    workers = int(workers or os.cpu_count() or 1)
+    if executor == "ray":
+        return _ray(config, shards, workers, address)
+    if simulator is not None or workers == 1 or len(shards) <= 1:
+        return _in_process(config, shards, simulator)
+    return _process_pool(config, shards, min(workers, len(shards)))
