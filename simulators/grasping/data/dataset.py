@@ -12,6 +12,7 @@ the workspace from a few scenes.
 from __future__ import annotations
 
 import os
+import zipfile
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -97,6 +98,15 @@ class SceneBatch:
     context_index: Tensor
 
 
+def _scene_count(path: Path) -> int:
+    """Number of scenes of a shard, read from its small ``seeds`` member alone."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return len(data["seeds"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return len(read_shard(path)["seeds"])  # raises the error naming the shard
+
+
 class GraspDataset(torch.utils.data.Dataset):
     """A generated dataset in memory, one item per scene.
 
@@ -119,21 +129,34 @@ class GraspDataset(torch.utils.data.Dataset):
     def __init__(self, root: str | os.PathLike, allow_incomplete: bool = False) -> None:
         self.root = Path(root)
         self.config = read_config(self.root)
-        shards = []
-        for k in range(self.config.num_shards):
-            path = shard_path(self.root, k)
-            if not path.is_file():
-                if allow_incomplete:
-                    continue
+        paths = [shard_path(self.root, k) for k in range(self.config.num_shards)]
+        for path in paths:
+            if not path.is_file() and not allow_incomplete:
                 raise ValueError(
                     f"dataset {str(self.root)!r} is incomplete: {path.name} is "
                     "missing; run the generation again to finish it"
                 )
-            shards.append(read_shard(path))
-        if not shards or sum(len(s["seeds"]) for s in shards) == 0:
+        paths = [p for p in paths if p.is_file()]
+        counts = [_scene_count(p) for p in paths]
+        if sum(counts) == 0:
             raise ValueError(f"dataset {str(self.root)!r} holds no scenes")
-        for key in SHARD_KEYS:
-            setattr(self, key, np.concatenate([s[key] for s in shards]))
+        # V is filled in place, shard by shard: the peak memory is the dataset and one shard
+        # (2 GB for 8,000 scenes at N = 40), not twice the dataset as a concatenation would be
+        tsdf, small = None, {key: [] for key in SHARD_KEYS if key != "tsdf"}
+        offset = 0
+        for path, count in zip(paths, counts, strict=True):
+            shard = read_shard(path)
+            if len(shard["seeds"]) != count:
+                raise ValueError(f"shard {str(path)!r} changed while it was read")
+            if tsdf is None:
+                tsdf = np.empty((sum(counts), *shard["tsdf"].shape[1:]), dtype=np.float32)
+            tsdf[offset : offset + count] = shard["tsdf"]
+            offset += count
+            for key in small:
+                small[key].append(shard[key])
+        self.tsdf = tsdf
+        for key, parts in small.items():
+            setattr(self, key, np.concatenate(parts))
 
     def __len__(self) -> int:
         return len(self.seeds)
