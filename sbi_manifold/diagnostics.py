@@ -85,7 +85,8 @@ def hpd_ranks(log_prob_true: Tensor, log_prob_samples: Tensor) -> Tensor:
     return (log_prob_samples > log_prob_true[:, None]).double().mean(-1)
 
 
-def _iter_pairs(pairs: object) -> Iterable[tuple[Tensor, Tensor, Tensor | None]]:
+def _stack_pairs(pairs: object) -> tuple[Tensor, Tensor, Tensor | None]:
+    """pairs as batched tensors (theta (N, D), x (N, *X), context (N, *C) or None)."""
     if (
         isinstance(pairs, tuple)
         and len(pairs) in (2, 3)
@@ -98,13 +99,65 @@ def _iter_pairs(pairs: object) -> Iterable[tuple[Tensor, Tensor, Tensor | None]]
                 f"pairs must share their first dimension, got theta {tuple(theta.shape)}, "
                 f"x {tuple(x.shape)}"
             )
-        for i in range(theta.shape[0]):
-            yield theta[i], x[i], None if context is None else context[i]
-        return
-    for i, item in enumerate(pairs):  # type: ignore[attr-defined]
+        if theta.dim() != 2:
+            raise ValueError(f"pairs' theta must have shape (N, D), got {tuple(theta.shape)}")
+        return theta, x, context
+    items = list(pairs)  # type: ignore[call-overload]
+    for i, item in enumerate(items):
         if not isinstance(item, (tuple, list)) or len(item) not in (2, 3):
             raise ValueError(f"pairs[{i}] must be (theta, x) or (theta, x, context)")
-        yield item[0], item[1], item[2] if len(item) == 3 else None
+    if not items:
+        return torch.empty(0, 0), torch.empty(0), None
+    theta = torch.stack([torch.as_tensor(it[0]).reshape(-1) for it in items])
+    x = torch.stack([torch.as_tensor(it[1]) for it in items])
+    has_context = [len(it) == 3 and it[2] is not None for it in items]
+    if any(has_context) and not all(has_context):
+        raise ValueError("pairs must all carry a context or none")
+    context = torch.stack([torch.as_tensor(it[2]) for it in items]) if all(has_context) else None
+    return theta, x, context
+
+
+def _check_true_parameters(theta: Tensor, manifold: Manifold | None) -> None:
+    """NaN or off-manifold true parameters would count as misses: raise, naming the pair."""
+    finite = torch.isfinite(theta).all(-1)
+    if not finite.all():
+        i = int(torch.nonzero(~finite)[0])
+        raise ValueError(
+            f"pairs' theta has {int((~finite).sum())} non-finite row(s), first at pair {i}: "
+            "a true parameter must be a point of the manifold"
+        )
+    if manifold is None:
+        return
+    for i in range(0, len(theta), 4096):  # check in chunks to name the pair
+        try:
+            manifold.check(theta[i : i + 4096].float(), "pairs' theta")
+        except ValueError as err:
+            raise ValueError(
+                f"{err} (pair offset {i}); true parameters must lie on the manifold"
+            ) from err
+
+
+def _ranks_batched(posterior, theta, x, context, num_samples, seed, batch_size) -> Tensor:
+    """HPD ranks from ``sample_batched`` and ``log_prob_batched``, B observations at a time."""
+    ranks = []
+    for i, start in enumerate(range(0, len(theta), batch_size)):
+        part = slice(start, start + batch_size)
+        c = None if context is None else context[part]
+        samples = posterior.sample_batched((num_samples,), x[part], c, seed=seed + i)
+        lp_samples = posterior.log_prob_batched(samples, x[part], c)  # (n, B)
+        lp_true = posterior.log_prob_batched(theta[part][None].float(), x[part], c)[0]
+        ranks.append(_ranks_from(lp_true, lp_samples.T, start))
+    return torch.cat(ranks)
+
+
+def _ranks_from(lp_true: Tensor, lp_samples: Tensor, offset: int) -> Tensor:
+    if torch.isnan(lp_true).any():
+        i = offset + int(torch.nonzero(torch.isnan(lp_true))[0])
+        raise ValueError(f"the posterior's log density is NaN at the true parameter of pair {i}")
+    if torch.isnan(lp_samples).any():
+        i = offset + int(torch.nonzero(torch.isnan(lp_samples).any(-1))[0])
+        raise ValueError(f"the posterior's log density is NaN at samples of pair {i}")
+    return hpd_ranks(lp_true.double().cpu(), lp_samples.double().cpu())
 
 
 def expected_coverage(
@@ -114,8 +167,15 @@ def expected_coverage(
     num_samples: int = 1000,
     seed: int = 0,
     sample_kwargs: dict | None = None,
+    batch_size: int = 100,
 ) -> CoverageResult:
     """Empirical coverage of the posterior's HPD regions at the given levels.
+
+    A posterior with ``sample_batched`` and ``log_prob_batched`` (a :class:`ManifoldPosterior`)
+    is evaluated ``batch_size`` observations at a time, vectorised, with SIR samples; with
+    ``sample_kwargs`` (e.g. ``{"method": "mcmc"}``), or for other posteriors, pair by pair
+    through ``sample`` and ``log_prob``. True parameters that are not finite or not on the
+    posterior's manifold, and NaN log densities, raise instead of counting as misses.
 
     Args:
         posterior: anything with ``sample(shape, x=, context=, seed=, ...)`` and
@@ -124,8 +184,9 @@ def expected_coverage(
             or ``(theta, x, context)``, or an iterable of per-pair tuples.
         levels: nominal levels in (0, 1).
         num_samples: posterior samples per pair.
-        seed: base seed; pair i samples with seed + i.
-        sample_kwargs: extra keyword arguments for ``posterior.sample``.
+        seed: base seed (batch i, or pair i on the per-pair path, uses seed + i).
+        sample_kwargs: extra keyword arguments for ``posterior.sample`` (per-pair path).
+        batch_size: observations per vectorised call.
 
     Returns:
         :class:`CoverageResult`.
@@ -135,18 +196,29 @@ def expected_coverage(
         raise ValueError(f"levels must lie in (0, 1), got {lv.tolist()}")
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
-    kwargs = dict(sample_kwargs or {})
-    ranks = []
-    for i, (theta, x, context) in enumerate(_iter_pairs(pairs)):
-        samples = posterior.sample((num_samples,), x=x, context=context, seed=seed + i, **kwargs)
-        lp_samples = posterior.log_prob(samples, x=x, context=context).reshape(1, -1)
-        lp_true = posterior.log_prob(theta.reshape(1, -1), x=x, context=context).reshape(1)
-        if not torch.isfinite(lp_true).all():
-            lp_true = torch.full_like(lp_true, float("-inf"))
-        ranks.append(hpd_ranks(lp_true.double(), lp_samples.double())[0])
-    if not ranks:
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    theta, x, context = _stack_pairs(pairs)
+    if len(theta) == 0:
         raise ValueError("pairs is empty")
-    r = torch.stack(ranks)
+    _check_true_parameters(theta, getattr(posterior, "manifold", None))
+    vectorised = (
+        not sample_kwargs
+        and hasattr(posterior, "sample_batched")
+        and hasattr(posterior, "log_prob_batched")
+    )
+    if vectorised:
+        r = _ranks_batched(posterior, theta, x, context, num_samples, seed, batch_size)
+    else:
+        kwargs = dict(sample_kwargs or {})
+        ranks = []
+        for i in range(len(theta)):
+            c = None if context is None else context[i]
+            samples = posterior.sample((num_samples,), x=x[i], context=c, seed=seed + i, **kwargs)
+            lp_samples = posterior.log_prob(samples, x=x[i], context=c).reshape(1, -1)
+            lp_true = posterior.log_prob(theta[i].reshape(1, -1), x=x[i], context=c).reshape(1)
+            ranks.append(_ranks_from(lp_true, lp_samples, i))
+        r = torch.cat(ranks)
     cov = (r[:, None] < lv[None, :]).double().mean(0)
     stderr = torch.sqrt(lv * (1 - lv) / len(r))
     return CoverageResult(lv, cov, stderr, r)

@@ -390,8 +390,11 @@ def test_parameters_checked_even_when_torch_default_is_off() -> None:
             PowerSpherical(torch.tensor([1.0, 1.0]), 1.0)
         with pytest.raises(ValueError, match="weights"):
             PowerSphericalMixture(torch.eye(2), 1.0, torch.tensor([0.7, 0.7]))
-        # Points follow torch's default; validate_args=False skips the parameter checks too.
-        assert torch.isfinite(PowerSpherical(torch.tensor([1.0, 0.0]), 1.0).log_prob(torch.ones(2)))
+        # Points are checked too; validate_args=False skips both checks.
+        with pytest.raises(ValueError, match="support"):
+            PowerSpherical(torch.tensor([1.0, 0.0]), 1.0).log_prob(torch.ones(2))
+        free = PowerSpherical(torch.tensor([1.0, 0.0]), 1.0, validate_args=False)
+        assert torch.isfinite(free.log_prob(torch.ones(2)))
         PowerSpherical(torch.tensor([1.0, 1.0]), -1.0, validate_args=False)
     finally:
         Distribution.set_default_validate_args(previous)
@@ -448,3 +451,25 @@ def test_parameters_checked_even_when_torch_default_is_off() -> None:
 def test_bad_input_names_the_argument(build, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         build()
+
+
+def test_points_off_the_manifold_raise_after_importing_sbi() -> None:
+    import sbi.inference  # noqa: F401  (switches torch's argument validation off process-wide)
+    from torch.distributions import Distribution
+
+    assert Distribution._validate_args is False
+    q = _unit(5, 4)
+    mix = PowerSphericalMixture(_unit(20, 4), 8.0, antipodal=True)
+    assert torch.isfinite(mix.log_prob(q)).all()
+    for dist, bad in [
+        (mix, 3.0 * q),
+        (PowerSpherical(_unit(4), 2.0), 3.0 * q),
+        (HypersphericalUniform(4), 3.0 * q),
+        (UniformBox(-torch.ones(2), torch.ones(2)), torch.full((5, 2), 3.0)),
+        (
+            ProductDistribution([UniformBox(-torch.ones(3), torch.ones(3)), mix]),
+            torch.cat([torch.zeros(5, 3), 3.0 * q], -1),
+        ),
+    ]:
+        with pytest.raises(ValueError, match="support"):
+            dist.log_prob(bad)

@@ -18,7 +18,7 @@ from sbi_manifold.distributions.power_spherical import (
     power_spherical_log_normalizer,
 )
 from sbi_manifold.distributions.product import ProductDistribution, manifold_of
-from sbi_manifold.distributions.support import project_box, support_box
+from sbi_manifold.distributions.support import project_box, support_box, without_validation
 from sbi_manifold.distributions.uniform import HypersphericalUniform, UniformBox
 
 __all__ = [
@@ -39,4 +39,5 @@ __all__ = [
     "sphere",
     "support_box",
     "project_box",
+    "without_validation",
 ]

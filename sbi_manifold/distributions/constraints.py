@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import torch
 from torch import Tensor
-from torch.distributions import Distribution, constraints
+from torch.distributions import constraints
 
 from sbi_manifold.manifolds import DEFAULT_ATOL
 
@@ -78,10 +78,14 @@ class ProductConstraint(constraints.Constraint):
 
 
 def resolve_validate(validate_args: bool | None) -> bool:
-    """The flag for checking points: the argument, or torch's default when it is None.
+    """The flag for checking points: True unless ``validate_args is False``.
 
-    Parameters are checked at construction unless ``validate_args is False``: the check is
-    cheap, and torch's global default is not reliable (importing sbi imports zuko, which turns
-    it off for every distribution).
+    Parameters are checked at construction and points in ``log_prob`` unless the user passes
+    ``validate_args=False``. Torch's global default is not followed: importing sbi imports
+    zuko, which turns it off for every distribution, and a density evaluated off the manifold
+    then returns a number instead of an error. The library's own inner loops (MAP, MCMC,
+    sampling) evaluate densities through
+    :func:`~sbi_manifold.distributions.support.without_validation` copies after checking the
+    points once.
     """
-    return Distribution._validate_args if validate_args is None else bool(validate_args)
+    return True if validate_args is None else bool(validate_args)

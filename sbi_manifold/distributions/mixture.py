@@ -68,7 +68,8 @@ class PowerSphericalMixture(Distribution):
         antipodal: make every component the half-half mixture of PS(nu_k) and PS(-nu_k), so that
             ``log_prob(x) == log_prob(-x)`` (unit quaternions as rotations).
         validate_args: check parameters and points; when None, parameters are checked
-            and points follow torch's default (see ``constraints.resolve_validate``).
+            and points are checked too (``False`` turns both checks off; see
+            ``constraints.resolve_validate``).
 
     ``event_shape == (d,)``; ``sample`` returns (*sample_shape, *batch, d) (sampling by
     component; not reparameterised).

@@ -174,7 +174,8 @@ class PowerSpherical(Distribution):
         loc: mean directions mu, unit vectors of shape (*batch, d), d >= 2.
         concentration: kappa >= 0, a number or a tensor broadcastable to ``batch``.
         validate_args: check parameters and points; when None, parameters are checked
-            and points follow torch's default (see ``constraints.resolve_validate``).
+            and points are checked too (``False`` turns both checks off; see
+            ``constraints.resolve_validate``).
 
     ``event_shape == (d,)``; ``sample``/``rsample`` return (*sample_shape, *batch, d) and
     ``log_prob`` returns (*sample_shape, *batch).

@@ -53,7 +53,7 @@ class ProductDistribution(Distribution):
             broadcast together.
         manifold: overrides the inferred ``Product`` of the factors' manifolds; its ``dims``
             must equal the factors' sizes.
-        validate_args: check points in ``log_prob`` (torch's default when None).
+        validate_args: check points in ``log_prob`` (unless False).
 
     ``event_shape == (sum D_i,)``; ``sample`` returns (*sample_shape, *batch, D).
     """

@@ -1,4 +1,5 @@
-r"""Box supports: read the box a prior's support spans, and project points onto it.
+r"""Supports: read the box a prior's support spans, project points onto it, and copies of
+distributions that skip their point checks in inner loops.
 
 A prior uniform on a box :math:`[l, u]` over a Euclidean factor (the position of a grasp, sbi's
 ``BoxUniform``) has a support with faces; MAP and MLE take *projected* steps onto it,
@@ -12,6 +13,8 @@ so that a maximiser on the boundary is reached (projected gradient ascent).
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import Tensor
 from torch.distributions import Distribution, Independent, Uniform
@@ -20,7 +23,13 @@ from sbi_manifold.distributions.product import ProductDistribution
 from sbi_manifold.distributions.uniform import UniformBox
 from sbi_manifold.manifolds import Euclidean, Manifold
 
-__all__ = ["Bounds", "support_box", "project_box", "euclidean_coordinates"]
+__all__ = [
+    "Bounds",
+    "support_box",
+    "project_box",
+    "euclidean_coordinates",
+    "without_validation",
+]
 
 Bounds = tuple[Tensor, Tensor]
 
@@ -111,3 +120,22 @@ def project_box(x: Tensor, bounds: Bounds | None) -> Tensor:
     if bounds is None:
         return x
     return torch.maximum(torch.minimum(x, bounds[1]), bounds[0])
+
+
+def without_validation(distribution: Distribution) -> Distribution:
+    """A shallow copy of ``distribution`` whose ``log_prob`` does not check its points.
+
+    For inner loops that check their points once (or keep them on the manifold by
+    construction): the checks of torch's ``_validate_sample`` cost more than some densities.
+    Factors of a :class:`~sbi_manifold.distributions.ProductDistribution` and the base of an
+    ``Independent`` are copied the same way; the original is left as it was.
+    """
+    if not isinstance(distribution, Distribution):
+        raise ValueError(f"distribution must be a Distribution, got {type(distribution).__name__}")
+    new = copy.copy(distribution)
+    new._validate_args = False
+    if isinstance(distribution, ProductDistribution):
+        new.distributions = [without_validation(d) for d in distribution.distributions]
+    if isinstance(distribution, Independent):
+        new.base_dist = without_validation(distribution.base_dist)
+    return new

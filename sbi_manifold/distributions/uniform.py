@@ -41,7 +41,7 @@ class HypersphericalUniform(Distribution):
         dim: ambient dimension d >= 2 (3 for S^2, 4 for unit quaternions).
         batch_shape: batch shape of the distribution.
         dtype, device: of samples and densities.
-        validate_args: check points in ``log_prob`` (torch's default when None).
+        validate_args: check points in ``log_prob`` (unless False).
     """
 
     arg_constraints: dict = {}
@@ -125,7 +125,8 @@ class UniformBox(Distribution):
     Args:
         low, high: corners of shape (*batch, n) (broadcastable), with high > low.
         validate_args: check parameters and points; when None, parameters are checked
-            and points follow torch's default (see ``constraints.resolve_validate``).
+            and points are checked too (``False`` turns both checks off; see
+            ``constraints.resolve_validate``).
     """
 
     arg_constraints = {"low": constraints.real, "high": constraints.real}

@@ -3,8 +3,14 @@
 A checkpoint is one ``torch.save`` file holding only plain types and tensors, so it loads with
 ``torch.load(..., weights_only=True)`` (no pickled code is executed):
 
-``{"format": "sbi_manifold.ratio_estimator", "version": 1, "spec": ..., "state_dict": ...,
-"history": ...}``
+``{"format": "sbi_manifold.ratio_estimator", "version": 2, "spec": ..., "state_dict": ...,
+"history": ..., "digest": ...}``
+
+``digest`` is the SHA-256 of the state dict (every tensor's name, dtype, shape and bytes, in
+order) and of the architecture description; :func:`load_estimator` recomputes it and rejects a
+file whose tensors were altered (flipped bytes inside a tensor would otherwise load silently
+and give wrong ratios). Files of version 1 (no digest) still load. Files are written atomically
+(:func:`sbi_manifold.utils.atomic_write`), and load on any device (``device=``).
 
 ``spec`` describes the architecture: the manifold as a list of factors, the estimator's class,
 shapes and, for :class:`~sbi_manifold.nn.RatioNetwork`, its :class:`RatioNetworkConfig`; an
@@ -16,6 +22,8 @@ fields named.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -27,11 +35,19 @@ from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
 from sbi_manifold.inference.training import TrainingHistory
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
 from sbi_manifold.nn import RatioNetwork, RatioNetworkConfig
+from sbi_manifold.utils.io import atomic_write
 
-__all__ = ["save_estimator", "load_estimator", "estimator_spec", "manifold_spec"]
+__all__ = [
+    "save_estimator",
+    "load_estimator",
+    "estimator_spec",
+    "manifold_spec",
+    "state_digest",
+]
 
 FORMAT = "sbi_manifold.ratio_estimator"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 def manifold_spec(manifold: Any) -> dict:
@@ -97,16 +113,33 @@ def _history_from_plain(history: Any) -> Any:
     return TrainingHistory(**history)
 
 
+def state_digest(state_dict: dict[str, torch.Tensor], spec: dict) -> str:
+    """SHA-256 (hex) of a state dict's names, dtypes, shapes and bytes and of ``spec``."""
+    h = hashlib.sha256(json.dumps(spec, sort_keys=True).encode())
+    for name, value in state_dict.items():
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"state_dict entry {name!r} is not a tensor.")
+        t = value.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
+
+
 def save_estimator(estimator: RatioEstimator, path: str | os.PathLike) -> None:
-    """Write ``estimator`` (weights, fitted statistics, architecture, history) to ``path``."""
+    """Write ``estimator`` (weights, fitted statistics, architecture, history, digest) to
+    ``path``, atomically."""
+    spec = estimator_spec(estimator)
+    state = {k: v.detach().cpu() for k, v in estimator.state_dict().items()}
     payload = {
         "format": FORMAT,
         "version": VERSION,
-        "spec": estimator_spec(estimator),
-        "state_dict": estimator.state_dict(),
+        "spec": spec,
+        "state_dict": state,
         "history": _history_to_plain(getattr(estimator, "history", None)),
+        "digest": state_digest(state, spec),
     }
-    torch.save(payload, Path(path))
+    with atomic_write(Path(path)) as f:
+        torch.save(payload, f)
 
 
 def _build_from_spec(spec: dict) -> RatioEstimator:
@@ -155,19 +188,32 @@ def _read(path: Path) -> dict:
         ) from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ValueError(f"{str(path)!r} is not an sbi_manifold ratio-estimator checkpoint.")
-    if payload.get("version") != VERSION:
+    if payload.get("version") not in READABLE_VERSIONS:
         raise ValueError(
             f"checkpoint {str(path)!r} has format version {payload.get('version')!r}; this "
-            f"version of sbi_manifold reads version {VERSION}."
+            f"version of sbi_manifold reads versions {list(READABLE_VERSIONS)}."
         )
-    for key in ("spec", "state_dict"):
+    for key in ("spec", "state_dict") + (("digest",) if payload["version"] >= 2 else ()):
         if key not in payload:
             raise ValueError(f"checkpoint {str(path)!r} has no {key!r} entry.")
+    if payload["version"] >= 2:
+        try:
+            found = state_digest(payload["state_dict"], payload["spec"])
+        except (ValueError, TypeError, RuntimeError) as err:
+            raise ValueError(f"checkpoint {str(path)!r} is corrupt: {err}") from err
+        if found != payload["digest"]:
+            raise ValueError(
+                f"checkpoint {str(path)!r} is corrupt: the digest of its tensors "
+                f"({found[:12]}...) differs from the one stored when it was written "
+                f"({str(payload['digest'])[:12]}...); the file was altered after saving."
+            )
     return payload
 
 
 def load_estimator(
-    path: str | os.PathLike, template: RatioEstimator | None = None
+    path: str | os.PathLike,
+    template: RatioEstimator | None = None,
+    device: torch.device | str | None = None,
 ) -> RatioEstimator:
     """Load an estimator written by :func:`save_estimator`.
 
@@ -176,6 +222,8 @@ def load_estimator(
         template: an estimator with the same architecture to load the weights into (required
             for estimators with user embedding nets or of other classes); its weights are
             overwritten.
+        device: where the estimator goes (``"cpu"``, ``"cuda"``, ...); default: the CPU for a
+            rebuilt estimator, the template's device for a template.
 
     Returns:
         The estimator in eval mode, with ``history`` restored.
@@ -206,4 +254,6 @@ def load_estimator(
     if isinstance(estimator, EnsembleRatioEstimator) and isinstance(estimator.history, list):
         for member, history in zip(estimator.estimators, estimator.history, strict=False):
             member.history = history
+    if device is not None:
+        estimator = estimator.to(torch.device(device))
     return estimator.eval()

@@ -57,7 +57,7 @@ from sbi_manifold.inference.training import Simulations, TrainConfig, TrainingHi
 from sbi_manifold.manifolds import Manifold
 from sbi_manifold.nn import RatioNetwork
 
-__all__ = ["NRELoss", "BNRELoss", "ManifoldNRE"]
+__all__ = ["NRELoss", "BNRELoss", "ManifoldNRE", "check_prior_on_manifold"]
 
 Prior = Distribution | Callable[[Tensor], Distribution]
 
@@ -88,6 +88,14 @@ class ManifoldNRE:
             one per row, or the distinct training contexts with ``context_index``), or a
             :class:`RatioEstimator` instance (ensemble members are copies with freshly
             initialised weights).
+        device: where training runs and the trained estimator lives (``"cpu"``, ``"cuda"``,
+            ...; sbi's convention); simulations are stored on the CPU and moved once per
+            ``train`` call. Default: the CPU.
+
+    Raises:
+        ValueError: at construction, when the prior's event size is not the manifold's or its
+            draws are not on the manifold (for a conditional prior: at the first
+            ``append_simulations``, with its contexts).
 
     Example::
 
@@ -96,11 +104,23 @@ class ManifoldNRE:
         posterior = trainer.build_posterior()
     """
 
-    def __init__(self, prior: Prior, manifold: Manifold, estimator: Any = None) -> None:
+    def __init__(
+        self,
+        prior: Prior,
+        manifold: Manifold,
+        estimator: Any = None,
+        device: torch.device | str | None = None,
+    ) -> None:
         self.conditional = _is_conditional(prior)
+        if not isinstance(manifold, Manifold):
+            raise ValueError(f"manifold must be a Manifold, got {type(manifold).__name__}.")
+        if not self.conditional:
+            check_prior_on_manifold(prior, manifold)
+        self._prior_checked = not self.conditional
         self.prior = prior
         self.manifold = manifold
         self.estimator = estimator
+        self.device = torch.device("cpu" if device is None else device)
         self._theta: list[Tensor] = []
         self._x: list[Tensor] = []
         self._contexts: list[Tensor] = []  # context tables
@@ -138,6 +158,14 @@ class ManifoldNRE:
         if context_index is not None:
             context_index = torch.as_tensor(context_index)
         self._check_shapes(theta, x, context, context_index)
+        if len(theta) == 0:
+            raise ValueError(
+                "append_simulations: theta and x hold no simulations (their first dimension "
+                "is 0); pass at least one."
+            )
+        if context is not None and len(context) == 0:
+            raise ValueError("append_simulations: context holds no rows (first dimension 0).")
+
         valid = _finite_rows(theta) & _finite_rows(x)
         if context is not None:
             index = torch.arange(len(theta)) if context_index is None else context_index.long()
@@ -154,6 +182,9 @@ class ManifoldNRE:
         if len(theta) == 0:
             raise ValueError("append_simulations: no valid simulations left.")
         self.manifold.check(theta, "theta")
+        if not self._prior_checked:  # a conditional prior, checked with the first contexts
+            check_prior_on_manifold(self.prior(context[index[valid][:8]]), self.manifold)
+            self._prior_checked = True
         if context is not None:
             offset = sum(len(c) for c in self._contexts)
             self._context_index.append(index[valid] + offset)
@@ -268,7 +299,7 @@ class ManifoldNRE:
                 f"samples have shape {tuple(draws.shape[1:])}."
             )
         draws = draws.reshape(num_negatives, per_context, u, d)
-        return draws[:, rank, context_index].to(theta.dtype)
+        return draws[:, rank, context_index].to(theta)
 
     # -------------------------------------------------------------- training
     def train(
@@ -333,7 +364,8 @@ class ManifoldNRE:
             show_progress=show_progress,
         )
         loss_fn = NRELoss() if loss == "nre" else BNRELoss(lmbda)
-        sims = self.stored()
+        cpu_sims = self.stored()
+        sims = cpu_sims.to(self.device)
         n_val = max(1, int(round(validation_fraction * len(sims))))
         members = []
         for i in range(ensemble):
@@ -347,7 +379,7 @@ class ManifoldNRE:
                     )
                 val_negatives = self._validation_negatives(sims, train_idx, val_idx, config)
                 history = TrainingHistory(loss, seed + i, len(train_idx), len(val_idx))
-                estimator = self._build_estimator(sims, train_idx)
+                estimator = self._build_estimator(cpu_sims, train_idx).to(self.device)
                 members.append(
                     fit(estimator, sims, train_idx, val_idx, val_negatives,
                         self.sample_negatives, loss_fn, config, history)
@@ -403,7 +435,33 @@ class ManifoldNRE:
         estimator = estimator if estimator is not None else self.trained_estimator
         if estimator is None:
             raise ValueError("no estimator: call train() first or pass estimator=.")
-        return ManifoldPosterior(estimator, self.prior, self.manifold)
+        return ManifoldPosterior(estimator, self.prior, self.manifold, device=self.device)
+
+
+def check_prior_on_manifold(prior: Distribution, manifold: Manifold, num: int = 16) -> None:
+    """Raise ``ValueError`` unless ``prior`` has event shape ``(D,)`` and its draws lie on
+    ``manifold`` (a few draws, on a forked random stream so the caller's is untouched).
+
+    Catches, at construction rather than after training, a prior of the wrong size
+    (``HypersphericalUniform(4)`` with ``Sphere(2)``) and a prior of the right size on another
+    space (``UniformBox(3)`` with ``Sphere(2)``).
+    """
+    if not isinstance(prior, Distribution):
+        raise ValueError(f"prior must be a Distribution, got {type(prior).__name__}.")
+    if tuple(prior.event_shape) != (manifold.D,):
+        raise ValueError(
+            f"the prior has event_shape {tuple(prior.event_shape)} but {manifold!r} has points "
+            f"of size {manifold.D}: prior and manifold do not match."
+        )
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        draws = prior.sample((num,)).reshape(-1, manifold.D)
+    try:
+        manifold.check(draws, "prior draws")
+    except ValueError as err:
+        raise ValueError(
+            f"the prior does not live on {manifold!r}: {err}. Pass the manifold the prior's "
+            "samples lie on (e.g. Euclidean(n) for a box prior)."
+        ) from err
 
 
 def _rank_within_group(index: Tensor) -> Tensor:

@@ -27,6 +27,8 @@ from torch import Tensor, nn
 from torch.distributions import Distribution
 
 from sbi_manifold.distributions import check_conditional_prior, is_conditional_prior
+from sbi_manifold.distributions.support import without_validation
+from sbi_manifold.inference.batched import BatchedPosterior, sample_shape_of
 from sbi_manifold.inference.map import (
     MAPResult,
     evaluate_in_chunks,
@@ -40,30 +42,53 @@ from sbi_manifold.utils.random import seeded
 __all__ = ["ManifoldPosterior", "seeded", "support_safe_log_prob"]
 
 
+def distribution_device(dist: Distribution) -> torch.device:
+    """The device a distribution's draws (and so its parameters) live on."""
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        return dist.sample().device
+
+
+def on_device(fn: Callable[[Tensor], Tensor], device: torch.device) -> Callable[[Tensor], Tensor]:
+    """``fn`` evaluated on ``device``, its result moved back to the input's device (a
+    differentiable move): a prior on the CPU serves a posterior on a GPU."""
+
+    def moved(theta: Tensor) -> Tensor:
+        if theta.device == device:
+            return fn(theta)
+        return fn(theta.to(device)).to(theta.device)
+
+    return moved
+
+
 def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
-    """theta (N, D) -> log p(theta) (N,), -inf outside the support instead of an error.
+    """theta (*S, D) -> log p(theta) (*S,) (broadcast with the batch shape), -inf outside the
+    support instead of an error.
 
     Rows outside ``dist.support`` are evaluated at a point inside it (one prior draw) and then
     set to -inf, so validating distributions never raise and gradients stay finite.
     """
-    support = getattr(dist, "support", None)
+    try:
+        support = dist.support
+    except NotImplementedError:
+        support = None
+    fast = without_validation(dist)
     if support is None:
-        return lambda theta: dist.log_prob(theta).reshape(-1)
+        return lambda theta: fast.log_prob(theta)
     with torch.no_grad():
-        anchor = dist.sample().reshape(1, -1)
+        anchor = dist.sample()
 
     def log_prob(theta: Tensor) -> Tensor:
         inside = support.check(theta)
-        while inside.dim() > 1:
+        while inside.dim() > theta.dim() - 1:
             inside = inside.all(-1)
-        safe = torch.where(inside[:, None], theta, anchor.to(theta))
-        lp = dist.log_prob(safe).reshape(-1)
+        safe = torch.where(inside[..., None], theta, anchor.to(theta))
+        lp = fast.log_prob(safe)
         return torch.where(inside, lp, torch.full_like(lp, float("-inf")))
 
     return log_prob
 
 
-class ManifoldPosterior:
+class ManifoldPosterior(BatchedPosterior):
     r"""Posterior :math:`\hat r(\theta, x \mid c)\, p(\theta \mid c)` on a manifold.
 
     Args:
@@ -74,6 +99,9 @@ class ManifoldPosterior:
         prior: a distribution with event_shape (D,), or a conditional prior ``context (B, *C)
             -> Distribution`` with batch_shape (B,).
         manifold: the parameter manifold; defaults to ``estimator.manifold``.
+        device: where the estimator and every computation go (``"cpu"``, ``"cuda"``, ...);
+            default: the estimator's device. The prior may stay on the CPU: its draws and
+            densities are moved.
 
     Observations ``x`` are single observations of shape ``x_shape`` (or ``(1, *x_shape)``),
     contexts likewise; :meth:`set_default_x` stores them as in sbi.
@@ -84,6 +112,7 @@ class ManifoldPosterior:
         estimator: nn.Module,
         prior: Distribution | Callable[[Tensor], Distribution],
         manifold: Manifold | None = None,
+        device: torch.device | str | None = None,
     ) -> None:
         if not isinstance(estimator, nn.Module):
             raise ValueError(f"estimator must be an nn.Module, got {type(estimator).__name__}")
@@ -100,6 +129,8 @@ class ManifoldPosterior:
                 f"prior has event_shape {tuple(prior.event_shape)} but the manifold {manifold!r} "
                 f"has points of size {manifold.D}"
             )
+        if device is not None:
+            estimator = estimator.to(torch.device(device))
         self.estimator = estimator.eval()
         self.prior = prior
         self.manifold = manifold
@@ -126,6 +157,12 @@ class ManifoldPosterior:
 
     def _batch_one(self, value: Tensor, shape: Sequence[int] | None, name: str) -> Tensor:
         value = torch.as_tensor(value, dtype=torch.float32, device=self._device)
+        if not torch.isfinite(value).all():
+            bad = int((~torch.isfinite(value)).sum())
+            raise ValueError(
+                f"{name} has {bad} non-finite entr{'y' if bad == 1 else 'ies'} (NaN or inf): "
+                f"the posterior is undefined there; check the observation"
+            )
         if shape is not None:
             shape = tuple(shape)
             if tuple(value.shape) == shape:
@@ -168,13 +205,13 @@ class ManifoldPosterior:
         if hasattr(est, "embed") and hasattr(est, "log_ratio_from_embedding"):
             with torch.no_grad():
                 emb = est.embed(xb, cb)
-            return lambda theta: est.log_ratio_from_embedding(theta, emb).reshape(-1)
+            return lambda theta: est.log_ratio_from_embedding(theta, emb)
 
         def full(theta: Tensor) -> Tensor:
             n = theta.shape[0]
             xs = xb.expand(n, *xb.shape[1:])
             cs = None if cb is None else cb.expand(n, *cb.shape[1:])
-            return est(theta, xs, cs).reshape(-1)
+            return est(theta, xs, cs)
 
         return full
 
@@ -191,9 +228,16 @@ class ManifoldPosterior:
         return self._with_prior(log_ratio, cb) if prior else log_ratio
 
     def _with_prior(
-        self, log_ratio: Callable[[Tensor], Tensor], cb: Tensor | None
+        self, log_ratio: Callable[[Tensor], Tensor], cb: Tensor | None, checked: bool = True
     ) -> Callable[[Tensor], Tensor]:
-        prior_log_prob = support_safe_log_prob(self._prior_dist(cb))
+        """log r + log p; ``checked=False`` skips the support check (for iterates that stay on
+        the manifold and in the prior's box by construction: MAP's projected steps)."""
+        dist = self._prior_dist(cb)
+        if checked:
+            prior_log_prob = support_safe_log_prob(dist)
+        else:
+            prior_log_prob = without_validation(dist).log_prob
+        prior_log_prob = on_device(prior_log_prob, distribution_device(dist))
 
         def log_post(theta: Tensor) -> Tensor:
             return log_ratio(theta) + prior_log_prob(theta)
@@ -211,7 +255,10 @@ class ManifoldPosterior:
             raise ValueError(
                 f"theta must have shape (*batch, {self.manifold.D}), got {tuple(theta.shape)}"
             )
-        return theta.reshape(-1, self.manifold.D), theta.shape[:-1]
+        flat = theta.reshape(-1, self.manifold.D)
+        if len(flat):
+            self.manifold.check(flat, "theta")
+        return flat, theta.shape[:-1]
 
     def log_prob(
         self, theta: Tensor, x: Tensor | None = None, context: Tensor | None = None
@@ -283,7 +330,8 @@ class ManifoldPosterior:
         xb, cb = self._single(x, context)
         with seeded(seed):
             init = self._sample_prior(cb, num_init_samples)
-        objective = self.potential(xb, cb, prior=prior)
+        log_ratio = self._log_ratio_fn(xb, cb)
+        objective = self._with_prior(log_ratio, cb, checked=False) if prior else log_ratio
         bounds = self._prior_box(cb)
         result = riemannian_map(
             objective,
@@ -347,13 +395,16 @@ class ManifoldPosterior:
             return_info: also return the SIRResult (with its effective sample size) or the
                 MCMCResult (with acceptance rates).
         """
-        shape = torch.Size([sample_shape] if isinstance(sample_shape, int) else sample_shape)
-        n = max(int(shape.numel()), 1)
+        shape = sample_shape_of(sample_shape)
+        n = int(shape.numel())
         if method not in ("sir", "mcmc"):
             raise ValueError(f"method must be 'sir' or 'mcmc', got {method!r}")
         if oversampling_factor < 1:
             raise ValueError(f"oversampling_factor must be >= 1, got {oversampling_factor}")
         xb, cb = self._single(x, context)
+        if n == 0:
+            empty = torch.empty(*shape, self.manifold.D, device=self._device)
+            return (empty, None) if return_info else empty  # type: ignore[return-value]
         log_ratio = self._log_ratio_fn(xb, cb)
         with seeded(seed):
             if method == "sir":

@@ -85,6 +85,14 @@ class Simulations:
     def __len__(self) -> int:
         return len(self.theta)
 
+    def to(self, device: torch.device | str) -> Simulations:
+        """The simulations with theta, x and the context table on ``device``; the integer
+        ``context_index`` stays on the CPU with the batching's index arithmetic."""
+        move = None if self.contexts is None else self.contexts.to(device)
+        return Simulations(
+            self.theta.to(device), self.x.to(device), move, self.context_index, self.grouped
+        )
+
     def rows(self, idx: Tensor) -> Batch:
         """The :class:`Batch` of rows ``idx``."""
         theta, x = self.theta[idx], self.x[idx]
