@@ -161,21 +161,25 @@ def _in_process(config, shards, simulator) -> Iterator[tuple[int, bytes]]:
         yield k, simulate_shard(config, k, simulator)
 
 
+def _shard_task(task: tuple[DatasetConfig, int]) -> tuple[int, bytes]:
+    config, shard = task
+    return shard, simulate_shard(config, shard)
+
+
 def _process_pool(config, shards, workers) -> Iterator[tuple[int, bytes]]:
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    pool = ProcessPoolExecutor(
-        workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
-    )
+    pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
+    finished = False
     try:
-        pending = {pool.submit(simulate_shard, config, k): k for k in shards}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in sorted(done, key=pending.__getitem__):
-                yield pending.pop(future), future.result()
+        yield from pool.imap_unordered(_shard_task, [(config, k) for k in shards])
+        finished = True
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        if finished:
+            pool.close()
+        else:  # an error or an interruption: stop the shards in flight at once
+            pool.terminate()
+        pool.join()
 
 
 def _ray(config, shards, workers, address) -> Iterator[tuple[int, bytes]]:
