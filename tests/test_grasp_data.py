@@ -278,3 +278,17 @@ def test_a_second_generator_is_refused_and_a_dead_ones_lock_taken_over(tmp_path,
     assert str(holder.pid) in lock.read_text()  # left behind by a process that is gone
     summary = generate_dataset(tmp_path, CONFIG, max_shards=1, show_progress=False, simulator=sim)
     assert summary["shards"] == 1 and not lock.exists()
+
+
+def test_shards_stream_one_at_a_time(full):
+    from simulators.grasping.data.shards import iter_shards, read_shard
+
+    root, _ = full
+    ds = GraspDataset(root)
+    streamed = list(iter_shards(root))
+    assert len(streamed) == 3
+    np.testing.assert_array_equal(np.concatenate([s["tsdf"] for s in streamed]), ds.tsdf)
+    small = read_shard(root / "shard-00000.npz", keys=("seeds", "reason"))
+    assert set(small) == {"seeds", "reason"}
+    with pytest.raises(ValueError, match="keys"):
+        read_shard(root / "shard-00000.npz", keys=("tsdf",))

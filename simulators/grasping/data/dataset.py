@@ -12,7 +12,6 @@ the workspace from a few scenes.
 from __future__ import annotations
 
 import os
-import zipfile
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -100,11 +99,7 @@ class SceneBatch:
 
 def _scene_count(path: Path) -> int:
     """Number of scenes of a shard, read from its small ``seeds`` member alone."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return len(data["seeds"])
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-        return len(read_shard(path)["seeds"])  # raises the error naming the shard
+    return len(read_shard(path, keys=("seeds",))["seeds"])
 
 
 class GraspDataset(torch.utils.data.Dataset):

@@ -148,7 +148,7 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
     scenes = grasps = 0
     skipped: list[int] = []
     for k in present:
-        shard = read_shard(shard_path(root, k))
+        shard = read_shard(shard_path(root, k), keys=("seeds", "reason", "skipped"))
         scenes += len(shard["seeds"])
         grasps += shard["reason"].size
         counts.update(REASONS[int(r)] for r in shard["reason"].ravel())

@@ -198,18 +198,25 @@ def write_shard(
     write_bytes_atomic(path, encode_shard(scenes, skipped, resolution, num_grasps))
 
 
-def read_shard(path: Path) -> dict[str, np.ndarray]:
-    """Load one shard; ValueError naming the file if it is unreadable or incomplete."""
+def read_shard(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.ndarray]:
+    """Load one shard's arrays ``keys`` (all by default; ``("seeds", "reason")`` reads no V).
+
+    Raises:
+        ValueError: naming the file, if it is unreadable, incomplete or inconsistent.
+    """
+    unknown = set(keys) - set(SHARD_KEYS)
+    if unknown or "seeds" not in keys:
+        raise ValueError(f"keys must include 'seeds' and come from {SHARD_KEYS}, got {keys}")
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {key: data[key] for key in SHARD_KEYS}
+            arrays = {key: data[key] for key in keys}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(
             f"shard {str(path)!r} is corrupt or incomplete ({type(err).__name__}: "
             f"{err}); delete it and run the generation again to rewrite it"
         ) from err
     s = len(arrays["seeds"])
-    for key in ("tsdf", "pose", "bbox", "grasps", "success", "reason", "objects"):
+    for key in set(keys) - {"seeds", "skipped"}:
         if len(arrays[key]) != s:
             raise ValueError(
                 f"shard {str(path)!r} is inconsistent: {key} has {len(arrays[key])} "
