@@ -9,11 +9,14 @@ byte, and a run stopped at any point resumes from the shards on disk.
 
 - ``"local"`` (default): a pool of ``workers`` processes (default: all cores), started with
   ``spawn`` (a fork of a process holding PyBullet or OpenMP state is not safe); one worker is this
-  process itself, with no pool.
-- ``"ray"``: Ray's task API, one task per shard with ``num_cpus=1``. With ``address`` it joins a
+  process itself, with no pool. As with any ``spawn`` pool, a script that calls
+  ``generate_dataset`` must do so under ``if __name__ == "__main__":``.
+- ``"ray"``: Ray's task API, one task per shard with ``num_cpus=1`` (a task lost with its node is
+  rerun, up to 3 times; an error inside a task stops the run). With ``address`` it joins a
   running cluster (``ray start --head`` on one machine, ``ray start --address ...`` on the others;
   this package must be installed on every node and the dataset's object set readable there);
-  without it, it uses the Ray instance this process already started, or starts a local one of
+  without it, it uses the Ray instance this process already started (whatever the address), or
+  starts a local one of
   ``workers`` CPUs and shuts it down afterwards.
 
 Each worker process keeps one ``GraspSimulator`` per object set for all its shards, with one
@@ -192,7 +195,8 @@ def _ray(config, shards, workers, address) -> Iterator[tuple[int, bytes]]:
         else:
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(simulate_shard)
+        # a shard is a pure function of its index: rerunning one lost with its node is safe
+        task = ray.remote(num_cpus=1, max_retries=3)(simulate_shard)
         refs = {task.remote(config, k): k for k in shards}
         try:
             while refs:
