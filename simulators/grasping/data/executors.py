@@ -12,12 +12,11 @@ byte, and a run stopped at any point resumes from the shards on disk.
   process itself, with no pool. As with any ``spawn`` pool, a script that calls
   ``generate_dataset`` must do so under ``if __name__ == "__main__":``.
 - ``"ray"``: Ray's task API, one task per shard with ``num_cpus=1`` (a task lost with its node is
-  rerun, up to 3 times; an error inside a task stops the run). With ``address`` it joins a
-  running cluster (``ray start --head`` on one machine, ``ray start --address ...`` on the others;
-  this package must be installed on every node and the dataset's object set readable there);
-  without it, it uses the Ray instance this process already started (whatever the address), or
-  starts a local one of
-  ``workers`` CPUs and shuts it down afterwards.
+  rerun, up to 3 times; an error inside a task stops the run). If this process has already
+  connected to Ray, that connection is used. Otherwise, with ``address`` it joins a running
+  cluster (``ray start --head`` on one machine, ``ray start --address ...`` on the others; this
+  package must be installed on every node and the dataset's object set readable there), and
+  without it, it starts a local instance of ``workers`` CPUs and shuts it down afterwards.
 
 Each worker process keeps one ``GraspSimulator`` per object set for all its shards, with one
 torch thread.
