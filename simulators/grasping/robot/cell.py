@@ -1,0 +1,336 @@
+r"""The UR5 cell: a grasp h executed by the arm, from the home configuration to the lift.
+
+``ArmCell`` owns a second pybullet client holding the arm (with the hand on its flange, its
+fingers open) and a copy of the scene's table and object; the grasp itself runs in the
+simulator's client with the floating hand (``hand.trial.GraspTrial``), whose pose the arm's
+flange would hold. One grasp h = (x, q), approach axis a, pre-grasp distance d:
+
+1. **Reachability** (``reachable``): IK of the pre-grasp pose (x - d a, q), then the straight
+   Cartesian approach to h and the lift by ``lift_height`` followed by IK seeded from the
+   previous waypoint (``approach_steps`` and ``lift_steps`` waypoints); a pose without an
+   IK solution inside the tolerances, or a waypoint whose joints jump by more than
+   ``max_joint_step`` (a wrist flip: the TCP would leave the line), is ``"unreachable"``.
+2. **Path** (``plan``): a collision-free joint path home -> pre-grasp against the table and V
+   (the robot's knowledge, ``collision``), by ``planner.plan_path``; a pre-grasp in collision
+   with V or no path within the budget is ``"no_path"``. The approach and the lift are
+   Cartesian moves, not planned: the hand meets the object there by design.
+3. **Execution**: the smoothed path, time-parameterised within the velocity limits, is
+   tracked by the arm's position controllers in physics, against the *true* table and object;
+   any contact of the arm or its hand with them is ``"arm_collision"``. The arm's links (all
+   but the hand, whose contacts are the trial's business) are then checked against the true
+   table and object along the approach and the lift waypoints: contact is ``"arm_collision"``.
+4. **Grasp**: the hand trial from the pre-grasp (approach to h, close, lift by the arm's TCP
+   path, hold), whose outcome ("collision", "no_contact", "slipped", "success") is the grasp's.
+
+The seed of a grasp's random choices (IK restarts, the planner) is a hash of h and of the
+scene's seed, so a grasp's outcome is a function of (h, scene) alone.
+
+**Retry** (the paper recomputes h, at most 3 times, when the planner fails): a grasp planner
+calls ``reachable(h)`` and ``plan(h)``, cheap next to a trial, before it commits to h, and
+draws a new h when they fail (``benchmarks/arm_planning.py`` reports first-try and
+with-retries rates).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+
+from simulators.grasping.hand.model import HandGeometry, quat_to_matrix
+from simulators.grasping.hand.trial import GraspTrial, Outcome
+from simulators.grasping.robot.collision import (
+    ArmCollisionChecker,
+    CollisionConfig,
+    VoxelObstacles,
+)
+from simulators.grasping.robot.kinematics import IKConfig, UR5Arm
+from simulators.grasping.robot.planner import (
+    PlannerConfig,
+    PlanResult,
+    Trajectory,
+    plan_path,
+    time_parameterise,
+)
+from simulators.grasping.robot.ur5 import UR5Config
+from simulators.grasping.world.scene import SceneConfig, World
+
+__all__ = ["ArmConfig", "Reach", "ArmReport", "ArmCell", "grasp_seed"]
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """The cell's parameters (defaults documented in the modules they configure).
+
+    Args:
+        robot: the UR5 and what it carries.
+        ik: inverse kinematics.
+        collision: the collision model's margins.
+        planner: path planning and time parameterisation.
+        approach_steps: Cartesian waypoints from the pre-grasp to h.
+        lift_steps: Cartesian waypoints of the lift.
+        max_joint_step: largest joint change between Cartesian waypoints (rad).
+        settle_steps: physics steps after the trajectory before the tracking is measured.
+        contact_every: physics steps between contact checks while executing.
+        position_gain: the position controllers' gain (pybullet's Kp).
+    """
+
+    robot: UR5Config = field(default_factory=UR5Config)
+    ik: IKConfig = field(default_factory=IKConfig)
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    approach_steps: int = 10
+    lift_steps: int = 5
+    max_joint_step: float = 0.35
+    settle_steps: int = 40
+    contact_every: int = 4
+    position_gain: float = 0.2
+
+
+@dataclass(frozen=True)
+class Reach:
+    """IK of one grasp: pre-grasp, approach and lift configurations.
+
+    Attributes:
+        q_pregrasp: (6,) at the pre-grasp pose, or None.
+        waypoints: (A + L, 6) approach (ending at h) then lift configurations, or None.
+        position_error: worst TCP position error over all of them (m).
+        angle_error: worst TCP angle error (rad).
+        seconds: wall time of the IK.
+    """
+
+    q_pregrasp: np.ndarray | None
+    waypoints: np.ndarray | None
+    position_error: float
+    angle_error: float
+    seconds: float
+
+    @property
+    def success(self) -> bool:
+        return self.q_pregrasp is not None and self.waypoints is not None
+
+
+@dataclass
+class ArmReport:
+    """What the last ``ArmCell.run`` did (for benchmarks and pictures).
+
+    Attributes:
+        reason: the outcome's reason.
+        reach: the IK answer.
+        plan: the planner's answer (None if not reached).
+        trajectory: the executed trajectory (None if not reached).
+        tracking_error: TCP position error at the end of the execution (m).
+        execute_seconds: wall time of the execution in physics.
+    """
+
+    reason: str
+    reach: Reach | None = None
+    plan: PlanResult | None = None
+    trajectory: Trajectory | None = None
+    tracking_error: float = float("nan")
+    execute_seconds: float = 0.0
+
+
+def grasp_seed(h, scene_seed: int) -> int:
+    """A 32-bit seed from the bytes of h (7,) float64 and the scene's seed."""
+    data = np.asarray(h, dtype=np.float64).tobytes() + str(int(scene_seed)).encode()
+    return int.from_bytes(hashlib.sha256(data).digest()[:4], "little")
+
+
+class ArmCell:
+    """The arm that executes grasps in the scenes of one object set (module docstring).
+
+    Args:
+        objects: the object set (to rebuild a scene's object in the arm's client).
+        trial: the floating-hand trial runner of the simulator (its world is the scene's).
+        scene_config: the world's configuration.
+        hand: the hand's geometry.
+        config: the cell's parameters.
+    """
+
+    def __init__(
+        self,
+        objects,
+        trial: GraspTrial,
+        scene_config: SceneConfig | None = None,
+        hand: HandGeometry | None = None,
+        config: ArmConfig | None = None,
+    ) -> None:
+        self.objects = objects
+        self.trial = trial
+        self.scene_config = scene_config or SceneConfig()
+        self.hand = hand or HandGeometry()
+        self.config = config or ArmConfig()
+        self.client = pb.connect(pb.DIRECT)
+        pb.setPhysicsEngineParameter(
+            fixedTimeStep=trial.config.time_step,
+            numSolverIterations=trial.config.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=self.client,
+        )
+        self.arm = UR5Arm(self.client, self.config.robot, self.hand, self.config.ik)
+        self.checker = ArmCollisionChecker(self.arm, self.config.collision)
+        names = self.arm.link_index
+        hand_links = {names[n] for n in names if n.startswith(("palm", "finger", "tcp"))}
+        n_links = pb.getNumJoints(self.arm.body, physicsClientId=self.client)
+        self.arm_links = {-1, *range(n_links)} - hand_links
+        self.world: World | None = None
+        self._state: int | None = None
+        self._scene_seed = 0
+        self.last: ArmReport | None = None
+
+    def close(self) -> None:
+        """Disconnect the arm's client."""
+        if getattr(self, "client", None) is not None:
+            try:
+                pb.disconnect(physicsClientId=self.client)
+            except pb.error:
+                pass
+            self.client = None
+
+    # ------------------------------------------------------------------- scene
+    def set_scene(self, latent, fine_volume) -> None:
+        """Rebuild the table and object of ``latent`` in the arm's client (unless current)
+        and take V (the fine ``TSDFVolume``) as the planner's obstacles."""
+        if self.world is None or self.world.latent != latent:
+            if self.world is not None:
+                self.world.remove()
+            self.world = World(self.client, latent, self.objects, self.scene_config)
+            self.arm.set_joints(self.arm.home)
+            if self._state is not None:
+                pb.removeState(self._state, physicsClientId=self.client)
+            self._state = pb.saveState(physicsClientId=self.client)
+            v = fine_volume
+            self.checker.set_obstacles(
+                VoxelObstacles(v.grid, v.size, v.origin, self.config.collision.min_height)
+            )
+            self._scene_seed = int(latent.seed)
+
+    def _reset(self) -> None:
+        pb.restoreState(self._state, physicsClientId=self.client)
+        self.arm.set_joints(self.arm.home)
+
+    # -------------------------------------------------------------- kinematics
+    def reachable(self, h) -> Reach:
+        """IK of the pre-grasp, approach and lift of h (7,) (module docstring, step 1)."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        h = np.asarray(h, dtype=float)
+        x, q = h[:3], h[3:]
+        a = quat_to_matrix(q)[:, 2]
+        d = self.trial.config.pregrasp_distance
+        rng = np.random.default_rng(grasp_seed(h, self._scene_seed))
+        first = self.arm.ik(x - d * a, q, rng=rng)
+        if not first.success:
+            return Reach(None, None, np.inf, np.inf, time.perf_counter() - t0)
+        lift = self.trial.config.lift_height
+        targets = [
+            x - d * a * (1 - i / cfg.approach_steps) for i in range(1, cfg.approach_steps + 1)
+        ]
+        targets += [
+            x + np.array([0.0, 0.0, lift * i / cfg.lift_steps])
+            for i in range(1, cfg.lift_steps + 1)
+        ]
+        R = quat_to_matrix(q)
+        qs, prev = [], first.q
+        worst_p, worst_a = first.position_error, first.angle_error
+        for target in targets:
+            qn = self.arm.ik_near(target, q, prev)
+            dp, da = self.arm.pose_error(qn, target, R)
+            ok = dp <= cfg.ik.position_tolerance and da <= cfg.ik.angle_tolerance
+            if not ok or np.max(np.abs(qn - prev)) > cfg.max_joint_step:
+                return Reach(first.q, None, np.inf, np.inf, time.perf_counter() - t0)
+            worst_p, worst_a = max(worst_p, dp), max(worst_a, da)
+            qs.append(qn)
+            prev = qn
+        self.arm.set_joints(self.arm.home)
+        return Reach(first.q, np.array(qs), worst_p, worst_a, time.perf_counter() - t0)
+
+    def plan(self, reach: Reach, h) -> PlanResult:
+        """A path home -> pre-grasp against the table and V (module docstring, step 2)."""
+        return plan_path(
+            self.checker,
+            self.arm.home,
+            reach.q_pregrasp,
+            self.config.planner,
+            seed=grasp_seed(h, self._scene_seed),
+        )
+
+    # --------------------------------------------------------------- execution
+    def _touches(self, links: set[int] | None = None, bodies=None) -> bool:
+        c = self.client
+        bodies = bodies or (self.world.table_id, self.world.object_id)
+        for body in bodies:
+            for pt in pb.getClosestPoints(self.arm.body, body, 0.0, physicsClientId=c):
+                if links is None or pt[3] in links:
+                    return True
+        return False
+
+    def execute(self, trajectory: Trajectory) -> tuple[bool, float]:
+        """Track ``trajectory`` with the position controllers in physics against the true
+        scene; (no contact with the table or the object, final TCP position error (m))."""
+        cfg = self.config
+        c = self.client
+        arm = self.arm
+        forces = [cfg.robot.max_joint_force] * 6
+        gains = [cfg.position_gain] * 6
+        n = len(trajectory.t)
+        for k in range(n + cfg.settle_steps):
+            i = min(k, n - 1)
+            pb.setJointMotorControlArray(
+                arm.body,
+                arm.joints,
+                pb.POSITION_CONTROL,
+                targetPositions=list(trajectory.q[i]),
+                targetVelocities=list(trajectory.qd[i] if k < n else np.zeros(6)),
+                forces=forces,
+                positionGains=gains,
+                physicsClientId=c,
+            )
+            pb.stepSimulation(physicsClientId=c)
+            if k % cfg.contact_every == 0 and pb.getContactPoints(
+                bodyA=arm.body, physicsClientId=c
+            ):
+                return False, float("nan")
+        reached = arm.link_pose(arm.tcp_link)[:3, 3]
+        target = arm.tcp_pose(trajectory.q[-1])[:3, 3]
+        return True, float(np.linalg.norm(reached - target))
+
+    def run(self, h, tau: float, park: bool = True, observe=None) -> Outcome:
+        """Execute grasp h (7,) with finger torque ``tau`` through the whole chain; the
+        scene must have been set (``set_scene``). ``observe`` is passed to the trial."""
+        if self.world is None:
+            raise RuntimeError("ArmCell: call set_scene(latent, fine_volume) first")
+        h = np.asarray(h, dtype=float)
+        report = ArmReport("unreachable")
+        self.last = report
+        report.reach = reach = self.reachable(h)
+        if not reach.success:
+            return Outcome(False, "unreachable", 0)
+        report.reason = "no_path"
+        report.plan = self.plan(reach, h)
+        if not report.plan.success:
+            return Outcome(False, "no_path", 0)
+        traj = time_parameterise(
+            report.plan.path, self.config.robot.velocity_limits, self.config.planner
+        )
+        report.trajectory = traj
+        self._reset()
+        t0 = time.perf_counter()
+        clear, report.tracking_error = self.execute(traj)
+        report.execute_seconds = time.perf_counter() - t0
+        report.reason = "arm_collision"
+        if not clear:
+            return Outcome(False, "arm_collision", 0)
+        self._reset()
+        for qw in reach.waypoints:
+            self.arm.set_joints(qw, fingers=False)
+            if self._touches(self.arm_links):
+                return Outcome(False, "arm_collision", 0)
+        self._reset()
+        outcome = self.trial.run(h[:3], h[3:], tau, park=park, observe=observe)
+        report.reason = outcome.reason
+        return outcome

@@ -1,0 +1,260 @@
+r"""The UR5 body in a pybullet client: forward kinematics and inverse kinematics with restarts.
+
+**IK.** For a target TCP pose (x*, R*) the joint angles q in Q = [-pi, pi]^6 are sought with
+pybullet's damped least squares (``calculateInverseKinematics``, IK_DLS):
+
+    dq = J^T (J J^T + lambda^2 I)^{-1} e,     e = (x* - x(q), orientation error),
+
+run from several starts: the home configuration, then ``restarts`` draws uniform in Q from
+a seeded generator. Each start is refined for up to ``rounds`` calls (every call iterates
+``iterations`` DLS steps from the previous result), the angles are wrapped into Q, and a
+candidate is **accepted only when forward kinematics confirms it**: position error
+|x(q) - x*| <= ``position_tolerance`` (1 mm) and rotation angle of R(q)^T R* <=
+``angle_tolerance`` (1 degree). Among accepted candidates the one nearest the home
+configuration (Euclidean norm in joint space, each joint moved by the 2 pi turn that brings it
+nearest home within the limits) is returned. No accepted candidate: the pose is unreachable
+(``IKResult.success`` False); nothing raises.
+
+The hand's finger joints are not ancestors of the TCP link, so their Jacobian columns are zero
+and DLS leaves them where they are (open).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from simulators.grasping.hand.controller import HandController
+from simulators.grasping.hand.model import HandGeometry, quat_to_matrix, wxyz_to_xyzw
+from simulators.grasping.robot.ur5 import ARM_JOINTS, UR5Config, write_ur5_urdf
+
+__all__ = ["IKConfig", "IKResult", "UR5Arm", "rotation_angle"]
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Inverse kinematics parameters.
+
+    Args:
+        restarts: random starts after the home start.
+        rounds: pybullet IK calls per start (each refines the previous result).
+        iterations: DLS iterations per call.
+        residual: pybullet's residual threshold.
+        position_tolerance: accepted TCP position error (m).
+        angle_tolerance: accepted TCP rotation error (rad).
+        enough: stop after this many accepted candidates (the nearest to home is kept).
+    """
+
+    restarts: int = 12
+    rounds: int = 4
+    iterations: int = 60
+    residual: float = 1e-6
+    position_tolerance: float = 1e-3
+    angle_tolerance: float = np.deg2rad(1.0)
+    enough: int = 3
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """One IK answer.
+
+    Attributes:
+        q: (6,) joint angles, or None when no start met the tolerances.
+        position_error: |x(q) - x*| of q (m), inf without a solution.
+        angle_error: rotation angle between R(q) and R* (rad), inf without a solution.
+        starts: starts tried.
+    """
+
+    q: np.ndarray | None
+    position_error: float = float("inf")
+    angle_error: float = float("inf")
+    starts: int = 0
+
+    @property
+    def success(self) -> bool:
+        return self.q is not None
+
+
+def rotation_angle(R1: np.ndarray, R2: np.ndarray) -> float:
+    """Angle (rad) of the rotation R1^T R2, from its trace."""
+    c = (np.trace(R1.T @ R2) - 1.0) / 2.0
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+class UR5Arm:
+    """A UR5 body (``ur5.ur5_urdf``) with the hand on its flange, fixed at the configured base.
+
+    Args:
+        client: pybullet client id.
+        config: the arm.
+        hand: the hand's geometry; None loads the arm without the hand.
+        ik: inverse kinematics parameters.
+    """
+
+    def __init__(
+        self,
+        client: int,
+        config: UR5Config | None = None,
+        hand: HandGeometry | None = None,
+        ik: IKConfig | None = None,
+    ) -> None:
+        self.client = client
+        self.config = config or UR5Config()
+        self.hand = hand
+        self.ik_config = ik or IKConfig()
+        base = self.config.base_matrix()
+        yaw = self.config.base_yaw
+        self.body = pb.loadURDF(
+            write_ur5_urdf(self.config, hand),
+            tuple(base[:3, 3]),
+            (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)),
+            useFixedBase=True,
+            flags=pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_IMPLICIT_CYLINDER,
+            physicsClientId=client,
+        )
+        names = {}
+        movable = []
+        for j in range(pb.getNumJoints(self.body, physicsClientId=client)):
+            info = pb.getJointInfo(self.body, j, physicsClientId=client)
+            names[info[12].decode()] = j  # child link name -> link index
+            names[info[1].decode()] = j
+            if info[2] != pb.JOINT_FIXED:
+                movable.append(j)
+        self.joints = [names[n] for n in ARM_JOINTS]
+        self.movable = movable
+        self._ik_slots = [movable.index(j) for j in self.joints]
+        self.tcp_link = names["tcp"]
+        self.flange_link = names["flange"]
+        self.camera_link = names["camera"]
+        self.link_index = names
+        self.lower = np.array([lo for lo, _ in self.config.joint_limits])
+        self.upper = np.array([hi for _, hi in self.config.joint_limits])
+        self.home = np.array(self.config.home, dtype=float)
+        self.fingers = HandController(client, self.body) if hand is not None else None
+        self.set_joints(self.home)
+
+    # ------------------------------------------------------------------ state
+    def set_joints(self, q, fingers: bool = True) -> None:
+        """Teleport the arm to q (6,) at rest (no stepping); ``fingers``: open the fingers too
+        (collision checks skip it: nothing else moves them)."""
+        for j, v in zip(self.joints, np.asarray(q, dtype=float), strict=True):
+            pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
+        if fingers and self.fingers is not None:
+            self.fingers.reset_open()
+
+    def joint_positions(self) -> np.ndarray:
+        """(6,) current arm joint angles."""
+        states = pb.getJointStates(self.body, self.joints, physicsClientId=self.client)
+        return np.array([s[0] for s in states])
+
+    def link_pose(self, link: int) -> np.ndarray:
+        """(4, 4) world pose of a link's URDF frame (forward kinematics of the current state)."""
+        state = pb.getLinkState(
+            self.body, link, computeForwardKinematics=True, physicsClientId=self.client
+        )
+        T = np.eye(4)
+        T[:3, :3] = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+        T[:3, 3] = state[4]
+        return T
+
+    def tcp_pose(self, q=None) -> np.ndarray:
+        """(4, 4) TCP pose in S at q (default: the current state; q moves the arm there)."""
+        if q is not None:
+            self.set_joints(q)
+        return self.link_pose(self.tcp_link)
+
+    def camera_extrinsic(self, q=None) -> np.ndarray:
+        """(4, 4) world -> camera transform (OpenCV axes) at q, from forward kinematics."""
+        if q is not None:
+            self.set_joints(q)
+        T = self.link_pose(self.camera_link)
+        ext = np.eye(4)
+        ext[:3, :3] = T[:3, :3].T
+        ext[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+        return ext
+
+    def wrap(self, q: np.ndarray) -> np.ndarray:
+        """q with every joint shifted by whole turns to the value nearest home inside the limits."""
+        q = np.asarray(q, dtype=float).copy()
+        for i in range(6):
+            best = None
+            for k in (-2, -1, 0, 1, 2):
+                v = q[i] + 2 * np.pi * k
+                if self.lower[i] - 1e-9 <= v <= self.upper[i] + 1e-9 and (
+                    best is None or abs(v - self.home[i]) < abs(best - self.home[i])
+                ):
+                    best = v
+            q[i] = np.clip(best if best is not None else q[i], self.lower[i], self.upper[i])
+        return q
+
+    # --------------------------------------------------------------------- IK
+    def pose_error(self, q: np.ndarray, position, R: np.ndarray) -> tuple[float, float]:
+        """(position error (m), angle error (rad)) of the TCP at q against (position, R)."""
+        T = self.tcp_pose(q)
+        return float(np.linalg.norm(T[:3, 3] - position)), rotation_angle(T[:3, :3], R)
+
+    def _refine(self, start: np.ndarray, position, orn) -> np.ndarray:
+        cfg = self.ik_config
+        q = start
+        for _ in range(cfg.rounds):
+            self.set_joints(q)
+            full = pb.calculateInverseKinematics(
+                self.body,
+                self.tcp_link,
+                list(position),
+                orn,
+                maxNumIterations=cfg.iterations,
+                residualThreshold=cfg.residual,
+                physicsClientId=self.client,
+            )
+            q = self.wrap(np.array([full[s] for s in self._ik_slots]))
+        return q
+
+    def ik_near(self, position, quaternion, q_seed) -> np.ndarray:
+        """IK refined from ``q_seed`` (6,) alone (a continuation along a Cartesian line); the
+        caller checks the error (``pose_error``)."""
+        q = self._refine(
+            np.asarray(q_seed, dtype=float),
+            np.asarray(position, dtype=float),
+            wxyz_to_xyzw(quaternion),
+        )
+        return q
+
+    def ik(
+        self, position, quaternion, rng: np.random.Generator | None = None, seed: int = 0
+    ) -> IKResult:
+        """Joint angles placing the TCP at (position (3,), quaternion (w, x, y, z)) (module
+        docstring); an unreachable pose gives ``IKResult(q=None)``.
+
+        Args:
+            position: TCP position in S (m).
+            quaternion: TCP orientation, unit (w, x, y, z).
+            rng: generator of the random starts (default: ``numpy.random.default_rng(seed)``).
+            seed: seed of the default generator.
+        """
+        cfg = self.ik_config
+        position = np.asarray(position, dtype=float)
+        R = quat_to_matrix(quaternion)
+        orn = wxyz_to_xyzw(quaternion)
+        rng = rng if rng is not None else np.random.default_rng(seed)
+        starts = [self.home] + [rng.uniform(self.lower, self.upper) for _ in range(cfg.restarts)]
+        best: tuple[float, np.ndarray, float, float] | None = None
+        accepted = 0
+        tried = 0
+        for start in starts:
+            tried += 1
+            q = self._refine(start, position, orn)
+            dp, da = self.pose_error(q, position, R)
+            if dp <= cfg.position_tolerance and da <= cfg.angle_tolerance:
+                accepted += 1
+                dist = float(np.linalg.norm(q - self.home))
+                if best is None or dist < best[0]:
+                    best = (dist, q, dp, da)
+                if accepted >= cfg.enough:
+                    break
+        self.set_joints(self.home)
+        if best is None:
+            return IKResult(None, starts=tried)
+        return IKResult(best[1], best[2], best[3], tried)
