@@ -38,6 +38,7 @@ from simulators.grasping.perception.camera import CameraIntrinsics, camera_extri
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
 from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth
 from simulators.grasping.prior import PriorConfig, grasp_prior
+from simulators.grasping.robot.cell import ArmCell
 from simulators.grasping.world.objects import ObjectSet
 from simulators.grasping.world.objects import object_set as get_object_set
 from simulators.grasping.world.scene import Latent, SceneConfig, World, sample_latent
@@ -178,13 +179,19 @@ class GraspSimulator:
             "pybullet:objects" (evaluation only), a folder of meshes / URDFs, or an
             ``ObjectSet``; unknown names raise ValueError, missing folders FileNotFoundError.
         config: simulator configuration.
+        arm: None, the floating hand (the default: cheap, for data generation), or "ur5":
+            every grasp is executed by the UR5 arm through IK, a planned path and the lift
+            (``robot.cell``), adding the reasons "unreachable", "no_path", "arm_collision".
     """
 
     def __init__(
         self,
         object_set: str | os.PathLike | ObjectSet = "train",
         config: SimulatorConfig | None = None,
+        arm: str | None = None,
     ) -> None:
+        if arm not in (None, "ur5"):
+            raise ValueError(f"arm must be None (the floating hand) or 'ur5', got {arm!r}")
         self.objects = get_object_set(object_set)
         self.config = config or SimulatorConfig()
         self.extrinsics = np.stack(
@@ -193,10 +200,18 @@ class GraspSimulator:
         self.client = pb.connect(pb.DIRECT)
         self._trial = GraspTrial(self.client, config=self.config.trial, geometry=self.config.hand)
         self._world: World | None = None
+        self.arm = arm
+        self._cell = (
+            ArmCell(self.objects, self._trial, self.config.scene, self.config.hand)
+            if arm == "ur5"
+            else None
+        )
 
     # ---------------------------------------------------------------- lifetime
     def close(self) -> None:
         """Disconnect the pybullet client (the simulator is unusable afterwards)."""
+        if getattr(self, "_cell", None) is not None:
+            self._cell.close()
         if getattr(self, "client", None) is not None:
             with contextlib.suppress(Exception):  # already gone, e.g. at interpreter exit
                 pb.disconnect(physicsClientId=self.client)
@@ -295,6 +310,9 @@ class GraspSimulator:
     def _run(self, arr: np.ndarray, scene: Scene) -> list[Outcome]:
         self.world(scene.latent)
         tau = scene.latent.tau
+        if self._cell is not None:
+            self._cell.set_scene(scene.latent, scene.fine_volume)
+            return [self._cell.run(row, tau) for row in arr]
         return [self._trial.run(row[:3], row[3:], tau) for row in arr]
 
     @property
