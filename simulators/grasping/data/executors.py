@@ -153,6 +153,13 @@ def simulate_shard(
     return encode_shard(scenes, skipped, sim.config.resolution, config.grasps_per_scene)
 
 
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the system has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
+
+
 def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
@@ -261,7 +268,7 @@ def run_shards(
     """
     check_executor(executor, workers, address, simulator)
     shards = list(shards)
-    workers = int(workers or os.cpu_count() or 1)
+    workers = int(workers or available_cores())
     if executor == "ray":
         return _ray(config, shards, workers, address)
     if simulator is not None or workers == 1 or len(shards) <= 1:
