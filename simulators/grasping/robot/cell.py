@@ -331,6 +331,7 @@ class ArmCell:
             if self._touches(self.arm_links):
                 return Outcome(False, "arm_collision", 0)
         self._reset()
-        outcome = self.trial.run(h[:3], h[3:], tau, park=park, observe=observe)
+        extra = {} if observe is None else {"observe": observe}
+        outcome = self.trial.run(h[:3], h[3:], tau, park=park, **extra)
         report.reason = outcome.reason
         return outcome
