@@ -15,7 +15,13 @@ from torch.distributions import constraints
 
 from sbi_manifold.manifolds import DEFAULT_ATOL
 
-__all__ = ["SphereConstraint", "sphere", "ProductConstraint", "resolve_validate"]
+__all__ = [
+    "SphereConstraint",
+    "sphere",
+    "ProductConstraint",
+    "resolve_validate",
+    "is_sphere_constraint",
+]
 
 
 class SphereConstraint(constraints.Constraint):
@@ -41,6 +47,16 @@ class SphereConstraint(constraints.Constraint):
 
 #: The unit-sphere constraint with the default tolerance.
 sphere = SphereConstraint()
+
+
+def is_sphere_constraint(constraint: object) -> bool:
+    """Whether ``constraint`` is a unit-sphere support: this module's :class:`SphereConstraint`
+    or pyro's ``constraints.sphere`` (the support of ``pyro.distributions.ProjectedNormal``),
+    recognised without importing pyro."""
+    if isinstance(constraint, SphereConstraint):
+        return True
+    kind = type(constraint)
+    return kind.__name__ == "_Sphere" and kind.__module__.startswith("pyro.")
 
 
 class ProductConstraint(constraints.Constraint):

@@ -168,6 +168,17 @@ class PowerSphericalMixture(Distribution):
         # A two-term sum is commutative in floating point: exact symmetry under x -> -x.
         return torch.logsumexp(torch.stack([plus, minus], dim=-1), dim=-1) - math.log(2.0)
 
+    def _density_constants(self) -> tuple[Tensor, Tensor]:
+        """(log C'_k + log w_k, ||nu_k||^2), shape (*batch, K) each, computed once per set of
+        parameter values (the tensors' version counters key the cache)."""
+        key = tuple((id(t), t._version) for t in (self.locs, self.concentration, self.weights))
+        cached = getattr(self, "_constants_cache", None)
+        if cached is None or cached[0] != key:
+            norm = _log_normalizer_half(self.concentration, self.dim) + torch.log(self.weights)
+            cached = (key, norm, (self.locs * self.locs).sum(-1))
+            self._constants_cache = cached
+        return cached[1], cached[2]
+
     def log_prob(self, value: Tensor) -> Tensor:
         """Log density at points ``value`` (..., d) broadcastable with the batch.
 
@@ -218,17 +229,16 @@ class PowerSphericalMixture(Distribution):
         return second - self.mean**2
 
 
-def _gram_halves(value: Tensor, locs: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    r"""(a, b, x) with :math:`a = \|x - \nu_k\|^2`, :math:`b = \|x + \nu_k\|^2` (..., K) from one
+def _gram_halves(value: Tensor, locs: Tensor, locs_sq: Tensor) -> tuple[Tensor, Tensor]:
+    r"""(a, b) with :math:`a = \|x - \nu_k\|^2`, :math:`b = \|x + \nu_k\|^2` (..., K) from one
     matrix product :math:`t = x \nu^\top`: :math:`\|x\|^2 + \|\nu\|^2 \mp 2t`.
 
     Negating x negates t exactly (IEEE rounding is symmetric), so a and b swap bit for bit and
     the antipodal mixture stays exactly symmetric.
     """
-    x = value.unsqueeze(-2)
-    t = (x @ locs.transpose(-1, -2)).squeeze(-2)
-    sq = (value * value).sum(-1, keepdim=True) + (locs * locs).sum(-1)
-    return (sq - 2.0 * t).clamp_min(0.0), (sq + 2.0 * t).clamp_min(0.0), x
+    t = (value.unsqueeze(-2) @ locs.transpose(-1, -2)).squeeze(-2)
+    sq = (value * value).sum(-1, keepdim=True) + locs_sq
+    return (sq - 2.0 * t).clamp_min(0.0), (sq + 2.0 * t).clamp_min(0.0)
 
 
 class _MixtureLogProb(torch.autograd.Function):
@@ -249,9 +259,9 @@ class _MixtureLogProb(torch.autograd.Function):
     @staticmethod
     def forward(ctx, value: Tensor, mix: PowerSphericalMixture) -> Tensor:  # noqa: D102
         kappa = mix.concentration
-        a, b, _ = _gram_halves(value, mix.locs)
+        norm, locs_sq = mix._density_constants()
+        a, b = _gram_halves(value, mix.locs, locs_sq)
         tiny = torch.finfo(value.dtype).tiny
-        norm = _log_normalizer_half(kappa, mix.dim) + torch.log(mix.weights)
         # log1p near the mode keeps full precision where the density peaks.
         log_plus = torch.where(
             a < b, torch.log1p(-a.clamp(max=2.0) / 4.0), torch.log(b.clamp_min(tiny) / 4.0)

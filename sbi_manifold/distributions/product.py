@@ -8,8 +8,9 @@ For factors :math:`p_1, \dots, p_m` on manifolds :math:`M_1, \dots, M_m` with am
 
 Any ``torch.distributions.Distribution`` whose event shape is 1-D is accepted (sbi's
 ``BoxUniform`` included). The manifold of a factor is its ``manifold`` attribute when it has
-one, a sphere when its support is :data:`~sbi_manifold.distributions.constraints.sphere`, and
-Euclidean space otherwise.
+one, a sphere when its support is :data:`~sbi_manifold.distributions.constraints.sphere` or
+pyro's ``constraints.sphere`` (so ``pyro.distributions.ProjectedNormal`` is a factor on
+:math:`S^{d-1}`), and Euclidean space otherwise.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from torch.distributions import Distribution
 
 from sbi_manifold.distributions.constraints import (
     ProductConstraint,
-    SphereConstraint,
+    is_sphere_constraint,
     resolve_validate,
 )
 from sbi_manifold.manifolds import Euclidean, Manifold, Product, Sphere
@@ -40,7 +41,7 @@ def manifold_of(distribution: Distribution) -> Manifold:
         support = distribution.support
     except NotImplementedError:
         support = None
-    if isinstance(support, SphereConstraint) and n >= 2:
+    if is_sphere_constraint(support) and n >= 2:
         return Sphere(n - 1)
     return Euclidean(n)
 

@@ -256,65 +256,62 @@ def riemannian_map(
     scale = torch.ones(x.shape[:-1] + (1,), dtype=x.dtype, device=x.device)
     active = torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
 
-    for p in params:
-        p.grad = torch.zeros_like(p)
+    sgd = optimizer == "sgd"
+    frozen = False  # some Adam start was stopped (see the module docstring)
 
     def evaluate() -> tuple[Tensor, list[Tensor]]:
         val = fn(torch.cat(params, -1))
         # Gradients with respect to the points only: the objective's own parameters (network
         # weights) need none, and backward() would compute them too.
         grads = torch.autograd.grad((-_finite_or(val, 0.0)).sum(), params)
-        grads = [torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0) for g in grads]
-        return val.detach(), grads
+        return val.detach(), [torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0) for g in grads]
 
     val, grads = evaluate()
     best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
-    history = [best_v.max(-1).values]
-    prev = [p.detach().clone() for p in params]
-    prev_v, prev_g = val, grads
+    history = [best_v]
+    prev_x, prev_v, prev_g = x, val, grads
     for _ in range(num_iter):
-        with torch.no_grad():
-            for p, g in zip(params, prev_g, strict=True):
-                p.grad.copy_(g * scale if optimizer == "sgd" else g)
+        for p, g in zip(params, prev_g, strict=True):
+            p.grad = g * scale if sgd else g
         opt.step()
         with torch.no_grad():
-            for p, b, old in zip(params, boxes, prev, strict=True):
+            for p, b, old in zip(params, boxes, manifold.split(prev_x), strict=True):
                 if b is not None:
                     p.copy_(project_box(p, b))
-                if optimizer == "adam":
+                if frozen:
                     p.copy_(torch.where(active[..., None], p, old))
         val, grads = evaluate()
         with torch.no_grad():
             bad = ~torch.isfinite(val)
-            if optimizer == "sgd":
+            if sgd:
                 # Fixed-length gradient steps overshoot where the objective is steep: a step
                 # that lowers the objective is undone and that start's step halved.
                 bad = bad | (val < prev_v)
             if bad.any():
-                for p, old in zip(params, prev, strict=True):
+                for p, old in zip(params, manifold.split(prev_x), strict=True):
                     p.copy_(torch.where(bad[..., None], old, p))
                 val = torch.where(bad, prev_v, val)
                 grads = [
                     torch.where(bad[..., None], a, b) for a, b in zip(prev_g, grads, strict=True)
                 ]
-                if optimizer == "sgd":
+                if sgd:
                     scale = torch.where(bad[..., None], 0.5 * scale, scale)
                 else:
-                    active = active & ~bad
+                    active, frozen = active & ~bad, True
             now = torch.cat([p.detach() for p in params], -1)
             improved = val > best_v
             best_x = torch.where(improved[..., None], now, best_x)
             best_v = torch.where(improved, val, best_v)
-            history.append(best_v.max(-1).values)
-            prev = [p.detach().clone() for p in params]
-            prev_v, prev_g = val, grads
+            history.append(best_v)
+            prev_x, prev_v, prev_g = now, val, grads
 
     points = project_box(manifold.projx(best_x), box)
     values = _finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
     order = torch.argsort(values, dim=-1, descending=True)
     points, values = _gather_rows(points, order), values.gather(1, order)
     _check_on_manifold(manifold, points)
-    result = MAPResult(points[:, 0], values[:, 0], points, values, torch.stack(history, -1))
+    history_t = torch.stack(history, -1).max(-2).values
+    result = MAPResult(points[:, 0], values[:, 0], points, values, history_t)
     if not batched:
         result = MAPResult(*(t[0] for t in (result.point, result.value, result.points,
                                              result.values, result.history)))  # fmt: skip

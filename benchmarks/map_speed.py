@@ -1,0 +1,217 @@
+"""Speed of the posterior's inner loops: MAP (geoopt steps against a hand-written block-geometry
+loop on the same objective), sampling, and the batched forms against per-observation loops.
+
+Everything runs on one thread. Times are the best of several repeats, in process CPU time (the
+figure that compares across runs on a shared machine) and wall time.
+
+    python benchmarks/map_speed.py            # writes benchmarks/results/map_speed.{json,md}
+    python benchmarks/map_speed.py --quick    # fewer repeats
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from sbi_manifold.diagnostics import expected_coverage
+from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
+from sbi_manifold.inference import ManifoldPosterior
+from sbi_manifold.inference.map import evaluate_in_chunks, factor_step_sizes
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion, factor_row, geometry
+from sbi_manifold.nn import RatioNetwork
+from simulators.toy import DirectionTask
+from simulators.toy.exact import ExactRatioEstimator
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def timed(fn: Callable[[], object], repeats: int) -> dict:
+    """Best-of-``repeats`` CPU and wall seconds of ``fn()`` (after one warm-up call)."""
+    fn()
+    cpu, wall = [], []
+    for _ in range(repeats):
+        c, w = time.process_time(), time.perf_counter()
+        fn()
+        cpu.append(time.process_time() - c)
+        wall.append(time.perf_counter() - w)
+    return {"cpu_s": min(cpu), "wall_s": min(wall)}
+
+
+def block_adam_map(objective, manifold, init, k, num_iter, lr, betas=(0.9, 0.999), eps=1e-8):
+    """The hand-written Riemannian Adam the geoopt path replaced (block geometry, elementwise
+    second moment), on the same objective: the reference for the speed comparison."""
+    geo = geometry(manifold)
+    scores = evaluate_in_chunks(objective, init)
+    x = init[torch.topk(scores, k).indices].clone()
+    rate = factor_row(manifold, factor_step_sizes(manifold, lr), x.dtype)
+    m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
+    best_x, best_v = x.clone(), torch.full((k,), -torch.inf)
+    for t in range(1, num_iter + 1):
+        p = x.detach().requires_grad_(True)
+        val = objective(p)
+        (grad,) = torch.autograd.grad(val.sum(), p)
+        with torch.no_grad():
+            improved = val > best_v
+            best_x = torch.where(improved[:, None], x, best_x)
+            best_v = torch.where(improved, val.detach(), best_v)
+            g = geo.proju(x, grad)
+            m1 = betas[0] * m1 + (1 - betas[0]) * g
+            m2 = betas[1] * m2 + (1 - betas[1]) * g * g
+            d = geo.proju(x, (m1 / (1 - betas[0] ** t)) / ((m2 / (1 - betas[1] ** t)).sqrt() + eps))
+            x = geo.expmap(x, rate * d)
+            x[:, :3] = x[:, :3].clamp(-1.0, 1.0)
+            m1 = geo.proju(x, m1)
+    return best_x[torch.argmax(best_v)], best_v.max()
+
+
+def map_protocol(repeats: int) -> dict:
+    """The paper's MAP protocol on R^3 x S^3: 1000 prior draws, the best optimised 300 steps."""
+    manifold = Product(Euclidean(3), Quaternion())
+    gen = torch.Generator().manual_seed(0)
+    prior = ProductDistribution(
+        [
+            UniformBox(-torch.ones(3), torch.ones(3)),
+            PowerSphericalMixture(
+                Quaternion().random(20, generator=gen), torch.tensor(8.0), antipodal=True
+            ),
+        ]
+    )
+    out = {}
+    for hidden in (64, 128):
+        torch.manual_seed(0)
+        net = RatioNetwork(manifold, (16,), hidden_features=hidden, num_blocks=2)
+        post = ManifoldPosterior(net, prior)
+        x = torch.randn(16)
+        kw = dict(num_init_samples=1000, num_iter=300, learning_rate=(0.008, 0.005), seed=0)
+        for k in (1, 10, 100):
+            res = timed(lambda: post.map(x, num_to_optimize=k, **kw), repeats)
+            value = post.map(x, num_to_optimize=k, return_result=True, **kw).value
+            out[f"geoopt adam, head {hidden}x2, {k} optimised"] = {**res, "value": float(value)}
+        for opt in ("sgd",):
+            res = timed(lambda: post.map(x, num_to_optimize=10, optimizer=opt, **kw), repeats)
+            out[f"geoopt {opt}, head {hidden}x2, 10 optimised"] = res
+        objective = post._with_prior(post._log_ratio_fn(*post._single(x, None)), None, False)
+        with torch.random.fork_rng():
+            torch.manual_seed(0)
+            init = prior.sample((1000,))
+        res = timed(
+            lambda: block_adam_map(objective, manifold, init, 10, 300, (0.008, 0.005)), repeats
+        )
+        value = block_adam_map(objective, manifold, init, 10, 300, (0.008, 0.005))[1]
+        out[f"hand-written block adam, head {hidden}x2, 10 optimised"] = {
+            **res,
+            "value": float(value),
+        }
+        th = prior.sample((10,)).requires_grad_(True)
+        log_ratio = post._log_ratio_fn(*post._single(x, None))
+        out[f"per step: head {hidden}x2 forward+backward, 10 points"] = timed(
+            lambda: [torch.autograd.grad(log_ratio(th).sum(), th) for _ in range(300)], repeats
+        )
+    th = prior.sample((10,)).requires_grad_(True)
+    out["per step: prior forward+backward, 10 points (x300)"] = timed(
+        lambda: [torch.autograd.grad(prior.log_prob(th).sum(), th) for _ in range(300)], repeats
+    )
+    return out
+
+
+def sampling(repeats: int) -> dict:
+    """1000 posterior samples on the direction task with the exact ratio."""
+    task = DirectionTask(concentration=10.0)
+    post = ManifoldPosterior(ExactRatioEstimator(task), task.prior)
+    x = task.sample_joint(1, seed=0)[1][0]
+    out = {}
+    for method in ("sir", "mcmc"):
+        out[f"1000 samples, {method}"] = timed(
+            lambda m=method: post.sample((1000,), x, method=m, seed=0), repeats
+        )
+    return out
+
+
+def batched(repeats: int, n_obs: int = 100) -> dict:
+    """B = 100 observations: batched MAP, SIR samples and coverage against loops."""
+    task = DirectionTask(concentration=10.0, prior_mean=(0.0, 0.0, 1.0), prior_concentration=3.0)
+    post = ManifoldPosterior(ExactRatioEstimator(task), task.prior)
+    theta, x = task.sample_joint(n_obs, seed=0)
+    out = {}
+    kw = dict(num_init_samples=1000, num_iter=300, seed=0)
+    out["MAP, loop"] = timed(lambda: [post.map(xi, **kw) for xi in x], max(1, repeats // 2))
+    out["MAP, batched"] = timed(lambda: post.map_batched(x, **kw), repeats)
+    out["500 SIR samples each, loop"] = timed(
+        lambda: [post.sample((500,), xi, seed=0) for xi in x], repeats
+    )
+    out["500 SIR samples each, batched"] = timed(
+        lambda: post.sample_batched((500,), x, seed=0), repeats
+    )
+    out["coverage (500 samples), per pair"] = timed(
+        lambda: expected_coverage(
+            post, (theta, x), num_samples=500, sample_kwargs={"method": "sir"}
+        ),
+        max(1, repeats // 2),
+    )
+    out["coverage (500 samples), batched"] = timed(
+        lambda: expected_coverage(post, (theta, x), num_samples=500), repeats
+    )
+    for what in ("MAP", "500 SIR samples each"):
+        out[f"{what}: speed-up"] = out[f"{what}, loop"]["cpu_s"] / out[f"{what}, batched"]["cpu_s"]
+    out["coverage: speed-up"] = (
+        out["coverage (500 samples), per pair"]["cpu_s"]
+        / out["coverage (500 samples), batched"]["cpu_s"]
+    )
+    est_b = post.map_batched(x, **kw)
+    est_l = torch.stack([post.map(xi, **kw) for xi in x])
+    out["MAP, batched vs loop: max angle (rad)"] = float(task.manifold.dist(est_b, est_l).max())
+    return out
+
+
+def to_markdown(result: dict) -> str:
+    lines = [
+        "# Speed of MAP, sampling and the batched forms",
+        "",
+        f"Command: `{result['command']}` ({result['machine']}, torch {result['torch']}, 1 thread). "
+        "Best of several repeats; CPU = process time (comparable across runs on a shared "
+        "machine), wall = elapsed.",
+        "",
+        "Targets: MAP protocol (1000 draws, 300 steps, 20-mode antipodal prior) at most 0.25 s; "
+        "1000 samples on the direction task at most 0.1 s.",
+        "",
+        "| measurement | CPU (s) | wall (s) | value |",
+        "|---|---|---|---|",
+    ]
+    for section in ("map", "sampling", "batched"):
+        for name, v in result[section].items():
+            if isinstance(v, dict):
+                val = f"{v['value']:.4f}" if "value" in v else ""
+                lines.append(f"| {name} | {v['cpu_s']:.3f} | {v['wall_s']:.3f} | {val} |")
+            else:
+                lines.append(f"| {name} | | | {v:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    repeats = 2 if args.quick else 5
+    result = {
+        "command": "python benchmarks/map_speed.py" + (" --quick" if args.quick else ""),
+        "machine": platform.machine(),
+        "torch": torch.__version__,
+        "map": map_protocol(repeats),
+        "sampling": sampling(repeats),
+        "batched": batched(repeats),
+    }
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "map_speed.json").write_text(json.dumps(result, indent=2))
+    (RESULTS / "map_speed.md").write_text(to_markdown(result))
+    print(to_markdown(result))
+
+
+if __name__ == "__main__":
+    main()
