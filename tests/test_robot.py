@@ -106,3 +106,28 @@ def test_urdf_without_hand_keeps_the_tool_point():
     assert "palm" not in text and 'link name="tcp"' in text
     with pytest.raises(ValueError, match="joint limits"):
         UR5Config(home=(4.0, 0, 0, 0, 0, 0))
+
+
+def test_camera_trajectory_looks_at_the_workspace_from_reachable_clear_configurations(arm):
+    from simulators.grasping.perception.camera import camera_centre
+    from simulators.grasping.robot.collision import ArmCollisionChecker
+    from simulators.grasping.robot.views import (
+        ViewsConfig,
+        camera_configurations,
+        camera_extrinsics_along,
+    )
+
+    cfg = ViewsConfig()
+    checker = ArmCollisionChecker(arm)
+    qs = camera_configurations(arm, cfg, checker)
+    assert qs.shape == (cfg.num_views, 6)
+    extrinsics = camera_extrinsics_along(arm, qs)
+    target = np.asarray(cfg.target)
+    for q, ext in zip(qs, extrinsics, strict=True):
+        assert checker.valid(q)
+        eye = camera_centre(ext)
+        assert abs(np.linalg.norm(eye - target) - cfg.radius) < 1e-3
+        axis = ext[2, :3]  # the optical axis in the world
+        assert np.linalg.norm(np.cross(axis, target - eye)) < 2e-3 and axis @ (target - eye) > 0
+    with pytest.raises(ValueError, match="out of the arm's reach"):
+        camera_configurations(arm, ViewsConfig(radius=0.6, theta=np.pi / 6, phi_range=(0.0, 1.0)))

@@ -56,6 +56,11 @@ from simulators.grasping.robot.planner import (
     time_parameterise,
 )
 from simulators.grasping.robot.ur5 import UR5Config
+from simulators.grasping.robot.views import (
+    ViewsConfig,
+    camera_configurations,
+    camera_extrinsics_along,
+)
 from simulators.grasping.world.scene import SceneConfig, World
 
 __all__ = ["ArmConfig", "Reach", "ArmReport", "ArmCell", "grasp_seed"]
@@ -76,6 +81,7 @@ class ArmConfig:
         settle_steps: physics steps after the trajectory before the tracking is measured.
         contact_every: physics steps between contact checks while executing.
         position_gain: the position controllers' gain (pybullet's Kp).
+        views: the camera trajectory (``views``).
     """
 
     robot: UR5Config = field(default_factory=UR5Config)
@@ -88,6 +94,7 @@ class ArmConfig:
     settle_steps: int = 40
     contact_every: int = 4
     position_gain: float = 0.2
+    views: ViewsConfig = field(default_factory=ViewsConfig)
 
 
 @dataclass(frozen=True)
@@ -180,6 +187,7 @@ class ArmCell:
         self.world: World | None = None
         self._state: int | None = None
         self._scene_seed = 0
+        self._views: np.ndarray | None = None
         self.last: ArmReport | None = None
 
     def close(self) -> None:
@@ -192,6 +200,17 @@ class ArmCell:
             self.client = None
 
     # ------------------------------------------------------------------- scene
+    def camera_configurations(self) -> np.ndarray:
+        """The joint configurations (K, 6) of the camera trajectory (``views``), computed once."""
+        if self._views is None:
+            self._views = camera_configurations(self.arm, self.config.views, self.checker)
+        return self._views
+
+    def camera_extrinsics(self) -> np.ndarray:
+        """World -> camera transforms (K, 4, 4) along the camera trajectory, by forward
+        kinematics of ``camera_configurations``."""
+        return camera_extrinsics_along(self.arm, self.camera_configurations())
+
     def set_scene(self, latent, fine_volume) -> None:
         """Rebuild the table and object of ``latent`` in the arm's client (unless current)
         and take V (the fine ``TSDFVolume``) as the planner's obstacles."""

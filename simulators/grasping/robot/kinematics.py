@@ -190,19 +190,23 @@ class UR5Arm:
         return q
 
     # --------------------------------------------------------------------- IK
-    def pose_error(self, q: np.ndarray, position, R: np.ndarray) -> tuple[float, float]:
-        """(position error (m), angle error (rad)) of the TCP at q against (position, R)."""
-        T = self.tcp_pose(q)
+    def pose_error(
+        self, q: np.ndarray, position, R: np.ndarray, link: int | None = None
+    ) -> tuple[float, float]:
+        """(position error (m), angle error (rad)) of the TCP (or ``link``) at q against
+        (position, R)."""
+        self.set_joints(q)
+        T = self.link_pose(self.tcp_link if link is None else link)
         return float(np.linalg.norm(T[:3, 3] - position)), rotation_angle(T[:3, :3], R)
 
-    def _refine(self, start: np.ndarray, position, orn) -> np.ndarray:
+    def _refine(self, start: np.ndarray, position, orn, link: int | None = None) -> np.ndarray:
         cfg = self.ik_config
         q = start
         for _ in range(cfg.rounds):
             self.set_joints(q)
             full = pb.calculateInverseKinematics(
                 self.body,
-                self.tcp_link,
+                self.tcp_link if link is None else link,
                 list(position),
                 orn,
                 maxNumIterations=cfg.iterations,
@@ -223,7 +227,12 @@ class UR5Arm:
         return q
 
     def ik(
-        self, position, quaternion, rng: np.random.Generator | None = None, seed: int = 0
+        self,
+        position,
+        quaternion,
+        rng: np.random.Generator | None = None,
+        seed: int = 0,
+        link: int | None = None,
     ) -> IKResult:
         """Joint angles placing the TCP at (position (3,), quaternion (w, x, y, z)) (module
         docstring); an unreachable pose gives ``IKResult(q=None)``.
@@ -233,6 +242,7 @@ class UR5Arm:
             quaternion: TCP orientation, unit (w, x, y, z).
             rng: generator of the random starts (default: ``numpy.random.default_rng(seed)``).
             seed: seed of the default generator.
+            link: the link to place (default: the TCP; e.g. ``camera_link``).
         """
         cfg = self.ik_config
         position = np.asarray(position, dtype=float)
@@ -245,8 +255,8 @@ class UR5Arm:
         tried = 0
         for start in starts:
             tried += 1
-            q = self._refine(start, position, orn)
-            dp, da = self.pose_error(q, position, R)
+            q = self._refine(start, position, orn, link)
+            dp, da = self.pose_error(q, position, R, link)
             if dp <= cfg.position_tolerance and da <= cfg.angle_tolerance:
                 accepted += 1
                 dist = float(np.linalg.norm(q - self.home))
