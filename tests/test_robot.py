@@ -131,3 +131,13 @@ def test_camera_trajectory_looks_at_the_workspace_from_reachable_clear_configura
         assert np.linalg.norm(np.cross(axis, target - eye)) < 2e-3 and axis @ (target - eye) > 0
     with pytest.raises(ValueError, match="out of the arm's reach"):
         camera_configurations(arm, ViewsConfig(radius=0.6, theta=np.pi / 6, phi_range=(0.0, 1.0)))
+
+
+def test_ik_puts_preferred_solutions_first(arm):
+    """Elbow up and elbow down both reach this pose; the preference picks the posture."""
+    x, q = np.array([0.0, 0.1, 0.2]), top_down_quaternion(0.3)
+    plain = arm.ik(x, q, seed=1)
+    assert plain.success
+    flipped = arm.ik(x, q, seed=1, prefer=lambda s: np.sign(s[2]) != np.sign(plain.q[2]))
+    assert flipped.success and np.sign(flipped.q[2]) != np.sign(plain.q[2])
+    assert flipped.position_error <= 1e-3

@@ -5,7 +5,8 @@ fingers open) and a copy of the scene's table and object; the grasp itself runs 
 simulator's client with the floating hand (``hand.trial.GraspTrial``), whose pose the arm's
 flange would hold. One grasp h = (x, q), approach axis a, pre-grasp distance d:
 
-1. **Reachability** (``reachable``): IK of the pre-grasp pose (x - d a, q), then the straight
+1. **Reachability** (``reachable``): IK of the pre-grasp pose (x - d a, q) (collision-free
+   solutions preferred, ``kinematics``), then the straight
    Cartesian approach to h and the lift by ``lift_height`` followed by IK seeded from the
    previous waypoint (``approach_steps`` and ``lift_steps`` waypoints); a pose without an
    IK solution inside the tolerances, or a waypoint whose joints jump by more than
@@ -242,7 +243,7 @@ class ArmCell:
         a = quat_to_matrix(q)[:, 2]
         d = self.trial.config.pregrasp_distance
         rng = np.random.default_rng(grasp_seed(h, self._scene_seed))
-        first = self.arm.ik(x - d * a, q, rng=rng)
+        first = self.arm.ik(x - d * a, q, rng=rng, prefer=self.checker.valid)
         if not first.success:
             return Reach(None, None, np.inf, np.inf, time.perf_counter() - t0)
         lift = self.trial.config.lift_height

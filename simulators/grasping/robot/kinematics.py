@@ -10,7 +10,9 @@ a seeded generator. Each start is refined for up to ``rounds`` calls (every call
 ``iterations`` DLS steps from the previous result), the angles are wrapped into Q, and a
 candidate is **accepted only when forward kinematics confirms it**: position error
 |x(q) - x*| <= ``position_tolerance`` (1 mm) and rotation angle of R(q)^T R* <=
-``angle_tolerance`` (1 degree). Among accepted candidates the one nearest the home
+``angle_tolerance`` (1 degree). Among accepted candidates those meeting an optional
+preference (the cell prefers collision-free ones: another elbow or wrist posture often clears
+what the nearest one hits) come first, and among them the one nearest the home
 configuration (Euclidean norm in joint space, each joint moved by the 2 pi turn that brings it
 nearest home within the limits) is returned. No accepted candidate: the pose is unreachable
 (``IKResult.success`` False); nothing raises.
@@ -233,6 +235,7 @@ class UR5Arm:
         rng: np.random.Generator | None = None,
         seed: int = 0,
         link: int | None = None,
+        prefer=None,
     ) -> IKResult:
         """Joint angles placing the TCP at (position (3,), quaternion (w, x, y, z)) (module
         docstring); an unreachable pose gives ``IKResult(q=None)``.
@@ -243,6 +246,9 @@ class UR5Arm:
             rng: generator of the random starts (default: ``numpy.random.default_rng(seed)``).
             seed: seed of the default generator.
             link: the link to place (default: the TCP; e.g. ``camera_link``).
+            prefer: optional predicate q -> bool (e.g. collision-free): accepted candidates
+                that satisfy it come first, then the nearest to home; the search stops after
+                ``enough`` preferred ones.
         """
         cfg = self.ik_config
         position = np.asarray(position, dtype=float)
@@ -250,19 +256,20 @@ class UR5Arm:
         orn = wxyz_to_xyzw(quaternion)
         rng = rng if rng is not None else np.random.default_rng(seed)
         starts = [self.home] + [rng.uniform(self.lower, self.upper) for _ in range(cfg.restarts)]
-        best: tuple[float, np.ndarray, float, float] | None = None
-        accepted = 0
+        best: tuple[tuple[bool, float], np.ndarray, float, float] | None = None
+        preferred = 0
         tried = 0
         for start in starts:
             tried += 1
             q = self._refine(start, position, orn, link)
             dp, da = self.pose_error(q, position, R, link)
             if dp <= cfg.position_tolerance and da <= cfg.angle_tolerance:
-                accepted += 1
-                dist = float(np.linalg.norm(q - self.home))
-                if best is None or dist < best[0]:
-                    best = (dist, q, dp, da)
-                if accepted >= cfg.enough:
+                good = prefer is None or bool(prefer(q))
+                preferred += good
+                rank = (not good, float(np.linalg.norm(q - self.home)))
+                if best is None or rank < best[0]:
+                    best = (rank, q, dp, da)
+                if preferred >= cfg.enough:
                     break
         self.set_joints(self.home)
         if best is None:
