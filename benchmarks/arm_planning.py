@@ -115,7 +115,7 @@ def scene_records(hand, arm, seed: int, grasps: int, retries: int) -> dict:
     torch.manual_seed(seed)
     hs = check_grasps(arm.prior(scene).sample((grasps,)))
     floating = [o.reason for o in hand.simulate_many(hs, scene)]
-    cell = arm._cell
+    cell = arm.cell
     rows = []
     for h, f in zip(hs, floating, strict=True):
         outcome = arm.simulate(h, scene)

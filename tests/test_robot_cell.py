@@ -38,13 +38,13 @@ def test_a_grasp_one_metre_outside_the_workspace_is_unreachable(sim, scene):
     h = np.r_[1.3, 0.0, 0.1, top_down_quaternion()]
     outcome = sim.simulate(h, scene)
     assert outcome.reason == "unreachable" and not outcome.success
-    assert sim._cell.last.reach.q_pregrasp is None
+    assert sim.cell.last.reach.q_pregrasp is None
 
 
 def test_a_pregrasp_inside_the_object_gives_no_path_or_collision(sim, scene):
     from scipy.ndimage import distance_transform_edt
 
-    cell = sim._cell
+    cell = sim.cell
     cell.set_scene(scene.latent, scene.fine_volume)
     obstacles = cell.checker.obstacles
     deep = np.unravel_index(
@@ -64,7 +64,7 @@ def test_a_pregrasp_inside_the_object_gives_no_path_or_collision(sim, scene):
 
 
 def test_reachable_gives_the_approach_and_lift_within_the_ik_bounds(sim, scene, grasps):
-    cell = sim._cell
+    cell = sim.cell
     cell.set_scene(scene.latent, scene.fine_volume)
     reach = [cell.reachable(h) for h in grasps]
     ok = [r for r in reach if r.success]
@@ -82,7 +82,7 @@ def test_same_grasp_same_outcome_and_hand_outcome_when_the_arm_gets_there(sim, s
     paths = []
     for h, outcome in zip(grasps, first, strict=True):
         assert sim.simulate(h, scene).reason == outcome.reason
-        last = sim._cell.last
+        last = sim.cell.last
         paths.append(None if last.plan is None else last.plan.path)
     assert all(o.reason in REASONS for o in first)
     with GraspSimulator("train") as hand_only:
@@ -96,14 +96,14 @@ def test_same_grasp_same_outcome_and_hand_outcome_when_the_arm_gets_there(sim, s
     with GraspSimulator("train", arm="ur5") as again:
         for h, path, outcome in zip(grasps, paths, first, strict=True):
             assert again.simulate(h, scene).reason == outcome.reason
-            last = again._cell.last
+            last = again.cell.last
             assert (path is None) == (last.plan is None)
             if path is not None:
                 assert np.array_equal(path, last.plan.path)
 
 
 def test_execution_tracks_the_plan_and_stops_at_contact(sim, scene, grasps):
-    cell = sim._cell
+    cell = sim.cell
     cell.set_scene(scene.latent, scene.fine_volume)
     reach = next(r for r in (cell.reachable(h) for h in grasps) if r.success)
     plan = cell.plan(reach, grasps[0])
@@ -123,3 +123,19 @@ def test_execution_tracks_the_plan_and_stops_at_contact(sim, scene, grasps):
         assert not clear
     finally:
         pb.removeBody(body, physicsClientId=cell.client)
+
+
+def test_frames_of_an_executed_grasp(sim, scene, grasps):
+    from simulators.grasping.vis.arm import arm_frames
+
+    h = next(h for h in grasps if sim.cell.reachable(h).success)
+    expected = sim.simulate(h, scene).reason
+    frames, outcome = arm_frames(sim, scene, h, path_frames=1, width=64, height=48)
+    assert outcome.reason == expected
+    labels = [label for label, _ in frames]
+    assert labels[0] == "home" and all(img.shape == (48, 64, 3) for _, img in frames)
+    if expected not in ("no_path", "arm_collision"):
+        assert "pre-grasp" in labels
+    # The arm is drawn: home and pre-grasp pictures differ.
+    if "pre-grasp" in labels:
+        assert np.abs(frames[0][1].astype(int) - frames[labels.index("pre-grasp")][1]).sum() > 0

@@ -319,3 +319,8 @@ class GraspSimulator:
     def trial(self) -> GraspTrial:
         """The trial runner (its hand body, controller and configuration)."""
         return self._trial
+
+    @property
+    def cell(self) -> ArmCell | None:
+        """The UR5 cell executing the grasps (``arm="ur5"``), or None (the floating hand)."""
+        return self._cell

@@ -75,7 +75,8 @@ def render_grasp(
     height: int = 360,
     distance: float = 0.7,
 ) -> Outcome:
-    """Run grasp ``h`` in ``scene`` and write a PNG of the result.
+    """Run grasp ``h`` in ``scene`` and write a PNG of the result (with the arm, when ``sim``
+    has one: ``vis.arm.render_arm_strip``).
 
     Args:
         sim: the simulator (its world is switched to ``scene``).
@@ -96,6 +97,10 @@ def render_grasp(
     arr = check_grasps(h)
     if arr.shape[0] != 1:
         raise ValueError(f"render_grasp takes one grasp of shape (7,), got {arr.shape[0]}")
+    if getattr(sim, "cell", None) is not None:  # the arm executes it: the whole cell, in frames
+        from simulators.grasping.vis.arm import render_arm_strip
+
+        return render_arm_strip(sim, scene, arr[0], path)
     world = sim.world(scene.latent)
     outcome = sim.trial.run(arr[0, :3], arr[0, 3:], scene.latent.tau, park=False)
     target = np.asarray(world.object_pose()[0], dtype=float) + np.array([0.0, 0.0, 0.03])
