@@ -7,11 +7,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from sbi_manifold.distributions import check_conditional_prior
 from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.prior import (
-    GraspPrior,
-    GraspPriorFromTSDF,
     PriorConfig,
     grasp_prior,
     orientation_prior,
@@ -98,7 +95,7 @@ def test_log_prob_is_antipodal_and_peaks_at_the_modes():
 def test_batched_boxes_and_config():
     low = torch.tensor([LOW, [0.0, 0.0, 0.0]])
     high = torch.tensor([HIGH, [0.05, 0.05, 0.0]])  # a flat box is widened to min_extent
-    prior = GraspPrior(PriorConfig(min_extent=0.01))(low, high)
+    prior = grasp_prior(low, high, PriorConfig(min_extent=0.01))
     assert prior.batch_shape == (2,) and prior.event_shape == (7,)
     h = prior.sample((100,))
     assert h.shape == (100, 2, 7)
@@ -108,35 +105,6 @@ def test_batched_boxes_and_config():
         grasp_prior([0.0, 0.0, 0.1], [0.1, 0.1, 0.0])
     with pytest.raises(ValueError, match="shape"):
         grasp_prior([0.0, 0.0], [0.1, 0.1])
-
-
-def _box_tsdf(n: int = 40, size: float = 0.30) -> np.ndarray:
-    """Analytic truncated SDF of a box [-3, 3] x [-2, 2] x [0, 5] cm on the table."""
-    centres = -size / 2 + (np.arange(n) + 0.5) * size / n
-    x, y, z = np.meshgrid(centres, centres, centres + size / 2, indexing="ij")
-    q = np.stack([np.abs(x) - 0.03, np.abs(y) - 0.02, np.abs(z - 0.025) - 0.025], axis=-1)
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    sdf = outside + np.minimum(q.max(axis=-1), 0.0)
-    return np.clip(sdf / (4 * size / n), -1.0, 1.0).astype(np.float32)
-
-
-def test_conditional_prior_from_tsdf_grids_and_boxes():
-    conditional = GraspPriorFromTSDF()
-    grids = torch.from_numpy(np.stack([_box_tsdf(), np.ones((40, 40, 40), np.float32)]))
-    prior = check_conditional_prior(conditional, grids)
-    assert prior.batch_shape == (2,) and prior.event_shape == (7,)
-    low, high = conditional.bboxes(grids)
-    voxel = 0.30 / 40
-    np.testing.assert_allclose(low[0], [-0.03, -0.02, 0.0], atol=voxel)
-    np.testing.assert_allclose(high[0], [0.03, 0.02, 0.05], atol=voxel)
-    np.testing.assert_allclose(low[1], [-0.15, -0.15, 0.0])  # nothing seen: whole workspace
-    np.testing.assert_allclose(high[1], [0.15, 0.15, 0.30])
-    boxes = torch.tensor([LOW + HIGH] * 3)
-    assert conditional(boxes).batch_shape == (3,)
-    assert conditional(boxes.reshape(3, 2, 3)).batch_shape == (3,)
-    assert conditional(grids[:, None]).batch_shape == (2,)
-    with pytest.raises(ValueError, match="context"):
-        conditional(torch.zeros(2, 5))
 
 
 def test_plot_prior_modes(tmp_path):

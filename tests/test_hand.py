@@ -6,6 +6,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
+from simulators.grasping.hand.clearance import open_hand_boxes
 from simulators.grasping.hand.controller import (
     MODES,
     ControllerConfig,
@@ -83,7 +84,10 @@ def test_finger_layout_in_the_tcp_frame():
     assert np.linalg.norm(b1 - b2) == pytest.approx(0.072)
     assert b1[1] == -b2[1] and bm[1] == 0
     tcp = g.tcp_offset
-    assert tcp[:2] == pytest.approx([0, 0]) and tcp[2] - b1[2] == pytest.approx(0.0875 - 0.0214)
+    assert tcp[:2] == pytest.approx([0, 0]) and tcp[2] - b1[2] == pytest.approx(0.160)
+    # the TCP sits at the open fingertips: they reach less than a centimetre beyond it
+    reach = open_hand_boxes(g).corners()[:, 2].max()
+    assert 0.0 < reach < 0.01
     with pytest.raises(ValueError, match="finger"):
         g.finger_base("thumb")
 
@@ -129,13 +133,13 @@ def test_fingers_close_in_sequence_in_free_space(client):
     ctrl.reset_open()
     ctrl.start_closing(37.5)
     j1, j2, j3 = ctrl.finger_joints["finger_middle"]
-    for _ in range(10):
+    for _ in range(40):
         pb.stepSimulation(physicsClientId=client)
         ctrl.update(set(), 1)
     angles = dict(zip(ctrl.revolute, ctrl.finger_angles(), strict=True))
     assert angles[j1] > 0.0495 + 0.05
     assert angles[j2] == pytest.approx(0.0, abs=0.02)
-    for _ in range(600):
+    for _ in range(3000):
         pb.stepSimulation(physicsClientId=client)
         ctrl.update(set(), 1)
         if all(p == 3 for p in ctrl.phase.values()):
@@ -154,7 +158,7 @@ def test_scissor_mode_turns_fingers_1_and_2_towards_each_other(client):
     ctrl = HandController(client, hand, ControllerConfig(mode="scissor"))
     ctrl.reset_open()
     ctrl.start_closing(37.5)
-    for _ in range(60):
+    for _ in range(240):
         pb.stepSimulation(physicsClientId=client)
     angles = dict(zip(ctrl.revolute, ctrl.finger_angles(), strict=True))
     assert all(angles[j] > 0.15 for j in ctrl.scissor_joints)  # from -0.19 towards +0.19

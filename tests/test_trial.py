@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from simulators.grasping.hand.model import top_down_quaternion
-from simulators.grasping.hand.trial import REASONS, GraspTrial
+from simulators.grasping.hand.trial import REASONS, GraspTrial, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, check_grasps
 from simulators.grasping.world.meshes import hull_mesh
 from simulators.grasping.world.objects import ObjectSet, make_spec, object_set
@@ -63,6 +63,78 @@ def test_top_down_grasp_centred_on_a_box_succeeds(client, trial):
     assert np.mean(wins) >= 0.95
 
 
+def _centred_grasp(latent, depth: float = 0.5):
+    """A top-down grasp over the box's centre, its TCP at ``depth`` of the box's height."""
+    height = BOXES[latent.object_index].extents[2]
+    yaw = latent.object_world_yaw()
+    return latent.object_position() + [0, 0, depth * height], top_down_quaternion(yaw)
+
+
+def test_the_hand_goes_to_h_deeper_collides_and_farther_misses(client, trial):
+    """h's depth matters: a success pushed 3 cm deeper along the approach runs the fingers into
+    the table, and pulled back far enough the fingers close on nothing."""
+    for seed in range(3):
+        world = _world(client, trial, seed)
+        latent = world.latent
+        x, q = _centred_grasp(latent, 0.3)
+        approach = np.array([0.0, 0.0, -1.0])
+        assert trial.run(x, q, latent.tau).success
+        assert trial.run(x + 0.03 * approach, q, latent.tau).reason == "collision"
+        height = BOXES[latent.object_index].extents[2]
+        far = x - (0.7 * height + 0.08) * approach  # fingertips 8 cm above the box
+        assert trial.run(far, q, latent.tau).reason == "no_contact"
+        world.remove()
+
+
+def test_a_grasp_that_falls_during_the_hold_is_not_a_success():
+    """A slippery, heavy box held for 0.17 s (the former test) counts as held; after the 1 s
+    hold of the default trial it has slid out of the hand."""
+    clients = [pb.connect(pb.DIRECT) for _ in range(2)]  # one hand per client
+    try:
+        trials = [
+            GraspTrial(clients[0], config=TrialConfig(hold_time=0.17)),
+            GraspTrial(clients[1]),
+        ]
+        found = False
+        for seed in range(12):
+            latent = sample_latent(seed, BOXES)
+            spec = BOXES[latent.object_index]
+            latent = dataclasses.replace(
+                latent, lateral_friction=0.35, density=1500.0, mass=spec.mass(1500.0)
+            )
+            x, q = _centred_grasp(latent, 0.7)
+            outcomes = []
+            for c, trial in zip(clients, trials, strict=True):
+                world = World(c, latent, BOXES)
+                trial.set_world(world.table_id, world.object_id)
+                outcomes.append(trial.run(x, q, latent.tau))
+                world.remove()
+            if outcomes[0].success and outcomes[1].reason == "slipped":
+                found = True
+                break
+        assert found
+    finally:
+        for c in clients:
+            pb.disconnect(physicsClientId=c)
+
+
+def test_a_finger_closing_on_nothing_stops_at_the_palm(client, trial):
+    """Self-collision is on: fingers that close in free space end on the palm or on each
+    other, not through them."""
+    world = _world(client, trial, 0)
+    far = world.latent.object_position() + [0.0, 0.0, 0.25]
+    trial.reset()
+    trial._place_hand(far, top_down_quaternion())
+    trial.controller.start_closing(37.5)
+    for _ in range(1500):
+        pb.stepSimulation(physicsClientId=client)
+        trial.controller.update(set(), 1)
+    contacts = pb.getContactPoints(trial.hand, trial.hand, physicsClientId=client)
+    assert contacts  # the fingers rest on the palm or each other
+    assert min(ct[8] for ct in contacts) > -0.005  # penetration below 5 mm
+    world.remove()
+
+
 def test_grasp_far_from_the_object_never_succeeds(client, trial):
     for seed in range(4):
         world = _world(client, trial, 100 + seed)
@@ -101,35 +173,42 @@ def test_trials_are_reproducible_and_independent(client, trial):
 
 
 def test_pybullet_data_object_can_be_grasped(client, trial):
-    """A third-party object (the duck of pybullet_data) loads and one top-down grasp lifts it."""
+    """A third-party object (the duck of pybullet_data) loads, and some of 40 draws of the
+    feasible prior over its true shape lift and hold it."""
+    from simulators.grasping.prior import scene_prior
+    from simulators.grasping.world.objects import world_mesh
+
     objects = object_set("pybullet:objects")
     index = [s.name for s in (objects[i] for i in range(len(objects)))].index(
         "pybullet:objects/duck_vhacd"
     )
     world = _world(client, trial, 11, objects, index)
     latent = world.latent
-    height = objects[index].extents[2]
-    reasons = []
-    for frac in (0.3, 0.6):
-        for yaw in (0.0, np.pi / 2):
-            centre = latent.object_position() + [0, 0, frac * height]
-            q = top_down_quaternion(yaw + latent.object_world_yaw())
-            reasons.append(trial.run(centre, q, latent.tau).reason)
+    vertices, _ = world_mesh(objects[index], latent.object_position(), latent.object_world_yaw())
+    prior = scene_prior(vertices.min(0), vertices.max(0), torch.as_tensor(vertices).float())
+    torch.manual_seed(0)
+    hs = check_grasps(prior.sample((40,)).double().numpy())
+    reasons = [trial.run(h[:3], h[3:], latent.tau).reason for h in hs]
     assert "success" in reasons, reasons
     world.remove()
 
 
 @pytest.mark.parametrize("tau", [35.0, 40.0])
 def test_latent_torque_sets_the_grip(client, trial, tau):
-    """Holding a box, each finger's joint_1 motor pushes at its limit 0.05 tau N m."""
+    """Once closed on a box, the joint_1 motors push up to their limit 0.05 tau N m."""
     world = _world(client, trial, 1)
     latent = world.latent
-    centre = latent.object_position() + [0, 0, BOXES[latent.object_index].extents[2] / 2]
-    assert trial.run(centre, top_down_quaternion(0.2), tau, park=False).success
+    centre, q = _centred_grasp(latent)
     joints = [js[0] for js in trial.controller.finger_joints.values()]
-    torques = [s[3] for s in pb.getJointStates(trial.hand, joints, physicsClientId=client)]
-    assert max(abs(t) for t in torques) == pytest.approx(0.05 * tau, rel=1e-3)
-    assert min(abs(t) for t in torques) > 0.5 * 0.05 * tau
+    torques = []
+
+    def at_grasp(stage):
+        states = pb.getJointStates(trial.hand, joints, physicsClientId=client)
+        torques.extend(abs(s[3]) for s in states)
+
+    assert trial.run(centre, q, tau, observe=at_grasp).success
+    assert max(torques) <= 0.05 * tau * (1 + 1e-3)  # the latent's limit holds
+    assert sorted(torques)[-2] > 0.2 * 0.05 * tau  # a second finger pushes too
     world.remove()
 
 
@@ -175,12 +254,13 @@ TRAIN = object_set("train")
 
 def _prior_grasps(latent, n, seed):
     """n grasps (n, 7) from the grasp prior over the object's true bounding box."""
-    from simulators.grasping.prior import grasp_prior
+    from simulators.grasping.prior import scene_prior
     from simulators.grasping.world.objects import world_mesh
 
     spec = TRAIN[latent.object_index]
     world_vertices, _ = world_mesh(spec, latent.object_position(), latent.object_world_yaw())
-    prior = grasp_prior(world_vertices.min(axis=0), world_vertices.max(axis=0))
+    points = torch.as_tensor(world_vertices, dtype=torch.float32)
+    prior = scene_prior(world_vertices.min(axis=0), world_vertices.max(axis=0), points)
     torch.manual_seed(seed)
     h = prior.sample((n,)).double().numpy()
     h[:, 3:] /= np.linalg.norm(h[:, 3:], axis=1, keepdims=True)

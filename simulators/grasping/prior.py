@@ -21,9 +21,11 @@ Quaternions are (w, x, y, z); h is the flat tensor (x, y, z, qw, qx, qy, qz), ev
 
 from __future__ import annotations
 
+import collections
+import hashlib
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -32,17 +34,22 @@ from torch import Tensor
 
 from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
 from simulators.grasping.context import unpack_context
-from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.feasible import ClearanceConfig, FeasibleGraspPrior
+from simulators.grasping.hand.model import APPROACH_AXIS, HandGeometry, top_down_quaternion
 from simulators.grasping.perception.tsdf import TSDFVolume
 
+#: The priors by name: the default truncated to feasible grasps, and the paper's.
+PRIOR_KINDS = ("feasible", "paper")
+
 __all__ = [
+    "PRIOR_KINDS",
     "PriorConfig",
+    "scene_prior",
+    "object_points_of",
     "prior_modes",
     "position_box",
     "orientation_prior",
     "grasp_prior",
-    "GraspPrior",
-    "GraspPriorFromTSDF",
     "ContextGraspPrior",
 ]
 
@@ -78,15 +85,76 @@ class PriorConfig:
     """Parameters of p(h | V).
 
     Args:
+        kind: ``"feasible"`` (default): the paper's prior truncated to the grasps that V does
+            not rule out (:mod:`simulators.grasping.feasible`); ``"paper"``: the paper's prior.
         concentration: kappa of every power-spherical component (8 in the paper).
         padding: metres added on every side of the object's bounding box (0 in the paper).
         min_extent: smallest side of the position box (m); thinner boxes are widened about
             their centre, so that a flat object still gives a proper uniform law.
+        clearance: what "V does not rule out h" means (``kind="feasible"``).
     """
 
+    kind: str = "feasible"
     concentration: float = 8.0
     padding: float = 0.0
     min_extent: float = 0.0075
+    clearance: ClearanceConfig = field(default_factory=ClearanceConfig)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> PriorConfig:
+        """Inverse of ``dataclasses.asdict`` (the nested clearance included)."""
+        values = dict(values)
+        if isinstance(values.get("clearance"), dict):
+            values["clearance"] = ClearanceConfig(**values["clearance"])
+        return cls(**values)
+
+    def __post_init__(self) -> None:
+        if self.kind not in PRIOR_KINDS:
+            raise ValueError(f"PriorConfig.kind must be one of {PRIOR_KINDS}, got {self.kind!r}")
+
+
+def scene_prior(
+    bbox_low,
+    bbox_high,
+    points,
+    config: PriorConfig | None = None,
+    geometry: HandGeometry | None = None,
+) -> torch.distributions.Distribution:
+    """p(h | V) of one scene or a batch: the paper's prior on the object's box, truncated to
+    feasible grasps unless ``config.kind == "paper"``.
+
+    Args:
+        bbox_low, bbox_high: the object's box, (3,) or (B, 3).
+        points: the object's surface points in V, (P, 3), or a list of B of them.
+        config: the prior's parameters.
+        geometry: the hand (its open shape decides feasibility).
+    """
+    config = config or PriorConfig()
+    paper = grasp_prior(bbox_low, bbox_high, config)
+    if config.kind == "paper":
+        return paper
+    return FeasibleGraspPrior(paper, points, config.clearance, geometry)
+
+
+_POINTS_CACHE: collections.OrderedDict[tuple[bytes, float], Tensor] = collections.OrderedDict()
+_POINTS_CACHE_SIZE = 8192
+
+
+def object_points_of(grid: Tensor | np.ndarray, size: float = 0.30) -> Tensor:
+    """The object's surface points (P, 3) of a TSDF grid (N, N, N) over the workspace cube of
+    side ``size`` (``TSDFVolume.object_points``), cached by a digest of the grid's contents."""
+    arr = np.ascontiguousarray(np.asarray(grid, dtype=np.float32))
+    key = (hashlib.sha1(arr.tobytes()).digest(), float(size))
+    points = _POINTS_CACHE.get(key)
+    if points is None:
+        volume = TSDFVolume(arr, size, (-size / 2, -size / 2, 0.0))
+        points = torch.as_tensor(volume.object_points(), dtype=torch.float32)
+        _POINTS_CACHE[key] = points
+        if len(_POINTS_CACHE) > _POINTS_CACHE_SIZE:
+            _POINTS_CACHE.popitem(last=False)
+    else:
+        _POINTS_CACHE.move_to_end(key)
+    return points
 
 
 def orientation_prior(
@@ -154,93 +222,46 @@ def grasp_prior(
     return ProductDistribution([box, orientation], validate_args=validate_args)
 
 
-class GraspPrior:
-    """Callable ``(bbox_low, bbox_high) -> p(h | V)``; see :func:`grasp_prior`."""
-
-    def __init__(self, config: PriorConfig | None = None) -> None:
-        self.config = config or PriorConfig()
-
-    def __call__(self, bbox_low, bbox_high) -> ProductDistribution:
-        return grasp_prior(bbox_low, bbox_high, self.config)
-
-    @property
-    def modes(self) -> np.ndarray:
-        """(20, 4) mode quaternions (w, x, y, z)."""
-        return prior_modes()
-
-
-class GraspPriorFromTSDF:
-    """Conditional prior p(h | V): a batch of TSDF grids or boxes -> a batched distribution.
+class ContextGraspPrior:
+    """p(h | V) over packed contexts: ``(B, N^3 + 10) -> Distribution`` with batch_shape (B,)
+    and event_shape (7,) (the ``ConditionalPrior`` protocol). The paper's prior reads only the
+    boxes; the feasible one also the object's surface points of each packed TSDF (cached by
+    the grid's contents, so a scene seen again costs a hash).
 
     Args:
         config: the prior's parameters.
-        size, origin: the TSDF cube (side l and lower corner), as in ``tsdf.TSDFVolume``.
-
-    ``__call__(context)`` takes grids (B, N, N, N) or (B, 1, N, N, N), or boxes (B, 2, 3) / (B, 6)
-    (low then high), and returns a distribution with batch_shape (B,) and event_shape (7,)
-    (the ``ConditionalPrior`` protocol of ``sbi_manifold.distributions``). A grid in which no
-    object is found gives the whole workspace as the position box.
+        resolution: N of the packed TSDF.
+        size: side of the workspace cube the TSDF covers (m).
+        geometry: the hand.
     """
 
     def __init__(
         self,
         config: PriorConfig | None = None,
+        resolution: int = 40,
         size: float = 0.30,
-        origin: Sequence[float] = (-0.15, -0.15, 0.0),
+        geometry: HandGeometry | None = None,
     ) -> None:
         self.config = config or PriorConfig()
-        self.size = float(size)
-        self.origin = np.asarray(origin, dtype=np.float64)
-
-    def bboxes(self, context: Tensor | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Box corners low (B, 3) and high (B, 3) of each context item."""
-        ctx = context.detach().cpu().numpy() if isinstance(context, Tensor) else np.asarray(context)
-        if ctx.ndim == 3 and ctx.shape[1:] == (2, 3):
-            return ctx[:, 0].astype(np.float64), ctx[:, 1].astype(np.float64)
-        if ctx.ndim == 2 and ctx.shape[1] == 6:
-            return ctx[:, :3].astype(np.float64), ctx[:, 3:].astype(np.float64)
-        if ctx.ndim == 5 and ctx.shape[1] == 1:
-            ctx = ctx[:, 0]
-        if ctx.ndim != 4 or len(set(ctx.shape[1:])) != 1:
-            raise ValueError(
-                f"context must be grids (B, N, N, N) or (B, 1, N, N, N), or boxes "
-                f"(B, 2, 3) or (B, 6); got shape {ctx.shape}"
-            )
-        lows, highs = [], []
-        for grid in ctx:
-            try:
-                low, high = TSDFVolume(grid, self.size, self.origin).object_bbox()
-            except ValueError:  # no object voxels: fall back on the whole workspace
-                low, high = self.origin, self.origin + self.size
-            lows.append(low)
-            highs.append(high)
-        return np.stack(lows), np.stack(highs)
-
-    def __call__(self, context: Tensor | np.ndarray) -> ProductDistribution:
-        low, high = self.bboxes(context)
-        return grasp_prior(low, high, self.config)
-
-
-class ContextGraspPrior:
-    """p(h | V) over packed contexts: ``(B, N^3 + 10) -> Distribution`` with batch_shape (B,)
-    and event_shape (7,) (the ``ConditionalPrior`` protocol). It reads only the boxes, so it
-    costs nothing next to the network.
-
-    Args:
-        config: the prior's parameters (kappa, padding, minimum box side).
-        resolution: N of the packed TSDF.
-    """
-
-    def __init__(self, config: PriorConfig | None = None, resolution: int = 40) -> None:
-        self.config = config or PriorConfig()
         self.resolution = int(resolution)
+        self.size = float(size)
+        self.geometry = geometry
 
     def __call__(self, context: Tensor) -> torch.distributions.Distribution:
         context = torch.as_tensor(context)
         if context.dim() == 1:
             context = context[None]
-        _, _, low, high = unpack_context(context, self.resolution)
-        return grasp_prior(low.double().numpy(), high.double().numpy(), self.config)
+        grid, _, low, high = unpack_context(context, self.resolution)
+        points = None
+        if self.config.kind == "feasible":
+            points = [object_points_of(g.detach().cpu().numpy(), self.size) for g in grid]
+        return scene_prior(
+            low.double().cpu().numpy(),
+            high.double().cpu().numpy(),
+            points,
+            self.config,
+            self.geometry,
+        )
 
     def __repr__(self) -> str:
         return f"ContextGraspPrior({self.config})"

@@ -5,7 +5,7 @@ The data-generating process (paper, section "Data generation"):
     z ~ p(z)                      latent scene: object, table pose, object pose, tau, mu, gamma
     I_k ~ p(I | z, T_WC^k)        noisy depth images along the camera trajectory
     V = f(I_1..K, Gamma_1..K)     TSDF fusion: V (40^3) for the network, V_fine (120^3)
-    h ~ p(h | V)                  grasp prior over R^3 x S^3 (``prior.grasp_prior``)
+    h ~ p(h | V)                  grasp prior over R^3 x S^3 (``prior.scene_prior``)
     S ~ p(S | h, z)               one trial of the floating hand (``trial.GraspTrial``)
 
 Usage::
@@ -37,7 +37,7 @@ from simulators.grasping.hand.trial import GraspTrial, Outcome, TrialConfig
 from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
 from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth
-from simulators.grasping.prior import PriorConfig, grasp_prior
+from simulators.grasping.prior import PriorConfig, scene_prior
 from simulators.grasping.robot.cell import ArmCell
 from simulators.grasping.world.objects import ObjectSet
 from simulators.grasping.world.objects import object_set as get_object_set
@@ -76,6 +76,14 @@ class SimulatorConfig:
     fine_resolution: int = 120
     depth_noise: bool = True
     renderer: str | None = None
+
+    def __post_init__(self) -> None:
+        d_prior = self.prior.clearance.pregrasp_distance
+        if d_prior != self.trial.pregrasp_distance:
+            raise ValueError(
+                f"SimulatorConfig: the prior's clearance uses a pre-grasp distance of {d_prior} m "
+                f"and the trial one of {self.trial.pregrasp_distance} m; they must agree"
+            )
 
 
 @dataclass
@@ -289,9 +297,13 @@ class GraspSimulator:
         )
 
     def prior(self, scene: Scene) -> torch.distributions.Distribution:
-        """p(h | V): uniform over the scene's object bounding box x the 20-mode orientation
-        mixture; event_shape (7,)."""
-        return grasp_prior(scene.bbox[0], scene.bbox[1], self.config.prior)
+        """p(h | V), event_shape (7,): uniform over the scene's object bounding box x the
+        20-mode orientation mixture, truncated to the grasps that V does not rule out
+        (``config.prior.kind == "feasible"``, the default) or not (``"paper"``)."""
+        points = torch.as_tensor(scene.volume.object_points(), dtype=torch.float32)
+        return scene_prior(
+            scene.bbox[0], scene.bbox[1], points, self.config.prior, self.config.hand
+        )
 
     # ------------------------------------------------------------------ trials
     def simulate(self, h, scene: Scene) -> Outcome:

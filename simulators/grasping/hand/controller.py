@@ -56,7 +56,8 @@ class ControllerConfig:
         torque_scale: joint_1 motor torque limit per unit of the latent tau (N m).
         ratio_2: joint_2 torque limit relative to joint_1's.
         ratio_3: joint_3 torque limit relative to joint_1's.
-        close_speed: target closing speed of a driven joint (rad/s).
+        close_speed: target closing speed of a driven joint (rad/s); 0.6 rad/s moves the
+            fingertips, 0.15 m from joint_1, at about 90 mm/s (the real hand: 22-110 mm/s).
         hold_force: torque limit of the position motors that hold joints not yet driven (N m).
         stall_speed: a driven joint slower than this (rad/s) counts as blocked.
         min_phase_steps: physics steps a phase lasts at least before a stall can end it.
@@ -67,7 +68,7 @@ class ControllerConfig:
     torque_scale: float = 0.05
     ratio_2: float = 0.6
     ratio_3: float = 0.4
-    close_speed: float = 4.0
+    close_speed: float = 0.6
     hold_force: float = 2.0
     stall_speed: float = 0.05
     min_phase_steps: int = 8

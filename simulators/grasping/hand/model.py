@@ -21,17 +21,24 @@ places in the world S:
   fingers 1 and 2 sit on the **+x** side (x = +0.0455 m, y = +0.036 m and -0.036 m, 72 mm
   apart) and close towards -x. The fingers therefore close along the TCP x axis, and the y
   axis runs between fingers 1 and 2.
-* The TCP lies on the palm's axis 0.0875 m in front of the palm origin of the public
-  description; the finger knuckles sit 0.0214 m in front of it, so the TCP is 0.0661 m in
-  front of the knuckles. This model's palm origin is the centre of the palm box, 0.0525 m
-  behind the palm face, so ``HandGeometry().tcp_offset`` = (0, 0, 0.1186) in the palm frame.
+* The TCP lies on the palm's axis at the **tips of the open fingers**, 0.160 m in front of the
+  knuckle plane (the open fingertips reach 7 mm beyond it). The public description's tool
+  point (0.0875 m in front of its palm origin, 0.0661 m in front of the knuckles) is an
+  enveloping-grasp point deep in the hand: there, a grasp h whose position lies in the
+  object's box (the paper's position prior) puts the open fingertips 0.10 m beyond x, into the
+  table for every object less than about 10 cm tall (measured on the train split: 0.6% of the
+  paper's prior draws leave the hand clear of the scene along the approach; 1% with the TCP at
+  the distal pads, 4% at the fingertips). At the fingertips, h is the fingertip grasp a
+  3-finger hand uses on small objects on a table, and the position prior covers grasps that
+  can work. This model's palm origin is the centre of the palm box, 0.0525 m behind the palm
+  face, so ``HandGeometry().tcp_offset`` = (0, 0, 0.2125) in the palm frame.
 * Relative to the public description's palm frame (approach along its +y, fingers 1 and 2 at
   its x = -0.0455, middle finger at x = +0.0455): TCP x = -x, TCP y = z, TCP z = y.
 
 Open pose: joint_1 at its open limit leaves the proximal phalanx tilted outwards by
 ``open_tilt`` = 0.35 rad, joint_2 and joint_3 at their open limits; the fingers reach
-0.095 m beyond the TCP along the approach. Phalanges (proximal, middle, distal): 57, 39 and
-56 mm long, 31 mm wide, 22 mm thick.
+7 mm beyond the TCP along the approach (0.101 m beyond the public tool point).
+Phalanges (proximal, middle, distal): 57, 39 and 56 mm long, 31 mm wide, 22 mm thick.
 
 A top-down grasp (``top_down_quaternion``) points the approach axis along -z of S.
 
@@ -85,8 +92,8 @@ class HandGeometry:
         finger_x: |x| of the knuckles; fingers 1/2 at +x, the middle finger at -x.
         finger_y: |y| of fingers 1 and 2 (72 mm apart).
         knuckle_height: length of link_0 along the approach, from the palm face to joint_1.
-        tcp_from_knuckle: distance along the approach from the palm face plane of the public
-            description (knuckle base, 0.0214 m) to the TCP (0.0875 m).
+        tcp_from_knuckle: distance along the approach from the palm face (knuckle base) to the
+            TCP: the tips of the open fingers (module docstring).
         link_lengths: proximal, middle and distal phalanx lengths.
         finger_width: phalanx width (along the joint axes).
         finger_thickness: phalanx thickness (along the closing direction).
@@ -102,7 +109,7 @@ class HandGeometry:
     finger_x: float = 0.0455
     finger_y: float = 0.036
     knuckle_height: float = 0.020
-    tcp_from_knuckle: float = 0.0875 - 0.0214
+    tcp_from_knuckle: float = 0.160
     link_lengths: tuple[float, float, float] = (0.057, 0.039, 0.056)
     finger_width: float = 0.031
     finger_thickness: float = 0.022

@@ -1,51 +1,55 @@
-"""One grasp trial with a floating hand, as in VGN: pre-grasp check, approach, close, lift, hold.
+r"""One grasp trial with a floating hand, as in VGN and the paper: the hand goes to h, closes,
+lifts the object and holds it.
 
 Given a grasp h = (x, q) (TCP position x in S and unit quaternion q = (w, x, y, z)), with
-approach axis a = R(q) e_z (``hand.APPROACH_AXIS``):
+approach axis a = R(q) e_z (``model.APPROACH_AXIS``):
 
-1. The hand is placed, open, at the pre-grasp pose (x - d a, q), d = ``pregrasp_distance``.
-   If it overlaps the table or the object there, or its palm is under the table top, the
-   trial ends as ``"collision"``; this is decided by Bullet's closest-point query, without a
-   physics step.
-2. Approach along +a until contact or the target x. The open hand is first swept along the
-   approach kinematically (teleported in ``sweep_step`` increments and checked with
-   closest-point queries, no stepping) to the last pose ``sweep_margin`` short of the object,
-   or ``table_clearance`` short of the table; from there a fixed constraint (pybullet
-   ``JOINT_FIXED`` to the world, moved by ``changeConstraint``) drives the TCP on in physics,
-   at ``approach_speed``, until the hand touches anything (at most ``contact_travel``).
-   d = 0.20 m by default: the fingers reach 0.095 m beyond the TCP, so a short pre-grasp
-   would put grasps inside the object's box into collision before the approach starts.
-3. The fingers close (``controller.HandController``) with the final torque tau of the latent
-   variables. If no phalanx or the palm touches the object afterwards: ``"no_contact"``. When
-   a kinematic replay of the closing (fingers teleported along the controller's free-space
-   sequence) brings no phalanx within ``closing_margin`` of the object and no finger onto the
-   table, the untouched object cannot be reached by the physical closing either, and the
-   trial is a ``"no_contact"`` without stepping.
-4. The hand rises by ``lift_height`` along +z of S and holds. The grasp is a ``"success"`` when
-   the object has risen by at least ``success_fraction * lift_height`` and still touches the
-   hand; otherwise ``"slipped"``.
+1. **Pre-grasp.** The open hand is placed at (x - d a, q), d = ``pregrasp_distance``. If it
+   overlaps the table or the object there, or its palm is under the table top: ``"collision"``.
+2. **Approach.** The open hand moves straight to h. Any contact with the table or the object
+   before h is reached, or penetration at h, is a ``"collision"`` (VGN counts contact during
+   the approach as a failure). The move is kinematic and exact for a rigid translation: at
+   each pose the closest distance g from the hand to the table and the object is queried, and
+   the hand advances by g - ``contact_tolerance`` (no point of a translated body moves further
+   than the translation, so nothing is touched in between), until x is reached or g falls
+   below the tolerance. So the TCP reaches x with orientation q, or the trial is a collision:
+   pushing a grasp deeper along a runs its palm or fingers into the object, pulling it back
+   leaves the fingers closing on air.
+3. **Close.** The fingers close at h (``controller.HandController``) with the final torque tau
+   of the latent variables, at ``controller.close_speed`` (0.6 rad/s on joint_1: about 90 mm/s
+   at the fingertips, inside the real hand's 22-110 mm/s). Fingers collide with the palm and
+   with each other. If no phalanx touches the object afterwards: ``"no_contact"``. When a
+   kinematic replay of the closing brings no phalanx within ``closing_margin`` of the object and
+   no finger onto the table, the trial is a ``"no_contact"`` without stepping.
+4. **Lift and hold.** The hand rises by ``lift_height`` (0.10 m) along +z of S and holds for
+   ``hold_time`` (1 s). The grasp is a ``"success"`` when, at the end of the hold, the object
+   (i) has risen by at least ``lift_height - max_slip``, (ii) has moved by less than
+   ``max_slip`` (2 cm) relative to the hand during the hold, and (iii) is pressed by at
+   least ``min_fingers`` fingers (2) with a normal force of at least ``min_normal_force`` each.
+   Otherwise it is ``"slipped"``: a grasp that holds for a fraction of a second and then falls,
+   slides or rests on a single finger is not a success.
 
-At 240 Hz a full trial takes about 200 steps (close about 40-80, lift 80, hold 40), a
-"no_contact" decided in physics about 100, a "collision" none. Between trials the state saved
-right after the world was built (hand parked) is restored with ``pybullet.restoreState``, so
-the world is never rebuilt.
+At 240 Hz a successful trial takes about 450 steps (close 50-150, lift 100, hold 240), a
+"collision" or a kinematic "no_contact" none. Between trials the state saved right after the
+world was built (hand parked) is restored with ``pybullet.restoreState``, so the world is
+never rebuilt.
 
 Independence of trials. ``restoreState`` restores poses, velocities and joint states, but not
 Bullet's collision caches: the per-part contact manifolds of a non-convex object (a compound
 of convex parts) survive it, those left by the previous trial change the contact solution of
-the next, and an identical grasp could then succeed after one trial and slip after another
-(measured on the train set's t-shapes and mugs; convex objects were not affected). So,
-before every restore, the object and the hand are first moved apart
-(``_OBJECT_PARK``, ``_PARK``) and one collision-detection pass
-(``pybullet.performCollisionDetection``) frees those manifolds; the state is restored after
-that. The motor targets and forces of all finger joints, the constraint's pose and force and
-the controller's state are set again at every placement of the hand. A trial is then a
-function of (h, tau, world) alone: the same grasp gives the same outcome and, bit for bit, the
-same final object pose, whatever ran before in this client or in a fresh one.
+the next, and an identical grasp could then succeed after one trial and slip after another.
+So, before every restore, the object and the hand are first moved apart (``_OBJECT_PARK``,
+``_PARK``) and one collision-detection pass (``pybullet.performCollisionDetection``) frees
+those manifolds; the state is restored after that. The motor targets and forces of all finger
+joints, the constraint's pose and force and the controller's state are set again at every
+placement of the hand. A trial is then a function of (h, tau, world) alone: the same grasp
+gives the same outcome and, bit for bit, the same final object pose, whatever ran before in
+this client or in a fresh one.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,10 +64,14 @@ from simulators.grasping.hand.model import (
     wxyz_to_xyzw,
 )
 
-__all__ = ["REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
+__all__ = ["REASONS", "HAND_REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 
-#: The possible reasons of an outcome, in the order the trial can end.
-REASONS = ("collision", "no_contact", "slipped", "success")
+#: Outcomes of the floating-hand trial, in the order the trial can end.
+HAND_REASONS = ("collision", "no_contact", "slipped", "success")
+
+#: Every outcome reason of the simulator: the hand's, then those of the arm (``robot``):
+#: no inverse-kinematics solution, no collision-free path found, the arm touched the scene.
+REASONS = (*HAND_REASONS, "unreachable", "no_path", "arm_collision")
 
 _PARK = (0.0, 0.0, 5.0)  # far above the scene: the hand waits here between trials
 _OBJECT_PARK = (0.0, 0.0, -5.0)  # far below the table: the object, while caches are cleared
@@ -76,7 +84,7 @@ class Outcome:
     Args:
         success: True if the object was lifted and held.
         reason: one of ``REASONS``.
-        steps: physics steps the trial took (0 for a collision at the pre-grasp pose).
+        steps: physics steps the trial took (0 for a collision or a kinematic no-contact).
     """
 
     success: bool
@@ -94,26 +102,24 @@ class TrialConfig:
     Args:
         time_step: physics time step (s).
         solver_iterations: Bullet's constraint solver iterations per step.
-        pregrasp_distance: pre-grasp offset d back along the approach axis (m); the fingers
-            reach 0.095 m beyond the TCP, so d must exceed that for grasps near the table.
-        sweep_step: increment of the kinematic approach sweep (m).
-        sweep_margin: clearance the sweep keeps from the object (m).
-        table_clearance: clearance the sweep keeps from the table (m).
+        pregrasp_distance: pre-grasp offset d back along the approach axis (m).
+        contact_tolerance: a gap below this during the approach counts as contact (m).
         table_top: height of the table top in S (m); a pre-grasp with the palm centre below
             it counts as a collision.
-        contact_travel: how far past the swept pose the hand may move in physics (m).
         closing_check: decide trials whose closing fingers cannot reach the object as
             "no_contact" by a kinematic check, without physics (``_closing_may_touch``).
         closing_increments: samples of joint_1, joint_2, joint_3 in that check.
         closing_margin: clearance from the object that counts as "may touch" (m).
-        approach_speed: TCP speed of the physical approach (m/s).
         close_steps: maximum steps for the fingers to close.
         settle_steps: steps after all fingers are done, before the lift.
         lift_height: rise of the hand along +z of S (m).
         lift_speed: rise speed (m/s).
-        hold_steps: steps held at the top before the success check.
-        success_fraction: the object must rise by this fraction of ``lift_height``.
-        check_every: steps between contact checks during the close.
+        hold_time: time held at the top before the success check (s).
+        max_slip: largest motion of the object relative to the hand during the hold of a
+            success (m); the fingers may still seat the object during the lift.
+        min_fingers: fingers that must press on the object at the end of the hold.
+        min_normal_force: smallest total normal force of a pressing finger (N).
+        check_every: steps between contact checks during the close and the hold.
         constraint_force: maximum force of the hand's fixed constraint (N).
         controller: finger controller parameters.
     """
@@ -121,24 +127,27 @@ class TrialConfig:
     time_step: float = 1.0 / 240.0
     solver_iterations: int = 30
     pregrasp_distance: float = 0.20
-    sweep_step: float = 0.004
-    sweep_margin: float = 0.002
-    table_clearance: float = 0.012
+    contact_tolerance: float = 0.001
     table_top: float = 0.0
-    contact_travel: float = 0.01
     closing_check: bool = True
     closing_increments: tuple[int, int, int] = (12, 8, 6)
     closing_margin: float = 0.01
-    approach_speed: float = 0.1
-    close_steps: int = 150
+    close_steps: int = 480
     settle_steps: int = 10
     lift_height: float = 0.10
-    lift_speed: float = 0.3
-    hold_steps: int = 40
-    success_fraction: float = 0.5
+    lift_speed: float = 0.2
+    hold_time: float = 1.0
+    max_slip: float = 0.02
+    min_fingers: int = 2
+    min_normal_force: float = 0.5
     check_every: int = 2
     constraint_force: float = 500.0
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    @property
+    def hold_steps(self) -> int:
+        """Physics steps of the hold."""
+        return int(round(self.hold_time / self.time_step))
 
 
 def tcp_pose_matrix(position, quaternion) -> np.ndarray:
@@ -186,7 +195,11 @@ class GraspTrial:
         self.hand = pb.loadURDF(
             write_hand_urdf(self.geometry),
             _PARK,
-            flags=pb.URDF_USE_INERTIA_FROM_FILE,
+            # Finger-palm and finger-finger contacts are real: a finger that closes on nothing
+            # stops at the palm or at another finger (parent-child pairs touch by design).
+            flags=pb.URDF_USE_INERTIA_FROM_FILE
+            | pb.URDF_USE_SELF_COLLISION
+            | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
             physicsClientId=c,
         )
         for link in range(-1, pb.getNumJoints(self.hand, physicsClientId=c)):
@@ -201,6 +214,11 @@ class GraspTrial:
             )
         self.tcp_offset = self.geometry.tcp_offset
         self.controller = HandController(c, self.hand, self.config.controller)
+        self._finger_of_link = {
+            link: finger
+            for finger, joints in self.controller.finger_joints.items()
+            for link in (joints[0] - 1, *joints)  # link_0 (before joint_1), link_1..link_3
+        }
         self.constraint = pb.createConstraint(
             self.hand,
             -1,
@@ -255,6 +273,7 @@ class GraspTrial:
         c = self.client
         pb.resetBasePositionAndOrientation(self.obj, _OBJECT_PARK, (0, 0, 0, 1), physicsClientId=c)
         pb.resetBasePositionAndOrientation(self.hand, _PARK, (0, 0, 0, 1), physicsClientId=c)
+        self.controller.reset_open()  # fingers off the palm: frees the hand's own manifolds
         pb.performCollisionDetection(physicsClientId=c)
 
     def park(self) -> None:
@@ -277,11 +296,6 @@ class GraspTrial:
             physicsClientId=c,
         )
 
-    def _tcp_position(self) -> np.ndarray:
-        pos, orn = pb.getBasePositionAndOrientation(self.hand, physicsClientId=self.client)
-        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        return np.asarray(pos) + R @ self.tcp_offset
-
     def _below_table(self, tcp: np.ndarray, q: np.ndarray) -> bool:
         """Is the palm centre under the table top? The table is a solid block, so a hand there
         would have come through it (its thin box alone would not tell)."""
@@ -294,38 +308,6 @@ class GraspTrial:
             if pb.getClosestPoints(self.hand, other, 0.0, physicsClientId=c):
                 return True
         return False
-
-    def _sweep(self, start: np.ndarray, q: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Last free TCP position on the segment start -> start + d a, and whether the object
-        (rather than the table or nothing) ended the sweep.
-
-        Moves the open hand along the approach in ``sweep_step`` increments (teleports and
-        closest-point queries, no stepping). The sweep keeps ``sweep_margin`` from the object
-        and ``table_clearance`` from the table: the fingertips dip by L (1 - cos tilt), about
-        9 mm, while the fingers swing through the vertical, and must not dig into the table. A
-        hand that starts closer to the table than that (a low side approach) may go on as long
-        as it does not get closer still.
-        """
-        cfg = self.config
-        c = self.client
-        orn = wxyz_to_xyzw(q)
-        R = quat_to_matrix(q)
-        near = pb.getClosestPoints(self.hand, self.table, cfg.table_clearance, physicsClientId=c)
-        start_gap = min((pt[8] for pt in near), default=cfg.table_clearance)
-        table_gap = max(0.0, min(cfg.table_clearance, start_gap - 1e-3))
-        n = int(np.ceil(cfg.pregrasp_distance / cfg.sweep_step))
-        free = start
-        for i in range(1, n + 1):
-            tcp = start + min(i * cfg.sweep_step, cfg.pregrasp_distance) * a
-            pb.resetBasePositionAndOrientation(
-                self.hand, tuple(tcp - R @ self.tcp_offset), orn, physicsClientId=c
-            )
-            if pb.getClosestPoints(self.hand, self.obj, cfg.sweep_margin, physicsClientId=c):
-                return free, True
-            if pb.getClosestPoints(self.hand, self.table, table_gap, physicsClientId=c):
-                return free, False
-            free = tcp
-        return free, False
 
     def _closing_may_touch(self) -> bool:
         """Kinematic closing check (no stepping): may the closing fingers touch the object?
@@ -360,79 +342,68 @@ class GraspTrial:
                     ):
                         return True
                     if pb.getClosestPoints(
-                        self.hand, self.table, cfg.sweep_margin, physicsClientId=c
+                        self.hand, self.table, cfg.contact_tolerance, physicsClientId=c
                     ):
                         return True
             return False
         finally:
             ctrl.reset_open()
 
+    def _gap(self, limit: float) -> float:
+        """Smallest distance from the hand to the table or the object, capped at ``limit``."""
+        c = self.client
+        gap = limit
+        for other in (self.table, self.obj):
+            for pt in pb.getClosestPoints(self.hand, other, limit, physicsClientId=c):
+                gap = min(gap, pt[8])
+        return gap
+
+    def approach(self, x: np.ndarray, q: np.ndarray) -> bool:
+        """Move the open hand from the pre-grasp pose straight to h; True if it got there
+        without touching the table or the object (module docstring, step 2). The hand is left
+        at the last pose reached."""
+        cfg = self.config
+        a = quat_to_matrix(q)[:, 2]
+        travelled = 0.0
+        while True:
+            tcp = x - (cfg.pregrasp_distance - travelled) * a
+            self._place_hand(tcp, q)
+            remaining = cfg.pregrasp_distance - travelled
+            gap = self._gap(remaining + cfg.contact_tolerance)
+            if gap < cfg.contact_tolerance:
+                return False
+            if remaining <= 0.0:
+                return True
+            travelled = min(cfg.pregrasp_distance, travelled + gap - 0.5 * cfg.contact_tolerance)
+
+    def _object_in_hand(self) -> np.ndarray:
+        """The object's position in the TCP frame (3,)."""
+        c = self.client
+        obj = np.asarray(pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0])
+        pos, orn = pb.getBasePositionAndOrientation(self.hand, physicsClientId=c)
+        rot = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return rot.T @ (obj - np.asarray(pos))
+
+    def finger_forces(self) -> dict[str, float]:
+        """Total normal force (N) of each finger on the object (fingers without contact absent)."""
+        forces: dict[str, float] = {}
+        for ct in pb.getContactPoints(bodyA=self.hand, bodyB=self.obj, physicsClientId=self.client):
+            finger = self._finger_of_link.get(ct[3])
+            if finger is not None:
+                forces[finger] = forces.get(finger, 0.0) + ct[9]
+        return forces
+
     def _touching(self) -> tuple[set[int], set[int]]:
         """(hand links touching anything, hand links touching the object)."""
         contacts = pb.getContactPoints(bodyA=self.hand, physicsClientId=self.client)
         return {ct[3] for ct in contacts}, {ct[3] for ct in contacts if ct[2] == self.obj}
 
-    # -------------------------------------------------------------------- trial
-    def run(self, position, quaternion, tau: float, park: bool = True) -> Outcome:
-        """Run one trial of grasp h = (position, quaternion) with final finger torque ``tau``.
-
-        Args:
-            position: TCP position in S, shape (3,), metres.
-            quaternion: TCP orientation (w, x, y, z), shape (4,), unit norm.
-            tau: the latent final torque (35 to 40 in the paper).
-            park: move the hand out of the scene afterwards; False leaves hand and object where
-                the trial ended (for pictures).
-
-        Returns:
-            the ``Outcome``.
-        """
+    def _close(self, tau: float) -> int:
+        """Close the fingers at the current pose; returns the physics steps taken."""
         cfg = self.config
         c = self.client
-        x = np.asarray(position, dtype=float)
-        q = np.asarray(quaternion, dtype=float)
-        a = quat_to_matrix(q)[:, 2]
-        orn = wxyz_to_xyzw(q)
-        self.reset()
-        start = x - cfg.pregrasp_distance * a
-        self._place_hand(start, q)
-        if self._below_table(start, q) or self.in_collision():
-            if park:
-                self.park()
-            return Outcome(False, "collision", 0)
-
-        # Approach along +a: a kinematic sweep (no stepping) finds the last pose before the
-        # first contact, then the constraint drives the hand the rest of the way in physics.
-        free, near_object = self._sweep(start, q, a)
-        self._place_hand(free, q)
-        steps = 0
-        travel = min(cfg.contact_travel, float(np.dot(x - free, a))) if near_object else 0.0
-        n_approach = int(np.ceil(travel / (cfg.approach_speed * cfg.time_step)))
-        for i in range(1, n_approach + 1):
-            target = free + (i / n_approach) * travel * a
-            pb.changeConstraint(
-                self.constraint,
-                tuple(target),
-                orn,
-                maxForce=cfg.constraint_force,
-                physicsClientId=c,
-            )
-            pb.stepSimulation(physicsClientId=c)
-            steps += 1
-            links, _ = self._touching()
-            if links:
-                break
-        if cfg.closing_check and not near_object and not self._closing_may_touch():
-            if park:
-                self.park()
-            return Outcome(False, "no_contact", 0)
-        hold = self._tcp_position() if steps else free
-        pb.changeConstraint(
-            self.constraint, tuple(hold), orn, maxForce=cfg.constraint_force, physicsClientId=c
-        )
-
-        # Close the fingers.
         self.controller.start_closing(tau)
-        settle = 0
+        settle = steps = 0
         for i in range(cfg.close_steps):
             pb.stepSimulation(physicsClientId=c)
             steps += 1
@@ -445,19 +416,20 @@ class GraspTrial:
                     settle += cfg.check_every
                     if settle >= cfg.settle_steps:
                         break
-        _, on_object = self._touching()
-        if not on_object:
-            if park:
-                self.park()
-            return Outcome(False, "no_contact", steps)
+        return steps
 
-        # Lift along +z of S and hold.
+    def _lift_and_hold(self, x: np.ndarray, orn) -> tuple[int, bool]:
+        """Lift by ``lift_height`` and hold for ``hold_time``; (steps, held by the success
+        criteria of the module docstring)."""
+        cfg = self.config
+        c = self.client
         z0 = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0][2]
+        in_hand = None
         n_lift = max(1, int(np.ceil(cfg.lift_height / (cfg.lift_speed * cfg.time_step))))
-        up = np.array([0.0, 0.0, 1.0])
+        steps = 0
         for i in range(1, n_lift + cfg.hold_steps + 1):
-            target = hold + min(i / n_lift, 1.0) * cfg.lift_height * up
             if i <= n_lift:
+                target = x + (i / n_lift) * cfg.lift_height * np.array([0.0, 0.0, 1.0])
                 pb.changeConstraint(
                     self.constraint,
                     tuple(target),
@@ -467,12 +439,66 @@ class GraspTrial:
                 )
             pb.stepSimulation(physicsClientId=c)
             steps += 1
+            if i == n_lift:
+                in_hand = self._object_in_hand()  # the hold starts: the grasp has settled
             if i % 24 == 0 and not self._touching()[1]:
-                break
+                return steps, False  # dropped: nothing more to wait for
         z1 = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0][2]
-        held = bool(self._touching()[1])
+        slip = float(np.linalg.norm(self._object_in_hand() - in_hand))
+        pressing = [f for f, n in self.finger_forces().items() if n >= cfg.min_normal_force]
+        held = (
+            z1 - z0 >= cfg.lift_height - cfg.max_slip
+            and slip < cfg.max_slip
+            and len(pressing) >= cfg.min_fingers
+        )
+        return steps, held
+
+    # -------------------------------------------------------------------- trial
+    def run(
+        self,
+        position,
+        quaternion,
+        tau: float,
+        park: bool = True,
+        observe: Callable[[str], None] | None = None,
+    ) -> Outcome:
+        """Run one trial of grasp h = (position, quaternion) with final finger torque ``tau``.
+
+        Args:
+            position: TCP position in S, shape (3,), metres.
+            quaternion: TCP orientation (w, x, y, z), shape (4,), unit norm.
+            tau: the latent final torque (35 to 40 in the paper).
+            park: move the hand out of the scene afterwards; False leaves hand and object where
+                the trial ended (for pictures).
+            observe: called with ``"grasp"`` once the fingers have closed (before the lift),
+                e.g. to take a picture.
+
+        Returns:
+            the ``Outcome``.
+        """
+        cfg = self.config
+        x = np.asarray(position, dtype=float)
+        q = np.asarray(quaternion, dtype=float)
+        a = quat_to_matrix(q)[:, 2]
+        orn = wxyz_to_xyzw(q)
+        self.reset()
+        outcome = None
+        start = x - cfg.pregrasp_distance * a
+        self._place_hand(start, q)
+        if self._below_table(start, q) or self._below_table(x, q) or not self.approach(x, q):
+            outcome = Outcome(False, "collision", 0)
+        elif cfg.closing_check and not self._closing_may_touch():
+            outcome = Outcome(False, "no_contact", 0)
+        else:
+            steps = self._close(tau)
+            if not self._touching()[1]:
+                outcome = Outcome(False, "no_contact", steps)
+            else:
+                if observe is not None:
+                    observe("grasp")
+                lift_steps, held = self._lift_and_hold(x, orn)
+                reason = "success" if held else "slipped"
+                outcome = Outcome(held, reason, steps + lift_steps)
         if park:
             self.park()
-        if held and z1 - z0 >= cfg.success_fraction * cfg.lift_height:
-            return Outcome(True, "success", steps)
-        return Outcome(False, "slipped", steps)
+        return outcome
