@@ -139,3 +139,13 @@ def test_frames_of_an_executed_grasp(sim, scene, grasps):
     # The arm is drawn: home and pre-grasp pictures differ.
     if "pre-grasp" in labels:
         assert np.abs(frames[0][1].astype(int) - frames[labels.index("pre-grasp")][1]).sum() > 0
+
+
+def test_feasibility_agrees_with_the_executed_grasp(sim, scene, grasps):
+    outcomes = sim.simulate_many(grasps, scene)
+    for h, outcome in zip(grasps, outcomes, strict=True):
+        verdict = sim.cell.feasibility(h)
+        if outcome.reason in ("unreachable", "no_path"):
+            assert verdict == outcome.reason
+        else:
+            assert verdict == "ok"

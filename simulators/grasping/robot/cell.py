@@ -27,9 +27,9 @@ The seed of a grasp's random choices (IK restarts, the planner) is a hash of h a
 scene's seed, so a grasp's outcome is a function of (h, scene) alone.
 
 **Retry** (the paper recomputes h, at most 3 times, when the planner fails): a grasp planner
-calls ``reachable(h)`` and ``plan(h)``, cheap next to a trial, before it commits to h, and
-draws a new h when they fail (``benchmarks/arm_planning.py`` reports first-try and
-with-retries rates).
+calls ``feasibility(h)`` (IK and the path against V: a function of (h, V) alone, cheap next to
+a trial) before it commits to h, and recomputes h when it is not "ok"
+(``benchmarks/arm_planning.py`` reports first-try and with-retries rates).
 """
 
 from __future__ import annotations
@@ -278,6 +278,14 @@ class ArmCell:
             self.config.planner,
             seed=grasp_seed(h, self._scene_seed),
         )
+
+    def feasibility(self, h) -> str:
+        """ "ok", "unreachable" or "no_path" for grasp h (7,) in the current scene: IK and the
+        path against V only, no physics (tens of milliseconds), for a grasp planner's retry."""
+        reach = self.reachable(np.asarray(h, dtype=float))
+        if not reach.success:
+            return "unreachable"
+        return "ok" if self.plan(reach, h).success else "no_path"
 
     # --------------------------------------------------------------- execution
     def _touches(self, links: set[int] | None = None, bodies=None) -> bool:

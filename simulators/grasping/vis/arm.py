@@ -11,7 +11,8 @@ GIF.
 
 From the shell::
 
-    python -m simulators.grasping.vis.arm --seed 1 --out docs/img/arm_grasp.png
+    python -m simulators.grasping.vis.arm --seed 1 --out docs/img/arm_grasp.png \
+        --gif docs/img/arm_grasp.gif --views docs/img/arm_views.png
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from simulators.grasping.robot.planner import time_parameterise
 from simulators.grasping.simulator import GraspSimulator, Scene, check_grasps
 from simulators.grasping.vis.grasp import render_rgb
 
-__all__ = ["arm_frames", "render_arm_strip", "render_arm_gif", "main"]
+__all__ = ["arm_frames", "render_arm_strip", "render_arm_gif", "render_camera_trajectory", "main"]
 
 _EYE = np.array([0.75, -1.25, 0.95])
 _TARGET = np.array([-0.12, 0.0, 0.3])
@@ -154,6 +155,52 @@ def render_arm_gif(
     return outcome
 
 
+def render_camera_trajectory(
+    sim: GraspSimulator, scene: Scene, path: str | os.PathLike, width: int = 320, height: int = 240
+) -> np.ndarray:
+    """A PNG of the arm at each configuration of its camera trajectory (``robot.views``),
+    above the depth image its camera takes there (noise-free); returns the extrinsics
+    (K, 4, 4)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from simulators.grasping.perception.depth import render_depths
+
+    cell = sim.cell
+    if cell is None:
+        raise ValueError("render_camera_trajectory needs GraspSimulator(arm='ur5')")
+    world = sim.world(scene.latent)
+    cell.set_scene(scene.latent, scene.fine_volume)
+    configurations = cell.camera_configurations()
+    extrinsics = cell.camera_extrinsics()
+    depths = render_depths(
+        sim.config.intrinsics,
+        list(extrinsics),
+        meshes=world.meshes(),
+        client_id=sim.client,
+        renderer=sim.config.renderer,
+    )
+    k = len(configurations)
+    fig, axes = plt.subplots(2, k, figsize=(k * 2.2, 4.0), dpi=100)
+    for i, q in enumerate(configurations):
+        cell.arm.set_joints(q)
+        axes[0, i].imshow(render_rgb(cell.client, _EYE, _TARGET, width, height, fov=50.0))
+        axes[0, i].set_title(f"view {i + 1}", fontsize=9)
+        axes[1, i].imshow(depths[i], cmap="viridis")
+        for ax in axes[:, i]:
+            ax.set_axis_off()
+    cell._reset()
+    fig.suptitle(
+        "the flange camera's trajectory: arm configurations and their depth images", fontsize=10
+    )
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return extrinsics
+
+
 def main(argv: list[str] | None = None) -> Outcome:
     """Command line: the first prior draw of a scene that the arm grasps successfully (or the
     last one tried), as a PNG strip (and a GIF with ``--gif``)."""
@@ -167,6 +214,7 @@ def main(argv: list[str] | None = None) -> Outcome:
     parser.add_argument("--grasps", type=int, default=40)
     parser.add_argument("--out", default="arm_grasp.png")
     parser.add_argument("--gif", default=None)
+    parser.add_argument("--views", default=None, help="PNG of the camera trajectory")
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
     with GraspSimulator(args.object_set, arm="ur5") as sim:
@@ -180,6 +228,8 @@ def main(argv: list[str] | None = None) -> Outcome:
         outcome = render_arm_strip(sim, scene, h, args.out)
         if args.gif:
             render_arm_gif(sim, scene, h, args.gif)
+        if args.views:
+            render_camera_trajectory(sim, scene, args.views)
     print(f"{args.out}: {scene.latent.object_name}, {outcome.reason}")
     return outcome
 
