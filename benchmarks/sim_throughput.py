@@ -1,31 +1,33 @@
-"""Grasp simulator throughput: trials per second per core, cost per scene, and a naive baseline.
+"""Grasp simulator throughput and label quality, for the default (feasible) and the paper's prior.
 
-For ``--scenes`` training scenes (seeds 0, 1, ...), each with ``--grasps`` grasps drawn from the
-prior p(h | V), measures:
+For ``--scenes`` training scenes (seeds 0, 1, ...), measures:
 
-- ms per scene for ``sample_scene``: latent sampling + world + 6 depth images (640 x 480) +
-  dex noise + TSDF (N = 40) + bounding box and pose; and, separately, the fine TSDF
-  (N = 120, fused on first access of ``scene.tsdf_fine``);
-- trials per second per core of ``simulate_many`` over the prior samples (CPU time of this
-  process; pybullet steps on one thread), with the mix of outcomes and the mean cost of each
-  kind of outcome, and the base success rate of prior samples;
-- the same trials by a naive loop that builds everything for every trial (new pybullet client,
-  table, object, hand), in the same run, and whether its outcomes agree.
+- scene cost: ``sample_scene`` (latent + world + 6 depth images 640 x 480 + dex noise + TSDF
+  N = 40 + box and pose), seconds per scene (target <= 0.3 s);
+- the prior: acceptance rate of the feasible prior's rejection sampler (the share of the
+  paper's draws that V does not rule out) and the time to draw 1000 feasible grasps for one V
+  (target <= 50 ms);
+- trials per second per core of ``simulate_many`` over ``--grasps`` draws of each prior (CPU
+  time of this process; target >= 20 over the default prior), the outcome mix, the base
+  success rate (target >= 30%, collisions <= 5%) and the CPU cost of each outcome kind;
+- label noise: how often an outcome flips when h moves by 1 mm (position, random direction)
+  or by 1 degree (orientation, random axis), over draws of the default prior;
+- the hold test: of the successes, the share that still holds after a further 2 s of hold
+  followed by 0.5 s of 1 g sideways in each of four horizontal directions (a stricter test
+  than the trial's 1 s hold).
 
-Targets: >= 20 trials/s/core averaged over prior samples, >= 3x the naive loop, <= 0.3 s per
-scene. Writes benchmarks/results/sim_throughput.json and .md.
+Writes benchmarks/results/sim_throughput.json and .md.
 
-Run: .venv/bin/python benchmarks/sim_throughput.py [--scenes 20] [--grasps 50]
+Run: .venv/bin/python benchmarks/sim_throughput.py [--scenes 10] [--grasps 30]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -33,176 +35,208 @@ import pybullet as pb
 import torch
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
-from simulators.grasping.hand.trial import GraspTrial
-from simulators.grasping.world.scene import World
 
 RESULTS = Path(__file__).parent / "results"
 
 
-def _clock() -> tuple[float, float]:
-    return time.perf_counter(), time.process_time()
+def _perturb(h: np.ndarray, rng: np.random.Generator, mm: float, degrees: float) -> np.ndarray:
+    """h moved by ``mm`` millimetres in a random direction and turned by ``degrees`` about a
+    random axis (the turn applied in the world frame)."""
+    out = h.copy()
+    d = rng.normal(size=3)
+    out[:3] += mm * 1e-3 * d / np.linalg.norm(d)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = np.deg2rad(degrees) / 2
+    w1, (x1, y1, z1) = np.cos(half), np.sin(half) * axis
+    w2, x2, y2, z2 = h[3:]
+    out[3:] = [
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ]
+    return out
 
 
-def _since(start: tuple[float, float]) -> tuple[float, float]:
-    wall, cpu = _clock()
-    return wall - start[0], cpu - start[1]
+def _stress(sim: GraspSimulator, scene, h: np.ndarray) -> bool:
+    """Run the grasp, then 2 s more hold and 0.5 s of 1 g sideways in 4 directions: held?"""
+    trial = sim.trial
+    sim.world(scene.latent)
+    h = check_grasps(h)[0]
+    out = trial.run(h[:3], h[3:], scene.latent.tau, park=False)
+    held = out.success
+    c = sim.client
+    steps = int(round(0.5 / trial.config.time_step))
+    for gravity in [(0, 0, -9.81)] * 4 + [
+        (9.81, 0, -9.81),
+        (-9.81, 0, -9.81),
+        (0, 9.81, -9.81),
+        (0, -9.81, -9.81),
+    ]:
+        if not held:
+            break
+        pb.setGravity(*gravity, physicsClientId=c)
+        for _ in range(steps):
+            pb.stepSimulation(physicsClientId=c)
+        held = bool(trial.finger_forces())
+    pb.setGravity(0, 0, -9.81, physicsClientId=c)
+    trial.park()
+    return held
 
 
-def naive_trial(sim: GraspSimulator, scene, h: np.ndarray):
-    """One trial the slow way: a fresh client with table, object and hand, then disconnect."""
-    h = check_grasps(h)[0]  # the same normalised quaternion simulate() uses
-    client = pb.connect(pb.DIRECT)
-    try:
-        # Same body order as the simulator (hand first), so that the physics is the same.
-        trial = GraspTrial(client, config=sim.config.trial, geometry=sim.config.hand)
-        world = World(client, scene.latent, sim.objects, sim.config.scene)
-        trial.set_world(world.table_id, world.object_id)
-        return trial.run(h[:3], h[3:], scene.latent.tau)
-    finally:
-        pb.disconnect(physicsClientId=client)
-
-
-def main() -> dict:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenes", type=int, default=20)
-    parser.add_argument("--grasps", type=int, default=50)
-    parser.add_argument("--object-set", default="train")
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-
-    sim = GraspSimulator(args.object_set)
-    scenes, grasps = [], []
-    scene_wall, scene_cpu, fine_wall, fine_cpu = [], [], [], []
-    for seed in range(args.scenes):
-        start = _clock()
-        scene = sim.sample_scene(seed)
-        wall, cpu = _since(start)
-        scene_wall.append(wall)
-        scene_cpu.append(cpu)
-        start = _clock()
-        _ = scene.tsdf_fine
-        wall, cpu = _since(start)
-        fine_wall.append(wall)
-        fine_cpu.append(cpu)
-        scene.depths = None  # the fine grid is cached; the images are not needed any more
-        scenes.append(scene)
-        grasps.append(sim.prior(scene).sample((args.grasps,)).double().numpy())
-
-    # The fast path: one world per scene, reset between trials.
-    outcomes, trial_cpu = [], 0.0
-    start = _clock()
-    for scene, hs in zip(scenes, grasps, strict=True):
-        outcomes.append(sim.simulate_many(hs, scene))
-    fast_wall, fast_cpu = _since(start)
-    flat = [o for outs in outcomes for o in outs]
-    n = len(flat)
-
-    # Cost of each kind of outcome (the same trials once more, one at a time).
-    per_reason: dict[str, list[float]] = {r: [] for r in REASONS}
-    for scene, hs in zip(scenes, grasps, strict=True):
+def _trials(sim, scenes, hs_by_scene):
+    """Outcomes and CPU seconds per trial."""
+    outcomes, cpu = [], []
+    for scene, hs in zip(scenes, hs_by_scene, strict=True):
         sim.world(scene.latent)
         for h in hs:
-            t0 = time.process_time()
-            out = sim.simulate(h, scene)
-            per_reason[out.reason].append(time.process_time() - t0)
-    trial_cpu = sum(sum(v) for v in per_reason.values())
+            t = time.process_time()
+            outcomes.append(sim.simulate(h, scene))
+            cpu.append(time.process_time() - t)
+    return outcomes, np.array(cpu)
 
-    # The naive loop over the same trials.
-    start = _clock()
-    naive = [
-        naive_trial(sim, scene, h) for scene, hs in zip(scenes, grasps, strict=True) for h in hs
-    ]
-    naive_wall, naive_cpu = _since(start)
-    agree = float(np.mean([a.reason == b.reason for a, b in zip(flat, naive, strict=True)]))
+
+def _summary(outcomes, cpu) -> dict:
+    reasons = [o.reason for o in outcomes]
+    counts = Counter(reasons)
+    n = len(reasons)
+    cost = defaultdict(list)
+    for r, t in zip(reasons, cpu, strict=True):
+        cost[r].append(t)
+    return {
+        "trials": n,
+        "trials_per_s_per_core": n / float(cpu.sum()),
+        "success_rate": counts["success"] / n,
+        "mix": {r: counts[r] / n for r in REASONS if counts[r]},
+        "ms_per_outcome": {r: 1e3 * float(np.mean(v)) for r, v in cost.items()},
+    }
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--scenes", type=int, default=10)
+    p.add_argument("--grasps", type=int, default=30)
+    p.add_argument("--noise-grasps", type=int, default=60)
+    p.add_argument("--stress", type=int, default=40, help="successes put to the stress test")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    sim = GraspSimulator("train")
+    scenes, scene_s = [], []
+    seed = 0
+    while len(scenes) < args.scenes:
+        t = time.perf_counter()
+        try:
+            scenes.append(sim.sample_scene(seed))
+            scene_s.append(time.perf_counter() - t)
+        except ValueError:
+            pass
+        seed += 1
+
+    # The prior: acceptance and the time to draw 1000 feasible grasps for one V.
+    accept, draw_ms, feasible_hs, paper_hs = [], [], [], []
+    for k, scene in enumerate(scenes):
+        prior = sim.prior(scene)
+        torch.manual_seed(k)
+        prior.sample((10,))  # warm the caches (hand boxes, points)
+        t = time.perf_counter()
+        try:
+            prior.sample((1000,))
+            draw_ms.append(1e3 * (time.perf_counter() - t))
+        except ValueError:
+            draw_ms.append(float("nan"))
+        accept.append(float(prior.log_normalizer.exp()))
+        torch.manual_seed(100 + k)
+        feasible_hs.append(check_grasps(prior.sample((args.grasps,)).double().numpy()))
+        paper_hs.append(check_grasps(prior.base.sample((args.grasps,)).double().numpy()))
+
+    feasible, feasible_cpu = _trials(sim, scenes, feasible_hs)
+    paper, paper_cpu = _trials(sim, scenes, paper_hs)
+
+    # Label noise around draws of the default prior.
+    rng = np.random.default_rng(0)
+    flips = {"1 mm": [], "1 degree": []}
+    pool = [(s, h) for s, hs in zip(scenes, feasible_hs, strict=True) for h in hs]
+    picks = rng.choice(len(pool), size=min(args.noise_grasps, len(pool)), replace=False)
+    for i in picks:
+        scene, h = pool[i]
+        base = sim.simulate(h, scene).success
+        flips["1 mm"].append(sim.simulate(_perturb(h, rng, 1.0, 0.0), scene).success != base)
+        flips["1 degree"].append(sim.simulate(_perturb(h, rng, 0.0, 1.0), scene).success != base)
+
+    # The hold test against a stricter one.
+    successes = [
+        (s, h)
+        for (s, hs), outs in zip(
+            zip(scenes, feasible_hs, strict=True),
+            np.array_split(np.array(feasible, dtype=object), len(scenes)),
+            strict=True,
+        )
+        for h, o in zip(hs, outs, strict=True)
+        if o.success
+    ][: args.stress]
+    survived = [_stress(sim, s, h) for s, h in successes]
     sim.close()
 
-    counts = Counter(o.reason for o in flat)
     result = {
-        "machine": {
-            "cpus": os.cpu_count(),
-            "platform": platform.platform(),
-            "pybullet": pb.getAPIVersion(),
-        },
-        "scenes": args.scenes,
-        "grasps_per_scene": args.grasps,
-        "trials": n,
-        "object_set": args.object_set,
-        "scene_ms": {
-            "wall_median": 1e3 * float(np.median(scene_wall)),
-            "cpu_median": 1e3 * float(np.median(scene_cpu)),
-            "wall_mean": 1e3 * float(np.mean(scene_wall)),
-            "cpu_mean": 1e3 * float(np.mean(scene_cpu)),
-        },
-        "fine_tsdf_ms": {
-            "wall_median": 1e3 * float(np.median(fine_wall)),
-            "cpu_median": 1e3 * float(np.median(fine_cpu)),
-        },
-        "trials_per_s_per_core": n / fast_cpu,
-        "trials_per_s_wall": n / fast_wall,
-        "trials_per_s_per_core_second_pass": n / trial_cpu,
-        "naive_trials_per_s_per_core": n / naive_cpu,
-        "naive_trials_per_s_wall": n / naive_wall,
-        "speedup_vs_naive_cpu": naive_cpu / fast_cpu,
-        "speedup_vs_naive_wall": naive_wall / fast_wall,
-        "naive_outcomes_agree": agree,
-        "outcomes": {r: counts.get(r, 0) for r in REASONS},
-        "outcome_fraction": {r: counts.get(r, 0) / n for r in REASONS},
-        "ms_per_trial_by_outcome": {
-            r: (1e3 * float(np.mean(v)) if v else None) for r, v in per_reason.items()
-        },
-        "mean_steps_by_outcome": {
-            r: (float(np.mean([o.steps for o in flat if o.reason == r])) if counts.get(r) else None)
-            for r in REASONS
-        },
-        "base_success_rate": counts.get("success", 0) / n,
-        "targets": {"trials_per_s_per_core": 20, "speedup_vs_naive": 3, "scene_s": 0.3},
+        "config": vars(args),
+        "machine": f"{platform.processor() or platform.machine()}, torch threads 1",
+        "scene_seconds": float(np.mean(scene_s)),
+        "prior_acceptance": float(np.mean(accept)),
+        "prior_acceptance_per_scene": accept,
+        "ms_per_1000_feasible_draws_median": float(np.nanmedian(draw_ms)),
+        "ms_per_1000_feasible_draws_max": float(np.nanmax(draw_ms)),
+        "feasible_prior": _summary(feasible, feasible_cpu),
+        "paper_prior": _summary(paper, paper_cpu),
+        "label_flip_rate": {k: float(np.mean(v)) for k, v in flips.items()},
+        "label_noise_grasps": len(picks),
+        "stress_test": {"successes": len(successes), "still_held": int(sum(survived))},
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "sim_throughput.json").write_text(json.dumps(result, indent=2) + "\n")
-    (args.out / "sim_throughput.md").write_text(_markdown(result))
-    print(_markdown(result))
-    return result
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "sim_throughput.json").write_text(json.dumps(result, indent=2))
+    f, pp = result["feasible_prior"], result["paper_prior"]
 
+    def mix(s):
+        return ", ".join(f"{r} {v:.0%}" for r, v in s["mix"].items())
 
-def _markdown(r: dict) -> str:
-    s, f = r["scene_ms"], r["fine_tsdf_ms"]
+    def cost(s):
+        return ", ".join(f"{r} {v:.0f}" for r, v in s["ms_per_outcome"].items())
+
     lines = [
         "# Grasp simulator throughput (benchmarks/sim_throughput.py)",
         "",
-        f"{r['scenes']} scenes of the '{r['object_set']}' set x {r['grasps_per_scene']} prior "
-        f"samples = {r['trials']} trials; {r['machine']['cpus']} CPUs (shared). CPU time = "
-        "this process's CPU time, the cost per core.",
+        f"{args.scenes} train scenes x {args.grasps} grasps per prior; one core "
+        f"({result['machine']}); CPU time of the process.",
         "",
-        "| measure | value | target |",
-        "|---|---|---|",
-        f"| trials / s / core (simulate_many, CPU) | {r['trials_per_s_per_core']:.1f} | >= 20 |",
-        f"| trials / s (wall) | {r['trials_per_s_wall']:.1f} | |",
-        f"| naive loop, trials / s / core (CPU) | {r['naive_trials_per_s_per_core']:.1f} | |",
-        f"| speed-up over the naive loop (CPU) | {r['speedup_vs_naive_cpu']:.1f}x | >= 3x |",
-        f"| speed-up over the naive loop (wall) | {r['speedup_vs_naive_wall']:.1f}x | |",
-        f"| naive and fast outcomes agree | {100 * r['naive_outcomes_agree']:.1f}% | |",
-        f"| scene: sampling + depth + TSDF 40 (median, CPU) | {s['cpu_median']:.0f} ms | "
-        "<= 300 ms |",
-        f"| scene: the same, wall clock (median) | {s['wall_median']:.0f} ms | |",
-        f"| fine TSDF 120^3 on first access (median, CPU / wall) | {f['cpu_median']:.0f} / "
-        f"{f['wall_median']:.0f} ms | |",
-        f"| base success rate of prior samples | {100 * r['base_success_rate']:.1f}% | |",
+        "| quantity | value | target |",
+        "| --- | --- | --- |",
+        f"| scene + depth + TSDF | {result['scene_seconds']:.2f} s | <= 0.3 s |",
+        f"| feasible prior: acceptance of the paper's draws | {result['prior_acceptance']:.1%} "
+        "| reported |",
+        f"| 1000 feasible draws for one V (median / max) | "
+        f"{result['ms_per_1000_feasible_draws_median']:.0f} / "
+        f"{result['ms_per_1000_feasible_draws_max']:.0f} ms | <= 50 ms |",
+        f"| trials / s / core, default prior | {f['trials_per_s_per_core']:.1f} | >= 20 |",
+        f"| base success rate, default prior | {f['success_rate']:.1%} | >= 30% |",
+        f"| collisions, default prior | {f['mix'].get('collision', 0.0):.1%} | <= 5% |",
+        f"| trials / s / core, paper prior | {pp['trials_per_s_per_core']:.1f} | |",
+        f"| base success rate, paper prior | {pp['success_rate']:.1%} | |",
+        f"| label flips at 1 mm / 1 degree ({len(picks)} grasps) | "
+        f"{result['label_flip_rate']['1 mm']:.1%} / {result['label_flip_rate']['1 degree']:.1%}"
+        " | reported |",
+        f"| successes still held after 2 s more + 1 g sideways x 4 | "
+        f"{result['stress_test']['still_held']} / {result['stress_test']['successes']} "
+        "| reported |",
         "",
-        "| outcome | trials | fraction | ms per trial (CPU) | mean physics steps |",
-        "|---|---|---|---|---|",
+        f"Outcome mix, default prior: {mix(f)}.  ",
+        f"Outcome mix, paper prior: {mix(pp)}.  ",
+        f"CPU ms per outcome, default prior: {cost(f)}.  ",
+        f"CPU ms per outcome, paper prior: {cost(pp)}.",
+        "",
     ]
-    for reason in REASONS:
-        ms = r["ms_per_trial_by_outcome"][reason]
-        steps = r["mean_steps_by_outcome"][reason]
-        lines.append(
-            f"| {reason} | {r['outcomes'][reason]} | "
-            f"{100 * r['outcome_fraction'][reason]:.1f}% | "
-            f"{'-' if ms is None else f'{ms:.2f}'} | "
-            f"{'-' if steps is None else f'{steps:.0f}'} |"
-        )
-    return "\n".join(lines) + "\n"
+    (RESULTS / "sim_throughput.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+    return result
 
 
 if __name__ == "__main__":

@@ -49,7 +49,8 @@ class ClearanceConfig:
         margin: the hand's boxes are inflated by this much (m): half a 40^3 voxel, so that the
             test is conservative between the TSDF's surface points.
         table_top: height of the table plane (m), the workspace's lower face.
-        chunk: candidates drawn per V and per round of the rejection sampler.
+        chunk: candidates drawn per V in the first round of the rejection sampler; later
+            rounds draw what the acceptance seen so far says is missing (at most 16 chunks).
         max_draws: draws per V after which sampling gives up (``NoFeasibleGraspError``).
         normalizer_draws: seeded draws that estimate Z(V).
     """
@@ -153,8 +154,11 @@ class FeasibleGraspPrior(Distribution):
                     f"(V number {worst} of the batch) after {drawn} draws; the TSDF leaves no "
                     "room for the open hand"
                 )
-            chunk = self.base.sample((cfg.chunk,)).reshape(cfg.chunk, b, 7)
-            drawn += cfg.chunk
+            # After the first round, draw about what the observed acceptance says is missing.
+            rate = max(min(have) / drawn, 1e-3) if drawn else 1.0
+            size = int(min(max(cfg.chunk, 1.2 * (n - min(have)) / rate), 16 * cfg.chunk))
+            chunk = self.base.sample((size,)).reshape(size, b, 7)
+            drawn += size
             for i in range(b):
                 if have[i] >= n:
                     continue

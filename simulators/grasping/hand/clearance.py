@@ -7,19 +7,19 @@ moved from the pre-grasp pose (x - d a, q) straight to h, never meets
 
 1. the table plane z = z_t: every box corner c (in E) stays above it, i.e. for the lowest
    point of the sweep, ``x_z + min_c (R c)_z + min(0, -d a_z) >= z_t + margin``; and
-2. the observed surface: no point p of the TSDF's object points lies in a swept box. In E the
-   sweep moves the hand by -s e_z, s in [0, d], so p (at p_E = R^T (p - x)) is hit by box k
-   (centre m_k, axes B_k, half-sides e_k, inflated by ``margin``) iff some s in [0, d] has
-   |B_k^T (p_E + s e_z - m_k)| <= e_k on all three axes: three slabs, each an interval of s,
-   whose intersection with [0, d] is not empty.
+2. the observed surface: no point p of the TSDF's object points lies in the swept hand. In E
+   the sweep moves the hand by -s e_z, s in [0, d], so p (at p_E = R^T (p - x)) is hit iff
+   p_E + s e_z lies in a box for some s: the swept hand is a fixed set in E, precomputed once
+   as an occupancy grid of 2.5 mm cells (the boxes inflated by ``margin``, then an OR along
+   e_z over d), and each point is one look-up.
 
 Only V enters (the table plane is the workspace's lower face and the points come from the
 TSDF), never the true scene: this is what a real robot can check before it moves. Points are
 taken from the TSDF's surface (one every voxel, 7.5 mm at 40^3 over 0.30 m), so ``margin``
 should be about half a voxel for the test to be conservative between points.
 
-Cost: the table test is O(N K) and is run first; the surface test is O(N' P K) on the N' grasps
-that pass it, with P points (about 10^3).
+Cost: the table test is O(N K) and is run first; the surface test is O(N' P) look-ups on the N'
+grasps that pass it, with P points (a few hundred).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from simulators.grasping.hand.model import JOINT_LIMITS, HandGeometry, write_han
 __all__ = ["HandBoxes", "open_hand_boxes", "clear_of_table", "clear_of_points", "is_clear"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class HandBoxes:
     """K oriented boxes in the TCP frame: ``centres (K, 3)``, ``axes (K, 3, 3)`` (columns are
     the box axes in E), ``half (K, 3)`` half-sides, metres."""
@@ -128,13 +128,53 @@ def clear_of_table(
         table_top: z_t of the table plane (m).
         margin: clearance required (m).
     """
-    h = h.to(torch.float64)
-    rot = _rotations(h[:, 3:])
-    corners = torch.as_tensor(boxes.corners(), dtype=torch.float64)  # (C, 3)
-    lowest = (corners @ rot[:, 2, :].unsqueeze(-1)).squeeze(-1).amin(dim=-1)  # min_c (R c)_z
-    approach_z = rot[:, 2, 2]
-    sweep = torch.clamp(-distance * approach_z, max=0.0)
+    h = h.to(torch.float32)
+    row_z = _rotations(h[:, 3:])[:, 2, :]  # (N, 3): the world z of each TCP axis
+    corners = torch.as_tensor(boxes.corners(), dtype=torch.float32)  # (C, 3)
+    lowest = (row_z @ corners.T).amin(dim=-1)  # min_c (R c)_z
+    sweep = torch.clamp(-distance * row_z[:, 2], max=0.0)  # -d a_z when the hand backs down
     return h[:, 2] + lowest + sweep >= table_top + margin
+
+
+@dataclass(frozen=True)
+class SweptHand:
+    """The open hand swept from the pre-grasp pose to h, as an occupancy grid in E.
+
+    ``occupied[i, j, k]`` is True when the cell of centre ``origin + (i, j, k + 1/2) cell``
+    lies within ``margin`` of a box of the hand at some point of the sweep. Built from the
+    static occupancy of the inflated boxes, then swept: a point p_E is hit when p_E + s e_z is
+    in the hand for some s in [0, d], i.e. an OR over the cells from k to k + d / cell.
+    Conservative for ``margin`` at least the cell's half diagonal.
+    """
+
+    origin: np.ndarray
+    cell: float
+    occupied: Tensor
+
+
+@functools.lru_cache(maxsize=8)
+def swept_hand(boxes: HandBoxes, distance: float, margin: float, cell: float = 0.0025) -> SweptHand:
+    """The occupancy grid of the swept open hand (see :class:`SweptHand`)."""
+    if margin < cell * np.sqrt(3) / 2:
+        raise ValueError(f"margin {margin} must be at least the half diagonal of a {cell} m cell")
+    corners = boxes.corners()
+    low = corners.min(axis=0) - margin - cell
+    low[2] -= distance
+    high = corners.max(axis=0) + margin + cell
+    shape = np.ceil((high - low) / cell).astype(int)
+    grids = [low[d] + (np.arange(shape[d]) + 0.5) * cell for d in range(3)]
+    centres = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, 3)
+    occupied = np.zeros(len(centres), dtype=bool)
+    for m, b, e in zip(boxes.centres, boxes.axes, boxes.half, strict=True):
+        u = (centres - m) @ b  # box coordinates of every cell centre
+        occupied |= (np.abs(u) <= e + margin).all(axis=1)
+    occ = torch.as_tensor(occupied.reshape(*shape))
+    # Sweep: cell k is hit when any of cells k .. k + n is occupied (a cumulative count).
+    n = int(np.ceil(distance / cell))
+    count = torch.nn.functional.pad(occ.to(torch.int32).cumsum(dim=2), (1, 0))
+    top = torch.clamp(torch.arange(shape[2]) + n + 1, max=shape[2])
+    swept = count[:, :, top] - count[:, :, : shape[2]] > 0
+    return SweptHand(low, cell, swept)
 
 
 def clear_of_points(
@@ -143,9 +183,12 @@ def clear_of_points(
     boxes: HandBoxes,
     distance: float,
     margin: float = 0.004,
-    chunk: int = 256,
+    chunk: int = 1024,
 ) -> Tensor:
     """Whether no point lies in the open hand swept from the pre-grasp pose to h, (N,) bool.
+
+    The points are taken into E, p_E = R^T (p - x), and looked up in the occupancy grid of the
+    swept hand (:func:`swept_hand`, cells of 2.5 mm), which is conservative by ``margin``.
 
     Args:
         h: grasps (N, 7).
@@ -153,31 +196,28 @@ def clear_of_points(
         boxes: the open hand.
         distance: pre-grasp distance d (m).
         margin: every box is inflated by this much (m).
-        chunk: grasps processed at once (bounds the memory at chunk x P x K).
+        chunk: grasps processed at once.
     """
     h = h.to(torch.float32)
     points = torch.as_tensor(points, dtype=torch.float32)
     if len(points) == 0 or len(h) == 0:
         return torch.ones(len(h), dtype=torch.bool)
-    centres = torch.as_tensor(boxes.centres, dtype=torch.float32)  # (K, 3)
-    axes = torch.as_tensor(boxes.axes, dtype=torch.float32)  # (K, 3, 3)
-    half = torch.as_tensor(boxes.half, dtype=torch.float32) + margin  # (K, 3)
-    # In box coordinates the sweep direction e_z is v_k = B_k^T e_z, the same for every point.
-    v = axes[:, 2, :]  # (K, 3): row 2 of B_k = (B_k^T e_z)
-    safe_v = torch.where(v.abs() < 1e-9, torch.full_like(v, 1e-9), v)
+    grid = swept_hand(boxes, float(distance), float(margin))
+    occ = grid.occupied
+    shape = torch.tensor(occ.shape)
+    origin = torch.as_tensor(grid.origin, dtype=torch.float32)
+    flat = occ.reshape(-1)
+    strides = torch.tensor([occ.shape[1] * occ.shape[2], occ.shape[2], 1])
     out = torch.empty(len(h), dtype=torch.bool)
     for start in range(0, len(h), chunk):
         hc = h[start : start + chunk]
         rot = _rotations(hc[:, 3:])  # (n, 3, 3)
-        local = torch.einsum("nji,npj->npi", rot, points[None] - hc[:, None, :3])  # R^T (p - x)
-        u = torch.einsum("kji,npkj->npki", axes, local[:, :, None, :] - centres)  # (n, P, K, 3)
-        # |u + s v| <= e  <=>  s in [(-e - u) / v, (e - u) / v] (ordered by the sign of v)
-        lo = (-half - u) / safe_v
-        hi = (half - u) / safe_v
-        s_min = torch.minimum(lo, hi).amax(dim=-1).clamp(min=0.0)
-        s_max = torch.maximum(lo, hi).amin(dim=-1).clamp(max=distance)
-        hit = (s_min <= s_max).any(dim=-1).any(dim=-1)
-        out[start : start + chunk] = ~hit
+        local = torch.bmm(points[None].expand(len(hc), -1, -1) - hc[:, None, :3], rot)
+        idx = torch.floor((local - origin) / grid.cell).long()  # (n, P, 3)
+        inside = ((idx >= 0) & (idx < shape)).all(dim=-1)
+        cells = (idx.clamp(min=0) * strides).sum(dim=-1).clamp(max=flat.numel() - 1)
+        hit = flat[cells] & inside
+        out[start : start + len(hc)] = ~hit.any(dim=1)
     return out
 
 
