@@ -17,6 +17,8 @@ Figures (all under ``docs/img/``):
   (``simulators.grasping.vis.plot_prior_modes``);
 - ``grasp``: img/grasp_scene.png, a successful prior grasp in a training scene
   (``simulators.grasping.vis.render_grasp``);
+- ``outcomes``: img/outcome_<reason>.png, one grasp of each outcome (success, slipped,
+  no_contact, collision) in training scenes, drawn at the closing and at the end;
 - ``depth``: img/depth_views.png, the noisy depth images of that scene;
 - ``tsdf``: img/tsdf_slices.png, slices of its TSDF
   (``simulators.grasping.vis.plot_tsdf_slices``).
@@ -43,7 +45,7 @@ import torch
 DOCS = Path(__file__).resolve().parent
 IMG = DOCS / "img"
 SCENE_SEED = 0  # the scene of the grasp-simulator tutorial
-FIGURES = ("direction", "rotation", "coverage", "modes", "grasp", "depth", "tsdf")
+FIGURES = ("direction", "rotation", "coverage", "modes", "grasp", "outcomes", "depth", "tsdf")
 
 
 @cache
@@ -132,6 +134,32 @@ def grasp() -> Path:
     sim, scene, h = grasp_scene()
     path = IMG / "grasp_scene.png"
     render_grasp(sim, scene, h, path)
+    return path
+
+
+def outcomes() -> Path:
+    """One picture per outcome kind: prior draws of training scenes, simulated until each kind
+    has been seen (collisions come from the paper's untruncated prior)."""
+    from simulators.grasping import GraspSimulator
+    from simulators.grasping.hand.model import quat_to_matrix
+    from simulators.grasping.vis import render_grasp
+
+    wanted = {"success", "slipped", "no_contact", "collision"}
+    path = IMG / "outcome_success.png"
+    with GraspSimulator(object_set="train") as sim:
+        for seed in range(SCENE_SEED, SCENE_SEED + 20):
+            scene = sim.sample_scene(seed)
+            with torch.random.fork_rng():
+                torch.manual_seed(seed)
+                prior = sim.prior(scene)
+                hs = torch.cat([prior.sample((40,)), prior.base.sample((10,))]).double()
+            for h, outcome in zip(hs, sim.simulate_many(hs, scene), strict=True):
+                from_above = quat_to_matrix(h[3:].numpy())[2, 2] < -0.5  # the hand in view
+                if outcome.reason in wanted and (outcome.reason != "collision" or from_above):
+                    wanted.discard(outcome.reason)
+                    render_grasp(sim, scene, h, IMG / f"outcome_{outcome.reason}.png")
+            if not wanted:
+                break
     return path
 
 

@@ -1,10 +1,12 @@
-"""Pictures of a grasp: the scene with the hand where a trial left it, as a PNG.
+"""Pictures of a grasp: the scene with the hand when its fingers have closed and where the
+trial left it, as a PNG.
 
-``render_grasp`` runs one trial of the grasp h in the scene's world, leaves the hand closed on
-the object (lifted, for a success), and renders RGB images with pybullet's TinyRenderer (CPU,
-no display) from two virtual cameras looking at the object, across the approach axis and
-from the object's side of the hand; matplotlib (Agg backend) lays them
-out with the outcome in the title and writes the PNG.
+``render_grasp`` runs one trial of the grasp h in the scene's world and renders RGB images with
+pybullet's TinyRenderer (CPU, no display): once the fingers have closed, before the lift (when
+the trial gets that far), and at the end of the trial, after the hold for a success, from two
+virtual cameras looking at the object (across the approach axis, and from the object's side of
+the hand); a collision shows the hand where the approach stopped. matplotlib (Agg backend)
+lays them out with the outcome in the title and writes the PNG.
 
 From the shell (a training scene and the first successful grasp among prior samples)::
 
@@ -102,16 +104,29 @@ def render_grasp(
 
         return render_arm_strip(sim, scene, arr[0], path)
     world = sim.world(scene.latent)
-    outcome = sim.trial.run(arr[0, :3], arr[0, 3:], scene.latent.tau, park=False)
     target = np.asarray(world.object_pose()[0], dtype=float) + np.array([0.0, 0.0, 0.03])
-    images = [
-        render_rgb(sim.client, target + distance * np.r_[0.8 * d, 0.6], target, width, height)
-        for d in _view_directions(arr[0, 3:])
-    ]
+    directions = _view_directions(arr[0, 3:])
+    eyes = [target + distance * np.r_[0.8 * d, 0.6] for d in directions]
+    closed: list[np.ndarray] = []
+
+    def at_grasp(stage: str) -> None:
+        closed.append(render_rgb(sim.client, eyes[0], target, width, height))
+
+    outcome = sim.trial.run(arr[0, :3], arr[0, 3:], scene.latent.tau, park=False, observe=at_grasp)
+    lifted = np.array([0.0, 0.0, sim.config.trial.lift_height]) if closed else 0.0
+    final = [render_rgb(sim.client, e + lifted, target + lifted, width, height) for e in eyes]
     sim.trial.park()
-    fig, axes = plt.subplots(1, 2, figsize=(2 * width / 100, height / 100 + 0.5), dpi=100)
-    for ax, image in zip(axes, images, strict=True):
+    images = closed + final
+    titles = (["fingers closed, before the lift"] if closed else []) + [
+        "end of the trial" + (" (after the hold)" if outcome.success else ""),
+        "end of the trial, second view",
+    ]
+    fig, axes = plt.subplots(
+        1, len(images), figsize=(len(images) * width / 100, height / 100 + 0.7), dpi=100
+    )
+    for ax, image, title in zip(axes, images, titles, strict=True):
         ax.imshow(image)
+        ax.set_title(title, fontsize=8)
         ax.set_axis_off()
     q = np.round(arr[0, 3:], 3).tolist()
     fig.suptitle(
