@@ -26,7 +26,7 @@ import pytest
 import torch
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-RUN_ALL = ["tutorials/manifold_inference.md"]
+RUN_ALL = ["tutorials/manifold_inference.md", "tutorials/own_problem.md"]
 OTHERS = ["index.md", "tutorials/grasp_prior.md", "tutorials/grasp_simulator.md"]
 
 _BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
@@ -61,15 +61,31 @@ def run_blocks(page: str, blocks: list[str] | None = None) -> dict:
 @pytest.mark.slow
 @pytest.mark.parametrize("page", RUN_ALL)
 def test_tutorial_code_runs(page):
-    """Every python block of the statistician's tutorial runs (about 30 s on 2 cores)."""
-    assert len(python_blocks(page)) >= 10
+    """Every python block of the statistician's tutorials runs (about 30 s each on 2 cores)."""
     ns = run_blocks(page)
+    if page == "tutorials/own_problem.md":
+        _check_own_problem(ns)
+        return
+    assert len(python_blocks(page)) >= 10
     # a few facts the text states about what the code printed
     assert ns["theta_map"].norm().sub(1).abs() < 1e-5
     assert float(ns["error"]) < 20.0  # MAP within 20 degrees of the exact posterior mode
     assert ns["coverage"].coverage.shape == (3,)
     assert type(ns["ensemble"]).__name__ == "EnsembleRatioEstimator"
     assert ns["theta_sbi"].norm().sub(1).abs() < 1e-5
+
+
+def _check_own_problem(ns: dict) -> None:
+    """Facts the camera-pose tutorial states about what its code printed."""
+    manifold = ns["manifold"]
+    manifold.check(ns["theta_map"][None], atol=1e-6)
+    manifold.check(ns["samples"], atol=1e-5)
+    assert type(ns["ensemble"]).__name__ == "EnsembleRatioEstimator"
+    position_gap, angle_gap = manifold.dist_factors(ns["theta_map"], ns["exact"].point)
+    assert float(position_gap) < 0.3 and float(angle_gap) < 0.35  # within the posterior's width
+    assert ns["maps"].shape == (20, 7)
+    assert abs(float(ns["theta_sbi"][0, 3:].norm()) - 1.0) > 1e-3  # sbi's MAP leaves the sphere
+    assert ns["coverage"].coverage.shape == (3,) and ns["sbi_coverage"].coverage.shape == (3,)
 
 
 @pytest.mark.slow
@@ -108,11 +124,17 @@ def test_site_builds_strict(tmp_path):
     mkdocs = Path(sys.executable).with_name("mkdocs")
     if not mkdocs.exists() and shutil.which("mkdocs") is None:
         pytest.skip("mkdocs is not installed (the docs extra)")
-    command = [str(mkdocs) if mkdocs.exists() else "mkdocs", "build", "--strict",
-               "--site-dir", str(tmp_path / "site")]
+    command = [
+        str(mkdocs) if mkdocs.exists() else "mkdocs",
+        "build",
+        "--strict",
+        "--site-dir",
+        str(tmp_path / "site"),
+    ]
     env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
-    result = subprocess.run(command, cwd=DOCS.parent, capture_output=True, text=True, env=env,
-                            timeout=120)
+    result = subprocess.run(
+        command, cwd=DOCS.parent, capture_output=True, text=True, env=env, timeout=120
+    )
     assert result.returncode == 0, f"mkdocs build --strict failed:\n{result.stderr[-3000:]}"
 
 

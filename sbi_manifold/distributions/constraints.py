@@ -7,11 +7,12 @@ checked on its own slice of the last axis.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor
-from torch.distributions import constraints
+from torch.distributions import Distribution, Independent, constraints
 
 from sbi_manifold.manifolds import DEFAULT_ATOL
 
@@ -21,6 +22,7 @@ __all__ = [
     "ProductConstraint",
     "resolve_validate",
     "is_sphere_constraint",
+    "without_validation",
 ]
 
 
@@ -70,7 +72,9 @@ class ProductConstraint(constraints.Constraint):
     event_dim = 1
 
     def __init__(self, factors: Sequence[constraints.Constraint], dims: Sequence[int]) -> None:
-        self.factors = list(factors)
+        # pyro's sphere tolerates only a few float32 ulps; points that geodesic steps keep on
+        # the sphere to 1e-6 must pass, so it is read as this module's sphere.
+        self.factors = [sphere if is_sphere_constraint(c) else c for c in factors]
         self.dims = [int(d) for d in dims]
         super().__init__()
 
@@ -105,3 +109,22 @@ def resolve_validate(validate_args: bool | None) -> bool:
     points once.
     """
     return True if validate_args is None else bool(validate_args)
+
+
+def without_validation(distribution: Distribution) -> Distribution:
+    """A shallow copy of ``distribution`` whose ``log_prob`` does not check its points.
+
+    For inner loops that check their points once (or keep them on the manifold by
+    construction): the checks of torch's ``_validate_sample`` cost more than some densities.
+    Factors of a :class:`~sbi_manifold.distributions.ProductDistribution` and the base of an
+    ``Independent`` are copied the same way; the original is left as it was.
+    """
+    if not isinstance(distribution, Distribution):
+        raise ValueError(f"distribution must be a Distribution, got {type(distribution).__name__}")
+    new = copy.copy(distribution)
+    new._validate_args = False
+    if isinstance(getattr(distribution, "distributions", None), list):  # a product
+        new.distributions = [without_validation(d) for d in distribution.distributions]
+    if isinstance(distribution, Independent):
+        new.base_dist = without_validation(distribution.base_dist)
+    return new

@@ -25,6 +25,7 @@ from sbi_manifold.distributions.constraints import (
     ProductConstraint,
     is_sphere_constraint,
     resolve_validate,
+    without_validation,
 )
 from sbi_manifold.manifolds import Euclidean, Manifold, Product, Sphere
 
@@ -155,7 +156,17 @@ class ProductDistribution(Distribution):
         if self._validate_args:
             self._validate_sample(value)
         parts = self.split(value)
-        return sum(d.log_prob(p) for d, p in zip(self.distributions, parts, strict=True))
+        # The product's support check covers every factor, with the sphere's tolerance of
+        # this library (pyro's own is a few ulps): the factors do not check again.
+        factors = self._unchecked_factors()
+        return sum(d.log_prob(p) for d, p in zip(factors, parts, strict=True))
+
+    def _unchecked_factors(self) -> list[Distribution]:
+        cached = getattr(self, "_unchecked", None)
+        if cached is None or len(cached) != len(self.distributions):
+            cached = [without_validation(d) for d in self.distributions]
+            self._unchecked = cached
+        return cached
 
     def entropy(self) -> Tensor:
         return sum(d.entropy() for d in self.distributions)

@@ -13,12 +13,11 @@ so that a maximiser on the boundary is reached (projected gradient ascent).
 
 from __future__ import annotations
 
-import copy
-
 import torch
 from torch import Tensor
 from torch.distributions import Distribution, Independent, Uniform
 
+from sbi_manifold.distributions.constraints import without_validation
 from sbi_manifold.distributions.product import ProductDistribution
 from sbi_manifold.distributions.uniform import UniformBox
 from sbi_manifold.manifolds import Euclidean, Manifold
@@ -120,22 +119,3 @@ def project_box(x: Tensor, bounds: Bounds | None) -> Tensor:
     if bounds is None:
         return x
     return torch.maximum(torch.minimum(x, bounds[1]), bounds[0])
-
-
-def without_validation(distribution: Distribution) -> Distribution:
-    """A shallow copy of ``distribution`` whose ``log_prob`` does not check its points.
-
-    For inner loops that check their points once (or keep them on the manifold by
-    construction): the checks of torch's ``_validate_sample`` cost more than some densities.
-    Factors of a :class:`~sbi_manifold.distributions.ProductDistribution` and the base of an
-    ``Independent`` are copied the same way; the original is left as it was.
-    """
-    if not isinstance(distribution, Distribution):
-        raise ValueError(f"distribution must be a Distribution, got {type(distribution).__name__}")
-    new = copy.copy(distribution)
-    new._validate_args = False
-    if isinstance(distribution, ProductDistribution):
-        new.distributions = [without_validation(d) for d in distribution.distributions]
-    if isinstance(distribution, Independent):
-        new.base_dist = without_validation(distribution.base_dist)
-    return new
