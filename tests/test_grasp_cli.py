@@ -1,138 +1,120 @@
-"""The sbi-grasp command end to end at toy size: generate, train, evaluate, grasp."""
+"""The sbi-grasp command end to end at toy size: generate, train, evaluate, card, grasp (from a
+simulated scene and from depth images on disk)."""
 
 import json
 
+import numpy as np
 import pytest
 
 from simulators.grasping.cli import main
-from simulators.grasping.evaluate import EvalConfig, format_results, summarize_evaluation
+from simulators.grasping.depth_folder import read_depth_folder, tsdf_from_folder, write_depth_folder
+from simulators.grasping.evaluate import format_results, summarize_evaluation, wilson_interval
+from simulators.grasping.simulator import GraspSimulator
+
+SMALL_PLAN = ["--num-init", "32", "--iters", "3", "--recomputes", "1", "--quiet"]
 
 
-def test_generate_train_evaluate_grasp(tmp_path, capsys):
-    data, model, ev = tmp_path / "data", tmp_path / "model", tmp_path / "eval"
-    main(
-        [
-            "generate",
-            "--out",
-            str(data),
-            "--scenes",
-            "3",
-            "--grasps",
-            "8",
-            "--shard-size",
-            "2",
-            "--quiet",
-            "--threads",
-            "1",
-        ]
-    )
-    assert json.loads((data / "dataset.json").read_text())["complete"]
-
-    train = [
-        "train",
-        "--data",
-        str(data),
-        "--out",
-        str(model),
-        "--ensemble",
-        "2",
-        "--epochs",
-        "1",
-        "--batch-size",
-        "8",
-        "--quiet",
-        "--threads",
-        "1",
-    ]
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    data, model = root / "data", root / "model"
+    main(["generate", "--out", str(data), "--scenes", "3", "--grasps", "8", "--shard-size", "2",
+          "--quiet", "--workers", "1"])  # fmt: skip
+    train = ["train", "--data", str(data), "--out", str(model), "--ensemble", "2", "--epochs",
+             "1", "--scenes-per-batch", "2", "--quiet"]  # fmt: skip
     main(train)
-    assert (model / "model.pt").is_file() and (model / "member-1" / "model.pt").is_file()
+    return root, data, model, train
+
+
+def test_train_resumes_and_refuses_other_options(trained, capsys):
+    root, data, model, train = trained
+    assert (model / "model.pt").is_file() and (model / "member-1" / "checkpoint.pt").is_file()
+    capsys.readouterr()
     main(train)  # resumes: both members are loaded
     assert capsys.readouterr().out.count("loaded from") == 2
     with pytest.raises(ValueError, match="other options"):
-        main(
-            [
-                "train",
-                "--data",
-                str(data),
-                "--out",
-                str(model),
-                "--ensemble",
-                "2",
-                "--epochs",
-                "2",
-                "--quiet",
-            ]
-        )
+        main(["train", "--data", str(data), "--out", str(model), "--epochs", "2", "--quiet"])
 
-    small = ["--num-init", "32", "--iters", "3", "--recomputes", "1", "--quiet", "--threads", "1"]
-    main(
-        [
-            "evaluate",
-            "--model",
-            str(model),
-            "--out",
-            str(ev),
-            "--scenes",
-            "2",
-            "--baseline-grasps",
-            "4",
-            *small,
-        ]
-    )
+
+def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
+    root, _, model, _ = trained
+    ev = root / "eval"
+    args = ["evaluate", "--model", str(model), "--out", str(ev), "--scenes", "2",
+            "--calibration-grasps", "3", *SMALL_PLAN]  # fmt: skip
+    main(args)
     printed = capsys.readouterr().out
-    assert "MAP" in printed and "MLE" in printed and "random prior sample" in printed
-    results = json.loads((ev / "results.json").read_text())
-    n = results["summary"]["scenes"]
-    assert n == len(results["scenes"]) == len(list((ev / "scenes").glob("*.json")))
-    for record in results["scenes"]:
-        for method in ("map", "mle", "best_of_prior"):
+    assert "MAP" in printed and "geometric baseline" in printed and "random prior draw" in printed
+    results = json.loads((ev / "test" / "results.json").read_text())
+    records = [r for r in results["scenes"] if r["status"] == "ok"]
+    assert len(results["scenes"]) == 2 == len(list((ev / "test" / "scenes").glob("*.json")))
+    for record in records:
+        for method in ("map", "mle", "best_of_prior", "prior"):
             attempts = record[method]["attempts"]
-            assert 1 <= len(attempts) <= 2
-            # a recompute happens only after a collision at the pre-grasp pose
+            assert 1 <= len(attempts) <= 2 and len(attempts[0]["h"]) == 7
             assert all(a["reason"] == "collision" for a in attempts[:-1])
-            assert len(attempts[0]["h"]) == 7
+            assert 0.0 <= attempts[0]["p_success"] <= 1.0
+        assert len(record["geometric"]["attempts"]) == 1
+        assert len(record["calibration"]["success"]) == 3
+    report = json.loads((ev / "grasp_evaluation.json").read_text())
+    assert set(report) == {"test"} and (ev / "grasp_evaluation_reliability.png").is_file()
+    main(args)  # resumed from the per-scene records: the same summary
+    again = json.loads((ev / "test" / "results.json").read_text())
+    assert again["summary"] == results["summary"]
     with pytest.raises(ValueError, match="another config"):
-        main(
-            [
-                "evaluate",
-                "--model",
-                str(model),
-                "--out",
-                str(ev),
-                "--scenes",
-                "3",
-                "--baseline-grasps",
-                "4",
-                *small,
-            ]
-        )
+        main([*args[:6], "3", *args[7:]])
+    main(["card", "--model", str(model), "--evaluation", str(ev / "grasp_evaluation.json"),
+          "--command", "sbi-grasp train --ensemble 2"])  # fmt: skip
+    card = (model / "MODEL.md").read_text()
+    assert "sbi-grasp train --ensemble 2" in card and "| 1 | 1 |" in card
+    assert "outcome mix" in card and "geometric baseline" in card
 
+
+def test_grasp_in_a_scene_and_from_depth_images(trained, tmp_path, capsys):
+    _, _, model, _ = trained
     png = tmp_path / "grasp.png"
-    main(["grasp", "--model", str(model), "--seed", "3", "--out", str(png), *small])
+    main(["grasp", "--model", str(model), "--seed", "3", "--out", str(png), *SMALL_PLAN])
     assert png.is_file() and (tmp_path / "grasp_tsdf.png").is_file()
+    with GraspSimulator("test") as sim:
+        scene = sim.sample_scene(1003)
+    for unit in ("m", "mm"):
+        folder = write_depth_folder(tmp_path / f"views_{unit}", scene.depths, scene.intrinsics,
+                                    scene.extrinsics, depth_unit=unit)  # fmt: skip
+        data = read_depth_folder(folder, unit)
+        assert data["depths"].shape == scene.depths.shape
+        volume = tsdf_from_folder(folder, unit)
+        # the simulator's own views give back its TSDF (mm rounding moves a few voxels a bit)
+        assert np.abs(volume.grid - scene.tsdf).mean() < 0.02
+        out = tmp_path / f"depth_{unit}.png"
+        main(["grasp", "--model", str(model), "--depth", str(folder), "--depth-unit", unit,
+              "--out", str(out), *SMALL_PLAN])  # fmt: skip
+        assert out.is_file()
+        line = capsys.readouterr().out
+        assert "map grasp h = " in line and "predicted p(success)" in line
+    with pytest.raises(ValueError, match="unit|median"):
+        tsdf_from_folder(tmp_path / "views_m", "mm")
+    with pytest.raises(FileNotFoundError, match="cameras.json"):
+        read_depth_folder(tmp_path)
 
 
-def test_summary_table_of_records():
-    record = {"random": {"success_rate": 0.25, "log_r": [0.0, 1.0], "success": [False, True]}}
-    for method, reasons in (
-        ("map", ["collision", "success"]),
-        ("mle", ["no_contact"]),
-        ("best_of_prior", ["slipped"]),
-    ):
+def test_summary_and_intervals_of_records():
+    def attempt(reason):
+        return {"h": [0.0] * 7, "reason": reason, "seconds": 0.5, "p_success": 0.4}
+
+    record = {"seed": 1, "status": "ok", "calibration": {"p_success": [0.05, 0.95],
+                                                        "success": [False, True]}}  # fmt: skip
+    for method, reasons in (("map", ["collision", "success"]), ("mle", ["no_contact"])):
         record[method] = {
-            "attempts": [{"h": [0] * 7, "reason": r} for r in reasons],
+            "attempts": [attempt(r) for r in reasons],
             "first": reasons[0] == "success",
             "final": reasons[-1] == "success",
         }
-    summary = summarize_evaluation([record])
-    assert summary["map"] == {
-        "first_attempt": 0.0,
-        "with_recomputes": 1.0,
-        "mean_attempts": 2.0,
-        "final_reasons": {"success": 1},
-    }
-    assert summary["auc_prior_grasps"] == 1.0
-    table = format_results(summary)
-    assert "100.0%" in table and "25.0%" in table
-    assert format_results(summarize_evaluation([])) == "no scenes evaluated"
-    assert EvalConfig().learning_rate == (0.008, 0.005) and EvalConfig().num_iter == 300
+    summary = summarize_evaluation([record, {"seed": 2, "status": "skipped"}], ("map", "mle"))
+    s = summary["methods"]["map"]
+    assert (s["n"], s["first_rate"], s["final_rate"], s["mean_attempts"]) == (1, 0.0, 1.0, 2.0)
+    assert s["final_reasons"] == {"success": 1} and summary["skipped"] == 1
+    bins = summary["reliability"]["prior_draws"]
+    assert bins[0]["n"] == 1 and bins[0]["rate"] == 0.0 and bins[-1]["rate"] == 1.0
+    assert "100.0%" in format_results(summary)
+    low, high = wilson_interval(90, 100)
+    assert abs(low - 0.8256) < 1e-3 and abs(high - 0.9448) < 1e-3
+    assert wilson_interval(0, 0) == (0.0, 1.0) and wilson_interval(0, 10)[0] == 0.0

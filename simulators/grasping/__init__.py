@@ -13,10 +13,12 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.hand.trial import REASONS, Outcome, TrialConfig
+from simulators.grasping.planning import GraspPlanner
 from simulators.grasping.simulator import GraspSimulator, Scene, SimulatorConfig, check_grasps
 
 __all__ = [
     "GraspSimulator",
+    "GraspPlanner",
     "Scene",
     "SimulatorConfig",
     "Outcome",

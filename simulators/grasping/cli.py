@@ -3,9 +3,12 @@ r"""``sbi-grasp``: generate data, train the ratio estimator, evaluate and show g
 Subcommands::
 
     sbi-grasp generate --out runs/data --scenes 80 --grasps 64
-    sbi-grasp train    --data runs/data --out runs/model --ensemble 3 --epochs 20
-    sbi-grasp evaluate --model runs/model --out runs/eval --scenes 15
+    sbi-grasp train    --data runs/data --out runs/model --ensemble 4 --epochs 30 [--device cuda]
+    sbi-grasp evaluate --model runs/model --object-set test pybullet:objects --scenes 200
     sbi-grasp grasp    --model runs/model --seed 7 --out grasp.png
+    sbi-grasp grasp    --depth DIR [--depth-unit mm] --out grasp.png   (a real camera's views)
+
+Without ``--model``, ``evaluate`` and ``grasp`` use the shipped ensemble.
 
 This module only parses arguments; the stages are :mod:`simulators.grasping.data.generate`,
 :mod:`simulators.grasping.training`, :mod:`simulators.grasping.planning` and
@@ -24,9 +27,17 @@ import torch
 
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.evaluate import EvalConfig, evaluate_model, format_results
-from simulators.grasping.network import load_model
-from simulators.grasping.planning import METHODS, grasp_posterior, plan_grasp, scene_context
+from simulators.grasping.depth_folder import tsdf_from_folder
+from simulators.grasping.evaluate import (
+    EVAL_METHODS,
+    RECOMPUTE_ON,
+    EvalConfig,
+    evaluate_planner,
+    format_results,
+    write_report,
+)
+from simulators.grasping.model_card import write_model_card
+from simulators.grasping.planning import METHODS, SCORES, GraspPlanner, PlanConfig, tsdf_context
 from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.training import TrainOptions, train_model
 from simulators.grasping.vis import plot_tsdf_slices, render_grasp
@@ -60,64 +71,135 @@ def _cmd_train(args) -> None:
     options = TrainOptions(
         ensemble=args.ensemble,
         epochs=args.epochs,
-        batch_size=args.batch_size,
+        scenes_per_batch=args.scenes_per_batch,
         learning_rate=args.lr,
+        weight_decay=args.weight_decay,
         stop_after_epochs=args.patience,
+        loss=args.loss,
+        rotate=not args.no_rotate,
+        position_noise=args.position_noise,
+        orientation_noise=args.orientation_noise,
+        volume_dtype=args.volume_dtype,
         seed=args.seed,
-        rotations=args.rotations,
     )
-    train_model(args.data, args.out, options, show_progress=not args.quiet)
-    print(f"model written to {args.out}")
+    done = train_model(
+        args.data,
+        args.out,
+        options,
+        device=args.device,
+        epoch_budget=args.epoch_budget,
+        show_progress=not args.quiet,
+        allow_incomplete=args.allow_incomplete,
+    )
+    print(f"model written to {args.out}" if done is not None else "stopped; run again to resume")
 
 
-def _eval_config(args, **overrides) -> EvalConfig:
-    values = dict(
-        object_set=args.object_set,
+def _planner(args) -> GraspPlanner:
+    config = PlanConfig(
         num_init_samples=args.num_init,
+        num_to_optimize=args.starts,
         num_iter=args.iters,
         optimizer=args.optimizer,
-        max_recomputes=args.recomputes,
+        score=args.score,
+        keep_best_draw=args.keep_best_draw,
     )
-    values.update(overrides)
-    return EvalConfig(**values)
+    if args.model is None:
+        return GraspPlanner.pretrained(config)
+    return GraspPlanner.load(args.model, config)
 
 
 def _cmd_evaluate(args) -> None:
-    estimator, net_config = load_model(args.model)
-    config = _eval_config(
-        args, num_scenes=args.scenes, seed=args.seed, baseline_grasps=args.baseline_grasps
-    )
-    results = evaluate_model(
-        estimator, net_config, config, out=args.out, show_progress=not args.quiet
-    )
-    print(format_results(results["summary"]))
+    planner = _planner(args)
+    results = {}
+    for object_set in args.object_set:
+        config = EvalConfig(
+            object_set=object_set,
+            num_scenes=args.scenes,
+            seed=args.seed,
+            methods=tuple(args.methods),
+            max_recomputes=args.recomputes,
+            calibration_grasps=args.calibration_grasps,
+            arm=args.arm,
+            plan=planner.config,
+        )
+        folder = Path(args.out) / object_set.replace(":", "_").replace("/", "_")
+        model_id = str(Path(args.model).resolve()) if args.model else "pretrained"
+        results[object_set] = evaluate_planner(
+            planner, config, out=folder, model_id=model_id, show_progress=not args.quiet
+        )
+        print(format_results(results[object_set]["summary"], f"### {object_set}\n"), flush=True)
+    paths = write_report(results, args.report or args.out, header=args.title)
+    print(f"wrote {paths['md']}, {paths['json']} and {paths['plot']}")
+
+
+def _draw_grasp(volume, h: np.ndarray, path: Path, title: str) -> Path:
+    """The object's TSDF surface points from above and from the side, with the grasp's TCP,
+    approach axis (arrow) and closing direction (bar)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from simulators.grasping.hand.model import quat_to_matrix
+
+    points = volume.object_points()
+    rot = quat_to_matrix(h[3:])
+    approach, closing = rot[:, 2], rot[:, 0]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
+    for ax, (i, j), name in zip(axes, ((0, 1), (0, 2)), ("top view (x, y)", "side view (x, z)"),
+                                strict=True):  # fmt: skip
+        ax.scatter(points[:, i], points[:, j], s=2, color="grey")
+        ax.scatter([h[i]], [h[j]], color="red", zorder=3, label="TCP")
+        tail = (h[i] - 0.08 * approach[i], h[j] - 0.08 * approach[j])
+        ax.annotate("", xy=(h[i], h[j]), xytext=tail, arrowprops={"arrowstyle": "->", "color": "r"})
+        ax.plot([h[i] - 0.04 * closing[i], h[i] + 0.04 * closing[i]],
+                [h[j] - 0.04 * closing[j], h[j] + 0.04 * closing[j]], color="blue",
+                label="fingers close along")  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_title(name, fontsize=9)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _cmd_grasp(args) -> None:
-
-    estimator, net_config = load_model(args.model)
-    posterior = grasp_posterior(estimator, net_config)
-    config = _eval_config(args)
+    planner = _planner(args)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    if args.depth is not None:  # a real camera: depth images -> TSDF -> grasp, no simulator
+        volume = tsdf_from_folder(args.depth, args.depth_unit, planner.network_config.resolution)
+        planned = planner.plan_from_tsdf(volume, args.method, seed=args.seed)
+        p = float(planner.success_probability(planned.h, tsdf_context(volume)))
+        _draw_grasp(volume, planned.h, out, f"{args.method} grasp from {args.depth}")
+        print(f"{args.method} grasp h = {np.round(planned.h, 4).tolist()} (x, y, z in m; "
+              f"qw, qx, qy, qz); log r = {planned.log_r:.3f}, predicted p(success) = {p:.2f}; "
+              f"wrote {out}")  # fmt: skip
+        return
     with GraspSimulator(args.object_set) as sim:
         scene = sim.sample_scene(args.seed)
-        for attempt in range(config.max_recomputes + 1):  # recompute on pre-grasp collision
-            h = plan_grasp(
-                posterior, scene_context(scene), args.method, config, seed=args.seed * 100 + attempt
-            )
-            if sim.simulate(h, scene).reason != "collision":
+        for attempt in range(args.recomputes + 1):  # recompute on a foreseeable failure
+            planned = planner.plan(scene, args.method, seed=args.seed * 10 + attempt)
+            if sim.simulate(planned.h, scene).reason not in RECOMPUTE_ON:
                 break
-        outcome = render_grasp(sim, scene, h, out)
+        outcome = render_grasp(sim, scene, planned.h, out)
     tsdf_png = plot_tsdf_slices(
         scene.volume,
         out.with_name(out.stem + "_tsdf.png"),
         title=f"TSDF of scene {args.seed} ({scene.latent.object_name})",
     )
     print(
-        f"{args.method} grasp h = {np.round(h, 4).tolist()} -> {outcome.reason} (attempt "
-        f"{attempt + 1}); wrote {out} and {tsdf_png}"
+        f"{args.method} grasp h = {np.round(planned.h, 4).tolist()}, log r = {planned.log_r:.3f}"
+        f" -> {outcome.reason} (attempt {attempt + 1}); wrote {out} and {tsdf_png}"
     )
+
+
+def _cmd_card(args) -> None:
+    path = write_model_card(args.model, args.evaluation, args.command, args.notes)
+    print(f"wrote {path}")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -147,29 +229,33 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train the ratio-estimator ensemble")
     t.add_argument("--data", required=True, help="dataset folder written by generate")
     t.add_argument("--out", required=True, help="model folder (finished members are reused)")
-    t.add_argument("--ensemble", type=int, default=3, help="ensemble members")
-    t.add_argument("--epochs", type=int, default=20, help="epochs per member at most")
-    t.add_argument("--batch-size", type=int, default=256, help="grasps per step")
-    t.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate")
-    t.add_argument("--patience", type=int, default=5, help="early-stopping patience (epochs)")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--ensemble", type=int, default=4, help="ensemble members (the paper's 4)")
+    t.add_argument("--epochs", type=int, default=30, help="epochs per member at most")
+    t.add_argument("--scenes-per-batch", type=int, default=32, help="whole scenes per step")
+    t.add_argument("--lr", type=float, default=1e-3, help="Adam's initial learning rate")
+    t.add_argument("--weight-decay", type=float, default=0.0, help="Adam's L2 penalty")
+    t.add_argument("--patience", type=int, default=8, help="early-stopping patience (epochs)")
+    t.add_argument("--loss", choices=("nre", "bnre"), default="nre")
+    t.add_argument("--no-rotate", action="store_true", help="no random quarter turns")
+    t.add_argument("--position-noise", type=float, default=0.0, help="std of noise on x (m)")
+    t.add_argument("--orientation-noise", type=float, default=0.0, help="std of noise on q (rad)")
+    t.add_argument("--volume-dtype", choices=("float32", "float16"), default="float32")
+    t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (weights load on CPU)")
+    t.add_argument("--epoch-budget", type=int, default=None, help="stop after N epochs (resume)")
     t.add_argument(
-        "--rotations",
-        type=int,
-        choices=(1, 2, 4),
-        default=4,
-        help="augment with the scenes turned by multiples of 360/R degrees",
+        "--allow-incomplete", action="store_true", help="train on the shards present so far"
     )
+    t.add_argument("--seed", type=int, default=0)
     t.set_defaults(run=_cmd_train)
 
     for name, helptext in (
-        ("evaluate", "MAP/MLE grasps on unseen scenes, success rates"),
-        ("grasp", "plan and render one grasp (PNG)"),
+        ("evaluate", "plan and execute grasps on unseen scenes: success rates, calibration"),
+        ("grasp", "plan one grasp (simulated scene, or --depth images) and draw it"),
     ):
         e = sub.add_parser(name, help=helptext)
-        e.add_argument("--model", required=True, help="model folder written by train")
-        e.add_argument("--object-set", default="test")
+        e.add_argument("--model", default=None, help="model folder (default: the shipped one)")
         e.add_argument("--num-init", type=int, default=1000, help="prior draws scored")
+        e.add_argument("--starts", type=int, default=1, help="best draws optimised")
         e.add_argument("--iters", type=int, default=300, help="Riemannian steps")
         e.add_argument(
             "--optimizer",
@@ -178,22 +264,51 @@ def _parser() -> argparse.ArgumentParser:
             help="sgd: the paper's plain gradient steps; adam: Riemannian Adam",
         )
         e.add_argument(
+            "--score",
+            choices=SCORES,
+            default="ensemble",
+            help="members' log r combined by log-mean-exp (paper), mean or min",
+        )
+        e.add_argument(
+            "--keep-best-draw",
+            action="store_true",
+            help="never return an optimised grasp scoring below the best draw",
+        )
+        e.add_argument(
             "--recomputes",
             type=int,
             default=3,
-            help="replans after a collision at the pre-grasp pose",
+            help="replans after a failure the planner could foresee (collision)",
         )
         if name == "evaluate":
-            e.add_argument("--out", default=None)
-            e.add_argument("--scenes", type=int, default=15)
+            e.add_argument("--object-set", nargs="+", default=["test"])
+            e.add_argument("--out", default="runs/eval", help="per-scene records (resumed)")
+            e.add_argument("--report", default=None, help="folder of the table and plot")
+            e.add_argument("--title", default="", help="header of the markdown report")
+            e.add_argument("--scenes", type=int, default=200)
             e.add_argument("--seed", type=int, default=1000)
-            e.add_argument("--baseline-grasps", type=int, default=32)
+            e.add_argument("--methods", nargs="+", choices=EVAL_METHODS, default=EVAL_METHODS)
+            e.add_argument("--calibration-grasps", type=int, default=16)
+            e.add_argument("--arm", choices=("ur5",), default=None)
             e.set_defaults(run=_cmd_evaluate)
         else:
+            e.add_argument("--object-set", default="test")
             e.add_argument("--out", default="grasp.png")
             e.add_argument("--seed", type=int, default=0)
             e.add_argument("--method", choices=METHODS, default="map")
+            e.add_argument(
+                "--depth",
+                default=None,
+                help="folder of depth images + cameras.json (depth_folder.py)",
+            )
+            e.add_argument("--depth-unit", choices=("m", "mm"), default="m")
             e.set_defaults(run=_cmd_grasp)
+    c = sub.add_parser("card", help="write MODEL.md beside a trained model")
+    c.add_argument("--model", required=True, help="model folder written by train")
+    c.add_argument("--evaluation", default=None, help="report JSON written by evaluate")
+    c.add_argument("--command", default="", help="the training command, as run")
+    c.add_argument("--notes", default="")
+    c.set_defaults(run=_cmd_card)
     for p in sub.choices.values():
         p.add_argument(
             "--threads",

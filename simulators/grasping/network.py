@@ -16,7 +16,9 @@ Architecture (paper, "Density ratio estimation"; encoder as VGN's):
   embedding :math:`e(V)`. It is computed once per scene (:meth:`embed` / :meth:`embed_grouped`)
   and reused for every grasp of that scene.
 - the head is an MLP with two hidden layers of 256 units on
-  :math:`[e(V), \phi(p), S, \phi(B), u, \psi(q)]` whose output is the classifier's logit,
+  :math:`[e(V), \phi(p), S, \phi(B), u, \psi(q)]` (its first layer split into a scene part,
+  computed once per scene, and a grasp part; see :class:`GraspRatioNetwork`) whose output is
+  the classifier's logit,
   i.e. :math:`\log \hat r`. Here :math:`u = B^{-1}(x) \in [-1, 1]^3` is the position rescaled
   through the prior's box bijection :math:`B(u) = m + s \odot u` (centre :math:`m`, half-sides
   :math:`s` of the position box of :math:`p(x \mid V)`); :math:`\phi(B) = (m / (l/2), s /
@@ -48,8 +50,12 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.inference import EnsembleRatioEstimator, load_estimator, save_estimator
-from sbi_manifold.inference.estimator import RatioEstimator, broadcast_theta_embedding
+from sbi_manifold.inference import (
+    EnsembleRatioEstimator,
+    RatioEstimator,
+    load_estimator,
+    save_estimator,
+)
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
 from simulators.grasping.prior import PriorConfig, position_box
@@ -105,7 +111,7 @@ class GraspNetworkConfig:
         values = dict(values)
         values["channels"] = tuple(values["channels"])
         values["kernels"] = tuple(values["kernels"])
-        values["prior"] = PriorConfig(**values.get("prior", {}))
+        values["prior"] = PriorConfig.from_dict(values.get("prior", {}))
         return cls(**values)
 
 
@@ -137,9 +143,15 @@ class GraspRatioNetwork(RatioEstimator):
     r"""The paper's :math:`d_\phi` as a :class:`RatioEstimator`: ``forward(h, S, c) -> log r``.
 
     Shapes: ``h`` (*, 7), ``S`` (*, 1) (float 0/1), ``c`` (*, N^3 + 10) packed by
-    :func:`pack_context`. :meth:`embed` returns ``[e(V), phi(p), S, m, s]`` of size
-    ``E + 5 + 1 + 6``; :meth:`log_ratio_from_embedding` rescales the position with the box
-    ``(m, s)`` stored in it.
+    :func:`pack_context`.
+
+    The head's first layer is affine in its input, so it splits into a scene part and a grasp
+    part: :math:`W [f_V, S, f_h] + b = (W_V f_V + b) + w_S S + W_h f_h` with
+    :math:`f_V = [e(V), \phi(p), \phi(B)]` and :math:`f_h = [u, \psi(q)]`. :meth:`embed`
+    returns ``[W_V f_V + b (H), S, m, s]`` of size ``H + 7``, computed once per scene (a
+    training batch of U scenes and M grasps each evaluates the scene part U times, not U M
+    times, and MAP's 1000 starts share one); :meth:`log_ratio_from_embedding` adds the rest.
+    The parameters are those of the unsplit layer (``head[0]``).
 
     Args:
         config: the architecture.
@@ -151,12 +163,13 @@ class GraspRatioNetwork(RatioEstimator):
             grasp_manifold(),
             (1,),
             (context_dim(config.resolution),),
-            embedding_dim=config.embedding_features + 5 + 1 + 6,
+            embedding_dim=config.hidden_features + 1 + 6,
         )
         self.config = config
         self.encoder = VoxelEncoder(config)
         q_size = 10 if config.quaternion_features == "outer" else 4
-        head_in = self.embedding_dim + 3 + q_size
+        self._scene_size = config.embedding_features + 5
+        head_in = self._scene_size + 1 + 6 + 3 + q_size
         layers: list[nn.Module] = []
         for _ in range(config.num_hidden):
             layers += [nn.Linear(head_in, config.hidden_features), nn.SiLU()]
@@ -164,8 +177,13 @@ class GraspRatioNetwork(RatioEstimator):
         layers.append(nn.Linear(head_in, 2))  # one logit per outcome, see the module docstring
         self.head = nn.Sequential(*layers)
 
+    def _first_layer(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Columns of ``head[0]``: ``(W_V for [e, phi(p)], w_S, W_V for phi(B), W_h, b)``."""
+        w, e = self.head[0].weight, self._scene_size
+        return w[:, :e], w[:, e], w[:, e + 1 : e + 7], w[:, e + 7 :], self.head[0].bias
+
     def _scene_features(self, context: Tensor) -> Tensor:
-        """(U, C) -> (U, E + 5 + 6): ``[e(V), phi(p), m, s]``."""
+        """(U, C) -> (U, H + 6): ``[W_V f_V + b, m, s]``."""
         grid, pose, low, high = unpack_context(context, self.config.resolution)
         half_side = self.config.workspace_size / 2
         centre, half = position_box(low, high, self.config.prior)
@@ -173,16 +191,17 @@ class GraspRatioNetwork(RatioEstimator):
             [pose[:, 0] / half_side, pose[:, 1] / half_side, pose[:, 2] / half_side - 1.0], dim=-1
         )
         yaw = 2.0 * pose[:, 3:4]
-        return torch.cat(
-            [self.encoder(grid), position, torch.cos(yaw), torch.sin(yaw), centre, half], dim=-1
-        )
+        scene = torch.cat([self.encoder(grid), position, torch.cos(yaw), torch.sin(yaw)], dim=-1)
+        w_scene, _, w_box, _, bias = self._first_layer()
+        box = torch.cat([centre / half_side, half / half_side], dim=-1)
+        return torch.cat([scene @ w_scene.T + box @ w_box.T + bias, centre, half], dim=-1)
 
     def _join(self, scene: Tensor, outcome: Tensor) -> Tensor:
-        e = self.config.embedding_features + 5
-        return torch.cat([scene[..., :e], outcome, scene[..., e:]], dim=-1)
+        h = self.config.hidden_features
+        return torch.cat([scene[..., :h], outcome, scene[..., h:]], dim=-1)
 
     def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
-        """``S (*B, 1)``, ``c (*B', C)`` -> ``(*broadcast(B, B'), E + 12)``; each context row is
+        """``S (*B, 1)``, ``c (*B', C)`` -> ``(*broadcast(B, B'), H + 7)``; each context row is
         encoded once."""
         self.check_context(context)
         if x.shape[-1:] != (1,) or context.shape[-1:] != self.context_shape:
@@ -196,26 +215,37 @@ class GraspRatioNetwork(RatioEstimator):
         return self._join(scene.expand(*batch, scene.shape[-1]), x.float().expand(*batch, 1))
 
     def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
-        """``S (B, 1)``, ``contexts (U, C)``, ``context_index (B,)`` -> ``(B, E + 12)``; the CNN
-        runs on the ``U`` scenes only."""
+        """``S (B, 1)``, ``contexts (U, C)``, ``context_index (B,)`` -> ``(B, H + 7)``; the CNN
+        and the scene part of the first layer run on the ``U`` scenes only."""
         self.check_context(contexts)
         scene = self._scene_features(contexts.float())[context_index]
         return self._join(scene, x.float())
 
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
-        """``h (*S, 7)``, embedding ``(*S', E + 12)`` -> log r of shape ``broadcast(S, S')``."""
-        h, emb, batch = broadcast_theta_embedding(theta, embedding, self.theta_dim)
-        centre, half = emb[:, -6:-3], emb[:, -3:]
-        u = (h[:, :3] - centre) / half
-        q = h[:, 3:]
+        """``h (*S, 7)``, embedding ``(*S', H + 7)`` -> log r of shape ``broadcast(S, S')``.
+
+        The embedding is broadcast against ``h``, never copied per grasp: many grasps (or many
+        negatives) of one scene share one row of it, and its gradient is a sum over them."""
+        if theta.shape[-1:] != (self.theta_dim,):
+            raise ValueError(f"theta must have shape (*batch, 7), got {tuple(theta.shape)}")
+        try:
+            batch = torch.broadcast_shapes(theta.shape[:-1], embedding.shape[:-1])
+        except RuntimeError as err:
+            raise ValueError(
+                f"theta batch shape {tuple(theta.shape[:-1])} and embedding batch shape "
+                f"{tuple(embedding.shape[:-1])} do not broadcast"
+            ) from err
+        hidden = self.config.hidden_features
+        pre_scene, outcome, centre, half = embedding.split([hidden, 1, 3, 3], dim=-1)
+        u = (theta[..., :3] - centre) / half
+        q = theta[..., 3:]
         q_feat = quaternion_outer_features(q) if self.config.quaternion_features == "outer" else q
-        half_side = self.config.workspace_size / 2
-        box = torch.cat([centre / half_side, half / half_side], dim=-1)
-        outcome = emb[:, self.config.embedding_features + 5 : -6]
-        features = torch.cat([emb[:, :-6], box, u, q_feat], dim=-1)
-        logits = self.head(features)  # (n, 2): log r(S=0 | h, V), log r(S=1 | h, V)
-        out = (1 - outcome) * logits[:, :1] + outcome * logits[:, 1:]
-        return out.reshape(batch)
+        _, w_outcome, _, w_grasp, _ = self._first_layer()
+        q_part = q_feat @ w_grasp[:, 3:].T
+        pre = pre_scene + outcome * w_outcome + u @ w_grasp[:, :3].T + q_part
+        logits = self.head[2:](self.head[1](pre))  # log r(S=0 | h, V), log r(S=1 | h, V)
+        out = (1 - outcome) * logits[..., :1] + outcome * logits[..., 1:]
+        return out.squeeze(-1).expand(batch)  # (a no-op unless h or S' is empty)
 
 
 def _template(config: GraspNetworkConfig, size: int | None) -> RatioEstimator:

@@ -1,104 +1,387 @@
-r"""Grasp planning on a trained ensemble: MAP, MLE and the best of the prior's draws.
+r"""Grasp planning on a trained ensemble: ``GraspPlanner`` (MAP, MLE, ranked and random prior
+draws) and the geometric baseline.
 
-Grasp planning on a scene (paper, "Maximum a posteriori estimation" and "Simulated
-experiments"): with :math:`\hat r` the ensemble's ratio and :math:`p(h \mid V)` the prior,
+With :math:`\hat r` the ensemble's ratio and :math:`p(h \mid V)` the prior (paper, "Maximum a
+posteriori estimation" and "Simulated experiments"):
 
-- MAP: :math:`\arg\max_h \log \hat r(S{=}1 \mid h, V) + \log p(h \mid V)`; MLE: the same without
-  the prior term, over the prior's support. 1000 prior draws are scored, the best is kept and
-  optimised for 300 Riemannian steps h <- exp_h(alpha grad f) (position step 0.008, orientation
-  step 0.005: the paper's plain gradient steps; ``optimizer="adam"`` takes Riemannian Adam steps
-  instead, whose step length does not shrink where the estimated log ratio is flat). The
-  position step is projected onto the prior's box of the scene (``ManifoldPosterior.map``), so
-  a grasp whose best position lies on the box's boundary is reached and the iterate never
-  leaves the support.
-- best-of-prior: the prior draw with the largest :math:`\hat r(S{=}1 \mid h, V)` (no gradient
-  steps); random: the success rate of plain prior draws (the data's base rate).
+- ``"map"``: :math:`\arg\max_h s(h) + \log p(h \mid V)`, ``"mle"``: :math:`\arg\max_h s(h)` over
+  the prior's support, with :math:`s = \log \hat r(S{=}1 \mid h, V)`. 1000 prior draws are
+  scored, the best ``num_to_optimize`` are optimised for 300 Riemannian steps
+  :math:`h \leftarrow \exp_h(\alpha \operatorname{grad} f)` (position step 0.008, orientation step
+  0.005; ``ManifoldPosterior.map``: projected onto the prior's position box, and a step that
+  lowers :math:`f` is undone and its step size halved, so the ascent never loses ground on
+  :math:`f`).
+- ``"best_of_prior"``: the draw with the largest :math:`s`; ``"prior"``: one random draw.
 
-The paper recomputes the MAP (at most 3 times) when the path planner fails. This simulator has a
-floating hand and no planner; its nearest counterpart is a grasp whose pre-grasp pose is already
-in collision, so a planned grasp that ends as ``"collision"`` is recomputed from fresh prior
-draws, at most ``max_recomputes`` times; success rates are reported for the first attempt and
-after recomputing. Every stage is seeded; training (per ensemble member) and evaluation (per
-scene) resume from what is on disk.
+The score :math:`s` (``PlanConfig.score``): ``"ensemble"`` is the paper's
+:math:`\log \frac1n \sum_i \hat r_i`, which the most optimistic member dominates; ``"mean"``
+is :math:`\frac1n \sum_i \log \hat r_i` and ``"min"`` :math:`\min_i \log \hat r_i`, more
+conservative: gradient ascent on a classifier seeks the places where it is wrong, and a point
+all members agree on is less likely to be one. With ``keep_best_draw`` the optimised grasp is
+returned only if it scores at least as high (on :math:`f`) as the best ranked draw, which is
+returned otherwise. The predicted log r returned with a grasp is always the paper's ensemble
+:math:`\log \hat r(S{=}1 \mid h, V)`.
+
+Predicted success probability: the head gives :math:`\ell_S = \log \hat r(S \mid h, V)` for both
+outcomes, and with a base rate :math:`a \approx p(S{=}1)` (the training data's),
+:math:`p(S{=}1 \mid h, V) \approx a e^{\ell_1} / (a e^{\ell_1} + (1 - a) e^{\ell_0})`.
+
+The geometric baseline (:func:`geometric_grasp`): top-down at the centroid of the TSDF's object
+points, the fingers closing across the points' principal horizontal axis, the fingertips
+``depth`` below the top of the points.
 """
 
 from __future__ import annotations
 
+import math
+import os
 from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
+from torch import Tensor
+from torch.distributions import Distribution
 
-from sbi_manifold.inference import ManifoldPosterior
-from simulators.grasping.context import grasp_manifold, pack_context
-from simulators.grasping.network import GraspNetworkConfig
-from simulators.grasping.prior import ContextGraspPrior
+from sbi_manifold.distributions import ProductDistribution
+from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldPosterior, RatioEstimator
+from simulators.grasping.context import grasp_manifold, pack_context, unpack_context
+from simulators.grasping.hand.model import top_down_quaternion
+from simulators.grasping.network import GraspNetworkConfig, load_model
+from simulators.grasping.perception.tsdf import TSDFVolume
+from simulators.grasping.prior import ContextGraspPrior, grasp_prior
 
-__all__ = ["METHODS", "PlanConfig", "grasp_posterior", "scene_context", "plan_grasp"]
+__all__ = [
+    "METHODS",
+    "SCORES",
+    "PlanConfig",
+    "PlannedGrasp",
+    "GraspPlanner",
+    "ScoredEnsemble",
+    "scene_context",
+    "tsdf_context",
+    "geometric_grasp",
+    "pretrained_model_path",
+]
 
-METHODS = ("map", "mle", "best_of_prior")
+METHODS = ("map", "mle", "best_of_prior", "prior")
+SCORES = ("ensemble", "mean", "min")
 
 
 @dataclass(frozen=True)
 class PlanConfig:
-    """The planning protocol (defaults: the paper's MAP protocol): prior draws scored, starts
-    optimised, Riemannian steps, step sizes (position, orientation) and the optimiser."""
+    """The planning protocol (defaults: the paper's MAP protocol, see the module docstring).
+
+    Args:
+        num_init_samples: prior draws scored.
+        num_to_optimize: best draws optimised together.
+        num_iter: Riemannian steps.
+        learning_rate: step sizes (position, orientation).
+        optimizer: ``"sgd"`` (the paper's plain steps, with backtracking) or ``"adam"``.
+        score: ``"ensemble"``, ``"mean"`` or ``"min"`` of the members' log ratios.
+        keep_best_draw: never return an optimised grasp that scores below the best draw.
+    """
 
     num_init_samples: int = 1000
     num_to_optimize: int = 1
     num_iter: int = 300
     learning_rate: tuple[float, float] = (0.008, 0.005)
     optimizer: str = "sgd"
+    score: str = "ensemble"
+    keep_best_draw: bool = False
+
+    def __post_init__(self) -> None:
+        if self.score not in SCORES:
+            raise ValueError(f"score must be one of {SCORES}, got {self.score!r}")
+        if self.optimizer not in ("sgd", "adam"):
+            raise ValueError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
+        if self.num_init_samples < 1 or self.num_to_optimize < 1 or self.num_iter < 0:
+            raise ValueError("num_init_samples, num_to_optimize must be >= 1, num_iter >= 0")
 
 
-def grasp_posterior(estimator, config: GraspNetworkConfig) -> ManifoldPosterior:
-    """p(h | S, V) = r(S | h, V) p(h | V) over packed scene contexts."""
-    return ManifoldPosterior(
-        estimator, ContextGraspPrior(config.prior, config.resolution), grasp_manifold()
-    )
+class PlannedGrasp(NamedTuple):
+    """A planned grasp: ``h`` (7,) float64 (x, y, z, qw, qx, qy, qz), unit quaternion, and the
+    ensemble's predicted ``log_r`` = log r(S=1 | h, V)."""
+
+    h: np.ndarray
+    log_r: float
 
 
-def scene_context(scene) -> torch.Tensor:
+class ScoredEnsemble(RatioEstimator):
+    """An ensemble whose log ratio is the ``"mean"`` or ``"min"`` of its members' (or, for
+    ``"ensemble"``, the ensemble's own log-mean-exp); shapes as the ensemble's.
+
+    Args:
+        ensemble: an :class:`EnsembleRatioEstimator` (a single network is used as it is).
+        score: one of :data:`SCORES`.
+    """
+
+    def __init__(self, ensemble: RatioEstimator, score: str) -> None:
+        super().__init__(
+            ensemble.manifold, ensemble.x_shape, ensemble.context_shape, ensemble.embedding_dim
+        )
+        if score not in SCORES:
+            raise ValueError(f"score must be one of {SCORES}, got {score!r}")
+        self.ensemble, self.score = ensemble, score
+
+    def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
+        return self.ensemble.embed(x, context)
+
+    def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
+        if self.score == "ensemble" or not isinstance(self.ensemble, EnsembleRatioEstimator):
+            return self.ensemble.log_ratio_from_embedding(theta, embedding)
+        members = self.ensemble.member_log_ratios_from_embedding(theta, embedding)
+        return members.mean(0) if self.score == "mean" else members.min(0).values
+
+
+class _PlanningPrior(ProductDistribution):
+    """The objective's prior term for one scene: the paper's ``p(h | V)`` (the box x the
+    orientation mixture) for the MAP, or the box alone (density 1 on it) for the MLE; its draws
+    are the scene's own prior's (truncated to the grasps V does not rule out, by default).
+
+    As a product with a box factor, the library projects every Riemannian step onto the box.
+    Outside the truncated prior's support the log density is ``-inf``, so a step that leaves it
+    is undone (without the test, measured on a test scene, the MAP slid down to the table top
+    where the open hand hits the table). The truncated prior's normaliser Z(V) is left out: a
+    constant per V, it moves neither the MAP nor its gradient.
+    """
+
+    def __init__(self, draws: Distribution, paper: ProductDistribution, density: bool) -> None:
+        super().__init__(paper.distributions, validate_args=False)
+        self.draws, self.density = draws, density
+
+    def sample(self, sample_shape=()) -> Tensor:
+        return self.draws.sample(sample_shape)
+
+    def log_prob(self, value: Tensor) -> Tensor:
+        box = self.distributions[0]
+        inside = ((value[..., :3] >= box.low) & (value[..., :3] <= box.high)).all(-1)
+        inside = inside & self.feasible(value)
+        if not self.density:
+            return torch.where(inside, 0.0, -math.inf).to(value.dtype)
+        lp = super().log_prob(value)
+        return torch.where(inside, lp, torch.full_like(lp, -math.inf))
+
+    def feasible(self, value: Tensor) -> Tensor:
+        """Whether grasps ``value`` (*S, 7) lie in the scene prior's support."""
+        if hasattr(self.draws, "feasible"):
+            return self.draws.feasible(value)
+        return torch.ones(value.shape[:-1], dtype=torch.bool)
+
+
+class _ContextPlanningPrior:
+    """Conditional prior ``context (1, C) -> _PlanningPrior`` for the planner's objective."""
+
+    def __init__(self, prior: ContextGraspPrior, density: bool) -> None:
+        self.prior, self.density = prior, density
+
+    def __call__(self, context: Tensor) -> Distribution:
+        context = torch.as_tensor(context)
+        context = context[None] if context.dim() == 1 else context
+        _, _, low, high = unpack_context(context, self.prior.resolution)
+        paper = grasp_prior(
+            low.double().numpy(), high.double().numpy(), self.prior.config, validate_args=False
+        )
+        return _PlanningPrior(self.prior(context), paper, self.density)
+
+
+def scene_context(scene) -> Tensor:
     """The packed context (N^3 + 10,) of a simulator ``Scene``."""
     return pack_context(scene.tsdf, scene.object_pose, scene.bbox[0], scene.bbox[1])
 
 
-def plan_grasp(
-    posterior: ManifoldPosterior, context: torch.Tensor, method: str, config: PlanConfig, seed: int
-) -> np.ndarray:
-    """A grasp (7,) float64 for one scene, conditioned on S = 1.
+def tsdf_context(volume: TSDFVolume) -> Tensor:
+    """The packed context of a TSDF from elsewhere (its object box and pose read from it).
 
-    MAP and MLE are ``posterior.map`` (with and without the prior term): its Riemannian steps
-    are projected onto the prior's position box of this scene, so both estimates stay on the
-    support of p(h | V) and a maximiser on the box's boundary is reached.
+    Raises:
+        ValueError: the TSDF shows no object.
+    """
+    low, high = volume.object_bbox()
+    return pack_context(volume.grid, volume.object_pose(), low, high)
+
+
+def geometric_grasp(volume: TSDFVolume, depth: float = 0.03, clearance: float = 0.01) -> np.ndarray:
+    """The baseline a practitioner tries first: a top-down grasp at the object points' centroid.
+
+    The TCP (the open fingertips) goes to ``(c_x, c_y, max(z_top - depth, table + clearance))``
+    with ``c`` the centroid of the object points and ``z_top`` their highest z; the fingers
+    close along the horizontal direction perpendicular to the points' principal axis (yaw
+    ``gamma`` of ``object_pose``), i.e. ``q = top_down_quaternion(gamma + pi / 2)``.
+
+    Returns:
+        h (7,) float64.
+    """
+    points = volume.object_points()
+    if len(points) < 3:
+        raise ValueError("the TSDF holds no object: no geometric grasp")
+    pose = volume.object_pose()
+    z = max(float(points[:, 2].max()) - depth, volume.table_height + clearance)
+    q = top_down_quaternion(float(pose[3]) + math.pi / 2)
+    return np.array([float(pose[0]), float(pose[1]), z, *q], dtype=np.float64)
+
+
+def pretrained_model_path() -> Path:
+    """The folder of the shipped ensemble (package data ``simulators/grasping/models/grasp``)."""
+    return Path(str(resources.files("simulators.grasping") / "models" / "grasp"))
+
+
+class GraspPlanner:
+    """Plans grasps from a trained ensemble.
 
     Args:
-        posterior: from :func:`grasp_posterior`.
-        context: the scene's packed context.
-        method: ``"map"``, ``"mle"`` or ``"best_of_prior"``.
-        config: the protocol (prior draws, steps, step sizes, optimiser).
-        seed: seed of the prior draws (the same draws for every method).
+        estimator: the trained ratio estimator (ensemble or network).
+        network_config: its architecture (the prior's parameters and the TSDF resolution).
+        config: the planning protocol.
+        base_rate: p(S = 1) of the training data, for :meth:`success_probability`.
+
+    Example::
+
+        planner = GraspPlanner.pretrained()
+        h, log_r = planner.plan(scene, method="map")
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    success = torch.ones(1)  # condition on S = 1
-    if method == "best_of_prior":
+
+    def __init__(
+        self,
+        estimator: RatioEstimator,
+        network_config: GraspNetworkConfig,
+        config: PlanConfig | None = None,
+        base_rate: float = 0.1,
+    ) -> None:
+        self.estimator = estimator.eval()
+        self.network_config = network_config
+        self.config = config or PlanConfig()
+        self.base_rate = float(base_rate)
+        self.prior = ContextGraspPrior(network_config.prior, network_config.resolution)
+        self._posteriors: dict[str, ManifoldPosterior] = {}
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike, config: PlanConfig | None = None) -> GraspPlanner:
+        """A planner on the model in ``folder`` (written by ``sbi-grasp train``); CPU."""
+        estimator, network_config = load_model(folder)
+        train = Path(folder) / "train.json"
+        base_rate = 0.1
+        if train.is_file():
+            import json
+
+            base_rate = json.loads(train.read_text()).get("data_success_rate", base_rate)
+        return cls(estimator, network_config, config, base_rate)
+
+    @classmethod
+    def pretrained(cls, config: PlanConfig | None = None) -> GraspPlanner:
+        """A planner on the ensemble shipped with the package (see ``models/grasp/MODEL.md``).
+
+        Raises:
+            FileNotFoundError: this installation ships no trained model.
+        """
+        folder = pretrained_model_path()
+        if not (folder / "model.json").is_file():
+            raise FileNotFoundError(
+                f"no shipped grasp model in {str(folder)!r}: train one with `sbi-grasp train` "
+                "and use GraspPlanner.load(folder)"
+            )
+        return cls.load(folder, config)
+
+    def posterior(self, score: str | None = None, prior: str = "map") -> ManifoldPosterior:
+        """The planner's objective as a posterior: r(S | h, V) (member ``score``) times
+        ``p_paper(h | V)`` (``prior="map"``) or 1 (``"mle"``) on the prior's support."""
+        score = score or self.config.score
+        key = f"{score}/{prior}"
+        if key not in self._posteriors:
+            self._posteriors[key] = ManifoldPosterior(
+                ScoredEnsemble(self.estimator, score),
+                _ContextPlanningPrior(self.prior, density=prior == "map"),
+                grasp_manifold(),
+            )
+        return self._posteriors[key]
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, scene, method: str = "map", seed: int | None = None) -> PlannedGrasp:
+        """Plan a grasp for a simulator ``Scene`` (seed: default the scene's seed)."""
+        seed = scene.seed if seed is None else seed
+        return self.plan_context(scene_context(scene), method, seed)
+
+    def plan_from_tsdf(
+        self,
+        tsdf: np.ndarray | TSDFVolume,
+        method: str = "map",
+        seed: int = 0,
+        size: float = 0.30,
+        origin: tuple[float, float, float] = (-0.15, -0.15, 0.0),
+    ) -> PlannedGrasp:
+        """Plan a grasp for a TSDF from elsewhere: a grid (N, N, N) in [-1, 1] over the cube of
+        side ``size`` at ``origin`` (world frame, table top at z = 0), or a ``TSDFVolume``."""
+        volume = tsdf if isinstance(tsdf, TSDFVolume) else TSDFVolume(tsdf, size, origin)
+        n = self.network_config.resolution
+        if volume.resolution != n:
+            raise ValueError(f"the model takes a {n}^3 TSDF, got {volume.resolution}^3")
+        return self.plan_context(tsdf_context(volume), method, seed)
+
+    def plan_context(self, context: Tensor, method: str, seed: int) -> PlannedGrasp:
+        """Plan a grasp for one packed context (N^3 + 10,)."""
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        cfg = self.config
+        success = torch.ones(1)
+        if method == "prior":
+            h = self._draws(context, seed, 1)[0]
+        else:
+            draws = self._draws(context, seed)
+            post = self.posterior()
+            with torch.no_grad():
+                scores = post.log_ratio(draws, success, context)
+            h = draws[torch.argmax(scores)]
+            if method != "best_of_prior":
+                result = self.posterior(prior=method).map(
+                    success, context, num_init_samples=cfg.num_init_samples,
+                    num_to_optimize=cfg.num_to_optimize, num_iter=cfg.num_iter,
+                    learning_rate=cfg.learning_rate, prior=True,
+                    optimizer=cfg.optimizer, seed=seed, return_result=True,
+                )  # fmt: skip
+                h = self._accept(result, h, context, method)
+        h = h.detach().double().cpu().numpy()
+        h[3:] /= np.linalg.norm(h[3:])
+        return PlannedGrasp(h, float(self.log_ratio(h, context)))
+
+    def _draws(self, context: Tensor, seed: int, n: int | None = None) -> Tensor:
+        """The first ``n`` (default ``num_init_samples``) prior draws of a seed (``map``'s)."""
+        n = n or self.config.num_init_samples
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            draws = posterior.prior_at(context).sample((config.num_init_samples,)).reshape(-1, 7)
-        h = draws[torch.argmax(posterior.log_ratio(draws, success, context))]
-    else:
-        h = posterior.map(
-            success,
-            context,
-            num_init_samples=config.num_init_samples,
-            num_to_optimize=config.num_to_optimize,
-            num_iter=config.num_iter,
-            learning_rate=config.learning_rate,
-            prior=method == "map",
-            optimizer=config.optimizer,
-            seed=seed,
-        )
-    h = h.detach().double().numpy()
-    h[3:] /= np.linalg.norm(h[3:])
-    return h
+            torch.manual_seed(int(seed))
+            draws = self.prior(context[None] if context.dim() == 1 else context).sample((n,))
+        return draws.reshape(n, 7).float()
+
+    def _accept(self, result, draw: Tensor, context: Tensor, method: str) -> Tensor:
+        """The best optimised grasp in the prior's support (``result.points`` is sorted by the
+        objective); the best draw when none is, or when ``keep_best_draw`` and it scores
+        higher."""
+        post = self.posterior(prior=method)
+        ok = post.prior_at(context).feasible(result.points)
+        if not ok.any():
+            return draw
+        best = result.points[int(torch.nonzero(ok)[0])]
+        if self.config.keep_best_draw and self._objective(best, context, method) < (
+            self._objective(draw, context, method)
+        ):
+            return draw
+        return best
+
+    def _objective(self, h: Tensor, context: Tensor, method: str) -> float:
+        h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
+        with torch.no_grad():
+            return float(self.posterior(prior=method).log_prob(h, torch.ones(1), context)[0])
+
+    # --------------------------------------------------------------- predictions
+    def log_ratio(self, h, context: Tensor, outcome: int = 1) -> Tensor:
+        """The ensemble's log r(S | h, V) for grasps h (*, 7) (no gradients)."""
+        h = torch.as_tensor(np.asarray(h, dtype=np.float32))
+        with torch.no_grad():
+            outcomes = torch.full((1,), float(outcome))
+            return self.posterior("ensemble").log_ratio(h, outcomes, context)
+
+    def success_probability(self, h, context: Tensor) -> Tensor:
+        """Predicted p(S = 1 | h, V) for grasps h (*, 7) (see the module docstring)."""
+        a = self.base_rate
+        l1, l0 = self.log_ratio(h, context, 1), self.log_ratio(h, context, 0)
+        return torch.sigmoid(l1 - l0 + math.log(a / (1 - a)))

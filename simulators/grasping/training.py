@@ -1,21 +1,51 @@
-"""Training of the grasp ensemble on a generated dataset (``sbi-grasp train``).
+r"""Training of the grasp ensemble on a generated dataset (``sbi-grasp train``).
 
-Each member is a :class:`~simulators.grasping.network.GraspRatioNetwork` trained by
-:class:`sbi_manifold.inference.ManifoldNRE` on the scene-grouped data: positives are the simulated
-tuples (S, h, V), negatives h' ~ p(h | V) are drawn from the conditional prior of the same scene.
-Members are trained one after the other with seeds ``seed + i`` and saved when done, so an
-interrupted run resumes from the members on disk.
+A plain loop on top of :mod:`sbi_manifold.inference`'s losses: for a batch of :math:`U` whole
+scenes (all :math:`M` grasps of each), the CNN embeds each TSDF once, and the classifier's loss
+(:class:`~sbi_manifold.inference.NRELoss`, or ``BNRELoss``) compares
+
+- positives :math:`(S_{jk}, h_{jk}, V_j)`, the simulated tuples, with
+- negatives :math:`(S_{jk}, h_{jl}, V_j)`, :math:`l = \pi_j(k) \ne k`, another grasp of the
+  same scene, for a random derangement :math:`\pi_j` of the scene's grasps drawn afresh at
+  every step,
+
+so the logit converges to :math:`\log r(S \mid h, V) = \log p(S \mid h, V) / p(S \mid V)`.
+The scene's grasps are i.i.d. draws of :math:`p(h \mid V_j)`, so for :math:`l \ne k` the
+grasp :math:`h_{jl}` is independent of :math:`S_{jk}` given :math:`V_j`, and
+:math:`(S_{jk}, h_{jl})` is a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`: exactly the
+negatives of the conditional prior, without sampling it. (Drawing fresh
+:math:`h' \sim p(h \mid V_j)` is equivalent in distribution; for the prior truncated to the
+grasps V does not rule out it needs rejection sampling with clearance tests, measured at about
+0.25 s per scene of 64 draws, a hundred times the CNN's step.)
+
+Speed (``benchmarks/train_throughput.py``): the volumes are kept in one contiguous float32 (or
+float16) tensor, batches are gathered by indexing it, and the only augmentation is one random
+quarter turn per scene per epoch, applied to the batch with a few tensor operations instead of
+storing four copies of every volume (:mod:`simulators.grasping.batches`). The head's first
+layer runs once per scene (:class:`~simulators.grasping.network.GraspRatioNetwork`).
+
+Resuming: each member ``i`` (seed ``seed + i``) writes ``member-i/checkpoint.pt`` after every
+epoch (weights, best weights, Adam's state, the scheduler, torch's random state, the history)
+and ``member-i/model.*`` when done. A run that is stopped and started again continues from the
+last checkpoint and ends with the same weights as an uninterrupted run (one thread, same device).
+Weights are saved on the CPU whatever the training device.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import platform
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE
-from simulators.grasping.context import grasp_manifold
+import torch
+from torch import Tensor, nn
+
+from sbi_manifold.inference import BNRELoss, EnsembleRatioEstimator, NRELoss
+from simulators.grasping.batches import SceneTensors, hamilton, scene_negatives, training_batch
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import write_json_atomic
 from simulators.grasping.network import (
@@ -24,23 +54,257 @@ from simulators.grasping.network import (
     load_model,
     save_model,
 )
-from simulators.grasping.prior import ContextGraspPrior
 
-__all__ = ["TrainOptions", "train_model"]
+__all__ = ["TrainOptions", "train_member", "train_model"]
 
 
 @dataclass(frozen=True)
 class TrainOptions:
-    """Training of the ensemble (see ``ManifoldNRE.train``); member i uses seed ``seed + i``;
-    ``rotations``: copies of every scene turned about the vertical (``data.rotate_scenes``)."""
+    """Training of the ensemble.
 
-    ensemble: int = 3
-    epochs: int = 20
-    batch_size: int = 256
+    Args:
+        ensemble: members (4 in the paper); member i uses seed ``seed + i``.
+        epochs: epochs per member at most (the step size is cosine-annealed over them).
+        scenes_per_batch: U, whole scenes per gradient step (U x M positives).
+        learning_rate: Adam's initial step size; annealed to 1% of it.
+        weight_decay: Adam's L2 penalty.
+        stop_after_epochs: early stopping patience on the validation loss (best weights kept).
+        validation_fraction: share of the scenes held out (split by the member's seed).
+        loss: ``"nre"`` or ``"bnre"``.
+        rotate: one random quarter turn about the vertical per scene and epoch.
+        position_noise, orientation_noise: standard deviations (m, rad) of Gaussian noise added
+            to every grasp (positive and negative) at every step: a smoothing of
+            p(S | h, V) over neighbouring hand configurations (0: off).
+        volume_dtype: ``"float32"`` or ``"float16"`` storage of the volumes in memory.
+        clip_max_norm: gradient-norm clipping (None: off).
+        seed: base seed.
+    """
+
+    ensemble: int = 4
+    epochs: int = 30
+    scenes_per_batch: int = 32
     learning_rate: float = 1e-3
-    stop_after_epochs: int = 5
+    weight_decay: float = 0.0
+    stop_after_epochs: int = 8
+    validation_fraction: float = 0.1
+    loss: str = "nre"
+    rotate: bool = True
+    position_noise: float = 0.0
+    orientation_noise: float = 0.0
+    volume_dtype: str = "float32"
+    clip_max_norm: float | None = 5.0
     seed: int = 0
-    rotations: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("ensemble", "epochs", "scenes_per_batch", "stop_after_epochs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.loss not in ("nre", "bnre"):
+            raise ValueError(f"loss must be 'nre' or 'bnre', got {self.loss!r}")
+        if self.volume_dtype not in ("float32", "float16"):
+            raise ValueError(f"volume_dtype must be float32 or float16, got {self.volume_dtype!r}")
+        if not 0.0 < self.validation_fraction < 1.0:
+            raise ValueError(
+                f"validation_fraction must be in (0, 1), got {self.validation_fraction}"
+            )
+        if self.position_noise < 0 or self.orientation_noise < 0:
+            raise ValueError("position_noise and orientation_noise must be >= 0")
+
+
+def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
+    """h with Gaussian position noise and a random rotation of angle ~ N(0, sigma) applied."""
+    if options.position_noise == 0 and options.orientation_noise == 0:
+        return h
+    pos = h[..., :3] + options.position_noise * torch.randn_like(h[..., :3])
+    axis_angle = options.orientation_noise * torch.randn_like(h[..., :3])
+    angle = axis_angle.norm(dim=-1, keepdim=True)
+    axis = axis_angle / angle.clamp_min(1e-12)
+    dq = torch.cat([torch.cos(angle / 2), axis * torch.sin(angle / 2)], dim=-1)
+    q = hamilton(dq, h[..., 3:])
+    return torch.cat([pos, q / q.norm(dim=-1, keepdim=True)], dim=-1)
+
+
+def _batch_loss(
+    net, loss_fn, batch: SceneTensors, contexts: Tensor, negatives: Tensor, device
+) -> Tensor:
+    """Loss of the ``U x M`` positives of ``batch`` (packed ``contexts (U, C)``) against
+    ``negatives (K, U, M, 7)``."""
+    u, m = batch.success.shape
+    contexts = contexts.to(device, non_blocking=True)
+    outcome = batch.success[..., None].to(device)
+    emb = net.embed(outcome, contexts[:, None])  # (U, M, E): the CNN runs once per scene
+    h = torch.cat([batch.grasps[None], negatives]).to(device)  # positives, then K negatives
+    log_r = net.log_ratio_from_embedding(h, emb)  # (1 + K, U, M)
+    return loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(len(negatives), -1))
+
+
+def _split(num_scenes: int, fraction: float, seed: int) -> tuple[Tensor, Tensor]:
+    """Random ``(train, validation)`` scene indices; at least one of each."""
+    if num_scenes < 2:
+        raise ValueError(f"training needs at least 2 scenes (one for validation), got {num_scenes}")
+    order = torch.randperm(num_scenes, generator=torch.Generator().manual_seed(seed))
+    n_val = min(num_scenes - 1, max(1, round(fraction * num_scenes)))
+    return order[n_val:].sort().values, order[:n_val].sort().values
+
+
+def _validation_loss(net, loss_fn, val: SceneTensors, negatives: Tensor, device, chunk=32) -> float:
+    net.eval()
+    total = 0.0
+    with torch.no_grad():
+        for b in range(0, len(val), chunk):
+            idx = torch.arange(b, min(b + chunk, len(val)))
+            part = val.take(idx)
+            loss = _batch_loss(net, loss_fn, part, part.contexts(), negatives[:, idx], device)
+            total += float(loss) * len(idx)
+    return total / len(val)
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def _cpu_state(module: nn.Module) -> dict:
+    return {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+
+
+def train_member(
+    scenes: SceneTensors,
+    options: TrainOptions,
+    config: GraspNetworkConfig,
+    seed: int,
+    folder: str | os.PathLike | None = None,
+    device: str | torch.device = "cpu",
+    epoch_budget: int | None = None,
+    show_progress: bool = False,
+) -> tuple[GraspRatioNetwork, dict]:
+    """Train one member (seed ``seed``) on ``scenes``; resumable through ``folder``.
+
+    Every epoch: the training scenes in a random order, each turned by a random quarter turn
+    (``options.rotate``), in batches of ``options.scenes_per_batch`` scenes; one Adam step per
+    batch with fresh negatives (another grasp of the same scene, see the module docstring); then
+    the validation loss on the held-out scenes with negatives drawn once. The step size follows
+    a cosine from ``learning_rate`` to 1% of it over ``options.epochs`` epochs (per step). Early
+    stopping keeps the best epoch's weights.
+
+    Args:
+        scenes: the data (:meth:`SceneTensors.from_dataset`).
+        folder: where ``checkpoint.pt`` is written after every epoch and read on start.
+        device: where the network runs; the data stay on the CPU and go over per batch.
+        epoch_budget: run at most this many epochs in this call, then return (the checkpoint
+            lets a later call continue); None: until done.
+
+    Returns:
+        ``(network on the CPU, eval mode, best weights; history dict)``; the history has
+        ``train_loss``, ``validation_loss`` per epoch, ``best_epoch``, ``best_validation_loss``,
+        ``epochs``, ``seconds`` (and per epoch), ``done``, ``num_train``, ``num_validation``
+        (scenes).
+    """
+    device = torch.device(device)
+    loss_fn = NRELoss() if options.loss == "nre" else BNRELoss()
+    train_idx, val_idx = _split(len(scenes), options.validation_fraction, seed)
+    val = scenes.take(val_idx)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed + 7919)
+        val_negatives = scene_negatives(val.grasps, k=min(4, val.grasps.shape[1] - 1))
+        torch.manual_seed(seed)
+        net = GraspRatioNetwork(config).to(device)
+        rng_state = torch.get_rng_state()
+    optimizer = torch.optim.Adam(
+        net.parameters(), lr=options.learning_rate, weight_decay=options.weight_decay
+    )
+    steps_per_epoch = math.ceil(len(train_idx) / options.scenes_per_batch)
+    total = options.epochs * steps_per_epoch
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(s, total) / total))
+    )
+    history = {
+        "seed": seed, "num_train": len(train_idx), "num_validation": len(val_idx),
+        "train_loss": [], "validation_loss": [], "best_epoch": -1,
+        "best_validation_loss": math.inf, "epochs": 0, "seconds": 0.0, "epoch_seconds": [],
+        "done": False,
+    }  # fmt: skip
+    best_state = _cpu_state(net)
+    checkpoint = None if folder is None else Path(folder) / "checkpoint.pt"
+    if checkpoint is not None and checkpoint.is_file():
+        state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        rng_state, history, best_state = state["rng"], state["history"], state["best_model"]
+    bar = None
+    if show_progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=options.epochs, initial=history["epochs"], desc=f"member seed {seed}",
+                   unit="epoch")  # fmt: skip
+    ran = 0
+    with torch.random.fork_rng(devices=[]):
+        torch.set_rng_state(rng_state)
+        while not history["done"] and (epoch_budget is None or ran < epoch_budget):
+            start = time.perf_counter()
+            net.train()
+            order = train_idx[torch.randperm(len(train_idx))]
+            turns = torch.randint(0, 4, (len(order),)) if options.rotate else None
+            epoch_loss = 0.0
+            for b in range(0, len(order), options.scenes_per_batch):
+                batch, contexts = training_batch(
+                    scenes,
+                    order[b : b + options.scenes_per_batch],
+                    None if turns is None else turns[b : b + options.scenes_per_batch],
+                )
+                negatives = _perturb(scene_negatives(batch.grasps), options)
+                batch.grasps = _perturb(batch.grasps, options)
+                loss = _batch_loss(net, loss_fn, batch, contexts, negatives, device)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                if options.clip_max_norm is not None:
+                    nn.utils.clip_grad_norm_(net.parameters(), options.clip_max_norm)
+                optimizer.step()
+                scheduler.step()
+                epoch_loss += float(loss.detach()) * len(batch)
+            history["train_loss"].append(epoch_loss / len(order))
+            history["validation_loss"].append(
+                _validation_loss(net, loss_fn, val, val_negatives, device)
+            )
+            epoch = history["epochs"]
+            history["epochs"] = epoch + 1
+            history["epoch_seconds"].append(time.perf_counter() - start)
+            history["seconds"] += history["epoch_seconds"][-1]
+            if history["validation_loss"][-1] < history["best_validation_loss"]:
+                history["best_validation_loss"] = history["validation_loss"][-1]
+                history["best_epoch"] = epoch
+                best_state = _cpu_state(net)
+            history["done"] = (
+                history["epochs"] >= options.epochs
+                or epoch - history["best_epoch"] >= options.stop_after_epochs
+            )
+            ran += 1
+            if checkpoint is not None:
+                checkpoint.parent.mkdir(parents=True, exist_ok=True)
+                _save_checkpoint(checkpoint, {
+                    "model": _cpu_state(net), "best_model": best_state,
+                    "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                    "rng": torch.get_rng_state(), "history": history,
+                })  # fmt: skip
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(train=history["train_loss"][-1], val=history["validation_loss"][-1])
+    if bar is not None:
+        bar.close()
+    net = net.cpu()
+    net.load_state_dict(best_state)
+    return net.eval(), history
+
+
+def _run_record(options: TrainOptions, config: GraspNetworkConfig, dataset: GraspDataset) -> dict:
+    return json.loads(json.dumps({
+        "options": asdict(options), "network": config.to_dict(), "data": asdict(dataset.config),
+        "data_scenes": len(dataset), "data_grasps": int(dataset.success.size),
+        "data_success_rate": float(dataset.success.mean()),
+        "data_reasons": dataset.reason_counts(),
+    }))  # fmt: skip
 
 
 def train_model(
@@ -48,79 +312,92 @@ def train_model(
     out: str | os.PathLike,
     options: TrainOptions | None = None,
     config: GraspNetworkConfig | None = None,
+    device: str | torch.device = "cpu",
+    epoch_budget: int | None = None,
     show_progress: bool = True,
+    allow_incomplete: bool = False,
     log=print,
-) -> EnsembleRatioEstimator:
+) -> EnsembleRatioEstimator | None:
     """Train (or resume) the ensemble on a dataset folder and save it to ``out``.
 
-    Each member is trained by ``ManifoldNRE`` on the scene-grouped data (negatives drawn from
-    the conditional prior p(h | V)) and saved to ``out/member-i`` when done; members already on
-    disk are loaded instead. The ensemble is written to ``out`` (``network.save_model``).
+    Member ``i`` trains with seed ``options.seed + i`` (:func:`train_member`, checkpoints in
+    ``out/member-i``) and is saved to ``out/member-i`` when done; the ensemble goes to ``out``
+    (``network.save_model``) with ``out/train.json`` (options, network, data, per-member
+    history, hardware).
+
+    Args:
+        epoch_budget: train at most this many epochs (over all members) in this call; the
+            ensemble is written only once every member is done, else None is returned.
+        allow_incomplete: train on the shards present while a generation is still running
+            (the scenes used are recorded in ``train.json``).
 
     Raises:
         ValueError: ``out`` holds a training run with other options, network or data.
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
-    dataset = GraspDataset(data)
-    run = json.loads(
-        json.dumps(
-            {
-                "options": asdict(options),
-                "network": config.to_dict(),
-                "data": asdict(dataset.config),
-            }
-        )
-    )
+    dataset = GraspDataset(data, allow_incomplete=allow_incomplete)
+    run = _run_record(options, config, dataset)
     meta = out / "train.json"
-    if meta.is_file() and json.loads(meta.read_text()) != run:
-        raise ValueError(
-            f"{str(out)!r} holds a model trained with other options, network or "
-            "data; use another --out or delete it"
-        )
+    if meta.is_file():
+        previous = json.loads(meta.read_text())
+        if {k: previous.get(k) for k in run} != run:
+            raise ValueError(
+                f"{str(out)!r} holds a model trained with other options, network or "
+                "data; use another --out or delete it"
+            )
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(meta, run)
-    theta, x, contexts, index = dataset.simulations(options.rotations)
-    turned = (
-        f", each also turned by multiples of {360 // options.rotations} degrees "
-        f"({len(contexts)} scenes)"
-        if options.rotations > 1
-        else ""
-    )
     log(
         f"training on {len(dataset)} scenes x {dataset.success.shape[1]} grasps "
-        f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}){turned}"
+        f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}) on {device}"
     )
-    trainer = ManifoldNRE(
-        ContextGraspPrior(config.prior, config.resolution),
-        grasp_manifold(),
-        estimator=GraspRatioNetwork(config),
-    )
-    trainer.append_simulations(theta, x, contexts, context_index=index)
-    members = []
+    scenes = SceneTensors.from_dataset(dataset, options.volume_dtype)
+    members, histories, budget = [], [], epoch_budget
     for i in range(options.ensemble):
         folder = out / f"member-{i}"
         if (folder / "model.json").is_file():
             member, _ = load_model(folder)
+            history = json.loads((folder / "history.json").read_text())
             log(f"member {i}: loaded from {folder}")
         else:
-            member = trainer.train(
-                ensemble=1,
-                batch_size=options.batch_size,
-                learning_rate=options.learning_rate,
-                max_epochs=options.epochs,
-                stop_after_epochs=options.stop_after_epochs,
-                seed=options.seed + i,
-                show_progress=show_progress,
+            before = _checkpoint_epochs(folder)
+            member, history = train_member(
+                scenes, options, config, options.seed + i, folder, device, budget, show_progress
             )
+            if budget is not None:
+                budget -= history["epochs"] - before
+            if not history["done"]:
+                log(f"member {i}: stopped after epoch {history['epochs']} (resume to go on)")
+                return None
             save_model(member, config, folder)
-            h = member.history
+            write_json_atomic(folder / "history.json", history)
             log(
-                f"member {i}: {h.epochs} epochs in {h.seconds:.0f} s, best validation loss "
-                f"{h.best_validation_loss:.4f} at epoch {h.best_epoch + 1} (chance: ln 2 = 0.6931)"
+                f"member {i}: {history['epochs']} epochs in {history['seconds']:.0f} s, best "
+                f"validation loss {history['best_validation_loss']:.4f} at epoch "
+                f"{history['best_epoch'] + 1} (chance: ln 2 = 0.6931)"
             )
         members.append(member)
+        histories.append(history)
     ensemble = EnsembleRatioEstimator(members).eval()
-    ensemble.history = [m.history for m in members]
     save_model(ensemble, config, out)
+    run.update(members=histories, hardware=_hardware(device))
+    write_json_atomic(meta, run)
     return ensemble
+
+
+def _checkpoint_epochs(folder: Path) -> int:
+    """Epochs recorded in ``folder/checkpoint.pt`` (0 without one)."""
+    path = folder / "checkpoint.pt"
+    if not path.is_file():
+        return 0
+    return int(torch.load(path, map_location="cpu", weights_only=True)["history"]["epochs"])
+
+
+def _hardware(device) -> dict:
+    device = torch.device(device)
+    name = platform.processor() or platform.machine()
+    if device.type == "cuda":
+        name = torch.cuda.get_device_name(device)
+    return {"device": str(device), "name": name, "torch_threads": torch.get_num_threads(),
+            "cpu_count": os.cpu_count(), "torch": torch.__version__}  # fmt: skip

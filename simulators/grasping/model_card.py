@@ -1,0 +1,94 @@
+"""The model card written beside a trained ensemble (``sbi-grasp card``): ``MODEL.md``.
+
+It records what a user needs to trust (or distrust) the weights: the data (scenes, grasps,
+outcome mix), the command and seeds, training time and hardware, each member's validation loss,
+and the evaluation table (``sbi-grasp evaluate``'s report), all read from the files the
+commands wrote: ``train.json`` in the model folder and the evaluation's JSON report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from simulators.grasping.evaluate import format_results
+
+__all__ = ["model_card", "write_model_card"]
+
+
+def model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = None,
+               command: str = "", notes: str = "") -> str:  # fmt: skip
+    """The card's markdown for the model folder ``model`` (and an evaluation report JSON).
+
+    Raises:
+        FileNotFoundError: ``model`` has no ``train.json`` (not written by ``sbi-grasp train``).
+    """
+    model = Path(model)
+    record_file = model / "train.json"
+    if not record_file.is_file():
+        raise FileNotFoundError(f"{str(model)!r} has no train.json: train it with sbi-grasp train")
+    run = json.loads(record_file.read_text())
+    opts, members = run["options"], run.get("members", [])
+    reasons = run.get("data_reasons", {})
+    grasps = run.get("data_grasps", 0)
+    mix = ", ".join(f"{k} {v} ({v / grasps:.1%})" for k, v in reasons.items() if grasps)
+    hw = run.get("hardware", {})
+    total = sum(m.get("seconds", 0.0) for m in members)
+    lines = [
+        "# Grasp model card",
+        "",
+        "Ratio-estimator ensemble log r(S | h, V) of the paper's d_phi (3D CNN on the 40^3 TSDF,"
+        " 2 x 256 head), trained by NRE with negatives from the same scene's prior grasps.",
+        "",
+        "## Data",
+        "",
+        f"- dataset: {run['data'].get('object_set')} objects, {run.get('data_scenes')} scenes x "
+        f"{run['data'].get('grasps_per_scene')} prior grasps = {grasps} trials "
+        f"(dataset config: {json.dumps(run['data'])})",
+        f"- outcome mix: {mix}",
+        f"- success rate: {run.get('data_success_rate', float('nan')):.2%}",
+        "",
+        "## Training",
+        "",
+        f"- command: `{command or 'sbi-grasp train ...'}`",
+        f"- options: {json.dumps(opts)}",
+        f"- seeds: members {[m.get('seed') for m in members]} (member i: seed {opts['seed']} + i;"
+        " the same seed splits its validation scenes)",
+        f"- hardware: {hw.get('device')} ({hw.get('name')}), {hw.get('torch_threads')} torch "
+        f"thread(s), {hw.get('cpu_count')} CPUs, torch {hw.get('torch')}",
+        f"- training time: {total / 60:.1f} min in all",
+        "",
+        "| member | seed | epochs | best epoch | validation loss (ln 2 = 0.6931 is chance) | "
+        "train / validation scenes | minutes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for i, m in enumerate(members):
+        lines.append(
+            f"| {i} | {m['seed']} | {m['epochs']} | {m['best_epoch'] + 1} | "
+            f"{m['best_validation_loss']:.4f} | {m['num_train']} / {m['num_validation']} | "
+            f"{m['seconds'] / 60:.1f} |"
+        )
+    lines += ["", "## Evaluation", ""]
+    if evaluation is None:
+        lines.append("Not evaluated yet: run `sbi-grasp evaluate` and write the card again.")
+    else:
+        report = json.loads(Path(evaluation).read_text())
+        for key, part in report.items():
+            cfg = part["config"]
+            lines.append(format_results(
+                part["summary"],
+                f"### {key} (scenes from seed {cfg['seed']}, plan: {json.dumps(cfg['plan'])})\n",
+            ))  # fmt: skip
+            lines.append("")
+    if notes:
+        lines += ["## Notes", "", notes]
+    return "\n".join(lines) + "\n"
+
+
+def write_model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = None,
+                     command: str = "", notes: str = "") -> Path:  # fmt: skip
+    """Write ``MODEL.md`` into the model folder and return its path."""
+    path = Path(model) / "MODEL.md"
+    path.write_text(model_card(model, evaluation, command, notes))
+    return path
