@@ -36,7 +36,7 @@ from simulators.grasping.evaluate import (
     format_results,
     write_report,
 )
-from simulators.grasping.model_card import write_model_card
+from simulators.grasping.model_card import ship_model, write_model_card
 from simulators.grasping.planning import METHODS, SCORES, GraspPlanner, PlanConfig, tsdf_context
 from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.training import TrainOptions, train_model
@@ -200,6 +200,8 @@ def _cmd_grasp(args) -> None:
 def _cmd_card(args) -> None:
     path = write_model_card(args.model, args.evaluation, args.command, args.notes)
     print(f"wrote {path}")
+    if args.ship:
+        print(f"shipped to {ship_model(args.model)}")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -308,6 +310,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--evaluation", default=None, help="report JSON written by evaluate")
     c.add_argument("--command", default="", help="the training command, as run")
     c.add_argument("--notes", default="")
+    c.add_argument("--ship", action="store_true", help="copy it into the package's model folder")
     c.set_defaults(run=_cmd_card)
     for p in sub.choices.values():
         p.add_argument(

@@ -14,7 +14,12 @@ from pathlib import Path
 
 from simulators.grasping.evaluate import format_results
 
-__all__ = ["model_card", "write_model_card"]
+__all__ = ["model_card", "write_model_card", "ship_model", "SHIPPED_FILES", "MAX_SHIPPED_BYTES"]
+
+#: What the package ships of a trained model folder: the ensemble's weights and architecture,
+#: the training record and the card (not the members' checkpoints with Adam's state).
+SHIPPED_FILES = ("model.pt", "model.json", "train.json", "MODEL.md")
+MAX_SHIPPED_BYTES = 20 * 2**20
 
 
 def model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = None,
@@ -92,3 +97,29 @@ def write_model_card(model: str | os.PathLike, evaluation: str | os.PathLike | N
     path = Path(model) / "MODEL.md"
     path.write_text(model_card(model, evaluation, command, notes))
     return path
+
+
+def ship_model(model: str | os.PathLike, dest: str | os.PathLike | None = None) -> Path:
+    """Copy a trained model's :data:`SHIPPED_FILES` into the package's model folder
+    (``GraspPlanner.pretrained()`` loads it).
+
+    Raises:
+        FileNotFoundError: a file is missing (write the card first); ValueError: more than
+            :data:`MAX_SHIPPED_BYTES` in all.
+    """
+    import shutil
+
+    from simulators.grasping.planning import pretrained_model_path
+
+    model = Path(model)
+    dest = Path(dest) if dest is not None else pretrained_model_path()
+    missing = [f for f in SHIPPED_FILES if not (model / f).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{str(model)!r} lacks {missing} (train, then write the card)")
+    size = sum((model / f).stat().st_size for f in SHIPPED_FILES)
+    if size > MAX_SHIPPED_BYTES:
+        raise ValueError(f"the model takes {size / 2**20:.1f} MB, more than the 20 MB shipped")
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in SHIPPED_FILES:
+        shutil.copyfile(model / f, dest / f)
+    return dest

@@ -1,0 +1,116 @@
+"""GraspPlanner: every method returns a grasp on the prior's support, the MAP never loses to its
+start, planning from a TSDF equals planning from the scene, member scores, the geometric
+baseline."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from sbi_manifold.inference import EnsembleRatioEstimator
+from simulators.grasping import GraspPlanner, GraspSimulator
+from simulators.grasping.hand.model import quat_to_matrix
+from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.planning import (
+    PlanConfig,
+    ScoredEnsemble,
+    geometric_grasp,
+    pretrained_model_path,
+    scene_context,
+)
+
+FAST = PlanConfig(num_init_samples=64, num_iter=15)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    with GraspSimulator("test") as sim:
+        return sim.sample_scene(1003)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    torch.manual_seed(0)
+    config = GraspNetworkConfig()
+    members = [GraspRatioNetwork(config) for _ in range(2)]
+    return GraspPlanner(EnsembleRatioEstimator(members).eval(), config, FAST, base_rate=0.1)
+
+
+def test_every_method_returns_a_grasp_in_the_prior_support(planner, scene):
+    context = scene_context(scene)
+    prior = planner.prior(context[None])
+    for method in ("map", "mle", "best_of_prior", "prior"):
+        h, log_r = planner.plan(scene, method)
+        assert h.shape == (7,) and h.dtype == np.float64
+        assert abs(np.linalg.norm(h[3:]) - 1) < 1e-9
+        assert np.all(h[:3] >= scene.bbox[0] - 1e-5) and np.all(h[:3] <= scene.bbox[1] + 1e-5)
+        assert bool(prior.feasible(torch.as_tensor(h, dtype=torch.float32)[None])[0]), method
+        assert log_r == pytest.approx(float(planner.log_ratio(h, context)), abs=1e-5)
+        assert 0.0 <= float(planner.success_probability(h, context)) <= 1.0
+    with pytest.raises(ValueError, match="method"):
+        planner.plan(scene, "random")
+
+
+def test_map_never_scores_below_its_start_and_ranked_draw_is_the_best(planner, scene):
+    context = scene_context(scene)
+    draws = planner._draws(context, scene.seed)
+    post = planner.posterior(prior="map")
+    start = post.log_prob(draws, torch.ones(1), context).max()
+    h_map, _ = planner.plan(scene, "map")
+    assert planner._objective(torch.as_tensor(h_map), context, "map") >= float(start) - 1e-5
+    h_best, log_r = planner.plan(scene, "best_of_prior")
+    scores = planner.log_ratio(draws.numpy(), context)
+    assert log_r == pytest.approx(float(scores.max()), abs=1e-5)
+    # keep_best_draw: the MAP is the ranked draw unless it scores at least as high
+    keep = PlanConfig(num_init_samples=64, num_iter=15, keep_best_draw=True)
+    strict = GraspPlanner(planner.estimator, planner.network_config, keep)
+    h = strict.plan(scene, "map").h
+    assert (
+        strict._objective(torch.as_tensor(h), context, "map")
+        >= strict._objective(torch.as_tensor(h_best), context, "map") - 1e-5
+    )
+
+
+def test_plan_from_tsdf_equals_plan_from_the_scene(planner, scene):
+    a = planner.plan(scene, "best_of_prior", seed=5)
+    b = planner.plan_from_tsdf(scene.tsdf, "best_of_prior", seed=5)
+    np.testing.assert_allclose(a.h, b.h, atol=1e-6)
+    with pytest.raises(ValueError, match="40"):
+        planner.plan_from_tsdf(np.ones((20, 20, 20), dtype=np.float32))
+
+
+def test_member_scores_are_ordered(planner, scene):
+    context = scene_context(scene)
+    h = planner._draws(context, 1)[:20]
+    emb = planner.estimator.embed(torch.ones(1), context[None])
+    values = {
+        s: ScoredEnsemble(planner.estimator, s).log_ratio_from_embedding(h, emb).detach()
+        for s in ("ensemble", "mean", "min")
+    }
+    assert torch.all(values["min"] <= values["mean"] + 1e-6)
+    assert torch.all(values["mean"] <= values["ensemble"] + 1e-6)  # Jensen
+    with pytest.raises(ValueError, match="score"):
+        PlanConfig(score="max")
+
+
+def test_geometric_grasp_is_top_down_across_the_principal_axis(scene):
+    h = geometric_grasp(scene.volume)
+    rot = quat_to_matrix(h[3:])
+    np.testing.assert_allclose(rot[:, 2], [0, 0, -1], atol=1e-9)  # approach straight down
+    yaw = float(scene.volume.object_pose()[3])
+    major = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    assert abs(rot[:, 0] @ major) < 1e-9  # fingers close across the principal axis
+    np.testing.assert_allclose(h[:2], scene.volume.object_pose()[:2], atol=1e-6)
+    top = scene.volume.object_points()[:, 2].max()
+    assert h[2] == pytest.approx(max(top - 0.03, 0.01))
+
+
+def test_pretrained_loads_the_shipped_model_or_says_how_to_train():
+    if (pretrained_model_path() / "model.json").is_file():
+        planner = GraspPlanner.pretrained()
+        assert next(planner.estimator.parameters()).device.type == "cpu"
+        assert len(planner.estimator) == 4
+    else:
+        with pytest.raises(FileNotFoundError, match="sbi-grasp train"):
+            GraspPlanner.pretrained()
