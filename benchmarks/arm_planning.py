@@ -17,13 +17,15 @@ For ``--scenes`` training scenes (seeds 0, 1, ...) with ``--grasps`` prior draws
 - **retry** (the paper recomputes h at most 3 times when the planner fails): with fresh prior
   draws standing in for the MAP, the arm's success rate at the first try and with up to 3
   recomputes when the grasp is unreachable or has no path;
+- **base position**: the reachable fraction for a few base positions beside the table;
 - **perception**: per scene, depth images from the fixed ring (6 views) and from the arm's
   camera trajectory (``robot.views``, 6 views by forward kinematics), the same noise model,
   fused at 120^3; reconstruction error against the true object mesh: accuracy (mean distance of
   V's object surface points to the mesh) and completeness (fraction of the mesh's surface
   above 15 mm within 5 mm of V's surface points).
 
-Writes benchmarks/results/arm_planning.json and .md; per-scene records are cached in
+Scenes whose TSDF shows no object are skipped (the next seed is taken). Writes
+benchmarks/results/arm_planning.json and .md; per-scene records are cached in
 benchmarks/results/arm_planning.partial.json so that an interrupted run resumes.
 
 Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/arm_planning.py [--scenes 25] [--grasps 10]
@@ -47,7 +49,9 @@ from simulators.grasping import GraspSimulator, check_grasps
 from simulators.grasping.hand.model import quat_to_matrix
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
 from simulators.grasping.perception.tsdf import MIN_OBJECT_HEIGHT, tsdf_from_depth
+from simulators.grasping.robot.cell import ArmCell, ArmConfig
 from simulators.grasping.robot.planner import PlannerConfig, plan_path
+from simulators.grasping.robot.ur5 import UR5Config
 
 RESULTS = Path(__file__).parent / "results"
 ARM_REASONS = ("unreachable", "no_path", "arm_collision")
@@ -182,6 +186,50 @@ def scene_records(hand, arm, seed: int, grasps: int, retries: int) -> dict:
         "planners": planners,
         "perception": perception,
     }
+
+
+BASES = [
+    (-0.40, 0.0, 0.15),
+    (-0.40, 0.0, 0.0),
+    (-0.50, 0.0, 0.15),
+    (-0.35, 0.0, 0.30),
+    (-0.45, 0.0, 0.45),
+    (-0.35, -0.25, 0.15),
+]
+
+
+def base_sweep(arm: GraspSimulator, scenes: int, draws: int) -> dict:
+    """Reachable fraction of prior draws for each base position in ``BASES`` (the first is the
+    default), on the first ``scenes`` scenes with an object."""
+    cells = {
+        b: ArmCell(
+            arm.objects,
+            arm.trial,
+            arm.config.scene,
+            arm.config.hand,
+            ArmConfig(robot=UR5Config(base_position=b)),
+        )
+        for b in BASES
+    }
+    hits = dict.fromkeys(BASES, 0)
+    total, seed, used = 0, 0, 0
+    while used < scenes:
+        try:
+            scene = arm.sample_scene(seed)
+        except ValueError:
+            seed += 1
+            continue
+        torch.manual_seed(50_000 + seed)
+        hs = check_grasps(arm.prior(scene).sample((draws,)))
+        for b, cell in cells.items():
+            cell.set_scene(scene.latent, scene.fine_volume)
+            hits[b] += sum(cell.reachable(h).success for h in hs)
+        total += len(hs)
+        used += 1
+        seed += 1
+    for cell in cells.values():
+        cell.close()
+    return {"draws": total, "reachable": {str(list(b)): hits[b] / total for b in BASES}}
 
 
 def _draw(prior, gen):
@@ -337,6 +385,16 @@ def markdown(s: dict, args) -> str:
             f"| {name} | {p['solved']}/{p['problems']} | {_fmt(p['seconds'], 1e3, ' ms')} | "
             f"{_fmt(p['checks'])} | {p['waypoints']['median']} |"
         )
+    sw = s["base_sweep"]
+    lines += [
+        "",
+        f"Base positions (x, y, z of the UR5's base in S; reachable fraction of {sw['draws']} "
+        "prior draws; the first is the default):",
+        "",
+        "| base | reachable |",
+        "|---|---|",
+        *(f"| {b} | {100 * f:.1f}% |" for b, f in sw["reachable"].items()),
+    ]
     pr = s["perception"]
     lines += [
         "",
@@ -359,6 +417,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--grasps", type=int, default=10)
     parser.add_argument("--retries", type=int, default=3)
     parser.add_argument("--fresh", action="store_true", help="ignore the partial results")
+    parser.add_argument("--sweep-scenes", type=int, default=10, help="scenes of the base sweep")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     RESULTS.mkdir(exist_ok=True)
@@ -371,13 +430,23 @@ def main(argv=None) -> dict:
             done = {int(k): v for k, v in saved["records"].items()}
     t0 = time.perf_counter()
     with GraspSimulator("train") as hand, GraspSimulator("train", arm="ur5") as arm:
-        for seed in tqdm(range(args.scenes), desc="scenes"):
-            if seed in done:
-                continue
-            done[seed] = scene_records(hand, arm, seed, args.grasps, args.retries)
-            partial.write_text(json.dumps({"key": key, "records": done}))
-    records = [done[s] for s in range(args.scenes)]
+        progress = tqdm(total=args.scenes, desc="scenes")
+        seed = 0
+        while sum(r is not None for r in done.values()) < args.scenes:
+            if seed not in done:
+                try:
+                    done[seed] = scene_records(hand, arm, seed, args.grasps, args.retries)
+                except ValueError as err:  # a scene whose TSDF shows no object: skipped
+                    print(f"seed {seed} skipped: {err}")
+                    done[seed] = None
+                partial.write_text(json.dumps({"key": key, "records": done}))
+            progress.update(int(done[seed] is not None))
+            seed += 1
+        progress.close()
+        sweep = base_sweep(arm, args.sweep_scenes, args.grasps)
+    records = [r for _, r in sorted(done.items()) if r is not None][: args.scenes]
     summary = summarise(records)
+    summary["base_sweep"] = sweep
     summary["wall_seconds"] = time.perf_counter() - t0
     summary["args"] = vars(args)
     (RESULTS / "arm_planning.json").write_text(json.dumps(summary, indent=2))
