@@ -64,7 +64,7 @@ def run_executor(config: DatasetConfig, executor: str, workers: int) -> dict:
 
 def stage_costs(config: DatasetConfig, scenes: int) -> dict:
     """Seconds per scene of each stage, one process."""
-    times = {"scene_depth_tsdf_s": [], "prior_draws_s": [], "trials_s": []}
+    times = {"scene_depth_tsdf_s": [], "prior_draws_s": [], "trials_s": [], "trials_cpu_s": []}
     with GraspSimulator(config.object_set) as sim:
         for j in range(scenes):
             seed = scene_seed(config.seed, j)
@@ -76,14 +76,16 @@ def stage_costs(config: DatasetConfig, scenes: int) -> dict:
             t1 = time.perf_counter()
             torch.manual_seed(seed)
             hs = sim.prior(scene).sample((config.grasps_per_scene,)).double().numpy()
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
             sim.simulate_many(hs, scene)
-            t3 = time.perf_counter()
+            t3, c3 = time.perf_counter(), time.process_time()
+            times["trials_cpu_s"].append(c3 - c2)
             times["scene_depth_tsdf_s"].append(t1 - t0)
             times["prior_draws_s"].append(t2 - t1)
             times["trials_s"].append(t3 - t2)
     out = {k: float(np.mean(v)) for k, v in times.items()}
     out["per_trial_s"] = out["trials_s"] / config.grasps_per_scene
+    out["per_trial_cpu_s"] = out["trials_cpu_s"] / config.grasps_per_scene
     out["scenes"] = len(times["trials_s"])
     return out
 
@@ -105,6 +107,7 @@ def main() -> None:
         scenes_per_shard=args.shard_size,
         seed=args.seed,
     )
+    load_before = os.getloadavg()
     runs = {}
     for name in args.executors.split(","):
         executor, workers = ("local", 1) if name == "in-process" else (name, args.workers)
@@ -120,6 +123,7 @@ def main() -> None:
     result = {
         "config": vars(args),
         "cpu_count": os.cpu_count(),
+        "load_average_before_after": [load_before[0], os.getloadavg()[0]],
         "executors": {k: {q: v for q, v in r.items() if q != "summary"} for k, r in runs.items()},
         "identical_shards": identical,
         "outcome_mix": {r: c / total for r, c in summary["reasons"].items()},
@@ -159,7 +163,13 @@ def main() -> None:
         "",
         f"One process, per scene: scene + depth + TSDF {stages['scene_depth_tsdf_s']:.2f} s, "
         f"{args.grasps} prior draws {stages['prior_draws_s']:.3f} s, {args.grasps} trials "
-        f"{stages['trials_s']:.2f} s ({stages['per_trial_s'] * 1e3:.0f} ms / trial).",
+        f"{stages['trials_s']:.2f} s ({stages['per_trial_s'] * 1e3:.0f} ms / trial wall, "
+        f"{stages['per_trial_cpu_s'] * 1e3:.0f} ms CPU: {1 / stages['per_trial_cpu_s']:.1f} "
+        "trials / s / core on an idle core).",
+        "",
+        f"Load average (1 min) before / after: {load_before[0]:.1f} / "
+        f"{result['load_average_before_after'][1]:.1f} on {os.cpu_count()} cores (the machine "
+        "is shared: wall-clock rates are below what idle cores give).",
         "",
         f"8,000 scenes x 64 grasps at the best rate here ({result['target']['best_executor']}): "
         f"{result['target']['hours_at_best_rate']:.1f} h; "
