@@ -192,10 +192,29 @@ class FeasibleGraspPrior(Distribution):
         """log p_paper(h | V) - log Z(V) where h is feasible, -inf elsewhere; differentiable
         in h inside the feasible set. ``value`` (*S, *B, 7) -> (*S, *B)."""
         value = torch.as_tensor(value)
-        base = self.base.log_prob(value)
-        ok = self.feasible(value)
+        norm = value[..., 3:].norm(dim=-1)
+        if not torch.isfinite(value).all() or ((norm - 1).abs() > 1e-4).any():
+            raise ValueError(
+                "log_prob: h must be finite with a unit quaternion h[..., 3:7] (largest "
+                f"| |q| - 1 | = {float((norm - 1).abs().max()):.2e})"
+            )
+        inside = self.base.support.check(value)
+        if not torch.is_tensor(inside):
+            inside = torch.as_tensor(inside)
+        # Out of the box the density is 0 (log -inf); the paper's prior is evaluated only inside.
+        anchor = self._anchor().to(value.dtype).expand_as(value)
+        base = self.base.log_prob(torch.where(inside[..., None], value, anchor))
+        base = torch.where(inside, base, torch.full_like(base, -math.inf))
+        ok = self.feasible(value) & inside
         inside = base - self.log_normalizer.to(base.dtype)
         return torch.where(ok, inside, torch.full_like(base, -math.inf))
+
+    def _anchor(self) -> Tensor:
+        """A point of the paper prior's support per V, (*B, 7): the box centre and a mode."""
+        box, orientation = self.base.distributions
+        centre = (box.low + box.high) / 2
+        mode = orientation.locs[..., 0, :]
+        return torch.cat([centre, mode.expand(*centre.shape[:-1], 4)], dim=-1)
 
     def __repr__(self) -> str:
         return f"FeasibleGraspPrior(batch_shape={tuple(self.batch_shape)}, {self.config})"
