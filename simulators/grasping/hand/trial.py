@@ -29,7 +29,7 @@ approach axis a = R(q) e_z (``model.APPROACH_AXIS``):
    Otherwise it is ``"slipped"``: a grasp that holds for a fraction of a second and then falls,
    slides or rests on a single finger is not a success.
 
-At 240 Hz a successful trial takes about 450 steps (close 50-150, lift 100, hold 240), a
+At 240 Hz a successful trial takes about 600 steps (close 100-300, lift 120, hold 240), a
 "collision" or a kinematic "no_contact" none. Between trials the state saved right after the
 world was built (hand parked) is restored with ``pybullet.restoreState``, so the world is
 never rebuilt.
