@@ -14,6 +14,7 @@ from simulators.grasping.data.generate import GenerationError, generate_dataset
 from simulators.grasping.data.lock import DatasetLockedError
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.hand.trial import REASONS
+from simulators.grasping.world import meshes
 from simulators.grasping.world.meshes import hull_mesh
 from simulators.grasping.world.objects import ObjectFileError, ObjectSet, ObjectSpec, make_spec
 from simulators.grasping.world.primitives import box_points
@@ -292,3 +293,23 @@ def test_shards_stream_one_at_a_time(full):
     assert set(small) == {"seeds", "reason"}
     with pytest.raises(ValueError, match="keys"):
         read_shard(root / "shard-00000.npz", keys=("tsdf",))
+
+
+def test_generate_command_on_a_folder_in_millimetres(tmp_path, capsys):
+    from simulators.grasping.cli import main
+
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    v, f = hull_mesh(box_points(40.0, 60.0, 50.0))  # millimetres
+    meshes.write_obj(objects / "box_mm.obj", v, f)
+    out = tmp_path / "data"
+    args = ["generate", "--out", str(out), "--object-set", str(objects), "--scenes", "1"]
+    args += ["--grasps", "2", "--workers", "1", "--quiet"]
+    with pytest.raises(ObjectFileError, match=r"box_mm\.obj.*scale=0\.002"):
+        main(args)
+    assert not out.exists()
+    main([*args, "--object-scale", "0.001"])
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["complete"] and summary["scenes"] == 1
+    assert summary["config"]["object_scale"] == 0.001
+    assert GraspDataset(out).objects[0].endswith("/box_mm")
