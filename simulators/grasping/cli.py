@@ -223,7 +223,12 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--fit-objects", action="store_true", help="fit a folder's objects to the hand's sizes"
     )
-    g.add_argument("--executor", choices=("local", "ray"), default="local")
+    g.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local: a process pool on this machine; ray: Ray tasks (a cluster with --address)",
+    )
     g.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     g.add_argument("--address", default=None, help="Ray cluster address (--executor ray)")
     g.set_defaults(run=_cmd_generate)
