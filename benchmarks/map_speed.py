@@ -15,12 +15,18 @@ import json
 import platform
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import torch
 
 from sbi_manifold.diagnostics import expected_coverage
-from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
+from sbi_manifold.distributions import (
+    PowerSphericalMixture,
+    ProductDistribution,
+    UniformBox,
+    without_validation,
+)
 from sbi_manifold.inference import ManifoldPosterior
 from sbi_manifold.inference.map import evaluate_in_chunks, factor_step_sizes
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, factor_row, geometry
@@ -70,6 +76,40 @@ def block_adam_map(objective, manifold, init, k, num_iter, lr, betas=(0.9, 0.999
     return best_x[torch.argmax(best_v)], best_v.max()
 
 
+def _map_rows(hidden: int, prior, manifold, repeats: int) -> dict:
+    """MAP timings with a head of width ``hidden``: geoopt Adam (1, 10, 100 optimised), geoopt
+    SGD, the hand-written loop on the same objective, and the head's own cost per step."""
+    out = {}
+    torch.manual_seed(0)
+    net = RatioNetwork(manifold, (16,), hidden_features=hidden, num_blocks=2)
+    post = ManifoldPosterior(net, prior)
+    x = torch.randn(16)
+    kw = dict(num_init_samples=1000, num_iter=300, learning_rate=(0.008, 0.005), seed=0)
+    for k in (1, 10, 100):
+        run = partial(post.map, x, num_to_optimize=k, **kw)
+        out[f"geoopt adam, head {hidden}x2, {k} optimised"] = {
+            **timed(run, repeats),
+            "value": float(run(return_result=True).value),
+        }
+    run = partial(post.map, x, num_to_optimize=10, optimizer="sgd", **kw)
+    out[f"geoopt sgd, head {hidden}x2, 10 optimised"] = timed(run, repeats)
+    log_ratio = post._log_ratio_fn(*post._single(x, None))
+    objective = post._with_prior(log_ratio, None, checked=False)
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        init = prior.sample((1000,))
+    run = partial(block_adam_map, objective, manifold, init, 10, 300, (0.008, 0.005))
+    out[f"hand-written block adam, head {hidden}x2, 10 optimised"] = {
+        **timed(run, repeats),
+        "value": float(run()[1]),
+    }
+    th = prior.sample((10,)).requires_grad_(True)
+    out[f"per step: head {hidden}x2 forward+backward, 10 points (x300)"] = timed(
+        lambda: [torch.autograd.grad(log_ratio(th).sum(), th) for _ in range(300)], repeats
+    )
+    return out
+
+
 def map_protocol(repeats: int) -> dict:
     """The paper's MAP protocol on R^3 x S^3: 1000 prior draws, the best optimised 300 steps."""
     manifold = Product(Euclidean(3), Quaternion())
@@ -84,38 +124,12 @@ def map_protocol(repeats: int) -> dict:
     )
     out = {}
     for hidden in (64, 128):
-        torch.manual_seed(0)
-        net = RatioNetwork(manifold, (16,), hidden_features=hidden, num_blocks=2)
-        post = ManifoldPosterior(net, prior)
-        x = torch.randn(16)
-        kw = dict(num_init_samples=1000, num_iter=300, learning_rate=(0.008, 0.005), seed=0)
-        for k in (1, 10, 100):
-            res = timed(lambda: post.map(x, num_to_optimize=k, **kw), repeats)
-            value = post.map(x, num_to_optimize=k, return_result=True, **kw).value
-            out[f"geoopt adam, head {hidden}x2, {k} optimised"] = {**res, "value": float(value)}
-        for opt in ("sgd",):
-            res = timed(lambda: post.map(x, num_to_optimize=10, optimizer=opt, **kw), repeats)
-            out[f"geoopt {opt}, head {hidden}x2, 10 optimised"] = res
-        objective = post._with_prior(post._log_ratio_fn(*post._single(x, None)), None, False)
-        with torch.random.fork_rng():
-            torch.manual_seed(0)
-            init = prior.sample((1000,))
-        res = timed(
-            lambda: block_adam_map(objective, manifold, init, 10, 300, (0.008, 0.005)), repeats
-        )
-        value = block_adam_map(objective, manifold, init, 10, 300, (0.008, 0.005))[1]
-        out[f"hand-written block adam, head {hidden}x2, 10 optimised"] = {
-            **res,
-            "value": float(value),
-        }
-        th = prior.sample((10,)).requires_grad_(True)
-        log_ratio = post._log_ratio_fn(*post._single(x, None))
-        out[f"per step: head {hidden}x2 forward+backward, 10 points"] = timed(
-            lambda: [torch.autograd.grad(log_ratio(th).sum(), th) for _ in range(300)], repeats
-        )
+        out.update(_map_rows(hidden, prior, manifold, repeats))
     th = prior.sample((10,)).requires_grad_(True)
+    unchecked = without_validation(prior)  # as the MAP evaluates it
     out["per step: prior forward+backward, 10 points (x300)"] = timed(
-        lambda: [torch.autograd.grad(prior.log_prob(th).sum(), th) for _ in range(300)], repeats
+        lambda: [torch.autograd.grad(unchecked.log_prob(th).sum(), th) for _ in range(300)],
+        repeats,
     )
     return out
 

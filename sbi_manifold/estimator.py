@@ -43,8 +43,15 @@ import torch
 from torch import Tensor, nn
 
 from sbi_manifold.manifolds import Manifold
+from sbi_manifold.utils.shapes import broadcast_shapes
 
-__all__ = ["RatioEstimator", "broadcast_theta_embedding", "broadcast_leading", "batch_shape_of"]
+__all__ = [
+    "RatioEstimator",
+    "broadcast_theta_embedding",
+    "broadcast_leading",
+    "batch_shape_of",
+    "broadcast_shapes",
+]
 
 
 def batch_shape_of(value: Tensor, event_shape: tuple[int, ...], name: str) -> torch.Size:
@@ -101,7 +108,7 @@ def broadcast_leading(
     ``batch = broadcast(S, S')``; a ValueError naming both when the batch shapes do not broadcast.
     """
     try:
-        batch = torch.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+        batch = broadcast_shapes(a.shape[:-1], b.shape[:-1])
     except RuntimeError as err:
         raise ValueError(
             f"{a_name} batch shape {tuple(a.shape[:-1])} and {b_name} batch shape "

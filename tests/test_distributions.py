@@ -457,7 +457,16 @@ def test_points_off_the_manifold_raise_after_importing_sbi() -> None:
     import sbi.inference  # noqa: F401  (switches torch's argument validation off process-wide)
     from torch.distributions import Distribution
 
-    assert Distribution._validate_args is False
+    # Other imports (pyro) may switch it back on: set it as sbi leaves it.
+    previous = Distribution._validate_args
+    Distribution.set_default_validate_args(False)
+    try:
+        _check_points_raise()
+    finally:
+        Distribution.set_default_validate_args(previous)
+
+
+def _check_points_raise() -> None:
     q = _unit(5, 4)
     mix = PowerSphericalMixture(_unit(20, 4), 8.0, antipodal=True)
     assert torch.isfinite(mix.log_prob(q)).all()

@@ -51,9 +51,11 @@ def test_adapter_returns_sbis_log_ratios(method):
 
 def test_adapter_with_theta_transform():
     theta, x = simulations()
-    sbi_est = NRE_A(show_progress_bars=False, classifier="resnet").append_simulations(
-        to_angles(theta), x
-    ).train(max_num_epochs=2)
+    sbi_est = (
+        NRE_A(show_progress_bars=False, classifier="resnet")
+        .append_simulations(to_angles(theta), x)
+        .train(max_num_epochs=2)
+    )
     sbi_est.eval()
     with pytest.raises(ValueError, match="theta_transform"):
         SBIRatioEstimator(sbi_est, Sphere(2))
@@ -65,9 +67,11 @@ def test_adapter_with_theta_transform():
 
 def test_adapter_rejects_context_and_foreign_modules():
     theta, x = simulations(100)
-    sbi_est = NRE_A(show_progress_bars=False, classifier="linear").append_simulations(
-        theta, x
-    ).train(max_num_epochs=1)
+    sbi_est = (
+        NRE_A(show_progress_bars=False, classifier="linear")
+        .append_simulations(theta, x)
+        .train(max_num_epochs=1)
+    )
     est = SBIRatioEstimator(sbi_est, Sphere(2))
     with pytest.raises(ValueError, match="context"):
         est(theta, x, torch.zeros(100, 1))
@@ -79,16 +83,20 @@ def test_adapted_estimator_checkpoint_round_trip(tmp_path):
     from sbi_manifold.inference.checkpoint import load_estimator, save_estimator
 
     theta, x = simulations(100)
-    sbi_est = NRE_A(show_progress_bars=False, classifier="mlp").append_simulations(
-        theta, x
-    ).train(max_num_epochs=1)
+    sbi_est = (
+        NRE_A(show_progress_bars=False, classifier="mlp")
+        .append_simulations(theta, x)
+        .train(max_num_epochs=1)
+    )
     est = SBIRatioEstimator(sbi_est, Sphere(2)).eval()
     save_estimator(est, tmp_path / "sbi.pt")
     with pytest.raises(ValueError, match="template"):
         load_estimator(tmp_path / "sbi.pt")
-    fresh = NRE_A(show_progress_bars=False, classifier="mlp").append_simulations(
-        theta, x
-    ).train(max_num_epochs=1)
+    fresh = (
+        NRE_A(show_progress_bars=False, classifier="mlp")
+        .append_simulations(theta, x)
+        .train(max_num_epochs=1)
+    )
     loaded = load_estimator(tmp_path / "sbi.pt", template=SBIRatioEstimator(fresh, Sphere(2)))
     with torch.no_grad():
         torch.testing.assert_close(loaded(theta, x), est(theta, x), rtol=0, atol=0)

@@ -64,3 +64,12 @@ def test_atomic_write_replaces_or_keeps(tmp_path):
     assert path.stat().st_mode & 0o777 == 0o666 & ~mask  # not mkstemp's 0600
     with pytest.raises(FileNotFoundError, match="does not exist"):
         atomic_write_text(tmp_path / "no" / "f.txt", "x")
+
+
+def test_broadcast_shapes_matches_torch():
+    from sbi_manifold.utils import broadcast_shapes
+
+    for shapes in [((3, 1), (4,)), ((), (2, 3)), ((2, 1, 3), (5, 1)), ((0,), (1,)), ((7,),)]:
+        assert broadcast_shapes(*shapes) == torch.broadcast_shapes(*shapes)
+    with pytest.raises(RuntimeError, match="do not broadcast"):
+        broadcast_shapes((2,), (3,))

@@ -24,6 +24,7 @@ from torch.distributions import Distribution, constraints
 
 from sbi_manifold.distributions.constraints import resolve_validate, sphere
 from sbi_manifold.manifolds import Euclidean, Sphere
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = ["HypersphericalUniform", "UniformBox"]
 
@@ -95,7 +96,7 @@ class HypersphericalUniform(Distribution):
         """-log |S^(d-1)| at every point, shape broadcast of value.shape[:-1] and batch."""
         if self._validate_args:
             self._validate_sample(value)
-        shape = torch.broadcast_shapes(value.shape[:-1], self.batch_shape)
+        shape = broadcast_shapes(value.shape[:-1], self.batch_shape)
         return (_zero_like_sum(value) - self.log_surface_area()).expand(shape)
 
     def entropy(self) -> Tensor:

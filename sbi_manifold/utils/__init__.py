@@ -2,6 +2,7 @@
 
 from sbi_manifold.utils.io import atomic_write, atomic_write_bytes, atomic_write_text
 from sbi_manifold.utils.random import as_generator, as_numpy_rng, seeded
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = [
     "seeded",
@@ -10,4 +11,5 @@ __all__ = [
     "atomic_write",
     "atomic_write_text",
     "atomic_write_bytes",
+    "broadcast_shapes",
 ]
