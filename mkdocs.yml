@@ -51,6 +51,7 @@ nav:
       - Inference on the sphere and on SO(3): tutorials/manifold_inference.md
       - The grasp simulator: tutorials/grasp_simulator.md
       - The grasp prior: tutorials/grasp_prior.md
+      - Planning grasps, training, evaluation: tutorials/grasp_planning.md
       - Your own simulator on your own manifold: tutorials/own_problem.md
   - API reference:
       - Manifolds: api/manifolds.md

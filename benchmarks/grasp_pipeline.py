@@ -1,132 +1,106 @@
-"""The grasp pipeline at a larger size than the demo: how success rates move with training data.
+"""A MAP that pays off: what each change to the planner does to realised success.
 
-Generates (or reuses) ``--scenes`` training scenes of the "train" objects, trains an ensemble
-of ratio estimators on them, and evaluates MAP, MLE, best-of-prior and random grasps on
-``--test-scenes`` unseen scenes of the "test" objects, with the paper's plain Riemannian
-gradient steps and with Riemannian Adam. Optionally (``--demo-model``) the demo's model is
-evaluated on the same scenes, for the effect of the training-set size. Writes
-``benchmarks/results/grasp_pipeline.json`` and ``.md``. Every stage resumes from ``--out``.
+On the same unseen ``test`` scenes (scene_seed(1000, j)) and the same prior draws, one trained
+model plans with several MAP variants, and every planned grasp is executed; the reference is
+the best of the 1000 prior draws ranked by the ensemble's r. Variants (``PlanConfig``):
 
-    python benchmarks/grasp_pipeline.py --scenes 240 --ensemble 2 --epochs 15
+- ``paper``: score = the ensemble's log-mean-exp of the members' ratios, 1 start, plain steps;
+- ``mean`` / ``min``: the members' mean or minimum log r (conservative ensembles);
+- ``keep``: the optimised grasp only where it scores at least as high as the best ranked draw;
+- ``starts8``: the 8 best draws optimised, the best kept;
+- ``adam``: Riemannian Adam steps instead of plain ones;
+- ``iters100``: 100 steps instead of 300 (the backtracking steps shrink fast; planning time);
+- with ``--noise-model``: a model trained with noise on h (``--position-noise``,
+  ``--orientation-noise`` of ``sbi-grasp train``), paper protocol.
+
+Writes ``benchmarks/results/grasp_pipeline.{json,md}``; every scene resumes from ``--out``.
+
+    python benchmarks/grasp_pipeline.py --model runs/model --scenes 60
 """
 
 # ruff: noqa: E402
 import os
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch/open3d load OpenMP
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 import torch
 
-from simulators.grasping.data.generate import generate_dataset
-from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.evaluate import EvalConfig, evaluate_model
-from simulators.grasping.network import GraspNetworkConfig, load_model
-from simulators.grasping.training import TrainOptions, train_model
+from simulators.grasping import GraspPlanner
+from simulators.grasping.evaluate import EvalConfig, evaluate_planner, wilson_interval
+from simulators.grasping.planning import PlanConfig
 
 RESULTS = Path(__file__).parent / "results"
 
+VARIANTS = {
+    "paper": PlanConfig(),
+    "mean": PlanConfig(score="mean"),
+    "min": PlanConfig(score="min"),
+    "keep": PlanConfig(keep_best_draw=True),
+    "mean+keep": PlanConfig(score="mean", keep_best_draw=True),
+    "starts8": PlanConfig(num_to_optimize=8),
+    "adam": PlanConfig(optimizer="adam"),
+    "iters100": PlanConfig(num_iter=100),
+}
 
-def _row(name: str, summary: dict) -> str:
-    cells = [
-        f"{summary[m]['with_recomputes']:.0%} ({summary[m]['first_attempt']:.0%})"
-        for m in ("map", "mle", "best_of_prior")
-    ]
-    auc = summary.get("auc_prior_grasps")
-    return (
-        f"| {name} | {' | '.join(cells)} | {summary['random']['success_rate']:.1%} | "
-        f"{'n/a' if auc is None else f'{auc:.3f}'} |"
-    )
+
+def _cell(summary: dict, method: str) -> dict:
+    s = summary["methods"][method]
+    return {"n": s["n"], "successes": s["final_successes"], "rate": s["final_rate"],
+            "ci": wilson_interval(s["final_successes"], s["n"]),
+            "first_rate": s["first_rate"], "plan_s_median": s["plan_seconds_median"]}  # fmt: skip
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--model", required=True)
+    p.add_argument("--noise-model", default=None, help="a model trained with noise on h")
+    p.add_argument("--scenes", type=int, default=60)
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--out", default="runs/grasp_pipeline")
-    p.add_argument("--scenes", type=int, default=240)
-    p.add_argument("--grasps", type=int, default=64)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--ensemble", type=int, default=2)
-    p.add_argument("--epochs", type=int, default=15)
-    p.add_argument("--test-scenes", type=int, default=20)
-    p.add_argument("--demo-model", default=None, help="also evaluate this model folder")
     args = p.parse_args()
     torch.set_num_threads(1)
-    out = Path(args.out)
-    timings = {}
-
-    t = time.perf_counter()
-    data = generate_dataset(
-        out / "data",
-        DatasetConfig(num_scenes=args.scenes, grasps_per_scene=args.grasps, seed=args.seed),
-    )
-    timings["generate_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    net_config = GraspNetworkConfig()
-    estimator = train_model(
-        out / "data",
-        out / "model",
-        TrainOptions(ensemble=args.ensemble, epochs=args.epochs, seed=args.seed),
-        net_config,
-    )
-    timings["train_s"] = time.perf_counter() - t
-
-    models = {f"{data['scenes']} scenes": (estimator, net_config, "model")}
-    if args.demo_model:
-        demo, demo_config = load_model(args.demo_model)
-        models["demo model"] = (demo, demo_config, "demo")
-    runs = {}
-    for label, (est, config, tag) in models.items():
-        for optimizer in ("sgd", "adam"):
-            t = time.perf_counter()
-            ev = EvalConfig(num_scenes=args.test_scenes, seed=1000, optimizer=optimizer)
-            res = evaluate_model(est, config, ev, out=out / f"eval_{tag}_{optimizer}")
-            runs[f"{label}, {optimizer}"] = res["summary"]
-            timings[f"evaluate_{tag}_{optimizer}_s"] = time.perf_counter() - t
-
-    payload = {
-        "data": {k: v for k, v in data.items() if k != "skipped_seeds"},
-        "ensemble": args.ensemble,
-        "epochs": args.epochs,
-        "history": [
-            {
-                "epochs": h.epochs,
-                "best_validation_loss": h.best_validation_loss,
-                "seconds": h.seconds,
-            }
-            for h in estimator.history
-        ],
-        "runs": runs,
-        "timings": timings,
-    }
+    rows = {}
+    runs = [(name, args.model, VARIANTS[name]) for name in args.variants]
+    if args.noise_model:
+        runs.append(("noise-trained", args.noise_model, PlanConfig()))
+    for name, model, plan in runs:
+        methods = ("map", "best_of_prior") if name in ("paper", "noise-trained") else ("map",)
+        config = EvalConfig(
+            num_scenes=args.scenes, methods=methods, calibration_grasps=0, plan=plan
+        )
+        planner = GraspPlanner.load(model, plan)
+        model_id = str(Path(model).resolve())
+        result = evaluate_planner(planner, config, out=Path(args.out) / name, model_id=model_id)
+        rows[name] = {m: _cell(result["summary"], m) for m in methods}
+        print(name, json.dumps(rows[name]), flush=True)
     RESULTS.mkdir(exist_ok=True)
+    payload = {"model": args.model, "noise_model": args.noise_model, "scenes": args.scenes,
+               "variants": {k: str(v) for k, v in VARIANTS.items()}, "rows": rows}  # fmt: skip
     (RESULTS / "grasp_pipeline.json").write_text(json.dumps(payload, indent=2))
+    ref = rows.get("paper", {}).get("best_of_prior")
     lines = [
-        "# Grasp pipeline (benchmarks/grasp_pipeline.py)",
+        "# A MAP that pays off (benchmarks/grasp_pipeline.py)",
         "",
-        f"Training: {data['scenes']} scenes x {args.grasps} prior grasps of the 'train' objects "
-        f"({data['success_rate']:.1%} successful), each also turned by 90/180/270 degrees; "
-        f"ensemble of {args.ensemble}, at most {args.epochs} epochs. Test: "
-        f"{args.test_scenes} scenes of the unseen 'test' objects (scene seeds "
-        "data.scene_seed(1000, j)), the same for every row. MAP/MLE: "
-        "1000 prior draws, the best kept, 300 steps of 0.008 (position) / 0.005 "
-        "(orientation), position kept in the prior's box; sgd = the paper's plain Riemannian "
-        "gradient steps, adam = Riemannian Adam. A grasp in collision at its pre-grasp pose is "
-        "recomputed up to 3 times. CPU, 1 thread, 2 shared cores.",
+        f"Model {args.model}; {args.scenes} unseen test scenes (scene_seed(1000, j)), the same "
+        "prior draws for every row; success after up to 3 recomputes (first try in brackets), "
+        "95% Wilson intervals. CPU, 1 thread, 2 shared cores.",
         "",
-        "| model, optimiser | MAP (1st try) | MLE (1st try) | best of 1000 prior by r "
-        "(1st try) | random prior draw | AUC of log r on prior grasps |",
-        "|---|---|---|---|---|---|",
-        *[_row(name, s) for name, s in runs.items()],
-        "",
-        "Timings (s; a stage read back from --out costs about 0): "
-        + ", ".join(f"{k} {v:.0f}" for k, v in timings.items()),
-        "",
+        "| variant | MAP success (1st try) | 95% CI | plan s (median) |",
+        "|---|---|---|---|",
     ]
-    (RESULTS / "grasp_pipeline.md").write_text("\n".join(lines))
+    if ref:
+        lines.append(f"| best of 1000 prior draws by r (reference) | {ref['rate']:.1%} "
+                     f"({ref['first_rate']:.1%}) | {ref['ci'][0]:.0%}-{ref['ci'][1]:.0%} | "
+                     f"{ref['plan_s_median']:.2f} |")  # fmt: skip
+    for name, row in rows.items():
+        c = row["map"]
+        lines.append(f"| {name} | {c['rate']:.1%} ({c['first_rate']:.1%}) | "
+                     f"{c['ci'][0]:.0%}-{c['ci'][1]:.0%} | {c['plan_s_median']:.2f} |")  # fmt: skip
+    (RESULTS / "grasp_pipeline.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
