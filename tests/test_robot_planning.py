@@ -103,6 +103,7 @@ def test_home_is_valid_and_table_and_self_collisions_are_caught(arm, checker):
     assert checker.valid(arm.home)
     low = arm.ik(np.array([-0.1, 0.0, -0.05]), top_down_quaternion(), seed=0)
     assert low.success and not checker.valid(low.q)  # the fingers under the table top
+    assert checker.arm_table_clearance(low.q) > 0.0  # ... but not the arm's links
     folded = arm.home.copy()
     folded[2] = 2.9  # the elbow folds the forearm back onto the upper arm and base
     assert checker.clearances(folded)[2] < 0 or not checker.valid(folded)

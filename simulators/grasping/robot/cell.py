@@ -5,8 +5,9 @@ fingers open) and a copy of the scene's table and object; the grasp itself runs 
 simulator's client with the floating hand (``hand.trial.GraspTrial``), whose pose the arm's
 flange would hold. One grasp h = (x, q), approach axis a, pre-grasp distance d:
 
-1. **Reachability** (``reachable``): IK of the pre-grasp pose (x - d a, q) (collision-free
-   solutions preferred, ``kinematics``), then the straight
+1. **Reachability** (``reachable``): IK of the pre-grasp pose (x - d a, q) (preferred:
+   solutions clear of the table, V and the arm itself whose posture at h keeps the arm's
+   links off the table, ``kinematics``), then the straight
    Cartesian approach to h and the lift by ``lift_height`` followed by IK seeded from the
    previous waypoint (``approach_steps`` and ``lift_steps`` waypoints); a pose without an
    IK solution inside the tolerances, or a waypoint whose joints jump by more than
@@ -243,7 +244,7 @@ class ArmCell:
         a = quat_to_matrix(q)[:, 2]
         d = self.trial.config.pregrasp_distance
         rng = np.random.default_rng(grasp_seed(h, self._scene_seed))
-        first = self.arm.ik(x - d * a, q, rng=rng, prefer=self.checker.valid)
+        first = self.arm.ik(x - d * a, q, rng=rng, prefer=lambda s: self._good_posture(s, x, q))
         if not first.success:
             return Reach(None, None, np.inf, np.inf, time.perf_counter() - t0)
         lift = self.trial.config.lift_height
@@ -268,6 +269,14 @@ class ArmCell:
             prev = qn
         self.arm.set_joints(self.arm.home)
         return Reach(first.q, np.array(qs), worst_p, worst_a, time.perf_counter() - t0)
+
+    def _good_posture(self, q_pregrasp: np.ndarray, x: np.ndarray, q: np.ndarray) -> bool:
+        """A pre-grasp configuration worth preferring: clear of the table, V and itself, and
+        the posture it leads to at h (IK from it) keeps the arm's links off the table."""
+        if not self.checker.valid(q_pregrasp):
+            return False
+        q_h = self.arm.ik_near(x, q, q_pregrasp)
+        return bool(self.checker.arm_table_clearance(q_h) >= 0.0)
 
     def plan(self, reach: Reach, h) -> PlanResult:
         """A path home -> pre-grasp against the table and V (module docstring, step 2)."""

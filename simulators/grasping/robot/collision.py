@@ -208,6 +208,8 @@ class ArmCollisionChecker:
         self._self_b = np.flatnonzero(
             np.isin(links, [names["ur5_link_5"], names["ur5_link_6"]]) | (self.spheres.frames == 7)
         )
+        hand = {i for n, i in names.items() if n.startswith(("palm", "finger", "tcp"))}
+        self._arm_table = np.setdiff1d(self._table, np.flatnonzero(np.isin(links, list(hand))))
         self.obstacles: VoxelObstacles | None = None
         self.checks = 0
 
@@ -234,6 +236,14 @@ class ArmCollisionChecker:
         gaps = np.linalg.norm(p[..., a, None, :] - p[..., None, b, :], axis=-1)
         gaps = gaps - r[a, None] - r[None, b]
         return np.stack([table, v, gaps.min(axis=(-2, -1)) - m[2]], axis=-1)
+
+    def arm_table_clearance(self, q) -> np.ndarray:
+        """(...,) clearance (m, margin subtracted) of the arm's links, the coupling and the
+        camera, not the hand, from the table plane at q (..., 6): the hand meets the table
+        and the object by design near h, the arm must not."""
+        p = self.spheres.centres(np.asarray(q, dtype=float))
+        t = self._arm_table
+        return np.min(p[..., t, 2] - self.spheres.radii[t], axis=-1) - self.config.table_margin
 
     def valid_many(self, q) -> np.ndarray:
         """(...,) bool: inside the joint limits and clear of the table, V and itself."""
