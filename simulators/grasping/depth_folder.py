@@ -96,8 +96,8 @@ def read_depth_folder(folder: str | os.PathLike, depth_unit: str = "m") -> dict:
         "extrinsics": (V, 4, 4), "size": float, "origin": (3,), "depth_unit": str}``.
 
     Raises:
-        FileNotFoundError: no ``cameras.json`` or a missing image; ValueError: a malformed
-        entry (named).
+        FileNotFoundError: no ``cameras.json``, or a missing image.
+        ValueError: a malformed entry (named in the message).
     """
     folder = Path(folder)
     meta_file = folder / CAMERAS
