@@ -105,7 +105,7 @@ def test_urdf_without_hand_keeps_the_tool_point():
     text = ur5_urdf(hand=None)
     assert "palm" not in text and 'link name="tcp"' in text
     with pytest.raises(ValueError, match="joint limits"):
-        UR5Config(home=(4.0, 0, 0, 0, 0, 0))
+        UR5Config(home=(7.0, 0, 0, 0, 0, 0))
 
 
 def test_camera_trajectory_looks_at_the_workspace_from_reachable_clear_configurations(arm):

@@ -1,21 +1,21 @@
 r"""The UR5 body in a pybullet client: forward kinematics and inverse kinematics with restarts.
 
-**IK.** For a target TCP pose (x*, R*) the joint angles q in Q = [-pi, pi]^6 are sought with
-pybullet's damped least squares (``calculateInverseKinematics``, IK_DLS):
+**IK.** For a target TCP pose (x*, R*) the joint angles q in Q (the joint limits,
+[-2 pi, 2 pi]^6) are sought with pybullet's damped least squares
+(``calculateInverseKinematics``, IK_DLS):
 
     dq = J^T (J J^T + lambda^2 I)^{-1} e,     e = (x* - x(q), orientation error),
 
-run from several starts: the home configuration, then ``restarts`` draws uniform in Q from
-a seeded generator. Each start is refined for up to ``rounds`` calls (every call iterates
-``iterations`` DLS steps from the previous result), the angles are wrapped into Q, and a
-candidate is **accepted only when forward kinematics confirms it**: position error
-|x(q) - x*| <= ``position_tolerance`` (1 mm) and rotation angle of R(q)^T R* <=
-``angle_tolerance`` (1 degree). Among accepted candidates those meeting an optional
-preference (the cell prefers collision-free ones: another elbow or wrist posture often clears
-what the nearest one hits) come first, and among them the one nearest the home
-configuration (Euclidean norm in joint space, each joint moved by the 2 pi turn that brings it
-nearest home within the limits) is returned. No accepted candidate: the pose is unreachable
-(``IKResult.success`` False); nothing raises.
+run from several starts: the home configuration, then ``restarts`` draws uniform in Q from a
+seeded generator. Each start is refined for up to ``rounds`` calls (every call iterates
+``iterations`` DLS steps from the previous result), each angle is moved by the whole turns
+that bring it nearest home inside the limits, and a candidate is **accepted only when
+forward kinematics confirms it**: position error |x(q) - x*| <= ``position_tolerance``
+(1 mm) and rotation angle of R(q)^T R* <= ``angle_tolerance`` (1 degree). Among accepted
+candidates those meeting an optional preference (the cell prefers collision-free ones:
+another elbow or wrist posture often clears what the nearest one hits) come first, and among
+them the one nearest the home configuration (Euclidean norm in joint space) is returned. No
+accepted candidate: the pose is unreachable (``IKResult.success`` False); nothing raises.
 
 The hand's finger joints are not ancestors of the TCP link, so their Jacobian columns are zero
 and DLS leaves them where they are (open).
@@ -177,15 +177,17 @@ class UR5Arm:
         ext[:3, 3] = -T[:3, :3].T @ T[:3, 3]
         return ext
 
-    def wrap(self, q: np.ndarray) -> np.ndarray:
-        """q with every joint shifted by whole turns to the value nearest home inside the limits."""
+    def wrap(self, q: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
+        """q with every joint shifted by whole turns to the value nearest ``reference``
+        (default: home) inside the limits."""
         q = np.asarray(q, dtype=float).copy()
+        ref = self.home if reference is None else np.asarray(reference, dtype=float)
         for i in range(6):
             best = None
-            for k in (-2, -1, 0, 1, 2):
+            for k in (-3, -2, -1, 0, 1, 2, 3):
                 v = q[i] + 2 * np.pi * k
                 if self.lower[i] - 1e-9 <= v <= self.upper[i] + 1e-9 and (
-                    best is None or abs(v - self.home[i]) < abs(best - self.home[i])
+                    best is None or abs(v - ref[i]) < abs(best - ref[i])
                 ):
                     best = v
             q[i] = np.clip(best if best is not None else q[i], self.lower[i], self.upper[i])
@@ -201,7 +203,9 @@ class UR5Arm:
         T = self.link_pose(self.tcp_link if link is None else link)
         return float(np.linalg.norm(T[:3, 3] - position)), rotation_angle(T[:3, :3], R)
 
-    def _refine(self, start: np.ndarray, position, orn, link: int | None = None) -> np.ndarray:
+    def _refine(
+        self, start: np.ndarray, position, orn, link: int | None = None, reference=None
+    ) -> np.ndarray:
         cfg = self.ik_config
         q = start
         for _ in range(cfg.rounds):
@@ -215,18 +219,16 @@ class UR5Arm:
                 residualThreshold=cfg.residual,
                 physicsClientId=self.client,
             )
-            q = self.wrap(np.array([full[s] for s in self._ik_slots]))
+            q = self.wrap(np.array([full[s] for s in self._ik_slots]), reference)
         return q
 
     def ik_near(self, position, quaternion, q_seed) -> np.ndarray:
-        """IK refined from ``q_seed`` (6,) alone (a continuation along a Cartesian line); the
-        caller checks the error (``pose_error``)."""
-        q = self._refine(
-            np.asarray(q_seed, dtype=float),
-            np.asarray(position, dtype=float),
-            wxyz_to_xyzw(quaternion),
+        """IK refined from ``q_seed`` (6,) alone, every joint kept within half a turn of it (a
+        continuation along a Cartesian line); the caller checks the error (``pose_error``)."""
+        seed = np.asarray(q_seed, dtype=float)
+        return self._refine(
+            seed, np.asarray(position, dtype=float), wxyz_to_xyzw(quaternion), reference=seed
         )
-        return q
 
     def ik(
         self,

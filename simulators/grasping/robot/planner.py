@@ -1,6 +1,6 @@
 r"""Joint-space paths for the arm: RRT-Connect, shortcut smoothing, time parameterisation.
 
-**Planning.** From q_0 (home) to q_g (the pre-grasp configuration) in Q = [-pi, pi]^6, every
+**Planning.** From q_0 (home) to q_g (the pre-grasp configuration) in Q = [-2 pi, 2 pi]^6, every
 configuration checked by ``collision.ArmCollisionChecker`` against the table and V. An edge
 q_a -> q_b is valid when the configurations on it, at most ``resolution`` apart (Euclidean,
 rad), all are; the edge is checked in one batched call. The planner is OMPL's RRT-Connect
