@@ -2,6 +2,8 @@
 
 For ``--scenes`` training scenes (seeds 0, 1, ...), measures:
 
+All times are CPU time of this process (the machine is shared, so wall clock overstates them).
+
 - scene cost: ``sample_scene`` (latent + world + 6 depth images 640 x 480 + dex noise + TSDF
   N = 40 + box and pose), seconds per scene (target <= 0.3 s);
 - the prior: acceptance rate of the feasible prior's rejection sampler (the share of the
@@ -125,10 +127,10 @@ def main(argv=None) -> dict:
     scenes, scene_s = [], []
     seed = 0
     while len(scenes) < args.scenes:
-        t = time.perf_counter()
+        t = time.process_time()
         try:
             scenes.append(sim.sample_scene(seed))
-            scene_s.append(time.perf_counter() - t)
+            scene_s.append(time.process_time() - t)
         except ValueError:
             pass
         seed += 1
@@ -139,10 +141,10 @@ def main(argv=None) -> dict:
         prior = sim.prior(scene)
         torch.manual_seed(k)
         prior.sample((10,))  # warm the caches (hand boxes, points)
-        t = time.perf_counter()
+        t = time.process_time()
         try:
             prior.sample((1000,))
-            draw_ms.append(1e3 * (time.perf_counter() - t))
+            draw_ms.append(1e3 * (time.process_time() - t))
         except ValueError:
             draw_ms.append(float("nan"))
         accept.append(float(prior.log_normalizer.exp()))
@@ -210,10 +212,10 @@ def main(argv=None) -> dict:
         "",
         "| quantity | value | target |",
         "| --- | --- | --- |",
-        f"| scene + depth + TSDF | {result['scene_seconds']:.2f} s | <= 0.3 s |",
+        f"| scene + depth + TSDF (CPU) | {result['scene_seconds']:.2f} s | <= 0.3 s |",
         f"| feasible prior: acceptance of the paper's draws | {result['prior_acceptance']:.1%} "
         "| reported |",
-        f"| 1000 feasible draws for one V (median / max) | "
+        f"| 1000 feasible draws for one V, CPU (median / max) | "
         f"{result['ms_per_1000_feasible_draws_median']:.0f} / "
         f"{result['ms_per_1000_feasible_draws_max']:.0f} ms | <= 50 ms |",
         f"| trials / s / core, default prior | {f['trials_per_s_per_core']:.1f} | >= 20 |",

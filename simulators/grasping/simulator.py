@@ -36,7 +36,7 @@ from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.trial import GraspTrial, Outcome, TrialConfig
 from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
-from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth
+from simulators.grasping.perception.tsdf import NoObjectError, TSDFVolume, tsdf_from_depth
 from simulators.grasping.prior import PriorConfig, scene_prior
 from simulators.grasping.robot.cell import ArmCell
 from simulators.grasping.world.objects import ObjectSet
@@ -279,8 +279,8 @@ class GraspSimulator:
         try:
             low, high = volume.object_bbox()
             pose = volume.object_pose()
-        except ValueError as err:
-            raise ValueError(
+        except NoObjectError as err:
+            raise NoObjectError(
                 f"sample_scene(seed={seed}): the TSDF shows no object ({latent.object_name}): {err}"
             ) from err
         return Scene(

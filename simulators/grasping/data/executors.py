@@ -21,7 +21,9 @@ byte, and a run stopped at any point resumes from the shards on disk.
 Each worker process keeps one ``GraspSimulator`` per object set for all its shards, with one
 torch thread.
 
-Only "the TSDF shows no object" (``perception.tsdf.NoObjectError``) skips a scene; any other
+Only "the TSDF shows no object" (``perception.tsdf.NoObjectError``) and "V leaves no room for
+the open hand" (``feasible.NoFeasibleGraspError``: the default prior p(h | V) is empty, so the
+scene has no grasp to simulate) skip a scene, and the skipped seeds are recorded; any other
 error stops the run with a :class:`GenerationError` naming the scene, its seed and its object.
 """
 
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 
 from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
+from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.perception.tsdf import NoObjectError
 from simulators.grasping.simulator import GraspSimulator
@@ -93,7 +96,8 @@ def _object_name(sim: GraspSimulator, seed: int) -> str:
 
 
 def simulate_scene(sim: GraspSimulator, seed: int, num_grasps: int) -> dict | None:
-    """One scene and its M simulated prior grasps, or None if its TSDF shows no object.
+    """One scene and its M simulated prior grasps, or None if its TSDF shows no object or
+    leaves no room for the open hand.
 
     The grasps are drawn with torch's generator seeded by the scene seed.
 
@@ -113,11 +117,19 @@ def simulate_scene(sim: GraspSimulator, seed: int, num_grasps: int) -> dict | No
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             hs = sim.prior(scene).sample((num_grasps,)).double().numpy()
+    except NoFeasibleGraspError:
+        return None
+    except Exception as err:
+        raise GenerationError(
+            f"scene seed {seed} (object {scene.latent.object_name}) failed while drawing its "
+            f"grasps: {type(err).__name__}: {err}"
+        ) from err
+    try:
         outcomes = sim.simulate_many(hs, scene)
     except Exception as err:
         raise GenerationError(
-            f"scene seed {seed} (object {scene.latent.object_name}) failed while drawing or "
-            f"simulating its grasps: {type(err).__name__}: {err}"
+            f"scene seed {seed} (object {scene.latent.object_name}) failed while simulating "
+            f"its grasps: {type(err).__name__}: {err}"
         ) from err
     return {
         "seed": seed,
