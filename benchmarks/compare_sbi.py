@@ -161,12 +161,17 @@ PARAMS = {
 
 
 # ---- methods ----------------------------------------------------------------------------------
-def train_ours(task, theta, x, loss, ensemble, cfg):
+def train_ours(task, theta, x, loss, ensemble, cfg, num_negatives=1):
     trainer = ManifoldNRE(task.prior, task.manifold)
     trainer.append_simulations(theta, x)
     # The same early-stopping patience as sbi's default (20 epochs).
     est = trainer.train(
-        loss=loss, ensemble=ensemble, seed=0, max_steps=cfg["max_steps"], stop_after_epochs=20
+        loss=loss,
+        ensemble=ensemble,
+        seed=0,
+        max_steps=cfg["max_steps"],
+        stop_after_epochs=20,
+        num_negatives=num_negatives,
     )
     return trainer.build_posterior(est)
 
@@ -206,7 +211,7 @@ def train_sbi(task, theta, x, method, param, cfg):
 def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
     """All metrics of one trained model; kind is 'ours' or 'sbi'."""
     row = {"task": task.name, "method": name}
-    c2sts, errors, off, map_t, samp_t = [], [], [], [], []
+    c2sts, errors, off, map_t, samp_t, sir_t = [], [], [], [], [], []
     for i, xo in enumerate(obs):
         if kind == "ours":
             post = model
@@ -216,6 +221,9 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
             start = time.perf_counter()
             samples = post.sample((cfg["num_samples"],), xo, method="mcmc", seed=i)
             samp_t.append(time.perf_counter() - start)
+            start = time.process_time()
+            post.sample((cfg["num_samples"],), xo, seed=i)  # the default sampler (SIR)
+            sir_t.append(time.process_time() - start)
             raw = torch.cat([est[None], samples])
             bad = ~_on_manifold(task.manifold, raw)
         else:
@@ -252,6 +260,7 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
         off_manifold=float(torch.stack(off).mean()),
         map_time_s=sum(map_t) / len(map_t),
         sample_time_s=sum(samp_t) / len(samp_t),
+        sir_sample_cpu_s=sum(sir_t) / len(sir_t) if sir_t else float("nan"),
         coverage_time_s=time.perf_counter() - start,
     )
     return row
@@ -321,16 +330,18 @@ def run(cfg: dict) -> dict:
         ]
         modes = [task.posterior_mode(xo) for xo in obs]
         pairs = task.sample_joint(cfg["coverage_pairs"], seed=3)
-        for loss, ensemble in (("nre", 1), ("bnre", 1), ("nre", 4)):
+        for loss, ensemble, k in (("nre", 1, 1), ("bnre", 1, 1), ("nre", 4, 1), ("nre_b", 1, 15)):
             start, cpu_start = time.perf_counter(), time.process_time()
-            post = train_ours(task, theta, x, loss, ensemble, cfg)
+            post = train_ours(task, theta, x, loss, ensemble, cfg, num_negatives=k)
             train_time, train_cpu = time.perf_counter() - start, time.process_time() - cpu_start
-            name = f"sbi_manifold {loss.upper()}" + (
+            name = f"sbi_manifold {loss.upper().replace('_', '-')}" + (
                 f" x{ensemble} ensemble" if ensemble > 1 else ""
             )
+            name += f" (K={k})" if k > 1 else ""
             row = evaluate(task, name, "ours", post, obs, refs, modes, pairs, cfg)
             rows.append({**row, "train_time_s": train_time, "train_cpu_s": train_cpu})
             print(json.dumps(rows[-1]), flush=True)
+            _save_partial(rows, cfg)
         for param in params:
             methods = ("NRE_A", "BNRE") if param != "raw 4-vector" else ("NRE_A",)
             for method in methods:
@@ -344,6 +355,7 @@ def run(cfg: dict) -> dict:
                 )
                 rows.append({**row, "train_time_s": train_time, "train_cpu_s": train_cpu})
                 print(json.dumps(rows[-1]), flush=True)
+                _save_partial(rows, cfg)
     return {
         "config": cfg,
         "rows": rows,
@@ -351,6 +363,34 @@ def run(cfg: dict) -> dict:
         "machine": f"{platform.processor() or platform.machine()}, torch "
         f"{torch.__version__}, 1 thread",
     }
+
+
+def _save_partial(rows: list, cfg: dict) -> None:
+    """Rows so far, so that an interrupted run leaves its measurements behind."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / ("compare_sbi.partial.json" if cfg["num_simulations"] >= 10_000 else "q.json")
+    path.write_text(json.dumps({"config": cfg, "rows": rows}, indent=2))
+
+
+TARGETS = {"coverage_tolerance": 0.03, "rotation_map_deg": 3.0, "rotation_c2st": 0.53}
+
+
+def targets_markdown(result: dict) -> list[str]:
+    """Each row of ours against the issue's targets."""
+    lines = ["", "Targets (ours): coverage within 0.03 of nominal at 0.5 / 0.8 / 0.95 on both "
+             "tasks; on the rotation task a MAP error of at most 3 degrees and a C2ST of at most "
+             "0.53.", ""]  # fmt: skip
+    for r in result["rows"]:
+        if not r["method"].startswith("sbi_manifold"):
+            continue
+        gaps = [abs(r["coverage"][k] - float(k)) for k in ("0.5", "0.8", "0.95")]
+        parts = [f"coverage max gap {max(gaps):.3f} ({'met' if max(gaps) <= 0.03 else 'missed'})"]
+        if r["task"] == "rotation":
+            deg = math.degrees(r["map_error_rad"])
+            parts.append(f"MAP {deg:.1f} deg ({'met' if deg <= 3.0 else 'missed'})")
+            parts.append(f"C2ST {r['c2st']:.3f} ({'met' if r['c2st'] <= 0.53 else 'missed'})")
+        lines.append(f"- {r['task']}, {r['method']}: " + "; ".join(parts))
+    return lines
 
 
 def to_markdown(result: dict, command: str) -> str:
@@ -365,28 +405,34 @@ def to_markdown(result: dict, command: str) -> str:
         f"coverage ({cfg['coverage_samples']} samples each). C2ST: 0.5 is perfect. MAP error: "
         "geodesic distance (rad; rotation angle for quaternions) to the exact mode. Off manifold: "
         "share of returned points (MAP and samples) off the manifold or outside the prior. "
+        "Ours: NRE and BNRE (binary cross-entropy, one negative per positive), a x4 NRE "
+        "ensemble, and NRE-B (the contrastive loss, K = 15 negatives per positive). "
         "Samples: ours by Riemannian random-walk MCMC, sbi by its own slice sampler; MAP: ours "
         "Riemannian Adam (1000 prior draws, 10 optimised, 300 steps), sbi its own `map()` (1000 "
         "draws, 100 optimised, 300 steps). Coverage: each method's learned ratio times the "
         "prior on the manifold, HPD ranks from importance-resampled draws (sbi's ratio through "
         "`SBIRatioEstimator`, queried at the raw 4-vector q * E|v| = 1.88 q).",
         "",
-        "| task | method | C2ST | MAP err (rad) | cov 0.5 | cov 0.8 | cov 0.95 | off manifold "
-        "| train (s) | train CPU (s) | MAP (s) | 1000 samples (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| task | method | C2ST | MAP err (rad) | MAP err (deg) | cov 0.5 | cov 0.8 | cov 0.95 "
+        "| off manifold | train (s) | train CPU (s) | MAP (s) | 1000 samples (s) "
+        "| 1000 SIR samples, CPU (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         c = r["coverage"]
         lines.append(
             f"| {r['task']} | {r['method']} | {r['c2st']:.3f} | {r['map_error_rad']:.3f} | "
+            f"{math.degrees(r['map_error_rad']):.1f} | "
             f"{c['0.5']:.3f} | {c['0.8']:.3f} | {c['0.95']:.3f} | {r['off_manifold']:.2f} | "
             f"{r['train_time_s']:.0f} | {r.get('train_cpu_s', float('nan')):.0f} | "
-            f"{r['map_time_s']:.2f} | {r['sample_time_s']:.2f} |"
+            f"{r['map_time_s']:.2f} | {r['sample_time_s']:.2f} | "
+            f"{r.get('sir_sample_cpu_s', float('nan')):.3f} |"
         )
     se = result["rows"][0]["coverage_stderr"]
     lines += [
         "",
         f"Coverage standard errors at 0.5 / 0.8 / 0.95: {' / '.join(f'{s:.3f}' for s in se)}.",
+        *targets_markdown(result),
         "",
         "Wall times are those of a shared machine; train CPU is the process time of training "
         "(one thread), the figure to compare across runs.",
@@ -408,7 +454,7 @@ def main() -> None:
         num_simulations=10_000,
         num_obs=5,
         num_samples=1000,
-        coverage_pairs=300,
+        coverage_pairs=1000,
         coverage_samples=500,
         max_steps=10_000,
         sbi_epochs=200,

@@ -7,6 +7,7 @@ import torch
 
 from sbi_manifold.distributions import HypersphericalUniform, PowerSpherical
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE, RatioEstimator
+from sbi_manifold.inference.losses import ContrastiveNRELoss
 from sbi_manifold.inference.nre import BNRELoss, NRELoss
 from sbi_manifold.inference.training import TrainConfig, TrainingHistory, fit
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion, Sphere
@@ -75,6 +76,26 @@ def test_direction_posterior_matches_exact(direction_estimator):
         for j, m in enumerate((w_exact > 1e-4).T)
     ]
     assert torch.stack(corr).min() > 0.9  # measured min 0.94, mean 0.97
+
+
+def test_contrastive_loss_recovers_the_exact_posterior():
+    # NRE-B learns log r up to a constant per observation: the grid posteriors must match.
+    theta, x = direction_task(2000)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2), {"hidden_features": 64})
+    est = trainer.append_simulations(theta, x).train(
+        loss="nre_b", num_negatives=8, max_epochs=30, seed=0
+    )
+    grid = fibonacci_sphere(4000)
+    torch.manual_seed(1)
+    xo = HypersphericalUniform(3).sample((20,))
+    with torch.no_grad():
+        log_r = est.log_ratio_from_embedding(grid[:, None], est.embed(xo))
+    w, mean = grid_posteriors(log_r, grid)
+    w_exact, mean_exact = grid_posteriors(KAPPA * torch.log1p((grid[:, None] * xo).sum(-1)), grid)
+    angle = torch.rad2deg(torch.acos(torch.cosine_similarity(mean, xo, dim=-1).clamp(-1, 1)))
+    assert angle.mean() < 8.0
+    assert (mean.norm(dim=-1) - mean_exact.norm(dim=-1)).abs().mean() < 0.05  # the spread
+    assert (0.5 * (w - w_exact).abs().sum(0)).mean() < 0.2
 
 
 def test_history_and_early_stopping(direction_estimator):
@@ -189,6 +210,15 @@ def test_losses_by_hand():
     torch.testing.assert_close(NRELoss()(pos, neg), expected)
     balance = torch.sigmoid(pos).mean() + torch.sigmoid(neg).mean() - 1
     torch.testing.assert_close(BNRELoss(100.0)(pos, neg), expected + 100 * balance**2)
+    # Contrastive: -mean log softmax of the positive among K + 1, minus log(K + 1).
+    negs = torch.tensor([[0.5, -3.0], [1.0, 0.0]])
+    logits = torch.stack([pos, *negs])
+    contrastive = -torch.log_softmax(logits, 0)[0].mean() - math.log(3)
+    torch.testing.assert_close(ContrastiveNRELoss()(pos, negs), contrastive)
+    assert float(ContrastiveNRELoss()(torch.zeros(4), torch.zeros(5, 4))) == pytest.approx(0.0)
+    # A constant per observation cancels: the loss learns log r up to c(x).
+    shift = torch.tensor([3.0, -7.0])
+    torch.testing.assert_close(ContrastiveNRELoss()(pos + shift, negs + shift), contrastive)
 
 
 def conditional_prior(kappa: float = 50.0):

@@ -3,7 +3,7 @@
 from sbi_manifold.estimator import RatioEstimator
 from sbi_manifold.inference.checkpoint import load_estimator, save_estimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
-from sbi_manifold.inference.losses import BNRELoss, NRELoss
+from sbi_manifold.inference.losses import BNRELoss, ContrastiveNRELoss, NRELoss
 from sbi_manifold.inference.nre import ManifoldNRE
 from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.inference.sbi_adapter import SBIRatioEstimator
@@ -15,6 +15,7 @@ __all__ = [
     "ManifoldNRE",
     "NRELoss",
     "BNRELoss",
+    "ContrastiveNRELoss",
     "TrainConfig",
     "TrainingHistory",
     "EnsembleRatioEstimator",

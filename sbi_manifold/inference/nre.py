@@ -51,7 +51,7 @@ from torch.distributions import Distribution
 
 from sbi_manifold.estimator import RatioEstimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
-from sbi_manifold.inference.losses import BNRELoss, NRELoss
+from sbi_manifold.inference.losses import BNRELoss, ContrastiveNRELoss, NRELoss
 from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.inference.training import Simulations, TrainConfig, TrainingHistory, fit
 from sbi_manifold.manifolds import Manifold
@@ -321,7 +321,9 @@ class ManifoldNRE:
         """Train an estimator (or an ensemble) on the stored simulations.
 
         Args:
-            loss: ``"nre"`` or ``"bnre"``.
+            loss: ``"nre"`` (binary cross-entropy), ``"bnre"`` (balanced) or ``"nre_b"``
+                (contrastive, :class:`~sbi_manifold.inference.losses.ContrastiveNRELoss`:
+                sharper, better calibrated posteriors; use several ``num_negatives``).
             ensemble: number of members; ``> 1`` returns an :class:`EnsembleRatioEstimator`
                 whose member ``i`` is trained with seed ``seed + i`` (its own split too).
             batch_size: positives per gradient step.
@@ -347,8 +349,8 @@ class ManifoldNRE:
             The trained estimator (eval mode), with ``estimator.history`` a
             :class:`TrainingHistory` (for an ensemble, the list of the members').
         """
-        if loss not in ("nre", "bnre"):
-            raise ValueError(f"loss must be 'nre' or 'bnre', got {loss!r}.")
+        if loss not in ("nre", "bnre", "nre_b"):
+            raise ValueError(f"loss must be 'nre', 'bnre' or 'nre_b', got {loss!r}.")
         if ensemble < 1:
             raise ValueError(f"ensemble must be >= 1, got {ensemble}.")
         if not 0.0 < validation_fraction < 1.0:
@@ -363,7 +365,8 @@ class ManifoldNRE:
             max_steps=max_steps,
             show_progress=show_progress,
         )
-        loss_fn = NRELoss() if loss == "nre" else BNRELoss(lmbda)
+        losses = {"nre": NRELoss, "bnre": lambda: BNRELoss(lmbda), "nre_b": ContrastiveNRELoss}
+        loss_fn = losses[loss]()
         cpu_sims = self.stored()
         sims = cpu_sims.to(self.device)
         n_val = max(1, int(round(validation_fraction * len(sims))))
