@@ -25,8 +25,8 @@ from pathlib import Path
 
 import torch
 
-from simulators.grasping.network import GraspNetworkConfig, VoxelEncoder
 from simulators.grasping.batches import SceneTensors
+from simulators.grasping.network import GraspNetworkConfig, VoxelEncoder
 from simulators.grasping.training import TrainOptions, train_member
 
 RESULTS = Path(__file__).parent / "results"
