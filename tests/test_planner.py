@@ -114,3 +114,18 @@ def test_pretrained_loads_the_shipped_model_or_says_how_to_train():
     else:
         with pytest.raises(FileNotFoundError, match="sbi-grasp train"):
             GraspPlanner.pretrained()
+
+
+def test_remembered_draws_equal_fresh_ones_and_leave_the_same_random_state(planner, scene):
+    prior = planner.posterior().prior_at(scene_context(scene))
+    states, draws = [], []
+    for _ in range(2):  # the second call is served from the cache
+        torch.manual_seed(11)
+        draws.append(prior.sample((50,)))
+        states.append(torch.get_rng_state())
+        after = torch.rand(3)
+    assert torch.equal(draws[0], draws[1]) and torch.equal(states[0], states[1])
+    fresh = planner.prior(scene_context(scene)[None])
+    torch.manual_seed(11)
+    assert torch.equal(fresh.sample((50,)).reshape(50, 7), draws[0].reshape(50, 7))
+    assert torch.equal(torch.rand(3), after)

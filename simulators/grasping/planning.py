@@ -148,12 +148,16 @@ class _PlanningPrior(ProductDistribution):
     constant per V, it moves neither the MAP nor its gradient.
     """
 
-    def __init__(self, draws: Distribution, paper: ProductDistribution, density: bool) -> None:
+    def __init__(
+        self, draws: Distribution, paper: ProductDistribution, density: bool, cache=None, key=b""
+    ) -> None:
         super().__init__(paper.distributions, validate_args=False)
-        self.draws, self.density = draws, density
+        self.draws, self.density, self.cache, self.key = draws, density, cache, key
 
     def sample(self, sample_shape=()) -> Tensor:
-        return self.draws.sample(sample_shape)
+        if self.cache is None:
+            return self.draws.sample(sample_shape)
+        return self.cache.sample(self.draws, self.key, sample_shape)
 
     def log_prob(self, value: Tensor) -> Tensor:
         box = self.distributions[0]
@@ -171,11 +175,42 @@ class _PlanningPrior(ProductDistribution):
         return torch.ones(value.shape[:-1], dtype=torch.bool)
 
 
-class _ContextPlanningPrior:
-    """Conditional prior ``context (1, C) -> _PlanningPrior`` for the planner's objective."""
+class _DrawCache:
+    """Draws of the truncated prior remembered by (prior, shape, torch's random state): the
+    planner ranks the seed's 1000 draws and the MAP then draws the same 1000 from the same
+    seed; rejection sampling them again cost about 0.2 s. A hit returns the draws and moves
+    the random state to where sampling would have left it, so it equals sampling again."""
 
-    def __init__(self, prior: ContextGraspPrior, density: bool) -> None:
-        self.prior, self.density = prior, density
+    def __init__(self, size: int = 4) -> None:
+        self.size, self.entries = size, {}
+
+    def sample(self, dist: Distribution, scene: bytes, sample_shape) -> Tensor:
+        key = (scene, tuple(torch.Size(sample_shape)), torch.get_rng_state().numpy().tobytes())
+        if key in self.entries:
+            draws, state = self.entries[key]
+            torch.set_rng_state(state)
+            return draws.clone()
+        draws = dist.sample(sample_shape)
+        if len(self.entries) >= self.size:
+            self.entries.pop(next(iter(self.entries)))
+        self.entries[key] = (draws.clone(), torch.get_rng_state())
+        return draws
+
+
+class _ContextPlanningPrior:
+    """Conditional prior ``context (1, C) -> _PlanningPrior`` for the planner's objective.
+    The scene prior of a context is built once and kept (``cache`` its draws)."""
+
+    def __init__(self, prior: ContextGraspPrior, density: bool, cache: _DrawCache) -> None:
+        self.prior, self.density, self.cache = prior, density, cache
+        self._last: tuple[bytes, Distribution] | None = None
+
+    def scene_prior(self, context: Tensor) -> tuple[Distribution, bytes]:
+        """``prior(context)`` (the same object for the same context) and the context's bytes."""
+        digest = context.detach().cpu().numpy().tobytes()
+        if self._last is None or self._last[0] != digest:
+            self._last = (digest, self.prior(context))
+        return self._last[1], digest
 
     def __call__(self, context: Tensor) -> Distribution:
         context = torch.as_tensor(context)
@@ -184,7 +219,8 @@ class _ContextPlanningPrior:
         paper = grasp_prior(
             low.double().numpy(), high.double().numpy(), self.prior.config, validate_args=False
         )
-        return _PlanningPrior(self.prior(context), paper, self.density)
+        scene, digest = self.scene_prior(context)
+        return _PlanningPrior(scene, paper, self.density, self.cache, digest)
 
 
 def scene_context(scene) -> Tensor:
@@ -255,6 +291,7 @@ class GraspPlanner:
         self.base_rate = float(base_rate)
         self.prior = ContextGraspPrior(network_config.prior, network_config.resolution)
         self._posteriors: dict[str, ManifoldPosterior] = {}
+        self._cache = _DrawCache()
 
     @classmethod
     def load(cls, folder: str | os.PathLike, config: PlanConfig | None = None) -> GraspPlanner:
@@ -291,7 +328,7 @@ class GraspPlanner:
         if key not in self._posteriors:
             self._posteriors[key] = ManifoldPosterior(
                 ScoredEnsemble(self.estimator, score),
-                _ContextPlanningPrior(self.prior, density=prior == "map"),
+                _ContextPlanningPrior(self.prior, prior == "map", self._cache),
                 grasp_manifold(),
             )
         return self._posteriors[key]
@@ -349,7 +386,7 @@ class GraspPlanner:
         n = n or self.config.num_init_samples
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seed))
-            draws = self.prior(context[None] if context.dim() == 1 else context).sample((n,))
+            draws = self.posterior(prior="map").prior_at(context).sample((n,))
         return draws.reshape(n, 7).float()
 
     def _accept(self, result, draw: Tensor, context: Tensor, method: str) -> Tensor:
