@@ -109,11 +109,11 @@ def test_execution_tracks_the_plan_and_stops_at_contact(sim, scene, grasps):
     plan = cell.plan(reach, grasps[0])
     assert plan.success
     traj = time_parameterise(plan.path, cell.config.robot.velocity_limits, cell.config.planner)
-    cell._reset()
+    cell.reset()
     clear, error = cell.execute(traj)
     assert clear and error < 5e-3
     # An obstacle V does not know about, on the way: the execution reports the contact.
-    cell._reset()
+    cell.reset()
     mid = cell.arm.tcp_pose(traj.q[len(traj.q) // 2])[:3, 3]
     cell.arm.set_joints(cell.arm.home)
     box = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.06] * 3, physicsClientId=cell.client)

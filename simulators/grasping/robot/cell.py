@@ -230,7 +230,8 @@ class ArmCell:
             )
             self._scene_seed = int(latent.seed)
 
-    def _reset(self) -> None:
+    def reset(self) -> None:
+        """Restore the scene saved by ``set_scene`` (object at rest) with the arm at home."""
         pb.restoreState(self._state, physicsClientId=self.client)
         self.arm.set_joints(self.arm.home)
 
@@ -355,19 +356,19 @@ class ArmCell:
             report.plan.path, self.config.robot.velocity_limits, self.config.planner
         )
         report.trajectory = traj
-        self._reset()
+        self.reset()
         t0 = time.perf_counter()
         clear, report.tracking_error = self.execute(traj)
         report.execute_seconds = time.perf_counter() - t0
         report.reason = "arm_collision"
         if not clear:
             return Outcome(False, "arm_collision", 0)
-        self._reset()
+        self.reset()
         for qw in reach.waypoints:
             self.arm.set_joints(qw, fingers=False)
             if self._touches(self.arm_links):
                 return Outcome(False, "arm_collision", 0)
-        self._reset()
+        self.reset()
         extra = {} if observe is None else {"observe": observe}
         outcome = self.trial.run(h[:3], h[3:], tau, park=park, **extra)
         report.reason = outcome.reason

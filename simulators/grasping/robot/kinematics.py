@@ -1,7 +1,7 @@
 r"""The UR5 body in a pybullet client: forward kinematics and inverse kinematics with restarts.
 
-**IK.** For a target TCP pose (x*, R*) the joint angles q in Q (the joint limits,
-[-2 pi, 2 pi]^6) are sought with pybullet's damped least squares
+**IK.** For a target TCP pose (x*, R*) the joint angles q in Q (the joint limits, ``ur5``)
+are sought with pybullet's damped least squares
 (``calculateInverseKinematics``, IK_DLS):
 
     dq = J^T (J J^T + lambda^2 I)^{-1} e,     e = (x* - x(q), orientation error),

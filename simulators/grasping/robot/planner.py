@@ -1,6 +1,6 @@
 r"""Joint-space paths for the arm: RRT-Connect, shortcut smoothing, time parameterisation.
 
-**Planning.** From q_0 (home) to q_g (the pre-grasp configuration) in Q = [-2 pi, 2 pi]^6, every
+**Planning.** From q_0 (home) to q_g (the pre-grasp configuration) in Q (the joint limits), every
 configuration checked by ``collision.ArmCollisionChecker`` against the table and V. An edge
 q_a -> q_b is valid when the configurations on it, at most ``resolution`` apart (Euclidean,
 rad), all are; the edge is checked in one batched call. The planner is OMPL's RRT-Connect
@@ -179,7 +179,10 @@ def _plan_pybullet_planning(checker, q0, q1, cfg: PlannerConfig, seed: int, budg
         return float(np.linalg.norm(np.asarray(a) - np.asarray(b)))
 
     try:
-        path = rrt_connect(tuple(q0), tuple(q1), distance, sample, extend, collision)
+        # The check budget, not pybullet-planning's default of 20 iterations, ends the search.
+        path = rrt_connect(
+            tuple(q0), tuple(q1), distance, sample, extend, collision, max_iterations=10**9
+        )
         if path is not None and cfg.simplify:
             path = smooth_path(
                 path, extend, collision, distance_fn=distance, max_smooth_iterations=50

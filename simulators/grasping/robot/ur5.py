@@ -10,10 +10,12 @@ Frame i follows from frame i - 1 by
     d_i  0.089159      0        0      0.10915  0.09465   0.0823     (m)
     alpha_i  pi/2      0        0       pi/2    -pi/2       0
 
-so that the flange frame F = T_01 ... T_56 (z out of the tool flange). Every joint turns in
-[-2 pi, 2 pi], as on the real arm (with one turn only, a wrist passing through +-pi along a
-Cartesian approach would have to unwind). Velocity limits: pi rad/s on every joint
-(180 deg/s, the UR5's data sheet); link masses 3.7, 8.393, 2.275, 1.219, 1.219, 0.1879 kg.
+so that the flange frame F = T_01 ... T_56 (z out of the tool flange). The joints turn in
+[-2 pi, 2 pi] as on the real arm (with one turn only, a wrist passing through +-pi along a
+Cartesian approach would have to unwind), the elbow in [-pi, pi] (as in Universal Robots'
+own description: past +-pi the forearm folds through the upper arm). Velocity limits: pi
+rad/s on every joint (180 deg/s, the UR5's data sheet); link masses 3.7, 8.393, 2.275, 1.219,
+1.219, 0.1879 kg.
 
 **URDF.** Link ``ur5_link_i`` is frame i - 1 turned by theta_i about its z axis, so joint i has
 the fixed part T_z(d_{i-1}) T_x(a_{i-1}) R_x(alpha_{i-1}) of the previous row as its origin and
@@ -102,7 +104,14 @@ class UR5Config:
     base_position: tuple[float, float, float] = (-0.40, 0.0, 0.15)
     base_yaw: float = np.pi
     home: tuple[float, ...] = (-0.58, -2.09, 1.33, -0.81, -1.571, 0.0)
-    joint_limits: tuple[tuple[float, float], ...] = ((-2 * np.pi, 2 * np.pi),) * 6
+    joint_limits: tuple[tuple[float, float], ...] = (
+        (-2 * np.pi, 2 * np.pi),
+        (-2 * np.pi, 2 * np.pi),
+        (-np.pi, np.pi),
+        (-2 * np.pi, 2 * np.pi),
+        (-2 * np.pi, 2 * np.pi),
+        (-2 * np.pi, 2 * np.pi),
+    )
     velocity_limits: tuple[float, ...] = (np.pi,) * 6
     coupling_length: float = 0.03
     camera_offset: tuple[float, float, float] = (0.0, -0.095, 0.05)

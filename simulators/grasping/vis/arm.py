@@ -81,7 +81,7 @@ def arm_frames(
     def shot() -> np.ndarray:
         return render_rgb(cell.client, _EYE, _TARGET, width, height, fov=50.0)
 
-    cell._reset()
+    cell.reset()
     frames = [("home", shot())]
     grasp_frames: list[tuple[str, np.ndarray]] = []
     reach = cell.reachable(row)
@@ -105,7 +105,7 @@ def arm_frames(
         _mirror(sim, reach.waypoints[-1])
         frames.append((f"lifted: {outcome.reason}", shot()))
     sim.trial.park()
-    cell._reset()
+    cell.reset()
     return frames, outcome
 
 
@@ -191,7 +191,7 @@ def render_camera_trajectory(
         axes[1, i].imshow(depths[i], cmap="viridis")
         for ax in axes[:, i]:
             ax.set_axis_off()
-    cell._reset()
+    cell.reset()
     fig.suptitle(
         "the flange camera's trajectory: arm configurations and their depth images", fontsize=10
     )
