@@ -42,11 +42,15 @@ def main() -> None:
     p.add_argument("--calibration-grasps", type=int, default=16)
     p.add_argument("--iters", type=int, default=300)
     p.add_argument("--score", default="ensemble", choices=("ensemble", "mean", "min"))
+    p.add_argument("--start", default="posterior", choices=("posterior", "ratio"))
+    p.add_argument("--keep", action="store_true", help="PlanConfig.keep_best_draw")
     p.add_argument("--out", default="runs/grasp_evaluation")
     p.add_argument("--name", default="grasp_evaluation")
     args = p.parse_args()
     torch.set_num_threads(1)
-    plan = PlanConfig(num_iter=args.iters, score=args.score)
+    plan = PlanConfig(
+        num_iter=args.iters, score=args.score, start=args.start, keep_best_draw=args.keep
+    )
     planner = (
         GraspPlanner.pretrained(plan) if args.model is None else GraspPlanner.load(args.model, plan)
     )

@@ -6,10 +6,13 @@ the best of the 1000 prior draws ranked by the ensemble's r. Variants (``PlanCon
 
 - ``paper``: score = the ensemble's log-mean-exp of the members' ratios, 1 start, plain steps;
 - ``mean`` / ``min``: the members' mean or minimum log r (conservative ensembles);
-- ``keep``: the optimised grasp only where it scores at least as high as the best ranked draw;
+- ``keep``: the optimised grasp only where its log r is at least the best ranked draw's;
 - ``starts8``: the 8 best draws optimised, the best kept;
 - ``adam``: Riemannian Adam steps instead of plain ones;
 - ``iters100``: 100 steps instead of 300 (the backtracking steps shrink fast; planning time);
+- ``ratio-start``: the ascent starts from the draw ranked highest by r (the best-of-prior
+  grasp) instead of the draw with the highest r x prior; ``+keep``: and the optimised grasp is
+  kept only where its log r is at least the start's; ``+mean``: with the members' mean log r;
 - with ``--noise-model``: a model trained with noise on h (``--position-noise``,
   ``--orientation-noise`` of ``sbi-grasp train``), paper protocol.
 
@@ -44,6 +47,9 @@ VARIANTS = {
     "starts8": PlanConfig(num_to_optimize=8),
     "adam": PlanConfig(optimizer="adam"),
     "iters100": PlanConfig(num_iter=100),
+    "ratio-start": PlanConfig(start="ratio"),
+    "ratio-start+keep": PlanConfig(start="ratio", keep_best_draw=True),
+    "ratio-start+keep+mean": PlanConfig(start="ratio", keep_best_draw=True, score="mean"),
 }
 
 

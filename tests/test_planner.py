@@ -62,14 +62,15 @@ def test_map_never_scores_below_its_start_and_ranked_draw_is_the_best(planner, s
     h_best, log_r = planner.plan(scene, "best_of_prior")
     scores = planner.log_ratio(draws.numpy(), context)
     assert log_r == pytest.approx(float(scores.max()), abs=1e-5)
-    # keep_best_draw: the MAP is the ranked draw unless it scores at least as high
-    keep = PlanConfig(num_init_samples=64, num_iter=15, keep_best_draw=True)
-    strict = GraspPlanner(planner.estimator, planner.network_config, keep)
-    h = strict.plan(scene, "map").h
-    assert (
-        strict._objective(torch.as_tensor(h), context, "map")
-        >= strict._objective(torch.as_tensor(h_best), context, "map") - 1e-5
-    )
+    # keep_best_draw: the MAP's log r is never below the ranked draw's; start="ratio" starts
+    # the ascent there
+    for start in ("posterior", "ratio"):
+        keep = PlanConfig(num_init_samples=64, num_iter=15, keep_best_draw=True, start=start)
+        strict = GraspPlanner(planner.estimator, planner.network_config, keep)
+        planned = strict.plan(scene, "map")
+        assert planned.log_r >= log_r - 1e-5
+    with pytest.raises(ValueError, match="start"):
+        PlanConfig(start="best")
 
 
 def test_plan_from_tsdf_equals_plan_from_the_scene(planner, scene):

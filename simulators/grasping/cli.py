@@ -102,6 +102,7 @@ def _planner(args) -> GraspPlanner:
         optimizer=args.optimizer,
         score=args.score,
         keep_best_draw=args.keep_best_draw,
+        start=args.start,
     )
     if args.model is None:
         return GraspPlanner.pretrained(config)

@@ -17,9 +17,11 @@ The score :math:`s` (``PlanConfig.score``): ``"ensemble"`` is the paper's
 :math:`\log \frac1n \sum_i \hat r_i`, which the most optimistic member dominates; ``"mean"``
 is :math:`\frac1n \sum_i \log \hat r_i` and ``"min"`` :math:`\min_i \log \hat r_i`, more
 conservative: gradient ascent on a classifier seeks the places where it is wrong, and a point
-all members agree on is less likely to be one. With ``keep_best_draw`` the optimised grasp is
-returned only if it scores at least as high (on :math:`f`) as the best ranked draw, which is
-returned otherwise. The predicted log r returned with a grasp is always the paper's ensemble
+all members agree on is less likely to be one. ``start="ratio"`` starts the ascent from the
+draws ranked highest by :math:`s` (the ``best_of_prior`` grasp first) instead of those with the
+highest :math:`f`, and with ``keep_best_draw`` the optimised grasp is returned only if its
+score :math:`s` is at least that of the best ranked draw, which is returned otherwise. The
+predicted log r returned with a grasp is always the paper's ensemble
 :math:`\log \hat r(S{=}1 \mid h, V)`.
 
 Predicted success probability: the head gives :math:`\ell_S = \log \hat r(S \mid h, V)` for both
@@ -43,15 +45,15 @@ from typing import NamedTuple
 import numpy as np
 import torch
 from torch import Tensor
-from torch.distributions import Distribution
 
-from sbi_manifold.distributions import ProductDistribution
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldPosterior, RatioEstimator
-from simulators.grasping.context import grasp_manifold, pack_context, unpack_context
+from sbi_manifold.inference.map import riemannian_map
+from simulators.grasping.context import grasp_manifold, pack_context
 from simulators.grasping.hand.model import top_down_quaternion
 from simulators.grasping.network import GraspNetworkConfig, load_model
+from simulators.grasping.objective import DrawCache, PlanningPrior
 from simulators.grasping.perception.tsdf import TSDFVolume
-from simulators.grasping.prior import ContextGraspPrior, grasp_prior
+from simulators.grasping.prior import ContextGraspPrior
 
 __all__ = [
     "METHODS",
@@ -81,7 +83,11 @@ class PlanConfig:
         learning_rate: step sizes (position, orientation).
         optimizer: ``"sgd"`` (the paper's plain steps, with backtracking) or ``"adam"``.
         score: ``"ensemble"``, ``"mean"`` or ``"min"`` of the members' log ratios.
-        keep_best_draw: never return an optimised grasp that scores below the best draw.
+        keep_best_draw: never return an optimised grasp whose score (log r) is below that of
+            the best ranked draw (the ``best_of_prior`` grasp).
+        start: ``"posterior"`` (the paper: the ascent starts from the draws with the highest
+            log r + log p) or ``"ratio"`` (from the draws with the highest log r, the
+            ``best_of_prior`` grasp first).
     """
 
     num_init_samples: int = 1000
@@ -91,10 +97,13 @@ class PlanConfig:
     optimizer: str = "sgd"
     score: str = "ensemble"
     keep_best_draw: bool = False
+    start: str = "posterior"
 
     def __post_init__(self) -> None:
         if self.score not in SCORES:
             raise ValueError(f"score must be one of {SCORES}, got {self.score!r}")
+        if self.start not in ("posterior", "ratio"):
+            raise ValueError(f"start must be 'posterior' or 'ratio', got {self.start!r}")
         if self.optimizer not in ("sgd", "adam"):
             raise ValueError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
         if self.num_init_samples < 1 or self.num_to_optimize < 1 or self.num_iter < 0:
@@ -134,93 +143,6 @@ class ScoredEnsemble(RatioEstimator):
             return self.ensemble.log_ratio_from_embedding(theta, embedding)
         members = self.ensemble.member_log_ratios_from_embedding(theta, embedding)
         return members.mean(0) if self.score == "mean" else members.min(0).values
-
-
-class _PlanningPrior(ProductDistribution):
-    """The objective's prior term for one scene: the paper's ``p(h | V)`` (the box x the
-    orientation mixture) for the MAP, or the box alone (density 1 on it) for the MLE; its draws
-    are the scene's own prior's (truncated to the grasps V does not rule out, by default).
-
-    As a product with a box factor, the library projects every Riemannian step onto the box.
-    Outside the truncated prior's support the log density is ``-inf``, so a step that leaves it
-    is undone (without the test, measured on a test scene, the MAP slid down to the table top
-    where the open hand hits the table). The truncated prior's normaliser Z(V) is left out: a
-    constant per V, it moves neither the MAP nor its gradient.
-    """
-
-    def __init__(
-        self, draws: Distribution, paper: ProductDistribution, density: bool, cache=None, key=b""
-    ) -> None:
-        super().__init__(paper.distributions, validate_args=False)
-        self.draws, self.density, self.cache, self.key = draws, density, cache, key
-
-    def sample(self, sample_shape=()) -> Tensor:
-        if self.cache is None:
-            return self.draws.sample(sample_shape)
-        return self.cache.sample(self.draws, self.key, sample_shape)
-
-    def log_prob(self, value: Tensor) -> Tensor:
-        box = self.distributions[0]
-        inside = ((value[..., :3] >= box.low) & (value[..., :3] <= box.high)).all(-1)
-        inside = inside & self.feasible(value)
-        if not self.density:
-            return torch.where(inside, 0.0, -math.inf).to(value.dtype)
-        lp = super().log_prob(value)
-        return torch.where(inside, lp, torch.full_like(lp, -math.inf))
-
-    def feasible(self, value: Tensor) -> Tensor:
-        """Whether grasps ``value`` (*S, 7) lie in the scene prior's support."""
-        if hasattr(self.draws, "feasible"):
-            return self.draws.feasible(value)
-        return torch.ones(value.shape[:-1], dtype=torch.bool)
-
-
-class _DrawCache:
-    """Draws of the truncated prior remembered by (prior, shape, torch's random state): the
-    planner ranks the seed's 1000 draws and the MAP then draws the same 1000 from the same
-    seed; rejection sampling them again cost about 0.2 s. A hit returns the draws and moves
-    the random state to where sampling would have left it, so it equals sampling again."""
-
-    def __init__(self, size: int = 4) -> None:
-        self.size, self.entries = size, {}
-
-    def sample(self, dist: Distribution, scene: bytes, sample_shape) -> Tensor:
-        key = (scene, tuple(torch.Size(sample_shape)), torch.get_rng_state().numpy().tobytes())
-        if key in self.entries:
-            draws, state = self.entries[key]
-            torch.set_rng_state(state)
-            return draws.clone()
-        draws = dist.sample(sample_shape)
-        if len(self.entries) >= self.size:
-            self.entries.pop(next(iter(self.entries)))
-        self.entries[key] = (draws.clone(), torch.get_rng_state())
-        return draws
-
-
-class _ContextPlanningPrior:
-    """Conditional prior ``context (1, C) -> _PlanningPrior`` for the planner's objective.
-    The scene prior of a context is built once and kept (``cache`` its draws)."""
-
-    def __init__(self, prior: ContextGraspPrior, density: bool, cache: _DrawCache) -> None:
-        self.prior, self.density, self.cache = prior, density, cache
-        self._last: tuple[bytes, Distribution] | None = None
-
-    def scene_prior(self, context: Tensor) -> tuple[Distribution, bytes]:
-        """``prior(context)`` (the same object for the same context) and the context's bytes."""
-        digest = context.detach().cpu().numpy().tobytes()
-        if self._last is None or self._last[0] != digest:
-            self._last = (digest, self.prior(context))
-        return self._last[1], digest
-
-    def __call__(self, context: Tensor) -> Distribution:
-        context = torch.as_tensor(context)
-        context = context[None] if context.dim() == 1 else context
-        _, _, low, high = unpack_context(context, self.prior.resolution)
-        paper = grasp_prior(
-            low.double().numpy(), high.double().numpy(), self.prior.config, validate_args=False
-        )
-        scene, digest = self.scene_prior(context)
-        return _PlanningPrior(scene, paper, self.density, self.cache, digest)
 
 
 def scene_context(scene) -> Tensor:
@@ -291,7 +213,7 @@ class GraspPlanner:
         self.base_rate = float(base_rate)
         self.prior = ContextGraspPrior(network_config.prior, network_config.resolution)
         self._posteriors: dict[str, ManifoldPosterior] = {}
-        self._cache = _DrawCache()
+        self._cache = DrawCache()
 
     @classmethod
     def load(cls, folder: str | os.PathLike, config: PlanConfig | None = None) -> GraspPlanner:
@@ -328,7 +250,7 @@ class GraspPlanner:
         if key not in self._posteriors:
             self._posteriors[key] = ManifoldPosterior(
                 ScoredEnsemble(self.estimator, score),
-                _ContextPlanningPrior(self.prior, prior == "map", self._cache),
+                PlanningPrior(self.prior, prior == "map", self._cache),
                 grasp_manifold(),
             )
         return self._posteriors[key]
@@ -369,13 +291,17 @@ class GraspPlanner:
             with torch.no_grad():
                 scores = post.log_ratio(draws, success, context)
             h = draws[torch.argmax(scores)]
-            if method != "best_of_prior":
+            if method != "best_of_prior" and cfg.start == "posterior":
                 result = self.posterior(prior=method).map(
                     success, context, num_init_samples=cfg.num_init_samples,
                     num_to_optimize=cfg.num_to_optimize, num_iter=cfg.num_iter,
                     learning_rate=cfg.learning_rate, prior=True,
                     optimizer=cfg.optimizer, seed=seed, return_result=True,
                 )  # fmt: skip
+                h = self._accept(result, h, context, method)
+            elif method != "best_of_prior":
+                top = torch.argsort(scores, descending=True)[: cfg.num_to_optimize]
+                result = self._ascend(draws[top], context, method)
                 h = self._accept(result, h, context, method)
         h = h.detach().double().cpu().numpy()
         h[3:] /= np.linalg.norm(h[3:])
@@ -389,20 +315,38 @@ class GraspPlanner:
             draws = self.posterior(prior="map").prior_at(context).sample((n,))
         return draws.reshape(n, 7).float()
 
+    def _ascend(self, init: Tensor, context: Tensor, method: str):
+        """Riemannian ascent of the objective from the given starts ``(K, 7)`` (``start="ratio"``:
+        the draws the score ranks highest), steps projected onto the prior's box."""
+        post = self.posterior(prior=method)
+        objective = post.potential(torch.ones(1), context, prior=True)
+        box = post.prior_at(context).distributions[0]
+        inf = torch.full((4,), math.inf)
+        bounds = (torch.cat([box.low.reshape(3).float(), -inf]),
+                  torch.cat([box.high.reshape(3).float(), inf]))  # fmt: skip
+        cfg = self.config
+        return riemannian_map(
+            objective, grasp_manifold(), init, num_to_optimize=len(init), num_iter=cfg.num_iter,
+            learning_rate=cfg.learning_rate, optimizer=cfg.optimizer, bounds=bounds,
+        )  # fmt: skip
+
     def _accept(self, result, draw: Tensor, context: Tensor, method: str) -> Tensor:
         """The best optimised grasp in the prior's support (``result.points`` is sorted by the
-        objective); the best draw when none is, or when ``keep_best_draw`` and it scores
-        higher."""
+        objective); the best ranked draw when none is, or, with ``keep_best_draw``, when the
+        draw's score (the member-combined log r) is higher."""
         post = self.posterior(prior=method)
         ok = post.prior_at(context).feasible(result.points)
         if not ok.any():
             return draw
         best = result.points[int(torch.nonzero(ok)[0])]
-        if self.config.keep_best_draw and self._objective(best, context, method) < (
-            self._objective(draw, context, method)
-        ):
+        if self.config.keep_best_draw and self._score(best, context) < self._score(draw, context):
             return draw
         return best
+
+    def _score(self, h: Tensor, context: Tensor) -> float:
+        h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
+        with torch.no_grad():
+            return float(self.posterior().log_ratio(h, torch.ones(1), context)[0])
 
     def _objective(self, h: Tensor, context: Tensor, method: str) -> float:
         h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
