@@ -5,11 +5,13 @@
    ``simulators/grasping/models/grasp/MODEL.md``). With ``--train``, instead generate a small
    dataset and train a small ensemble from scratch (minutes, and a much weaker model).
 2. On ``--scenes`` unseen scenes of the "test" objects, plan grasps from
-   p(h | S = 1, V) ~ r p: the MAP (1000 prior draws, the best kept, 300 Riemannian steps of
-   0.008 / 0.005), the MLE (without the prior), the best of the 1000 draws ranked by r, a
-   random prior draw, and the geometric baseline (top-down at the centroid, across the
-   principal axis); execute each in the simulator, recompute after a collision (at most 3
-   times), and print the success rates with 95% Wilson intervals.
+   p(h | S = 1, V) ~ r p: the MAP (1000 prior draws, the best kept, Riemannian steps of
+   0.008 / 0.005: 100 here, the paper's 300 with ``--iters 300``; benchmarks/grasp_pipeline.py
+   measured the same success with 100 at a third of the planning time), the MLE (without
+   the prior), the best of the 1000 draws ranked by r, a random prior draw, and the geometric
+   baseline (top-down at the centroid, across the principal axis); execute each in the
+   simulator, recompute after a collision (at most 3 times), and print the success rates with
+   95% Wilson intervals.
 3. Save pictures of MAP grasps before and after the lift under ``runs/demo/``.
 
 Every stage is seeded and resumes from ``runs/demo/`` (delete it to start afresh). Run it with
@@ -39,7 +41,9 @@ def _parse() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--scenes", type=int, default=30, help="unseen test scenes")
-    p.add_argument("--iters", type=int, default=300, help="Riemannian steps of MAP and MLE")
+    p.add_argument(
+        "--iters", type=int, default=100, help="Riemannian steps of MAP and MLE (paper: 300)"
+    )
     p.add_argument("--pictures", type=int, default=3, help="scenes drawn before/after the lift")
     p.add_argument("--train", action="store_true", help="train a small model from scratch")
     p.add_argument("--train-scenes", type=int, default=80, help="with --train")
