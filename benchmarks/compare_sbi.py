@@ -321,6 +321,7 @@ def run(cfg: dict) -> dict:
         (DirectionTask(concentration=10.0), ["spherical angles"]),
         (RotationTask(noise=0.4), ["Euler ZYZ", "raw 4-vector"]),
     ]
+    tasks = [(t, p) for t, p in tasks if t.name in cfg.get("tasks", ("direction", "rotation"))]
     rows = []
     for task, params in tasks:
         theta, x = task.sample_joint(cfg["num_simulations"], seed=0)
@@ -330,7 +331,9 @@ def run(cfg: dict) -> dict:
         ]
         modes = [task.posterior_mode(xo) for xo in obs]
         pairs = task.sample_joint(cfg["coverage_pairs"], seed=3)
-        for loss, ensemble, k in (("nre", 1, 1), ("bnre", 1, 1), ("nre", 4, 1), ("nre_b", 1, 15)):
+        for loss, ensemble, k in cfg.get("ours", OURS):
+            if (task.name, loss, ensemble, k) in cfg.get("skip", ()):
+                continue
             start, cpu_start = time.perf_counter(), time.process_time()
             post = train_ours(task, theta, x, loss, ensemble, cfg, num_negatives=k)
             train_time, train_cpu = time.perf_counter() - start, time.process_time() - cpu_start
@@ -342,7 +345,7 @@ def run(cfg: dict) -> dict:
             rows.append({**row, "train_time_s": train_time, "train_cpu_s": train_cpu})
             print(json.dumps(rows[-1]), flush=True)
             _save_partial(rows, cfg)
-        for param in params:
+        for param in params if cfg.get("sbi", True) else ():
             methods = ("NRE_A", "BNRE") if param != "raw 4-vector" else ("NRE_A",)
             for method in methods:
                 torch.manual_seed(0)  # sbi draws its split and batches from torch's generator
@@ -365,10 +368,15 @@ def run(cfg: dict) -> dict:
     }
 
 
+OURS = (("nre", 1, 1), ("bnre", 1, 1), ("nre", 4, 1), ("nre_b", 1, 15))
+
+
 def _save_partial(rows: list, cfg: dict) -> None:
     """Rows so far, so that an interrupted run leaves its measurements behind."""
     RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / ("compare_sbi.partial.json" if cfg["num_simulations"] >= 10_000 else "q.json")
+    stem = "compare_sbi" if cfg["num_simulations"] >= 10_000 else "compare_sbi_quick"
+    stem += "" if cfg.get("sbi", True) else "_targets"
+    path = RESULTS / f"{stem}.partial.json"
     path.write_text(json.dumps({"config": cfg, "rows": rows}, indent=2))
 
 
@@ -449,6 +457,12 @@ def to_markdown(result: dict, command: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a small smoke run")
+    parser.add_argument(
+        "--targets",
+        action="store_true",
+        help="only the rows the targets are about: ours NRE and NRE-B on both tasks, no sbi "
+        "(written to compare_sbi_targets.*)",
+    )
     args = parser.parse_args()
     cfg = dict(
         num_simulations=10_000,
@@ -469,11 +483,15 @@ def main() -> None:
             max_steps=300,
             sbi_epochs=3,
         )
+    if args.targets:
+        cfg.update(ours=(("nre", 1, 1), ("nre_b", 1, 15)), sbi=False)
     result = run(cfg)
     stem = "compare_sbi_quick" if args.quick else "compare_sbi"
+    stem += "_targets" if args.targets else ""
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2))
     command = "python benchmarks/compare_sbi.py" + (" --quick" if args.quick else "")
+    command += " --targets" if args.targets else ""
     (RESULTS / f"{stem}.md").write_text(to_markdown(result, command))
     print(to_markdown(result, command))
 

@@ -283,3 +283,38 @@ def test_block_geometry_matches_the_manifold_methods():
     assert torch.allclose(geo.projx(2 * x), manifold.projx(2 * x), atol=1e-6)
     assert torch.equal(geo.expmap(x, torch.zeros_like(u)), geo.projx(x))
     assert BlockGeometry(Euclidean(2)).expmap(x[:, :2], u[:, :2]).equal(x[:, :2] + u[:, :2])
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+def test_geoopt_backend_reaches_the_closed_form_modes(optimizer):
+    """geoopt's RiemannianAdam / RiemannianSGD path lands where the block path does."""
+    rate = 0.01
+    informative = DirectionTask(
+        concentration=8.0, prior_mean=(0.0, 0.0, 1.0), prior_concentration=20.0
+    )
+    x = torch.tensor([1.0, 0.0, 0.0])
+    post = _posterior(informative)
+    kw = dict(num_iter=300, seed=2, optimizer=optimizer, learning_rate=rate, backend="geoopt")
+    map_, mle = post.map(x, **kw), post.map(x, prior=False, **kw)
+    assert float(informative.manifold.dist(map_, informative.posterior_mode(x))) < TOL
+    assert float(informative.manifold.dist(mle, x)) < TOL
+    rotation = RotationTask()
+    _, xr = rotation.sample_joint(1, seed=3)
+    res = _posterior(rotation).map(xr[0], return_result=True, **{**kw, "seed": 4})
+    assert float(rotation.manifold.dist(res.point, rotation.posterior_mode(xr[0]))) < TOL
+    assert _on_manifold(rotation.manifold, res.points)
+    pose = PoseTask()
+    _, xp = pose.sample_joint(1, seed=5)
+    lr = (0.008, 0.005) if optimizer == "adam" else (1e-3, 1e-3)
+    est = _posterior(pose).map(xp[0], **{**kw, "seed": 6, "learning_rate": lr})
+    mode = pose.posterior_mode(xp[0])
+    assert float((est[:3] - mode[:3]).norm()) < 0.01
+    assert float(Quaternion().dist(est[3:], mode[3:])) < 2 * TOL
+    # On the box's boundary: the projection of the likelihood's mode.
+    box = ManifoldPosterior(
+        GaussianRatio(), UniformBox(-torch.ones(2), torch.ones(2)), Euclidean(2)
+    )
+    est = box.map(torch.tensor([2.0, 0.3]), **{**kw, "learning_rate": 0.05})
+    assert (est - torch.tensor([1.0, 0.3])).abs().max() < BOX_TOL
+    with pytest.raises(ValueError, match="backend"):
+        post.map(x, backend="jax")

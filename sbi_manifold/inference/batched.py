@@ -208,6 +208,7 @@ class BatchedPosterior:
         optimizer: str = "adam",
         seed: int | None = None,
         return_result: bool = False,
+        backend: str = "block",
     ) -> Tensor | MAPResult:
         """MAP (or MLE) estimates for a batch of observations, optimised in the same steps.
 
@@ -239,6 +240,7 @@ class BatchedPosterior:
             learning_rate=learning_rate,
             optimizer=optimizer,
             bounds=self._prior_box_many(cb, b),
+            backend=backend,
         )
         return result if return_result else result.point
 

@@ -1,4 +1,4 @@
-r"""Riemannian maximisation of a log density on a product manifold (MAP and MLE), with geoopt.
+r"""Riemannian maximisation of a log density on a product manifold (MAP and MLE).
 
 To maximise :math:`f(\theta) = \log \hat r(\theta, x) + \log p(\theta)` (MAP; without the prior
 term, the MLE) over :math:`\mathcal{M} = \mathcal{M}_1 \times \dots \times \mathcal{M}_m`
@@ -10,16 +10,29 @@ moves along its geodesic,
 .. math:: \theta_{k+1} = \exp_{\theta_k}(\alpha_i \, d_k),
 
 with its own step size :math:`\alpha_i` (the paper: 0.008 for position, 0.005 for orientation).
-The steps are geoopt's: every factor is one ``geoopt.ManifoldParameter`` (``geoopt.Euclidean``
-or ``geoopt.SphereExact``, whose retraction is the exponential map) in its own parameter group
-with its own step size, and the direction :math:`d_k` is
+The direction :math:`d_k` is the Riemannian gradient (``optimizer="sgd"``, the paper's rule)
+or Riemannian Adam (``optimizer="adam"``, Becigneul & Ganea 2019: the first moment carried along
+by vector transport), which makes the step length insensitive to the scale of :math:`\nabla f`.
+Two implementations of the same steps (``backend=``):
 
-- ``optimizer="sgd"``: the Riemannian gradient (``geoopt.optim.RiemannianSGD``, the paper's
-  rule);
-- ``optimizer="adam"``: Riemannian Adam (``geoopt.optim.RiemannianAdam``, Becigneul & Ganea
-  2019): the first moment is carried along by vector transport and the second moment is the
-  squared Riemannian norm per factor, so the step length is insensitive to the scale of
-  :math:`\nabla f` and the direction stays tangent.
+- ``"geoopt"``: geoopt's optimisers. Every factor is one ``geoopt.ManifoldParameter``
+  (``geoopt.Euclidean`` or ``geoopt.SphereExact``, whose retraction is the exponential map) in
+  its own parameter group with its own step size; ``geoopt.optim.RiemannianSGD`` or
+  ``geoopt.optim.RiemannianAdam`` (second moment: the squared Riemannian norm per factor).
+- ``"block"`` (default): the steps written on whole (B, K, D) tensors with the product's block
+  geometry (:class:`~sbi_manifold.manifolds.BlockGeometry`: one matrix product gives every
+  factor's inner products, so no tensor is split per factor; Adam's second moment per
+  coordinate).
+
+Why ``"block"`` is the default (``benchmarks/map_speed.py`` and an interleaved comparison, one
+thread, R^3 x S^3, 1000 draws scored, 10 optimised for 300 steps, 20-mode antipodal mixture
+prior, 64x2 head): both reach the same optimum (objective -4.4858 for both), and the geoopt
+steps cost about 30% more CPU time (0.60 s against 0.46 s, best of 8 interleaved runs on a
+loaded machine; 0.48 s against 0.41 s in a quieter run): geoopt runs about 20 small tensor
+operations per factor per step where the block geometry runs about 15 for all factors, and at
+ten points per step the time goes to the number of operations, not their size. The rest of a
+step is the network's forward and backward pass (about 0.5 ms) and the prior's (about 0.6 ms),
+which together already exceed 0.25 s over 300 steps.
 
 Box constraints (a prior uniform on a box :math:`[l, u]` over a Euclidean factor, e.g. the
 position of a grasp; :mod:`sbi_manifold.distributions.support`) are handled by a *projected*
@@ -63,7 +76,14 @@ from sbi_manifold.distributions.support import (
     project_box,
     support_box,
 )
-from sbi_manifold.manifolds import Euclidean, Manifold, Sphere, factor_row
+from sbi_manifold.manifolds import (
+    BlockGeometry,
+    Euclidean,
+    Manifold,
+    Sphere,
+    factor_row,
+    geometry,
+)
 
 __all__ = [
     "MAPResult",
@@ -182,6 +202,7 @@ def riemannian_map(
     betas: tuple[float, float] = (0.9, 0.999),
     eps: float = 1e-8,
     bounds: Bounds | None = None,
+    backend: str = "block",
 ) -> MAPResult:
     r"""Maximise ``objective`` on ``manifold`` from the best of ``init`` by Riemannian ascent.
 
@@ -204,6 +225,9 @@ def riemannian_map(
             (B, 1, D) / (B, N, D) for a batch of problems: a closed box on the Euclidean
             coordinates (``-inf``/``inf`` elsewhere, e.g. from :func:`support_box`). The initial
             points and every step are projected onto it.
+        backend: ``"geoopt"`` (geoopt's optimisers, one parameter group per factor) or
+            ``"block"`` (the same steps on whole tensors with the product's block geometry; see
+            the module docstring for the speed of each).
 
     Returns:
         A :class:`MAPResult`; ``point`` lies on the manifold to 1e-6 and in ``bounds``.
@@ -214,6 +238,10 @@ def riemannian_map(
     """
     if optimizer not in ("adam", "sgd"):
         raise ValueError(f"optimizer must be 'adam' or 'sgd', got {optimizer!r}")
+    if backend not in ("geoopt", "block"):
+        raise ValueError(f"backend must be 'geoopt' or 'block', got {backend!r}")
+    if backend == "block" and not BlockGeometry.supports(manifold):
+        raise ValueError(f"backend='block' needs Euclidean and sphere factors, got {manifold!r}")
     if not isinstance(init, Tensor) or init.dim() not in (2, 3) or init.shape[-1] != manifold.D:
         shape = tuple(init.shape) if isinstance(init, Tensor) else type(init).__name__
         raise ValueError(
@@ -243,6 +271,26 @@ def riemannian_map(
     if box is not None and box[0].shape[1] > 1:
         box = tuple(_gather_rows(b.expand(init.shape[0], -1, -1), kept) for b in box)
 
+    steps = _geoopt_steps if backend == "geoopt" else _block_steps
+    best_x, history = steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter)
+    points = project_box(manifold.projx(best_x), box)
+    values = _finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
+    order = torch.argsort(values, dim=-1, descending=True)
+    points, values = _gather_rows(points, order), values.gather(1, order)
+    _check_on_manifold(manifold, points)
+    history_t = torch.stack(history, -1).max(-2).values
+    result = MAPResult(points[:, 0], values[:, 0], points, values, history_t)
+    if not batched:
+        result = MAPResult(*(t[0] for t in (result.point, result.value, result.points,
+                                             result.values, result.history)))  # fmt: skip
+    return result
+
+
+def _geoopt_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
+    """The steps through geoopt: one ManifoldParameter and parameter group per factor.
+
+    Returns the best iterate of every start (B, K, D) and the per-step best values.
+    """
     params = [
         geoopt.ManifoldParameter(part.clone(), manifold=m)
         for part, m in zip(manifold.split(x), geoopt_factors(manifold), strict=True)
@@ -304,18 +352,57 @@ def riemannian_map(
             best_v = torch.where(improved, val, best_v)
             history.append(best_v)
             prev_x, prev_v, prev_g = now, val, grads
+    return best_x, history
 
-    points = project_box(manifold.projx(best_x), box)
-    values = _finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
-    order = torch.argsort(values, dim=-1, descending=True)
-    points, values = _gather_rows(points, order), values.gather(1, order)
-    _check_on_manifold(manifold, points)
-    history_t = torch.stack(history, -1).max(-2).values
-    result = MAPResult(points[:, 0], values[:, 0], points, values, history_t)
-    if not batched:
-        result = MAPResult(*(t[0] for t in (result.point, result.value, result.points,
-                                             result.values, result.history)))  # fmt: skip
-    return result
+
+def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
+    """The same steps written on whole (B, K, D) tensors with the product's block geometry
+    (:class:`~sbi_manifold.manifolds.BlockGeometry`); Adam's second moment is per coordinate."""
+    geo = geometry(manifold)
+    sgd = optimizer == "sgd"
+    scale = torch.ones(x.shape[:-1] + (1,), dtype=x.dtype, device=x.device)
+    lr = factor_row(manifold, rates, x.dtype).to(x.device)
+    m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
+
+    def evaluate(points: Tensor) -> tuple[Tensor, Tensor]:
+        points = points.detach().requires_grad_(True)
+        val = fn(points)
+        (grad,) = torch.autograd.grad(_finite_or(val, 0.0).sum(), points)
+        return val.detach(), torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+
+    val, grad = evaluate(x)
+    best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
+    history = [best_v]
+    b1, b2 = betas
+    with torch.no_grad():
+        for t in range(1, num_iter + 1):
+            rgrad = geo.proju(x, grad)
+            if sgd:
+                direction = rgrad
+            else:
+                m1 = b1 * m1 + (1 - b1) * rgrad
+                m2 = b2 * m2 + (1 - b2) * rgrad * rgrad
+                direction = (m1 / (1 - b1**t)) / ((m2 / (1 - b2**t)).sqrt() + eps)
+                direction = geo.proju(x, direction)
+            new = project_box(geo.expmap(x, lr * scale * direction), box)
+            with torch.enable_grad():
+                new_val, new_grad = evaluate(new)
+            bad = ~torch.isfinite(new_val)
+            if sgd:
+                bad = bad | (new_val < val)
+            if bad.any():
+                new = torch.where(bad[..., None], x, new)
+                new_val = torch.where(bad, val, new_val)
+                new_grad = torch.where(bad[..., None], grad, new_grad)
+                scale = torch.where(bad[..., None], 0.5 * scale, scale)
+            x, val, grad = new, new_val, new_grad
+            if not sgd:
+                m1 = geo.proju(x, m1)  # vector transport by projection
+            improved = val > best_v
+            best_x = torch.where(improved[..., None], x, best_x)
+            best_v = torch.where(improved, val, best_v)
+            history.append(best_v)
+    return best_x, history
 
 
 def _split_box(manifold: Manifold, box: Bounds) -> list[Bounds | None]:

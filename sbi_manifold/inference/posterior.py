@@ -296,6 +296,7 @@ class ManifoldPosterior(BatchedPosterior):
         optimizer: str = "adam",
         seed: int | None = None,
         return_result: bool = False,
+        backend: str = "block",
     ) -> Tensor | MAPResult:
         """MAP (or, with ``prior=False``, maximum-likelihood) estimate on the manifold.
 
@@ -320,6 +321,8 @@ class ManifoldPosterior(BatchedPosterior):
             optimizer: ``"adam"`` (Riemannian Adam) or ``"sgd"`` (the paper's plain steps).
             seed: seed for the prior draws.
             return_result: return the full :class:`~sbi_manifold.inference.map.MAPResult`.
+            backend: ``"block"`` or ``"geoopt"`` (geoopt's optimisers; see
+                :mod:`~sbi_manifold.inference.map` for the measured speed of each).
 
         Returns:
             The estimate, shape (D,), on the manifold to 1e-6 and in the prior's box (or the
@@ -342,6 +345,7 @@ class ManifoldPosterior(BatchedPosterior):
             learning_rate=learning_rate,
             optimizer=optimizer,
             bounds=bounds,
+            backend=backend,
         )
         return result if return_result else result.point
 
