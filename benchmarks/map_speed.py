@@ -1,5 +1,5 @@
-"""Speed of the posterior's inner loops: MAP (geoopt steps against a hand-written block-geometry
-loop on the same objective), sampling, and the batched forms against per-observation loops.
+"""Speed of the posterior's inner loops: MAP (the block-geometry steps against geoopt's
+optimisers), sampling, and the batched forms against per-observation loops.
 
 Everything runs on one thread. Times are the best of several repeats, in process CPU time (the
 figure that compares across runs on a shared machine) and wall time.
@@ -28,8 +28,7 @@ from sbi_manifold.distributions import (
     without_validation,
 )
 from sbi_manifold.inference import ManifoldPosterior
-from sbi_manifold.inference.map import evaluate_in_chunks, factor_step_sizes
-from sbi_manifold.manifolds import Euclidean, Product, Quaternion, factor_row, geometry
+from sbi_manifold.manifolds import Euclidean, Product, Quaternion
 from sbi_manifold.nn import RatioNetwork
 from simulators.toy import DirectionTask
 from simulators.toy.exact import ExactRatioEstimator
@@ -49,60 +48,25 @@ def timed(fn: Callable[[], object], repeats: int) -> dict:
     return {"cpu_s": min(cpu), "wall_s": min(wall)}
 
 
-def block_adam_map(objective, manifold, init, k, num_iter, lr, betas=(0.9, 0.999), eps=1e-8):
-    """The hand-written Riemannian Adam the geoopt path replaced (block geometry, elementwise
-    second moment), on the same objective: the reference for the speed comparison."""
-    geo = geometry(manifold)
-    scores = evaluate_in_chunks(objective, init)
-    x = init[torch.topk(scores, k).indices].clone()
-    rate = factor_row(manifold, factor_step_sizes(manifold, lr), x.dtype)
-    m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
-    best_x, best_v = x.clone(), torch.full((k,), -torch.inf)
-    for t in range(1, num_iter + 1):
-        p = x.detach().requires_grad_(True)
-        val = objective(p)
-        (grad,) = torch.autograd.grad(val.sum(), p)
-        with torch.no_grad():
-            improved = val > best_v
-            best_x = torch.where(improved[:, None], x, best_x)
-            best_v = torch.where(improved, val.detach(), best_v)
-            g = geo.proju(x, grad)
-            m1 = betas[0] * m1 + (1 - betas[0]) * g
-            m2 = betas[1] * m2 + (1 - betas[1]) * g * g
-            d = geo.proju(x, (m1 / (1 - betas[0] ** t)) / ((m2 / (1 - betas[1] ** t)).sqrt() + eps))
-            x = geo.expmap(x, rate * d)
-            x[:, :3] = x[:, :3].clamp(-1.0, 1.0)
-            m1 = geo.proju(x, m1)
-    return best_x[torch.argmax(best_v)], best_v.max()
-
-
 def _map_rows(hidden: int, prior, manifold, repeats: int) -> dict:
-    """MAP timings with a head of width ``hidden``: geoopt Adam (1, 10, 100 optimised), geoopt
-    SGD, the hand-written loop on the same objective, and the head's own cost per step."""
+    """MAP timings with a head of width ``hidden``: Adam (1, 10, 100 optimised) and SGD with the
+    block-geometry steps and with geoopt's optimisers, and the head's own cost per step."""
     out = {}
     torch.manual_seed(0)
     net = RatioNetwork(manifold, (16,), hidden_features=hidden, num_blocks=2)
     post = ManifoldPosterior(net, prior)
     x = torch.randn(16)
     kw = dict(num_init_samples=1000, num_iter=300, learning_rate=(0.008, 0.005), seed=0)
-    for k in (1, 10, 100):
-        run = partial(post.map, x, num_to_optimize=k, **kw)
-        out[f"geoopt adam, head {hidden}x2, {k} optimised"] = {
-            **timed(run, repeats),
-            "value": float(run(return_result=True).value),
-        }
-    run = partial(post.map, x, num_to_optimize=10, optimizer="sgd", **kw)
-    out[f"geoopt sgd, head {hidden}x2, 10 optimised"] = timed(run, repeats)
+    for backend in ("block", "geoopt"):
+        for k in (1, 10, 100):
+            run = partial(post.map, x, num_to_optimize=k, backend=backend, **kw)
+            out[f"{backend} adam, head {hidden}x2, {k} optimised"] = {
+                **timed(run, repeats),
+                "value": float(run(return_result=True).value),
+            }
+        run = partial(post.map, x, num_to_optimize=10, optimizer="sgd", backend=backend, **kw)
+        out[f"{backend} sgd, head {hidden}x2, 10 optimised"] = timed(run, repeats)
     log_ratio = post._log_ratio_fn(*post._single(x, None))
-    objective = post._with_prior(log_ratio, None, checked=False)
-    with torch.random.fork_rng():
-        torch.manual_seed(0)
-        init = prior.sample((1000,))
-    run = partial(block_adam_map, objective, manifold, init, 10, 300, (0.008, 0.005))
-    out[f"hand-written block adam, head {hidden}x2, 10 optimised"] = {
-        **timed(run, repeats),
-        "value": float(run()[1]),
-    }
     th = prior.sample((10,)).requires_grad_(True)
     out[f"per step: head {hidden}x2 forward+backward, 10 points (x300)"] = timed(
         lambda: [torch.autograd.grad(log_ratio(th).sum(), th) for _ in range(300)], repeats
