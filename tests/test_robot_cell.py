@@ -149,3 +149,16 @@ def test_feasibility_agrees_with_the_executed_grasp(sim, scene, grasps):
             assert verdict == outcome.reason
         else:
             assert verdict == "ok"
+
+
+def test_an_approach_that_runs_the_arm_into_the_table_has_no_path(sim):
+    from simulators.grasping.robot.cell import Reach
+
+    cell = sim.cell
+    home = cell.arm.home
+    down = home.copy()
+    down[1] = 0.6  # the upper arm swung below the table top
+    assert cell.checker.arm_table_clearance(down) < 0.0
+    assert cell.checker.arm_table_clearance(home) > 0.0
+    assert not cell.approach_clear(Reach(home, np.stack([home, down]), 0.0, 0.0, 0.0))
+    assert cell.approach_clear(Reach(home, home[None], 0.0, 0.0, 0.0))

@@ -14,8 +14,9 @@ flange would hold. One grasp h = (x, q), approach axis a, pre-grasp distance d:
    ``max_joint_step`` (a wrist flip: the TCP would leave the line), is ``"unreachable"``.
 2. **Path** (``plan``): a collision-free joint path home -> pre-grasp against the table and V
    (the robot's knowledge, ``collision``), by ``planner.plan_path``; a pre-grasp in collision
-   with V or no path within the budget is ``"no_path"``. The approach and the lift are
-   Cartesian moves, not planned: the hand meets the object there by design.
+   with V, or no path within the budget, is ``"no_path"``; so is an approach or lift along
+   which the arm's links (not the hand, which meets the object and may brush the table there
+   by design) would touch the table.
 3. **Execution**: the smoothed path, time-parameterised within the velocity limits, is
    tracked by the arm's position controllers in physics, against the *true* table and object;
    any contact of the arm or its hand with them is ``"arm_collision"``. The arm's links (all
@@ -295,7 +296,14 @@ class ArmCell:
         reach = self.reachable(np.asarray(h, dtype=float))
         if not reach.success:
             return "unreachable"
+        if not self.approach_clear(reach):
+            return "no_path"
         return "ok" if self.plan(reach, h).success else "no_path"
+
+    def approach_clear(self, reach: Reach) -> bool:
+        """Do the arm's links (not the hand) stay off the table along the approach and the
+        lift (the sphere model, ``collision.ArmCollisionChecker.arm_table_clearance``)?"""
+        return bool(np.all(self.checker.arm_table_clearance(reach.waypoints) >= 0.0))
 
     # --------------------------------------------------------------- execution
     def _touches(self, links: set[int] | None = None, bodies=None) -> bool:
@@ -349,6 +357,8 @@ class ArmCell:
         if not reach.success:
             return Outcome(False, "unreachable", 0)
         report.reason = "no_path"
+        if not self.approach_clear(reach):
+            return Outcome(False, "no_path", 0)
         report.plan = self.plan(reach, h)
         if not report.plan.success:
             return Outcome(False, "no_path", 0)

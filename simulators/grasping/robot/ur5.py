@@ -36,11 +36,11 @@ frame C (OpenCV: z forward) = F T(camera_offset) with the axes of F, camera_offs
 **Base.** The robot stands on a pedestal beside the table: its base (DH frame 0, z up) is at
 ``base_position`` = (-0.40, 0, 0.15) m in S, 0.10 m beyond the table's edge (x = -0.30 m) and
 0.15 m above the table top, turned by ``base_yaw`` = pi so that the arm's reach (the UR5's
-links point along -x of frame 0) faces the table. Among the positions measured
-(``benchmarks/arm_planning.py`` and the tutorial) this one reaches the most prior draws; no
-single base reaches approaches from the table's far side (the flange would be 0.4 m beyond
-the object, about 0.9 m from the base). The home configuration holds the TCP 0.5 m above the
-table's near edge, the tool pointing down.
+links point along -x of frame 0) faces the table. The positions beside the table measured by
+``benchmarks/arm_planning.py`` reach 83-88 % of the prior's draws, this one 87 % (the
+differences are about the noise of 200 draws); no base reaches the approaches from the
+table's far side (the flange sits d + L_tool, about 0.5 m, behind h at the pre-grasp). The
+home configuration holds the TCP 0.5 m above the table's near edge, the tool pointing down.
 """
 
 from __future__ import annotations
