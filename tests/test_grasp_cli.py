@@ -60,8 +60,10 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     main(args)  # resumed from the per-scene records: the same summary
     again = json.loads((ev / "test" / "results.json").read_text())
     assert again["summary"] == results["summary"]
+    main([*args[:6], "1", *args[7:]])  # fewer scenes: the first record, reused
+    assert json.loads((ev / "test" / "results.json").read_text())["scenes"] == results["scenes"][:1]
     with pytest.raises(ValueError, match="another config"):
-        main([*args[:6], "3", *args[7:]])
+        main([*args, "--iters", "4"])
     main(["card", "--model", str(model), "--evaluation", str(ev / "grasp_evaluation.json"),
           "--command", "sbi-grasp train --ensemble 2"])  # fmt: skip
     card = (model / "MODEL.md").read_text()

@@ -280,7 +280,13 @@ def _parser() -> argparse.ArgumentParser:
         e.add_argument(
             "--keep-best-draw",
             action="store_true",
-            help="never return an optimised grasp scoring below the best draw",
+            help="never return an optimised grasp whose log r is below the best draw's",
+        )
+        e.add_argument(
+            "--start",
+            choices=("posterior", "ratio"),
+            default="posterior",
+            help="ascent from the best draws by r x prior (paper) or by r",
         )
         e.add_argument(
             "--recomputes",

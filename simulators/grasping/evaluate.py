@@ -166,7 +166,7 @@ def evaluate_planner(
         planner: a :class:`~simulators.grasping.planning.GraspPlanner` (its ``config`` is
             replaced by ``config.plan``).
         out: folder for the per-scene records and ``results.json`` (resumed when it holds the
-            same config and ``model_id``).
+            same config, up to ``num_scenes``, and ``model_id``).
         model_id: names the model in ``out/eval_config.json`` (e.g. its folder).
 
     Returns:
@@ -181,7 +181,10 @@ def evaluate_planner(
         cache = Path(out) / "scenes"
         cache.mkdir(parents=True, exist_ok=True)
         meta = Path(out) / "eval_config.json"
-        wanted = json.loads(json.dumps({"config": asdict(config), "model": model_id}))
+        # Scene j is the same whatever the number of scenes: a longer (or shorter) run of the
+        # same evaluation reuses the records.
+        same = {k: v for k, v in asdict(config).items() if k != "num_scenes"}
+        wanted = json.loads(json.dumps({"config": same, "model": model_id}))
         if meta.is_file() and json.loads(meta.read_text()) != wanted:
             raise ValueError(
                 f"{str(out)!r} holds an evaluation with another config or model; use another "
