@@ -76,7 +76,7 @@ def model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = 
         )
     lines += ["", "## Evaluation", ""]
     if evaluation is None:
-        lines.append("Not evaluated yet: run `sbi-grasp evaluate` and write the card again.")
+        lines += ["Not evaluated yet: run `sbi-grasp evaluate` and write the card again.", ""]
     else:
         report = json.loads(Path(evaluation).read_text())
         for key, part in report.items():
