@@ -11,9 +11,10 @@ from simulators.grasping.network import (
     load_model,
     save_model,
 )
-from simulators.grasping.prior import ContextGraspPrior, position_box
+from simulators.grasping.prior import ContextGraspPrior, PriorConfig, position_box
 
 RES = 16  # a small grid keeps the tests fast; the default network uses 40
+PAPER = PriorConfig(kind="paper")  # random grids show no room for a hand: the paper prior
 
 
 def _contexts(num: int, generator: torch.Generator) -> torch.Tensor:
@@ -62,7 +63,7 @@ def test_default_architecture_is_the_papers():
 def test_shapes_and_grouped_embedding_agree(net):
     g = torch.Generator().manual_seed(2)
     ctx = _contexts(3, g)
-    prior = ContextGraspPrior(resolution=RES)
+    prior = ContextGraspPrior(PAPER, resolution=RES)
     h = prior(ctx).sample((5,)).permute(1, 0, 2).reshape(15, 7)  # 5 grasps per scene
     index = torch.arange(3).repeat_interleave(5)
     s = (torch.rand(15, 1, generator=g) < 0.5).float()
@@ -81,7 +82,7 @@ def test_shapes_and_grouped_embedding_agree(net):
 def test_quaternion_sign_invariance(net):
     g = torch.Generator().manual_seed(3)
     ctx = _contexts(1, g)
-    h = ContextGraspPrior(resolution=RES)(ctx).sample((8,)).reshape(8, 7)
+    h = ContextGraspPrior(PAPER, resolution=RES)(ctx).sample((8,)).reshape(8, 7)
     flipped = torch.cat([h[:, :3], -h[:, 3:]], dim=1)
     torch.testing.assert_close(net(h, torch.ones(1), ctx[0]), net(flipped, torch.ones(1), ctx[0]))
     raw = GraspRatioNetwork(GraspNetworkConfig(resolution=RES, quaternion_features="raw"))
@@ -91,7 +92,7 @@ def test_quaternion_sign_invariance(net):
 def test_position_box_matches_the_prior():
     g = torch.Generator().manual_seed(4)
     ctx = _contexts(4, g)
-    prior = ContextGraspPrior(resolution=RES)
+    prior = ContextGraspPrior(PAPER, resolution=RES)
     dist = prior(ctx)
     _, _, low, high = unpack_context(ctx, RES)
     centre, half = position_box(low, high, prior.config)
@@ -107,7 +108,7 @@ def test_ranks_successful_grasps_above_failures_after_overfitting():
     g = torch.Generator().manual_seed(5)
     config = GraspNetworkConfig(resolution=RES, embedding_features=16, hidden_features=64)
     ctx = _contexts(6, g)
-    prior = ContextGraspPrior(resolution=RES)
+    prior = ContextGraspPrior(PAPER, resolution=RES)
     m = 64
     h = prior(ctx).sample((m,)).permute(1, 0, 2).reshape(-1, 7)
     index = torch.arange(6).repeat_interleave(m)
@@ -139,7 +140,7 @@ def test_ranks_successful_grasps_above_failures_after_overfitting():
 def test_save_and_load_model(tmp_path, net):
     g = torch.Generator().manual_seed(6)
     ctx = _contexts(1, g)
-    h = ContextGraspPrior(resolution=RES)(ctx).sample((4,)).reshape(4, 7)
+    h = ContextGraspPrior(PAPER, resolution=RES)(ctx).sample((4,)).reshape(4, 7)
     other = GraspRatioNetwork(net.config)
     ens = EnsembleRatioEstimator([net, other]).eval()
     save_model(ens, net.config, tmp_path / "m")
