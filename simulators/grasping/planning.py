@@ -49,6 +49,7 @@ from torch import Tensor
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldPosterior, RatioEstimator
 from sbi_manifold.inference.map import riemannian_map
 from simulators.grasping.context import grasp_manifold, pack_context
+from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.model import top_down_quaternion
 from simulators.grasping.network import GraspNetworkConfig, load_model
 from simulators.grasping.objective import DrawCache, PlanningPrior
@@ -293,7 +294,7 @@ class GraspPlanner:
             h = draws[torch.argmax(scores)]
             if method != "best_of_prior" and cfg.start == "posterior":
                 result = self.posterior(prior=method).map(
-                    success, context, num_init_samples=cfg.num_init_samples,
+                    success, context, num_init_samples=len(draws),
                     num_to_optimize=cfg.num_to_optimize, num_iter=cfg.num_iter,
                     learning_rate=cfg.learning_rate, prior=True,
                     optimizer=cfg.optimizer, seed=seed, return_result=True,
@@ -308,12 +309,23 @@ class GraspPlanner:
         return PlannedGrasp(h, float(self.log_ratio(h, context)))
 
     def _draws(self, context: Tensor, seed: int, n: int | None = None) -> Tensor:
-        """The first ``n`` (default ``num_init_samples``) prior draws of a seed (``map``'s)."""
+        """The first ``n`` (default ``num_init_samples``) prior draws of a seed (``map``'s).
+
+        Where V leaves so little room that the truncated prior's rejection sampler gives up
+        before ``n`` draws (``NoFeasibleGraspError``; measured on 10-25% of the pybullet
+        scenes, most of which still had hundreds of feasible draws), a quarter as many are
+        drawn, down to 16, instead of giving up on the scene."""
         n = n or self.config.num_init_samples
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(seed))
-            draws = self.posterior(prior="map").prior_at(context).sample((n,))
-        return draws.reshape(n, 7).float()
+        while True:
+            try:
+                with torch.random.fork_rng(devices=[]):
+                    torch.manual_seed(int(seed))
+                    draws = self.posterior(prior="map").prior_at(context).sample((n,))
+                return draws.reshape(n, 7).float()
+            except NoFeasibleGraspError:
+                if n <= 16:
+                    raise
+                n = max(16, n // 4)
 
     def _ascend(self, init: Tensor, context: Tensor, method: str):
         """Riemannian ascent of the objective from the given starts ``(K, 7)`` (``start="ratio"``:
