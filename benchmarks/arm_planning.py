@@ -45,8 +45,8 @@ import torch
 from scipy.spatial import cKDTree
 from tqdm import tqdm
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping import GraspSimulator, check_grasps
-from simulators.grasping.hand.model import quat_to_matrix
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
 from simulators.grasping.perception.tsdf import MIN_OBJECT_HEIGHT, tsdf_from_depth
 from simulators.grasping.robot.cell import ArmCell, ArmConfig
@@ -59,7 +59,7 @@ ARM_REASONS = ("unreachable", "no_path", "arm_collision")
 
 def direction(q) -> str:
     """The approach direction's name: top, up (from below), or the side axis of S."""
-    a = quat_to_matrix(q)[:, 2]
+    a = quaternion_to_matrix(q)[:, 2]
     if a[2] < -0.7:
         return "top-down"
     if a[2] > 0.3:

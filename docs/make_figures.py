@@ -140,8 +140,8 @@ def grasp() -> Path:
 def outcomes() -> Path:
     """One picture per outcome kind: prior draws of training scenes, simulated until each kind
     has been seen (collisions come from the paper's untruncated prior)."""
+    from sbi_manifold.rotations import quaternion_to_matrix
     from simulators.grasping import GraspSimulator
-    from simulators.grasping.hand.model import quat_to_matrix
     from simulators.grasping.vis import render_grasp
 
     wanted = {"success", "slipped", "no_contact", "collision"}
@@ -154,7 +154,7 @@ def outcomes() -> Path:
                 prior = sim.prior(scene)
                 hs = torch.cat([prior.sample((40,)), prior.base.sample((10,))]).double()
             for h, outcome in zip(hs, sim.simulate_many(hs, scene), strict=True):
-                from_above = quat_to_matrix(h[3:].numpy())[2, 2] < -0.5  # the hand in view
+                from_above = quaternion_to_matrix(h[3:].numpy())[2, 2] < -0.5  # the hand in view
                 if outcome.reason in wanted and (outcome.reason != "collision" or from_above):
                     wanted.discard(outcome.reason)
                     render_grasp(sim, scene, h, IMG / f"outcome_{outcome.reason}.png")

@@ -116,6 +116,6 @@ def test_v_only_check_agrees_with_the_true_approach():
 
 
 def _approach(q):
-    from simulators.grasping.hand.model import quat_to_matrix
+    from sbi_manifold.rotations import quaternion_to_matrix
 
-    return quat_to_matrix(q)[:, 2]
+    return quaternion_to_matrix(q)[:, 2]

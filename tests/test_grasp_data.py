@@ -160,8 +160,8 @@ def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
 
 
 def test_quarter_turns_match_the_turned_tsdf(full):
+    from sbi_manifold.rotations import quaternion_to_matrix
     from simulators.grasping.data.dataset import rotate_scenes
-    from simulators.grasping.hand.model import quat_to_matrix
     from simulators.grasping.perception.tsdf import TSDFVolume
 
     ds = GraspDataset(full[0])
@@ -173,8 +173,8 @@ def test_quarter_turns_match_the_turned_tsdf(full):
         np.testing.assert_allclose(np.stack([low, high]), bbox[0], atol=1e-9)
         turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
         turn_k = np.linalg.matrix_power(turn, k)
-        before = quat_to_matrix(ds.grasps[0, 0, 3:].astype(float))
-        after = quat_to_matrix(grasps[0, 0, 3:].astype(float))
+        before = quaternion_to_matrix(ds.grasps[0, 0, 3:].astype(float))
+        after = quaternion_to_matrix(grasps[0, 0, 3:].astype(float))
         np.testing.assert_allclose(after, turn_k @ before, atol=1e-5)
         np.testing.assert_allclose(grasps[0, :, :3], ds.grasps[0, :, :3] @ turn_k.T, atol=1e-6)
     full_turn = (ds.tsdf, ds.pose, ds.bbox, ds.grasps)

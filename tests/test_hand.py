@@ -6,6 +6,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.clearance import open_hand_boxes
 from simulators.grasping.hand.controller import (
     MODES,
@@ -18,7 +19,6 @@ from simulators.grasping.hand.model import (
     FINGERS,
     HandGeometry,
     hand_urdf,
-    quat_to_matrix,
     top_down_quaternion,
     write_hand_urdf,
 )
@@ -96,7 +96,7 @@ def test_top_down_quaternion_points_the_approach_axis_down():
     for yaw in (0.0, 0.7, -2.0):
         q = top_down_quaternion(yaw)
         assert np.linalg.norm(q) == pytest.approx(1.0)
-        R = quat_to_matrix(q)
+        R = quaternion_to_matrix(q)
         assert R @ APPROACH_AXIS == pytest.approx([0, 0, -1], abs=1e-12)
         assert R[:, 0] == pytest.approx([np.cos(yaw), np.sin(yaw), 0], abs=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0)

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping import GraspPlanner, GraspSimulator
-from simulators.grasping.hand.model import quat_to_matrix
 from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork
 from simulators.grasping.planning import (
     PlanConfig,
@@ -97,7 +97,7 @@ def test_member_scores_are_ordered(planner, scene):
 
 def test_geometric_grasp_is_top_down_across_the_principal_axis(scene):
     h = geometric_grasp(scene.volume)
-    rot = quat_to_matrix(h[3:])
+    rot = quaternion_to_matrix(h[3:])
     np.testing.assert_allclose(rot[:, 2], [0, 0, -1], atol=1e-9)  # approach straight down
     yaw = float(scene.volume.object_pose()[3])
     major = np.array([math.cos(yaw), math.sin(yaw), 0.0])

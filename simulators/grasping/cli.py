@@ -141,10 +141,10 @@ def _draw_grasp(volume, h: np.ndarray, path: Path, title: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from simulators.grasping.hand.model import quat_to_matrix
+    from sbi_manifold.rotations import quaternion_to_matrix
 
     points = volume.object_points()
-    rot = quat_to_matrix(h[3:])
+    rot = quaternion_to_matrix(h[3:])
     approach, closing = rot[:, 2], rot[:, 0]
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
     for ax, (i, j), name in zip(axes, ((0, 1), (0, 2)), ("top view (x, y)", "side view (x, z)"),

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from sbi_manifold.rotations import quaternion_multiply
 from simulators.grasping.context import pack_context
 from simulators.grasping.data.shards import SHARD_KEYS, read_config, read_shard, shard_path
 from simulators.grasping.hand.trial import REASONS
@@ -31,21 +32,6 @@ __all__ = ["rotate_scenes", "SceneBatch", "GraspDataset"]
 def _quarter_turn_quaternion(k: int) -> np.ndarray:
     angle = k * np.pi / 2
     return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
-
-
-def _quaternion_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a b of (w, x, y, z) quaternions, b of shape (..., 4)."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=-1,
-    )
 
 
 def rotate_scenes(
@@ -77,7 +63,7 @@ def rotate_scenes(
     new_bbox = np.stack([corners.min(axis=1), corners.max(axis=1)], axis=1)
     new_grasps = grasps.astype(np.float64).copy()
     new_grasps[..., :3] = grasps[..., :3] @ rot.T
-    new_grasps[..., 3:] = _quaternion_product(_quarter_turn_quaternion(k), grasps[..., 3:])
+    new_grasps[..., 3:] = quaternion_multiply(_quarter_turn_quaternion(k), grasps[..., 3:])
     return (
         grid.astype(tsdf.dtype),
         new_pose.astype(pose.dtype),

@@ -32,6 +32,7 @@ import pybullet as pb
 import torch
 from torch import Tensor
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.model import JOINT_LIMITS, HandGeometry, write_hand_urdf
 
 __all__ = ["HandBoxes", "open_hand_boxes", "clear_of_table", "clear_of_points", "is_clear"]
@@ -97,25 +98,6 @@ def open_hand_boxes(geometry: HandGeometry | None = None, scissor: float = 0.0) 
         pb.disconnect(physicsClientId=client)
 
 
-def _rotations(q: Tensor) -> Tensor:
-    """Rotation matrices (N, 3, 3) of unit quaternions (N, 4) in (w, x, y, z) order."""
-    w, x, y, z = q.unbind(-1)
-    return torch.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    ).reshape(*q.shape[:-1], 3, 3)
-
-
 def clear_of_table(
     h: Tensor, boxes: HandBoxes, distance: float, table_top: float = 0.0, margin: float = 0.004
 ) -> Tensor:
@@ -129,7 +111,7 @@ def clear_of_table(
         margin: clearance required (m).
     """
     h = h.to(torch.float32)
-    row_z = _rotations(h[:, 3:])[:, 2, :]  # (N, 3): the world z of each TCP axis
+    row_z = quaternion_to_matrix(h[:, 3:])[:, 2, :]  # (N, 3): the world z of each TCP axis
     corners = torch.as_tensor(boxes.corners(), dtype=torch.float32)  # (C, 3)
     lowest = (row_z @ corners.T).amin(dim=-1)  # min_c (R c)_z
     sweep = torch.clamp(-distance * row_z[:, 2], max=0.0)  # -d a_z when the hand backs down
@@ -211,7 +193,7 @@ def clear_of_points(
     out = torch.empty(len(h), dtype=torch.bool)
     for start in range(0, len(h), chunk):
         hc = h[start : start + chunk]
-        rot = _rotations(hc[:, 3:])  # (n, 3, 3)
+        rot = quaternion_to_matrix(hc[:, 3:])  # (n, 3, 3)
         local = torch.bmm(points[None].expand(len(hc), -1, -1) - hc[:, None, :3], rot)
         idx = torch.floor((local - origin) / grid.cell).long()  # (n, P, 3)
         inside = ((idx >= 0) & (idx < shape)).all(dim=-1)

@@ -63,7 +63,6 @@ __all__ = [
     "hand_urdf",
     "write_hand_urdf",
     "top_down_quaternion",
-    "quat_to_matrix",
     "wxyz_to_xyzw",
     "xyzw_to_wxyz",
 ]
@@ -317,15 +316,3 @@ def wxyz_to_xyzw(q) -> tuple[float, float, float, float]:
 def xyzw_to_wxyz(q) -> np.ndarray:
     """(x, y, z, w) from pybullet -> (w, x, y, z), shape (4,)."""
     return np.array([q[3], q[0], q[1], q[2]], dtype=float)
-
-
-def quat_to_matrix(q) -> np.ndarray:
-    """Rotation matrix (3, 3) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = (float(v) for v in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )

@@ -54,11 +54,11 @@ from collections.abc import Callable
 import numpy as np
 import pybullet as pb
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.controller import HandController
 from simulators.grasping.hand.model import (
     JOINT_LIMITS,
     HandGeometry,
-    quat_to_matrix,
     write_hand_urdf,
     wxyz_to_xyzw,
 )
@@ -73,7 +73,7 @@ _OBJECT_PARK = (0.0, 0.0, -5.0)  # far below the table: the object, while caches
 def tcp_pose_matrix(position, quaternion) -> np.ndarray:
     """Homogeneous (4, 4) transform of the TCP frame in S from h's position and (w, x, y, z)."""
     T = np.eye(4)
-    T[:3, :3] = quat_to_matrix(quaternion)
+    T[:3, :3] = quaternion_to_matrix(quaternion)
     T[:3, 3] = np.asarray(position, dtype=float)
     return T
 
@@ -202,7 +202,7 @@ class GraspTrial:
 
     def _place_hand(self, tcp: np.ndarray, q: np.ndarray) -> None:
         c = self.client
-        R = quat_to_matrix(q)
+        R = quaternion_to_matrix(q)
         orn = wxyz_to_xyzw(q)
         base = tcp - R @ self.tcp_offset
         pb.resetBasePositionAndOrientation(self.hand, tuple(base), orn, physicsClientId=c)
@@ -219,7 +219,7 @@ class GraspTrial:
     def _below_table(self, tcp: np.ndarray, q: np.ndarray) -> bool:
         """Is the palm centre under the table top? The table is a solid block, so a hand there
         would have come through it (its thin box alone would not tell)."""
-        return float((tcp - quat_to_matrix(q) @ self.tcp_offset)[2]) < self.config.table_top
+        return float((tcp - quaternion_to_matrix(q) @ self.tcp_offset)[2]) < self.config.table_top
 
     def in_collision(self) -> bool:
         """Does the hand, where it is now, overlap the table or the object? (No stepping.)"""
@@ -283,7 +283,7 @@ class GraspTrial:
         without touching the table or the object (module docstring, step 2). The hand is left
         at the last pose reached."""
         cfg = self.config
-        a = quat_to_matrix(q)[:, 2]
+        a = quaternion_to_matrix(q)[:, 2]
         travelled = 0.0
         while True:
             tcp = x - (cfg.pregrasp_distance - travelled) * a
@@ -399,7 +399,7 @@ class GraspTrial:
         cfg = self.config
         x = np.asarray(position, dtype=float)
         q = np.asarray(quaternion, dtype=float)
-        a = quat_to_matrix(q)[:, 2]
+        a = quaternion_to_matrix(q)[:, 2]
         orn = wxyz_to_xyzw(q)
         self.reset()
         outcome = None

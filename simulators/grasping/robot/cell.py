@@ -43,7 +43,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from simulators.grasping.hand.model import HandGeometry, quat_to_matrix
+from sbi_manifold.rotations import quaternion_to_matrix
+from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.trial import GraspTrial, Outcome
 from simulators.grasping.robot.collision import (
     ArmCollisionChecker,
@@ -243,7 +244,7 @@ class ArmCell:
         cfg = self.config
         h = np.asarray(h, dtype=float)
         x, q = h[:3], h[3:]
-        a = quat_to_matrix(q)[:, 2]
+        a = quaternion_to_matrix(q)[:, 2]
         d = self.trial.config.pregrasp_distance
         rng = np.random.default_rng(grasp_seed(h, self._scene_seed))
         first = self.arm.ik(x - d * a, q, rng=rng, prefer=lambda s: self._good_posture(s, x, q))
@@ -257,7 +258,7 @@ class ArmCell:
             x + np.array([0.0, 0.0, lift * i / cfg.lift_steps])
             for i in range(1, cfg.lift_steps + 1)
         ]
-        R = quat_to_matrix(q)
+        R = quaternion_to_matrix(q)
         qs, prev = [], first.q
         worst_p, worst_a = first.position_error, first.angle_error
         for target in targets:

@@ -28,8 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.controller import HandController
-from simulators.grasping.hand.model import HandGeometry, quat_to_matrix, wxyz_to_xyzw
+from simulators.grasping.hand.model import HandGeometry, wxyz_to_xyzw
 from simulators.grasping.robot.ur5 import ARM_JOINTS, UR5Config, write_ur5_urdf
 
 __all__ = ["IKConfig", "IKResult", "UR5Arm", "rotation_angle"]
@@ -254,7 +255,7 @@ class UR5Arm:
         """
         cfg = self.ik_config
         position = np.asarray(position, dtype=float)
-        R = quat_to_matrix(quaternion)
+        R = quaternion_to_matrix(quaternion)
         orn = wxyz_to_xyzw(quaternion)
         rng = rng if rng is not None else np.random.default_rng(seed)
         starts = [self.home] + [rng.uniform(self.lower, self.upper) for _ in range(cfg.restarts)]

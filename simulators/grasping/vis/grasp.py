@@ -20,7 +20,7 @@ import os
 import numpy as np
 import pybullet as pb
 
-from simulators.grasping.hand.model import quat_to_matrix
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.trial import Outcome
 from simulators.grasping.simulator import GraspSimulator, Scene, check_grasps
 
@@ -58,7 +58,7 @@ def render_rgb(
 def _view_directions(q: np.ndarray) -> list[np.ndarray]:
     """Two horizontal unit directions (2,) to look from: across the approach axis, and from
     the object's side of the hand (so that the palm does not hide the fingers)."""
-    R = quat_to_matrix(q)
+    R = quaternion_to_matrix(q)
     a = R[:2, 2]
     if np.linalg.norm(a) > 0.3:  # a side or tilted approach
         front = a / np.linalg.norm(a)

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.grasping.hand.model import APPROACH_AXIS, quat_to_matrix
+from sbi_manifold.rotations import quaternion_to_matrix
+from simulators.grasping.hand.model import APPROACH_AXIS
 from simulators.grasping.prior import prior_modes
 
 __all__ = ["plot_prior_modes"]
@@ -38,7 +39,7 @@ def plot_prior_modes(path: str = "docs/img/prior_modes.png", length: float = 0.1
                 if np.sum(cube[a] != cube[b]) == 1:
                     ax.plot(*zip(cube[a], cube[b], strict=False), color="0.6", lw=1)
         for j in range(4):
-            rot = quat_to_matrix(modes[4 * panel + j])
+            rot = quaternion_to_matrix(modes[4 * panel + j])
             approach, closing = rot @ APPROACH_AXIS, rot[:, 0]
             palm = -(length + 0.012 * j) * approach  # staggered so that the four bars show
             ax.quiver(*palm, *(0.8 * length * approach), color="k", arrow_length_ratio=0.15)
