@@ -55,6 +55,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sbi_manifold.utils.io import atomic_write_text
+
 __all__ = [
     "APPROACH_AXIS",
     "FINGERS",
@@ -62,6 +64,7 @@ __all__ = [
     "JOINT_LIMITS",
     "hand_urdf",
     "write_hand_urdf",
+    "cached_urdf",
     "top_down_quaternion",
     "wxyz_to_xyzw",
     "xyzw_to_wxyz",
@@ -278,23 +281,29 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
     return "".join(parts)
 
 
-def write_hand_urdf(geometry: HandGeometry | None = None, directory: str | None = None) -> str:
-    """Write the URDF to ``directory`` (default: a per-user temporary folder) and return its path.
+def cached_urdf(text: str, name: str, directory: str | None = None) -> str:
+    """Write URDF ``text`` once to ``directory/<name>_<hash>.urdf`` and return the path.
 
-    The file name carries a hash of the text, so different geometries never overwrite each
-    other and the same geometry is written once.
+    The file name carries a hash of the text, so different models never overwrite each other
+    and the same model is written once (atomically: a reader never sees a partial file).
+
+    Args:
+        text: the URDF.
+        name: the file name's prefix (e.g. ``"robotiq_3f"``).
+        directory: the folder (default: a per-user temporary folder).
     """
-    text = hand_urdf(geometry)
     digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-    directory = directory or os.path.join(tempfile.gettempdir(), "sbi_manifold_hand")
+    directory = directory or os.path.join(tempfile.gettempdir(), "sbi_manifold_urdf")
     os.makedirs(directory, exist_ok=True)
-    path = os.path.join(directory, f"robotiq_3f_{digest}.urdf")
+    path = os.path.join(directory, f"{name}_{digest}.urdf")
     if not os.path.exists(path):
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return path
+
+
+def write_hand_urdf(geometry: HandGeometry | None = None, directory: str | None = None) -> str:
+    """Write the hand's URDF (:func:`cached_urdf`) and return its path."""
+    return cached_urdf(hand_urdf(geometry), "robotiq_3f", directory)
 
 
 def top_down_quaternion(yaw: float = 0.0) -> np.ndarray:

@@ -45,14 +45,11 @@ home configuration holds the TCP 0.5 m above the table's near edge, the tool poi
 
 from __future__ import annotations
 
-import hashlib
-import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 
-from simulators.grasping.hand.model import HandGeometry, hand_urdf
+from simulators.grasping.hand.model import HandGeometry, cached_urdf, hand_urdf
 
 __all__ = [
     "DH_A",
@@ -349,15 +346,5 @@ def ur5_urdf(config: UR5Config | None = None, hand: HandGeometry | None = None) 
 def write_ur5_urdf(
     config: UR5Config | None = None, hand: HandGeometry | None = None, directory: str | None = None
 ) -> str:
-    """Write ``ur5_urdf(config, hand)`` to a file named by its hash and return the path."""
-    text = ur5_urdf(config, hand)
-    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-    directory = directory or os.path.join(tempfile.gettempdir(), "sbi_manifold_ur5")
-    os.makedirs(directory, exist_ok=True)
-    path = os.path.join(directory, f"ur5_{digest}.urdf")
-    if not os.path.exists(path):
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    return path
+    """Write ``ur5_urdf(config, hand)`` (``hand.model.cached_urdf``) and return the path."""
+    return cached_urdf(ur5_urdf(config, hand), "ur5", directory)
