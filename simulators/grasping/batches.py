@@ -21,7 +21,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["SceneTensors", "rotate_batch", "training_batch", "scene_negatives", "hamilton"]
+from sbi_manifold.rotations import quaternion_multiply
+
+__all__ = ["SceneTensors", "rotate_batch", "training_batch", "scene_negatives"]
 
 
 @dataclass
@@ -76,16 +78,6 @@ def _quarter_turns(k: Tensor) -> tuple[Tensor, Tensor]:
     return rot.float(), quat.float()
 
 
-def hamilton(a: Tensor, b: Tensor) -> Tensor:
-    """Hamilton product ``a b`` of (w, x, y, z) quaternions, broadcast on leading axes."""
-    w1, x1, y1, z1 = a.unbind(-1)
-    w2, x2, y2, z2 = b.unbind(-1)
-    return torch.stack(
-        [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], dim=-1,
-    )  # fmt: skip
-
-
 def _turn_grids(grids: Tensor, k: Tensor, out: Tensor) -> None:
     """``out[j] = rot90(grids[j], k[j])`` in the x, y axes: ``out[j][i, l] = grids[j][l, N-1-i]``
     for one quarter turn."""
@@ -109,7 +101,7 @@ def _turn_scene_parts(batch: SceneTensors, k: Tensor) -> tuple[Tensor, Tensor, T
     grasps = torch.cat(
         [
             torch.einsum("uij,umj->umi", rot, batch.grasps[..., :3]),
-            hamilton(quat[:, None], batch.grasps[..., 3:]),
+            quaternion_multiply(quat[:, None], batch.grasps[..., 3:]),
         ],
         dim=-1,
     )

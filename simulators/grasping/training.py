@@ -46,7 +46,8 @@ import torch
 from torch import Tensor, nn
 
 from sbi_manifold.inference import BNRELoss, EnsembleRatioEstimator, NRELoss
-from simulators.grasping.batches import SceneTensors, hamilton, scene_negatives, training_batch
+from sbi_manifold.rotations import quaternion_multiply
+from simulators.grasping.batches import SceneTensors, scene_negatives, training_batch
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import write_json_atomic
 from simulators.grasping.network import (
@@ -121,7 +122,7 @@ def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
     angle = axis_angle.norm(dim=-1, keepdim=True)
     axis = axis_angle / angle.clamp_min(1e-12)
     dq = torch.cat([torch.cos(angle / 2), axis * torch.sin(angle / 2)], dim=-1)
-    q = hamilton(dq, h[..., 3:])
+    q = quaternion_multiply(dq, h[..., 3:])
     return torch.cat([pos, q / q.norm(dim=-1, keepdim=True)], dim=-1)
 
 
