@@ -26,19 +26,89 @@ import griffe
 __all__ = ["RstToMarkdown", "latex_to_unicode", "rst_to_markdown"]
 
 _SYMBOLS = {
-    "alpha": "α", "beta": "β", "gamma": "γ", "Gamma": "Γ", "delta": "δ", "Delta": "Δ",
-    "epsilon": "ε", "varepsilon": "ε", "eta": "η", "theta": "θ", "kappa": "κ", "lambda": "λ",
-    "mu": "μ", "nu": "ν", "xi": "ξ", "pi": "π", "rho": "ρ", "sigma": "σ", "Sigma": "Σ",
-    "tau": "τ", "phi": "φ", "varphi": "φ", "psi": "ψ", "omega": "ω", "Omega": "Ω", "ell": "ℓ",
-    "mid": "|", "sum": "Σ", "prod": "Π", "int": "∫", "le": "≤", "leq": "≤", "ge": "≥",
-    "geq": "≥", "ne": "≠", "neq": "≠", "approx": "≈", "sim": "~", "in": "∈", "subset": "⊂",
-    "to": "→", "mapsto": "↦", "rightarrow": "→", "infty": "∞", "cdot": "·", "times": "×",
-    "otimes": "⊗", "partial": "∂", "nabla": "∇", "langle": "⟨", "rangle": "⟩", "pm": "±",
-    "mp": "∓", "dots": "...", "ldots": "...", "cdots": "...", "propto": "∝", "|": "‖",
-    "top": "ᵀ", "lvert": "|", "rvert": "|", "{": "{", "}": "}", "exp": "exp", "log": "log",
-    "sin": "sin", "cos": "cos", "min": "min", "max": "max", "arccos": "arccos",
-    "arcsin": "arcsin", "det": "det", "quad": "  ", "qquad": "    ", ",": " ", ";": " ",
-    ":": " ", "!": "", " ": " ", "left": "", "right": "", "big": "", "Big": "",
+    "alpha": "α",
+    "beta": "β",
+    "gamma": "γ",
+    "Gamma": "Γ",
+    "delta": "δ",
+    "Delta": "Δ",
+    "epsilon": "ε",
+    "varepsilon": "ε",
+    "eta": "η",
+    "theta": "θ",
+    "kappa": "κ",
+    "lambda": "λ",
+    "mu": "μ",
+    "nu": "ν",
+    "xi": "ξ",
+    "pi": "π",
+    "rho": "ρ",
+    "sigma": "σ",
+    "Sigma": "Σ",
+    "tau": "τ",
+    "phi": "φ",
+    "varphi": "φ",
+    "psi": "ψ",
+    "omega": "ω",
+    "Omega": "Ω",
+    "ell": "ℓ",
+    "mid": "|",
+    "sum": "Σ",
+    "prod": "Π",
+    "int": "∫",
+    "le": "≤",
+    "leq": "≤",
+    "ge": "≥",
+    "geq": "≥",
+    "ne": "≠",
+    "neq": "≠",
+    "approx": "≈",
+    "sim": "~",
+    "in": "∈",
+    "subset": "⊂",
+    "to": "→",
+    "mapsto": "↦",
+    "rightarrow": "→",
+    "infty": "∞",
+    "cdot": "·",
+    "times": "×",
+    "otimes": "⊗",
+    "partial": "∂",
+    "nabla": "∇",
+    "langle": "⟨",
+    "rangle": "⟩",
+    "pm": "±",
+    "mp": "∓",
+    "dots": "...",
+    "ldots": "...",
+    "cdots": "...",
+    "propto": "∝",
+    "|": "‖",
+    "top": "ᵀ",
+    "lvert": "|",
+    "rvert": "|",
+    "{": "{",
+    "}": "}",
+    "exp": "exp",
+    "log": "log",
+    "sin": "sin",
+    "cos": "cos",
+    "min": "min",
+    "max": "max",
+    "arccos": "arccos",
+    "arcsin": "arcsin",
+    "det": "det",
+    "quad": "  ",
+    "qquad": "    ",
+    ",": " ",
+    ";": " ",
+    ":": " ",
+    "!": "",
+    " ": " ",
+    "left": "",
+    "right": "",
+    "big": "",
+    "Big": "",
 }
 _FONTS = r"mathbb|mathbf|mathcal|mathrm|operatorname|text|textrm|mathit|boldsymbol|bm"
 
@@ -51,8 +121,11 @@ def latex_to_unicode(tex: str) -> str:
     s = re.sub(r"\\tfrac12|\\frac12|\\tfrac\{1\}\{2\}|\\frac\{1\}\{2\}", "½", s)
     s = s.replace("\\{", "\x00").replace("\\}", "\x01")  # literal braces survive
     for _ in range(3):  # nested fractions
-        s = re.sub(r"\\[td]?frac\{([^{}]*)\}\{([^{}]*)\}",
-                   lambda m: f"{_group(m.group(1))}/{_group(m.group(2))}", s)
+        s = re.sub(
+            r"\\[td]?frac\{([^{}]*)\}\{([^{}]*)\}",
+            lambda m: f"{_group(m.group(1))}/{_group(m.group(2))}",
+            s,
+        )
     s = re.sub(r"\\sqrt\{([^{}]*)\}", r"√(\1)", s)
     s = re.sub(r"\\(?:hat|widehat)\s*\{?(\w)\}?", "\\1\u0302", s)
     s = re.sub(r"\\(?:overline|bar)\{([^{}]*)\}", r"mean(\1)", s)
@@ -103,8 +176,9 @@ def _directives(lines: list[str]) -> list[str]:
         indent, kind, arg = m.group("indent"), m.group("kind"), m.group("arg").strip()
         body: list[str] = []
         i += 1
-        while i < len(lines) and (not lines[i].strip() or
-                                  len(lines[i]) - len(lines[i].lstrip()) > len(indent)):
+        while i < len(lines) and (
+            not lines[i].strip() or len(lines[i]) - len(lines[i].lstrip()) > len(indent)
+        ):
             body.append(lines[i])
             i += 1
         while body and not body[-1].strip():
@@ -120,8 +194,9 @@ def _directives(lines: list[str]) -> list[str]:
             lang = arg or "python"
         if out and out[-1].strip():
             out.append("")
-        out.extend([f"{indent}```{lang}", *(f"{indent}{b}" if b else "" for b in body),
-                    f"{indent}```", ""])
+        out.extend(
+            [f"{indent}```{lang}", *(f"{indent}{b}" if b else "" for b in body), f"{indent}```", ""]
+        )
     return out
 
 

@@ -38,7 +38,7 @@ def refresh(path: Path) -> None:
             exec(compile(match.group(2), f"{path}[block {i}]", "exec"), namespace)
         printed = buffer.getvalue()
         print(f"{path}: block {i} {time.perf_counter() - start:.1f} s", file=sys.stderr)
-        out += [text[pos:match.start()], match.group(1)]
+        out += [text[pos : match.start()], match.group(1)]
         if match.group(3):
             out.append("\n```text\n" + printed + "```\n")
         elif printed:
