@@ -110,26 +110,19 @@ class FeasibleGraspPrior(Distribution):
     def support(self):
         return self.base.support
 
+    def _clear(self, h: Tensor, i: int) -> Tensor:
+        """Whether grasps h (N, 7) clear what V number i shows, (N,) bool."""
+        cfg = self.config
+        return is_clear(
+            h, self.points[i], self.boxes, cfg.pregrasp_distance, cfg.table_top, cfg.margin
+        )
+
     def feasible(self, value: Tensor) -> Tensor:
         """Whether each h clears what its V shows; ``value`` (*S, *B, 7) -> (*S, *B) bool."""
         value = torch.as_tensor(value)
         b = len(self.points)
         flat = value.detach().reshape(-1, b, 7) if self.batch_shape else value.reshape(-1, 1, 7)
-        cfg = self.config
-        ok = torch.stack(
-            [
-                is_clear(
-                    flat[:, i],
-                    self.points[i],
-                    self.boxes,
-                    cfg.pregrasp_distance,
-                    cfg.table_top,
-                    cfg.margin,
-                )
-                for i in range(b)
-            ],
-            dim=1,
-        )
+        ok = torch.stack([self._clear(flat[:, i], i) for i in range(b)], dim=1)
         return ok.reshape(value.shape[:-1])
 
     @torch.no_grad()
@@ -163,9 +156,7 @@ class FeasibleGraspPrior(Distribution):
                 if have[i] >= n:
                     continue
                 h = chunk[:, i]
-                ok = is_clear(
-                    h, self.points[i], self.boxes, cfg.pregrasp_distance, cfg.table_top, cfg.margin
-                )
+                ok = self._clear(h, i)
                 kept[i].append(h[ok])
                 have[i] += int(ok.sum())
         out = torch.stack([torch.cat(k)[:n] for k in kept], dim=1)  # (n, b, 7)
