@@ -8,7 +8,12 @@ import pytest
 
 from simulators.grasping.cli import main
 from simulators.grasping.depth_folder import read_depth_folder, tsdf_from_folder, write_depth_folder
-from simulators.grasping.evaluate import format_results, summarize_evaluation, wilson_interval
+from simulators.grasping.evaluate import (
+    format_results,
+    paired_difference,
+    summarize_evaluation,
+    wilson_interval,
+)
 from simulators.grasping.simulator import GraspSimulator
 
 SMALL_PLAN = ["--num-init", "32", "--iters", "3", "--recomputes", "1", "--quiet"]
@@ -120,3 +125,16 @@ def test_summary_and_intervals_of_records():
     low, high = wilson_interval(90, 100)
     assert abs(low - 0.8256) < 1e-3 and abs(high - 0.9448) < 1e-3
     assert wilson_interval(0, 0) == (0.0, 1.0) and wilson_interval(0, 10)[0] == 0.0
+    assert summary["paired"]["map-mle"]["wins"] == 1
+    assert "MAP (r x prior) - MLE (r only)" in format_results(summary)
+
+
+def test_paired_difference_counts_only_discordant_scenes():
+    # 6 scenes only A succeeds, 1 only B, 3 both: d = 0.5, McNemar p = 2 * 8 / 128.
+    outcomes = [(True, False)] * 6 + [(False, True)] + [(True, True)] * 3
+    records = [{"a": {"final": x}, "b": {"final": y}} for x, y in outcomes]
+    d = paired_difference(records + [{"a": {"final": True}}], "a", "b")
+    assert (d["n"], d["wins"], d["losses"]) == (10, 6, 1)
+    assert d["difference"] == 0.5 and abs(d["p_value"] - 0.125) < 1e-12
+    half = 1.959964 * (7 - 10 * 0.25) ** 0.5 / 10
+    assert abs(d["ci"][0] - (0.5 - half)) < 1e-12 and abs(d["ci"][1] - (0.5 + half)) < 1e-12

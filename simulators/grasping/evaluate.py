@@ -45,6 +45,7 @@ __all__ = [
     "evaluate_planner",
     "summarize_evaluation",
     "wilson_interval",
+    "paired_difference",
     "reliability",
     "format_results",
     "plot_reliability",
@@ -106,6 +107,40 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return max(0.0, centre - half), min(1.0, centre + half)
+
+
+PAIRS = (
+    ("map", "best_of_prior"),
+    ("map", "mle"),
+    ("mle", "best_of_prior"),
+    ("best_of_prior", "geometric"),
+    ("geometric", "prior"),
+)
+
+
+def paired_difference(
+    records: Sequence[dict], a: str, b: str, key: str = "final", z: float = 1.959964
+) -> dict:
+    r"""Success of method ``a`` minus method ``b`` on the same scenes (both planned on each).
+
+    With :math:`n` scenes, :math:`w` where only ``a`` succeeds and :math:`l` where only ``b``
+    does, the difference is :math:`\hat d = (w - l) / n` with the paired (Wald) interval
+    :math:`\hat d \pm z \sqrt{(w + l - n \hat d^2)} / n`, and McNemar's exact two-sided
+    p-value, :math:`2 P(X \le \min(w, l))` for :math:`X \sim \mathrm{Bin}(w + l, 1/2)`.
+    Paired, the comparison is far sharper than two separate intervals: the scenes' difficulty
+    cancels. ``key``: ``"first"`` (first try) or ``"final"`` (after recomputing)."""
+    pairs = [(r[a][key], r[b][key]) for r in records if a in r and b in r]
+    n = len(pairs)
+    wins = sum(x and not y for x, y in pairs)
+    losses = sum(y and not x for x, y in pairs)
+    if n == 0:
+        return {"n": 0, "wins": 0, "losses": 0, "difference": None, "ci": None, "p_value": None}
+    d = (wins - losses) / n
+    half = z * math.sqrt(max(wins + losses - n * d * d, 0.0)) / n
+    k, m = min(wins, losses), wins + losses
+    tail = sum(math.comb(m, i) for i in range(k + 1)) / 2**m if m else 1.0
+    return {"n": n, "wins": wins, "losses": losses, "difference": d,
+            "ci": (d - half, d + half), "p_value": min(1.0, 2 * tail)}  # fmt: skip
 
 
 def _attempt(sim, planner, scene, context, method: str, seed: int) -> dict:
@@ -246,6 +281,9 @@ def summarize_evaluation(records: Sequence[dict], methods: Sequence[str] = EVAL_
             if n
             else None,
         }
+    summary["paired"] = {
+        f"{a}-{b}": paired_difference(done, a, b) for a, b in PAIRS if a in methods and b in methods
+    }
     summary["reliability"] = reliability(done, methods)
     return summary
 
@@ -305,6 +343,20 @@ def format_results(summary: dict, title: str = "") -> str:
         f"\n{summary['scenes']} scenes evaluated, {summary['skipped']} skipped (no object in V "
         "or no feasible grasp)."
     )
+    paired = {k: v for k, v in summary.get("paired", {}).items() if v["n"]}
+    if paired:
+        lines += [
+            "\nPaired on the same scenes (after recomputing): A wins where only A succeeds.\n",
+            "| A - B | n | A wins / B wins | difference (95% CI) | McNemar p |",
+            "|---|---|---|---|---|",
+        ]
+        for k, v in paired.items():
+            a, b = k.split("-")
+            lines.append(
+                f"| {NAMES.get(a, a)} - {NAMES.get(b, b)} | {v['n']} | {v['wins']} / "
+                f"{v['losses']} | {v['difference']:+.1%} ({v['ci'][0]:+.1%} to "
+                f"{v['ci'][1]:+.1%}) | {v['p_value']:.2g} |"
+            )
     return "\n".join(lines)
 
 
