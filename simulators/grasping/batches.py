@@ -8,8 +8,9 @@ same joint as :math:`(S, h, V)`. :func:`rotate_batch` turns a batch by one rando
 per scene with a few tensor operations, instead of storing four copies of every volume.
 
 Negatives (:func:`scene_negatives`): the grasps of a scene are i.i.d. draws of
-:math:`p(h \mid V_j)`, so pairing the outcome :math:`S_{jk}` with another grasp
-:math:`h_{jl}, l \ne k`, of the same scene gives a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`.
+:math:`p(h \mid V_j)`, so pairing the grasp :math:`h_{jk}` with the outcome :math:`S_{jl},
+l \ne k`, of another trial of the same scene gives a draw of
+:math:`p(S \mid V_j)\, p(h \mid V_j)`.
 """
 
 from __future__ import annotations
@@ -147,15 +148,16 @@ def training_batch(
     return SceneTensors(grid, pose, low, high, grasps, parts.success), contexts
 
 
-def scene_negatives(grasps: Tensor, k: int = 1, generator: torch.Generator | None = None) -> Tensor:
-    """``(k, U, M, 7)`` negatives from grasps ``(U, M, 7)``: grasp ``i`` of a scene is paired
-    with the grasp ``k'`` places after it along a random cyclic order of that scene's grasps,
-    ``k' = 1..k``: a random derangement per scene (no grasp is its own negative)."""
-    u, m, _ = grasps.shape
+def scene_negatives(values: Tensor, k: int = 1, generator: torch.Generator | None = None) -> Tensor:
+    """``(k, U, M, D)`` negatives from the values ``(U, M, D)`` of a scene's trials (grasps or
+    outcomes): trial ``i`` of a scene gets the value of the trial ``k'`` places after it along
+    a random cyclic order of that scene's trials, ``k' = 1..k``: a random derangement per
+    scene (no trial is its own negative)."""
+    u, m, d = values.shape
     if m < k + 1:
         raise ValueError(f"{k} negatives per grasp need at least {k + 1} grasps per scene, got {m}")
     cycle = torch.argsort(torch.rand(u, m, generator=generator), dim=1)  # (U, M) scene order
     position = torch.argsort(cycle, dim=1)  # where grasp i sits in the cycle
     shifts = torch.arange(1, k + 1)[:, None, None]
     partner = torch.gather(cycle.expand(k, u, m), 2, (position[None] + shifts) % m)
-    return torch.gather(grasps.expand(k, u, m, 7), 2, partner[..., None].expand(k, u, m, 7))
+    return torch.gather(values.expand(k, u, m, d), 2, partner[..., None].expand(k, u, m, d))

@@ -42,8 +42,10 @@ contexts is :class:`simulators.grasping.prior.ContextGraspPrior`.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -58,6 +60,7 @@ from sbi_manifold.inference import (
 )
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
+from simulators.grasping.hand_view import DEFAULT_LATTICE, hand_view, lattice_points
 from simulators.grasping.prior import PriorConfig, position_box
 
 __all__ = [
@@ -67,6 +70,12 @@ __all__ = [
     "save_model",
     "load_model",
 ]
+
+#: Lower corner of the TSDF cube in the world (``perception.tsdf``'s default).
+WORKSPACE_ORIGIN = (-0.15, -0.15, 0.0)
+#: Batches of scene volumes a network holds for the hand view of its embeddings.
+VOLUMES_HELD = 16
+_TOKENS = itertools.count(1)
 
 
 @dataclass(frozen=True)
@@ -79,6 +88,9 @@ class GraspNetworkConfig:
         embedding_features: size of the voxel embedding e(V).
         hidden_features, num_hidden: the head's fully connected layers (2 x 256).
         quaternion_features: ``"outer"`` (10 sign-invariant numbers) or ``"raw"`` (q itself).
+        hand_view: also feed the head the TSDF at the default lattice of points in the grasp
+            frame (:mod:`simulators.grasping.hand_view`); a model saved without the field
+            has none.
         workspace_size: side l of the TSDF cube (m), to scale positions.
         prior: the prior whose position box rescales h.
     """
@@ -90,6 +102,7 @@ class GraspNetworkConfig:
     hidden_features: int = 256
     num_hidden: int = 2
     quaternion_features: str = "outer"
+    hand_view: bool = True
     workspace_size: float = 0.30
     prior: PriorConfig = field(default_factory=PriorConfig)
 
@@ -112,6 +125,7 @@ class GraspNetworkConfig:
         values["channels"] = tuple(values["channels"])
         values["kernels"] = tuple(values["kernels"])
         values["prior"] = PriorConfig.from_dict(values.get("prior", {}))
+        values.setdefault("hand_view", False)
         return cls(**values)
 
 
@@ -163,13 +177,17 @@ class GraspRatioNetwork(RatioEstimator):
             grasp_manifold(),
             (1,),
             (context_dim(config.resolution),),
-            embedding_dim=config.hidden_features + 1 + 6,
+            embedding_dim=config.hidden_features + 1 + 6 + (2 if config.hand_view else 0),
         )
         self.config = config
         self.encoder = VoxelEncoder(config)
         q_size = 10 if config.quaternion_features == "outer" else 4
         self._scene_size = config.embedding_features + 5
-        head_in = self._scene_size + 1 + 6 + 3 + q_size
+        self._q_size = q_size
+        view = len(lattice_points(*DEFAULT_LATTICE)) if config.hand_view else 0
+        head_in = self._scene_size + 1 + 6 + 3 + q_size + view
+        self.register_buffer("lattice", lattice_points(*DEFAULT_LATTICE), persistent=False)
+        self._volumes: OrderedDict[int, Tensor] = OrderedDict()
         layers: list[nn.Module] = []
         for _ in range(config.num_hidden):
             layers += [nn.Linear(head_in, config.hidden_features), nn.SiLU()]
@@ -194,7 +212,46 @@ class GraspRatioNetwork(RatioEstimator):
         scene = torch.cat([self.encoder(grid), position, torch.cos(yaw), torch.sin(yaw)], dim=-1)
         w_scene, _, w_box, _, bias = self._first_layer()
         box = torch.cat([centre / half_side, half / half_side], dim=-1)
-        return torch.cat([scene @ w_scene.T + box @ w_box.T + bias, centre, half], dim=-1)
+        parts = [scene @ w_scene.T + box @ w_box.T + bias, centre, half]
+        if self.config.hand_view:
+            token = self._remember(grid)
+            rows = torch.arange(len(grid), dtype=centre.dtype, device=centre.device)
+            parts += [torch.full_like(rows, token)[:, None], rows[:, None]]
+        return torch.cat(parts, dim=-1)
+
+    def _remember(self, grids: Tensor) -> int:
+        """Hold the volumes an embedding refers to (its token and row columns) for the hand
+        view; the last ``VOLUMES_HELD`` batches of volumes are kept."""
+        token = next(_TOKENS) % 2**23  # exact in float32
+        self._volumes[token] = grids.detach()
+        while len(self._volumes) > VOLUMES_HELD:
+            self._volumes.popitem(last=False)
+        return token
+
+    def _view_features(self, theta: Tensor, ids: Tensor, batch: torch.Size) -> Tensor:
+        """Hand view (*batch, Q) of ``theta`` on the volumes named by ``ids`` (*S', 2)."""
+        tokens = ids[..., 0].unique()
+        if len(tokens) != 1 or int(tokens[0]) not in self._volumes:
+            raise ValueError(
+                "the embedding refers to scene volumes this network no longer holds (or to "
+                "several batches of them); embed the contexts again"
+            )
+        volumes = self._volumes[int(tokens[0])]
+        # Read each distinct (grasp, volume) pair once: drop the dimensions along which theta
+        # is broadcast and the embedding names one volume (training's K + 1 outcomes per grasp).
+        rows = (
+            ids[..., 1].round().long().reshape((1,) * (len(batch) - ids.dim() + 1) + ids.shape[:-1])
+        )
+        t_shape = (1,) * (len(batch) - theta.dim() + 1) + theta.shape[:-1]
+        for d, size in enumerate(t_shape):
+            if size == 1 and rows.shape[d] > 1 and bool((rows == rows.narrow(d, 0, 1)).all()):
+                rows = rows.narrow(d, 0, 1)
+        reduced = torch.broadcast_shapes(t_shape, rows.shape)
+        view = hand_view(
+            volumes, rows.expand(reduced).reshape(-1), theta.expand(*reduced, 7).reshape(-1, 7),
+            self.lattice, self.config.workspace_size, WORKSPACE_ORIGIN,
+        )  # fmt: skip
+        return view.reshape(*reduced, -1).expand(*batch, -1)
 
     def _join(self, scene: Tensor, outcome: Tensor) -> Tensor:
         h = self.config.hidden_features
@@ -235,14 +292,17 @@ class GraspRatioNetwork(RatioEstimator):
                 f"theta batch shape {tuple(theta.shape[:-1])} and embedding batch shape "
                 f"{tuple(embedding.shape[:-1])} do not broadcast"
             ) from err
-        hidden = self.config.hidden_features
-        pre_scene, outcome, centre, half = embedding.split([hidden, 1, 3, 3], dim=-1)
+        hidden, nq = self.config.hidden_features, self._q_size
+        sizes = [hidden, 1, 3, 3] + ([2] if self.config.hand_view else [])
+        pre_scene, outcome, centre, half, *ids = embedding.split(sizes, dim=-1)
         u = (theta[..., :3] - centre) / half
         q = theta[..., 3:]
         q_feat = quaternion_outer_features(q) if self.config.quaternion_features == "outer" else q
         _, w_outcome, _, w_grasp, _ = self._first_layer()
-        q_part = q_feat @ w_grasp[:, 3:].T
+        q_part = q_feat @ w_grasp[:, 3 : 3 + nq].T
         pre = pre_scene + outcome * w_outcome + u @ w_grasp[:, :3].T + q_part
+        if ids:
+            pre = pre + self._view_features(theta, ids[0], batch) @ w_grasp[:, 3 + nq :].T
         logits = self.head[2:](self.head[1](pre))  # log r(S=0 | h, V), log r(S=1 | h, V)
         out = (1 - outcome) * logits[..., :1] + outcome * logits[..., 1:]
         return out.squeeze(-1).expand(batch)  # (a no-op unless h or S' is empty)

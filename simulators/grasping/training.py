@@ -5,18 +5,20 @@ scenes (all :math:`M` grasps of each), the CNN embeds each TSDF once, and the cl
 (:class:`~sbi_manifold.inference.NRELoss`, or ``BNRELoss``) compares
 
 - positives :math:`(S_{jk}, h_{jk}, V_j)`, the simulated tuples, with
-- negatives :math:`(S_{jk}, h_{jl}, V_j)`, :math:`l = \pi_j(k) \ne k`, another grasp of the
-  same scene, for a random derangement :math:`\pi_j` of the scene's grasps drawn afresh at
-  every step,
+- negatives :math:`(S_{jl}, h_{jk}, V_j)`, :math:`l = \pi_j(k) \ne k`, the outcome of another
+  trial of the same scene, for a random derangement :math:`\pi_j` of the scene's trials
+  drawn afresh at every step,
 
 so the logit converges to :math:`\log r(S \mid h, V) = \log p(S \mid h, V) / p(S \mid V)`.
 The scene's grasps are i.i.d. draws of :math:`p(h \mid V_j)`, so for :math:`l \ne k` the
-grasp :math:`h_{jl}` is independent of :math:`S_{jk}` given :math:`V_j`, and
-:math:`(S_{jk}, h_{jl})` is a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`: exactly the
-negatives of the conditional prior, without sampling it. (Drawing fresh
-:math:`h' \sim p(h \mid V_j)` is equivalent in distribution; for the prior truncated to the
-grasps V does not rule out it needs rejection sampling with clearance tests, measured at about
-0.25 s per scene of 64 draws, a hundred times the CNN's step.)
+outcome :math:`S_{jl}` is independent of :math:`h_{jk}` given :math:`V_j`, and
+:math:`(S_{jl}, h_{jk})` is a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`: exactly the
+negatives of the conditional prior, without sampling it. Shuffling the outcomes rather than
+the grasps gives the same pairs and lets the positives and the negatives share each grasp's
+features (the hand view of :mod:`simulators.grasping.hand_view` is read once per grasp).
+(Drawing fresh :math:`h' \sim p(h \mid V_j)` is equivalent in distribution; for the prior
+truncated to the grasps V does not rule out it needs rejection sampling with clearance tests,
+measured at about 0.25 s per scene of 64 draws, a hundred times the CNN's step.)
 
 Speed (``benchmarks/train_throughput.py``): the volumes are kept in one contiguous float32 (or
 float16) tensor, batches are gathered by indexing it, and the only augmentation is one random
@@ -129,21 +131,19 @@ def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
 def _batch_loss(
     net, loss_fn, batch: SceneTensors, contexts: Tensor, negatives: Tensor, device
 ) -> Tensor:
-    """Loss of the ``U x M`` positives of ``batch`` (packed ``contexts (U, C)``) against
-    ``negatives (K, U, M, 7)``."""
-    u, m = batch.success.shape
+    """Loss of the ``U x M`` positives of ``batch`` (packed ``contexts (U, C)``) against the
+    negative outcomes ``negatives (K, U, M, 1)`` (module docstring)."""
     contexts = contexts.to(device, non_blocking=True)
-    outcome = batch.success[..., None].to(device)
-    emb = net.embed(outcome, contexts[:, None])  # (U, M, E): the CNN runs once per scene
-    h = torch.cat([batch.grasps[None], negatives]).to(device)  # positives, then K negatives
-    log_r = net.log_ratio_from_embedding(h, emb)  # (1 + K, U, M)
+    outcome = torch.cat([batch.success[None, ..., None], negatives]).to(device)  # (1 + K, U, M, 1)
+    emb = net.embed(outcome, contexts[:, None])  # (1 + K, U, M, E): the CNN runs once per scene
+    log_r = net.log_ratio_from_embedding(batch.grasps.to(device), emb)  # (1 + K, U, M)
     return loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(len(negatives), -1))
 
 
 def _prepare(scenes: SceneTensors, index: Tensor, turns: Tensor | None, options: TrainOptions):
     """One batch: the scenes turned, their contexts, the (noisy) grasps and negatives."""
     batch, contexts = training_batch(scenes, index, turns)
-    negatives = _perturb(scene_negatives(batch.grasps), options)
+    negatives = scene_negatives(batch.success[..., None])
     batch.grasps = _perturb(batch.grasps, options)
     return batch, contexts, negatives
 
@@ -238,7 +238,7 @@ def train_member(
     val = scenes.take(val_idx)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed + 7919)
-        val_negatives = scene_negatives(val.grasps, k=min(4, val.grasps.shape[1] - 1))
+        val_negatives = scene_negatives(val.success[..., None], k=min(4, val.grasps.shape[1] - 1))
         torch.manual_seed(seed)
         net = GraspRatioNetwork(config).to(device)
         rng_state = torch.get_rng_state()

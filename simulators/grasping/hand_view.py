@@ -1,0 +1,112 @@
+r"""The TSDF seen from the hand: the values of V at a lattice of points fixed in the grasp frame.
+
+A classifier that sees V only through one global embedding has to learn where the object's
+surface lies relative to every grasp from a vector of 128 numbers; a grasp's outcome depends
+on the few centimetres between the fingers. The hand view gives the head that geometry
+directly: for a grasp :math:`h = (x, q)` and the :math:`Q` points :math:`p_k` of a lattice in
+the TCP frame (``hand.model``: z the approach, x the fingers' closing axis), V is read at the
+world points
+
+.. math:: w_k = x + R(q)\, p_k, \qquad f_k(h) = \tilde V(w_k), \quad k = 1 \dots Q,
+
+with :math:`\tilde V` the trilinear interpolation of the voxel values between voxel centres
+(grid convention of :mod:`simulators.grasping.perception.tsdf`: ``grid[i, j, k]`` at
+``origin + (i + 1/2, j + 1/2, k + 1/2) l / N``), and 1 (free space, the TSDF's value for
+unobserved space) outside the cube. :math:`f` is differentiable in :math:`h` almost
+everywhere: its gradient is the interpolated TSDF's slope (a surface normal near the surface)
+carried through :math:`R(q)`, which is what the MAP's ascent follows.
+
+The default lattice spans the hand's grasp region: 6 x 4 x 6 = 144 points, 2.5 cm apart across
+the closing axis (x in [-6.25, 6.25] cm: the open fingers stand at about +-5 cm), 3 cm apart
+between fingers 1 and 2 (y in [-4.5, 4.5] cm), and from 11 cm behind the fingertips to 1.5 cm
+beyond them along the approach (z in [-11, 1.5] cm, 2.5 cm apart).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from sbi_manifold.rotations import quaternion_apply
+
+__all__ = ["DEFAULT_LATTICE", "lattice_points", "sample_volumes", "hand_view"]
+
+#: (points per axis, low corner, high corner) of the default lattice, in the TCP frame (m).
+DEFAULT_LATTICE = ((6, 4, 6), (-0.0625, -0.045, -0.11), (0.0625, 0.045, 0.015))
+
+
+def lattice_points(shape: Sequence[int], low: Sequence[float], high: Sequence[float]) -> Tensor:
+    """The ``prod(shape)`` points of a regular lattice from ``low`` to ``high`` (corners
+    included), shape ``(Q, 3)``, ordered with the last axis fastest."""
+    if len(shape) != 3 or len(low) != 3 or len(high) != 3 or min(shape) < 1:
+        raise ValueError(
+            f"a lattice needs 3 sizes >= 1 and two 3-vectors, got {shape}, {low}, {high}"
+        )
+    axes = [
+        torch.linspace(lo, hi, n) if n > 1 else torch.tensor([(lo + hi) / 2])
+        for n, lo, hi in zip(shape, low, high, strict=True)
+    ]
+    return torch.stack(torch.meshgrid(*axes, indexing="ij"), dim=-1).reshape(-1, 3)
+
+
+def sample_volumes(
+    volumes: Tensor, index: Tensor, points: Tensor, size: float, origin: Sequence[float]
+) -> Tensor:
+    r"""Trilinear interpolation of voxel grids at world points, 1 outside the cube.
+
+    The rows are grouped by volume and read with one ``grid_sample`` call (volume ``u`` gets a
+    block of its rows' points, padded to the largest group): ten times faster on a CPU than
+    gathering the eight corners by index.
+
+    Args:
+        volumes: (U, N, N, N) grids over the cube ``[origin, origin + size]``, indexed
+            [x, y, z].
+        index: (R,) int64, the volume each row reads.
+        points: (R, P, 3) world points.
+
+    Returns:
+        (R, P) values; differentiable in ``points``.
+    """
+    num, (rows, p) = len(volumes), points.shape[:2]
+    origin_t = torch.as_tensor(origin, dtype=points.dtype, device=points.device)
+    # grid_sample's (x, y, z) index (W, H, D) = the grid's (z, y, x); -1 and 1 are the cube's
+    # faces (align_corners=False puts the voxel centres at origin + (i + 1/2) l / N).
+    unit = ((points - origin_t) * (2.0 / size) - 1.0).flip(-1)
+    order = torch.argsort(index, stable=True)
+    counts = torch.bincount(index, minlength=num)
+    starts = torch.cumsum(counts, 0) - counts
+    slot = torch.arange(rows, device=points.device) - starts[index[order]]
+    block = torch.full((num, int(counts.max()), p, 3), 2.0, dtype=unit.dtype, device=unit.device)
+    block = block.index_put((index[order], slot), unit[order])
+    free = (volumes - 1.0).to(unit.dtype)[:, None]  # 0 outside the cube = free space
+    read = nn.functional.grid_sample(
+        free, block.reshape(num, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+        align_corners=False,
+    )  # fmt: skip
+    values = read.reshape(num, -1, p)[index[order], slot] + 1.0
+    return torch.empty_like(values).index_copy(0, order, values)
+
+
+def hand_view(
+    volumes: Tensor,
+    index: Tensor,
+    theta: Tensor,
+    lattice: Tensor,
+    size: float = 0.30,
+    origin: Sequence[float] = (-0.15, -0.15, 0.0),
+) -> Tensor:
+    r"""The hand view :math:`f(h)` (module docstring) of grasps on their scenes' volumes.
+
+    Args:
+        volumes: (U, N, N, N) TSDF grids.
+        index: (R,) int64, the volume of each grasp.
+        theta: (R, 7) grasps ``(x, q)``, q a unit quaternion (w, x, y, z).
+        lattice: (Q, 3) points in the TCP frame (:func:`lattice_points`).
+
+    Returns:
+        (R, Q) TSDF values.
+    """
+    world = theta[:, None, :3] + quaternion_apply(theta[:, None, 3:], lattice.to(theta))
+    return sample_volumes(volumes, index, world, size, origin)
