@@ -10,11 +10,20 @@ r"""Mixtures of power-spherical distributions, optionally antipodal (for quatern
     \end{cases}
 
 The antipodal form is the paper's orientation prior (20 modes, :math:`\kappa = 8`): since
-:math:`q` and :math:`-q` are one rotation, :math:`p(q) = p(-q)` holds exactly, bit for bit, because
-both halves of a component are computed from the same two squared distances
-:math:`\|x \mp \nu_k\|^2`, which merely swap when :math:`x \to -x`. Everything is combined by
-log-sum-exp; where one half vanishes (:math:`x = \mp\nu_k`) its log is :math:`-\infty` with a
-zero gradient, so the gradient of ``log_prob`` is finite everywhere.
+:math:`q` and :math:`-q` are one rotation, :math:`p(q) = p(-q)` holds exactly, bit for bit: the
+density is computed from :math:`|\nu_k^\top x|` alone (the two halves of a component are
+:math:`\log\frac{1 \pm |t|}{2}` in some order), and negating x negates every
+:math:`\nu_k^\top x` exactly. Everything is combined by log-sum-exp; where one half vanishes
+(:math:`x = \mp\nu_k`) its log is :math:`-\infty` with a zero gradient, so the gradient of
+``log_prob`` is finite everywhere.
+
+Speed: for a prior (no parameter requiring a gradient) ``log_prob`` returns its gradient with
+its value from one matrix product for all K components and one autograd node
+(:mod:`~sbi_manifold.distributions.fused`), about 30 tensor operations whatever K. On ten
+quaternions (the MAP's inner loop, one thread, loaded machine) value and gradient of the
+20-mode antipodal mixture cost 0.12 ms, against 0.30 ms for the earlier one-pass form (about 45
+operations on the squared distances) and 0.50 ms for the component-wise form under autograd;
+the box x mixture product prior 0.18 ms against 0.45 ms.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ from torch import Tensor
 from torch.distributions import Categorical, Distribution, constraints
 
 from sbi_manifold.distributions.constraints import resolve_validate, sphere
+from sbi_manifold.distributions.fused import fused_log_prob
 from sbi_manifold.distributions.power_spherical import (
     PowerSpherical,
     _as_tensor,
@@ -168,30 +178,119 @@ class PowerSphericalMixture(Distribution):
         # A two-term sum is commutative in floating point: exact symmetry under x -> -x.
         return torch.logsumexp(torch.stack([plus, minus], dim=-1), dim=-1) - math.log(2.0)
 
-    def _density_constants(self) -> tuple[Tensor, Tensor]:
-        """(log C'_k + log w_k, ||nu_k||^2), shape (*batch, K) each, computed once per set of
-        parameter values (the tensors' version counters key the cache)."""
+    def _density_constants(self) -> tuple:
+        r"""Constants of :meth:`_value_and_grad`, computed once per set of parameter values
+        (the tensors' version counters key the cache): :math:`c_k = \log w_k + \log C'_k`
+        (:math:`- \log 2` when antipodal) and :math:`\kappa_k`, shape (*batch, K) each,
+        contiguous; the transposed locations (*batch, d, K); the mask ``kappa == 0`` (None when
+        no concentration is zero); and 0-d tensors 1/2 and 1 (a Python number in a tensor
+        operation costs a conversion per call)."""
         key = tuple((id(t), t._version) for t in (self.locs, self.concentration, self.weights))
         cached = getattr(self, "_constants_cache", None)
         if cached is None or cached[0] != key:
-            norm = _log_normalizer_half(self.concentration, self.dim) + torch.log(self.weights)
-            cached = (key, norm, (self.locs * self.locs).sum(-1))
+            c = _log_normalizer_half(self.concentration, self.dim) + torch.log(self.weights)
+            if self.antipodal:
+                c = c - math.log(2.0)
+            zero = self.concentration == 0
+            cached = (
+                key,
+                c.contiguous(),
+                self.concentration.contiguous(),
+                self.locs.transpose(-1, -2).contiguous(),
+                zero if bool(zero.any()) else None,
+                self.locs.new_tensor(0.5),
+                self.locs.new_tensor(1.0),
+            )
             self._constants_cache = cached
-        return cached[1], cached[2]
+        return cached[1:]
 
     def log_prob(self, value: Tensor) -> Tensor:
         """Log density at points ``value`` (..., d) broadcastable with the batch.
 
         When no parameter of the mixture requires a gradient (a prior), the value and its
-        gradient in ``value`` come from :class:`_MixtureLogProb` in one pass (about 3x faster
-        under autograd, which matters in the MAP's inner loop); otherwise autograd runs through
-        :meth:`component_log_prob`.
+        gradient in ``value`` come from :meth:`_value_and_grad` in one pass (one autograd node,
+        :mod:`~sbi_manifold.distributions.fused`; it matters in the MAP's inner loop);
+        otherwise autograd runs through :meth:`component_log_prob`.
         """
         if self._validate_args:
             self._validate_sample(value)
-        if any(t.requires_grad for t in (self.locs, self.concentration, self.weights)):
+        if not self._fusable():
             return torch.logsumexp(torch.log(self.weights) + self.component_log_prob(value), dim=-1)
-        return _MixtureLogProb.apply(value, self)
+        return fused_log_prob(value, self._value_and_grad)
+
+    def _fusable(self) -> bool:
+        return not any(t.requires_grad for t in (self.locs, self.concentration, self.weights))
+
+    def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, Tensor | None]:
+        r"""log p(x) and, with ``need_grad``, its gradient in x, in one pass.
+
+        With :math:`t_k = \nu_k^\top x` and :math:`c_k = \log w_k + \log C'_k`, a plain
+        mixture is :math:`\log p = \operatorname{LSE}_k (c_k + \kappa_k \log\frac{1 + t_k}{2})`.
+        An antipodal one, with :math:`s_k = |t_k|` and :math:`c_k` lowered by :math:`\log 2`, is
+        the log-sum-exp over the 2K halves :math:`\ell^\pm_k = c_k + \kappa_k \log\frac{1 \pm
+        s_k}{2}`: the halves of a component are :math:`\log\frac{1 + t}{2}` and
+        :math:`\log\frac{1 - t}{2}` in some order, so the density depends on x only through
+        :math:`|t_k|` and :math:`p(x) = p(-x)` holds bit for bit (negating x negates every
+        :math:`t_k` exactly). :math:`\log\frac{1 + s}{2}` is taken as ``log1p((s - 1) / 2)``
+        (full precision at the mode), :math:`\log\frac{1 - s}{2}` as ``log((1 - s) / 2)``
+        (an exact subtraction near :math:`s = 1`, :math:`-\infty` at it).
+
+        The gradient is that of the :math:`\log(1 \pm t)` form, from one more matrix product,
+
+        .. math:: \nabla_x \log p = \sum_k \operatorname{sign}(t_k)\Big(\rho^+_k
+                  \frac{\kappa_k}{1 + s_k} - \rho^-_k \frac{\kappa_k}{1 - s_k}\Big) \nu_k,
+
+        with :math:`\rho^\pm_k` the responsibilities of the halves (for a plain mixture
+        :math:`s = t`, :math:`\operatorname{sign} = 1` and no :math:`\rho^-`); a half with zero
+        density contributes zero. Its tangential part is the Riemannian gradient of the density
+        of :meth:`component_log_prob`. About 30 tensor operations whatever K.
+
+        Args:
+            value: points (..., d), broadcastable with the batch.
+            need_grad: also return the gradient.
+
+        Returns:
+            log p of the broadcast shape (...,), and the gradient (..., d) or None.
+        """
+        c, kappa, locs_t, zero, half_t, one = self._density_constants()
+        if locs_t.dim() == 2:
+            t = value @ locs_t
+        else:
+            t = (value.unsqueeze(-2) @ locs_t).squeeze(-2)
+        s = t.abs().clamp_max_(1.0) if self.antipodal else t.clamp(-1.0, 1.0)
+        half = s * half_t
+        plus = torch.addcmul(c, kappa, torch.log1p(half - half_t))  # log((1 + s) / 2)
+        if zero is not None:  # kappa = 0: a constant half (not 0 * -inf)
+            plus = torch.where(zero, c, plus)
+        if self.antipodal:
+            minus = torch.addcmul(c, kappa, torch.log(half_t - half))  # log((1 - s) / 2)
+            if zero is not None:
+                minus = torch.where(zero, c, minus)
+            terms = torch.cat([plus, minus], -1)
+            top = terms.amax(-1, keepdim=True)  # finite: the + halves are
+        else:
+            terms = plus
+            top = torch.nan_to_num(terms.amax(-1, keepdim=True), neginf=0.0)
+        e = torch.exp(terms - top)
+        total = e.sum(-1, keepdim=True)
+        lp = torch.log(total).add_(top).squeeze(-1)
+        if not need_grad:
+            return lp, None
+        rho = e / total
+        if self.antipodal:
+            k = self.num_components
+            # rho / tiny is finite; where 1 - s = 0 a half with kappa > 0 has rho = 0 exactly.
+            tiny = torch.finfo(value.dtype).tiny
+            coef = rho[..., :k] / (s + one) - rho[..., k:] / (one - s).clamp_min_(tiny)
+            coef = coef.mul_(kappa).mul_(torch.sign(t))
+        else:
+            # NaN only where p = 0 (every component vanishes): a zero gradient there.
+            coef = torch.nan_to_num(rho * kappa / (s + one), nan=0.0, posinf=0.0)
+        if locs_t.dim() == 2:
+            grad = coef @ self.locs
+        else:
+            grad = (coef.unsqueeze(-2) @ self.locs).squeeze(-2)
+        return lp, grad
 
     def sample(self, sample_shape: torch.Size | tuple = ()) -> Tensor:
         """Samples (*sample_shape, *batch, d): pick a component, then draw from it."""
@@ -227,70 +326,3 @@ class PowerSphericalMixture(Distribution):
         ) * (1.0 - mu2)
         second = (self.weights.unsqueeze(-1) * second).sum(-2)
         return second - self.mean**2
-
-
-def _gram_halves(value: Tensor, locs: Tensor, locs_sq: Tensor) -> tuple[Tensor, Tensor]:
-    r"""(a, b) with :math:`a = \|x - \nu_k\|^2`, :math:`b = \|x + \nu_k\|^2` (..., K) from one
-    matrix product :math:`t = x \nu^\top`: :math:`\|x\|^2 + \|\nu\|^2 \mp 2t`.
-
-    Negating x negates t exactly (IEEE rounding is symmetric), so a and b swap bit for bit and
-    the antipodal mixture stays exactly symmetric.
-    """
-    t = (value.unsqueeze(-2) @ locs.transpose(-1, -2)).squeeze(-2)
-    sq = (value * value).sum(-1, keepdim=True) + locs_sq
-    return (sq - 2.0 * t).clamp_min(0.0), (sq + 2.0 * t).clamp_min(0.0)
-
-
-class _MixtureLogProb(torch.autograd.Function):
-    r"""log p(x) of a :class:`PowerSphericalMixture` and its gradient in x, in one pass.
-
-    With :math:`\ell^\pm_k = \log C'_k + \kappa_k \log((1 \pm t_k)/2)`, :math:`t_k = \nu_k^\top
-    x`, and :math:`(1 + t_k)/2 = b_k / 4`, :math:`(1 - t_k)/2 = a_k / 4` on the sphere, the
-    gradient is that of the :math:`\log(1 \pm t)` form,
-
-    .. math:: \nabla_x \log p = \sum_k \Big(\rho^+_k \frac{2\kappa_k}{b_k}
-              - \rho^-_k \frac{2 \kappa_k}{a_k}\Big) \nu_k,
-
-    with :math:`\rho^\pm_k` the posterior responsibilities of the halves (only :math:`+` without
-    ``antipodal``); a half with zero density contributes zero. Its tangential part is the
-    Riemannian gradient of :meth:`PowerSphericalMixture.component_log_prob`'s form.
-    """
-
-    @staticmethod
-    def forward(ctx, value: Tensor, mix: PowerSphericalMixture) -> Tensor:  # noqa: D102
-        kappa = mix.concentration
-        norm, locs_sq = mix._density_constants()
-        a, b = _gram_halves(value, mix.locs, locs_sq)
-        tiny = torch.finfo(value.dtype).tiny
-        # log1p near the mode keeps full precision where the density peaks.
-        log_plus = torch.where(
-            a < b, torch.log1p(-a.clamp(max=2.0) / 4.0), torch.log(b.clamp_min(tiny) / 4.0)
-        )
-        plus = norm + torch.where((b <= tiny) & (kappa > 0), -math.inf, kappa * log_plus)
-        if mix.antipodal:
-            log_minus = torch.where(
-                b < a, torch.log1p(-b.clamp(max=2.0) / 4.0), torch.log(a.clamp_min(tiny) / 4.0)
-            )
-            minus = norm + torch.where((a <= tiny) & (kappa > 0), -math.inf, kappa * log_minus)
-            # A two-term log-sum-exp is commutative in floating point: exact symmetry.
-            both = torch.logsumexp(torch.stack([plus, minus], -1), -1) - math.log(2.0)
-            lp = torch.logsumexp(both, -1)
-        else:
-            lp = torch.logsumexp(plus, -1)
-        if ctx.needs_input_grad[0]:
-            rho_plus = torch.exp(plus - lp.unsqueeze(-1) - (math.log(2.0) if mix.antipodal else 0))
-            coef = torch.where(rho_plus > 0, rho_plus * 2.0 * kappa / b.clamp_min(tiny), 0.0)
-            if mix.antipodal:
-                rho_minus = torch.exp(minus - lp.unsqueeze(-1) - math.log(2.0))
-                coef = coef - torch.where(
-                    rho_minus > 0, rho_minus * 2.0 * kappa / a.clamp_min(tiny), 0.0
-                )
-            grad = (coef.unsqueeze(-2) @ mix.locs).squeeze(-2)
-            ctx.save_for_backward(grad)
-            ctx.value_shape = value.shape
-        return lp
-
-    @staticmethod
-    def backward(ctx, grad_output: Tensor) -> tuple[Tensor, None]:  # noqa: D102
-        (grad,) = ctx.saved_tensors
-        return (grad_output.unsqueeze(-1) * grad).sum_to_size(ctx.value_shape), None

@@ -27,6 +27,7 @@ from sbi_manifold.distributions.constraints import (
     resolve_validate,
     without_validation,
 )
+from sbi_manifold.distributions.fused import fusable, fused_log_prob
 from sbi_manifold.manifolds import Euclidean, Manifold, Product, Sphere
 
 __all__ = ["ProductDistribution", "manifold_of"]
@@ -152,14 +153,42 @@ class ProductDistribution(Distribution):
         return self._join([d.rsample(sample_shape) for d in self.distributions], sample_shape)
 
     def log_prob(self, value: Tensor) -> Tensor:
-        """Sum of the factors' log densities, shape value.shape[:-1] (broadcast with batch)."""
+        """Sum of the factors' log densities, shape value.shape[:-1] (broadcast with batch).
+
+        When every factor computes its gradient with its value (:mod:`~sbi_manifold.
+        distributions.fused`: the library's mixtures and uniforms, with no parameter requiring a
+        gradient and no batch shape), the sum and its gradient come in one pass, one autograd
+        node for the whole product.
+        """
         if self._validate_args:
             self._validate_sample(value)
+        if self._fusable():
+            return fused_log_prob(value, self._value_and_grad)
         parts = self.split(value)
         # The product's support check covers every factor, with the sphere's tolerance of
         # this library (pyro's own is a few ulps): the factors do not check again.
         factors = self._unchecked_factors()
-        return sum(d.log_prob(p) for d, p in zip(factors, parts, strict=True))
+        total = factors[0].log_prob(parts[0])
+        for d, p in zip(factors[1:], parts[1:], strict=True):
+            total = total + d.log_prob(p)
+        return total
+
+    def _fusable(self) -> bool:
+        return all(not d.batch_shape and fusable(d) for d in self.distributions)
+
+    def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, Tensor | None]:
+        """Sum of the factors' log densities and, with ``need_grad``, the gradient (..., D)
+        (None where every factor's gradient is zero); see ``fused_log_prob``."""
+        parts = torch.split(value, self.dims, dim=-1)
+        total, grads = None, []
+        for d, p in zip(self.distributions, parts, strict=True):
+            lp, g = d._value_and_grad(p, need_grad)
+            total = lp if total is None else total + lp
+            grads.append(g)
+        if not need_grad or all(g is None for g in grads):
+            return total, None
+        full = [torch.zeros_like(p) if g is None else g for g, p in zip(grads, parts, strict=True)]
+        return total, torch.cat(full, -1)
 
     def _unchecked_factors(self) -> list[Distribution]:
         cached = getattr(self, "_unchecked", None)

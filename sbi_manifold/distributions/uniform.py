@@ -23,6 +23,7 @@ from torch import Tensor
 from torch.distributions import Distribution, constraints
 
 from sbi_manifold.distributions.constraints import resolve_validate, sphere
+from sbi_manifold.distributions.fused import fused_log_prob
 from sbi_manifold.manifolds import Euclidean, Sphere
 from sbi_manifold.utils.shapes import broadcast_shapes
 
@@ -96,8 +97,15 @@ class HypersphericalUniform(Distribution):
         """-log |S^(d-1)| at every point, shape broadcast of value.shape[:-1] and batch."""
         if self._validate_args:
             self._validate_sample(value)
+        return fused_log_prob(value, self._value_and_grad)
+
+    def _fusable(self) -> bool:
+        return True
+
+    def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, None]:
+        """The constant log density and a zero gradient (see ``fused_log_prob``)."""
         shape = broadcast_shapes(value.shape[:-1], self.batch_shape)
-        return (_zero_like_sum(value) - self.log_surface_area()).expand(shape)
+        return value.new_full(shape, -self.log_surface_area()), None
 
     def entropy(self) -> Tensor:
         return torch.full(
@@ -205,9 +213,25 @@ class UniformBox(Distribution):
         """-sum log(high - low) inside the box, -inf outside; shape value.shape[:-1] (broadcast)."""
         if self._validate_args:
             self._validate_sample(value)
+        if self._fusable():
+            return fused_log_prob(value, self._value_and_grad)
         inside = ((value >= self.low) & (value <= self.high)).all(-1)
         inner = _zero_like_sum(value) - torch.log(self.high - self.low).sum(-1)
         return torch.where(inside, inner, -math.inf)
+
+    def _fusable(self) -> bool:
+        return not (self.low.requires_grad or self.high.requires_grad)
+
+    def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, None]:
+        """-log volume inside the box, -inf outside, and a zero gradient (see
+        ``fused_log_prob``); the log volume is computed once per set of bounds."""
+        key = tuple((id(t), t._version) for t in (self.low, self.high))
+        cached = getattr(self, "_volume_cache", None)
+        if cached is None or cached[0] != key:
+            cached = (key, -torch.log(self.high - self.low).sum(-1))
+            self._volume_cache = cached
+        inside = ((value >= self.low) & (value <= self.high)).all(-1)
+        return torch.where(inside, cached[1].to(value.dtype), -math.inf), None
 
     def entropy(self) -> Tensor:
         return torch.log(self.high - self.low).sum(-1)

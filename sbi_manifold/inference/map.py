@@ -63,6 +63,7 @@ network's forward and backward pass and the prior's density; see the benchmark's
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -271,8 +272,18 @@ def riemannian_map(
     if box is not None and box[0].shape[1] > 1:
         box = tuple(_gather_rows(b.expand(init.shape[0], -1, -1), kept) for b in box)
 
-    steps = _geoopt_steps if backend == "geoopt" else _block_steps
-    best_x, history = steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter)
+    if backend == "geoopt":
+        best_x, history = _geoopt_steps(
+            fn, manifold, x, box, rates, optimizer, betas, eps, num_iter
+        )
+    else:
+        # The block steps run on the (B K, D) matrix of all starts; one problem's objective
+        # takes it as it is, without reshaping nodes in its graph.
+        b, k, d = x.shape
+        flat_fn = objective if not batched else (lambda t: objective(t.view(b, k, d)).reshape(-1))
+        best_x, history = _block_steps(
+            flat_fn, manifold, x, box, rates, optimizer, betas, eps, num_iter
+        )
     points = project_box(manifold.projx(best_x), box)
     values = _finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
     order = torch.argsort(values, dim=-1, descending=True)
@@ -356,21 +367,42 @@ def _geoopt_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
 
 
 def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
-    """The same steps written on whole (B, K, D) tensors with the product's block geometry
-    (:class:`~sbi_manifold.manifolds.BlockGeometry`); Adam's second moment is per coordinate."""
+    """The same steps written on whole tensors with the product's block geometry
+    (:class:`~sbi_manifold.manifolds.BlockGeometry`); Adam's second moment is per coordinate.
+
+    ``fn`` maps the (B K, D) matrix of all starts to (B K,) values; ``x`` is (B, K, D). The
+    loop has about 35 tensor operations per step besides the objective, mostly in place and
+    with no Python number inside a tensor operation (each costs a conversion): at ten points a
+    step's time is their dispatch. Returns the best iterate of every start (B, K, D) and the
+    per-step best values (B, K).
+    """
     geo = geometry(manifold)
     sgd = optimizer == "sgd"
-    scale = torch.ones(x.shape[:-1] + (1,), dtype=x.dtype, device=x.device)
-    lr = factor_row(manifold, rates, x.dtype).to(x.device)
+    shape = x.shape
+    flat_shape = (shape[0] * shape[1], shape[2])
+    x = x.detach().reshape(flat_shape).clone()
+    lr = factor_row(manifold, rates, x.dtype).to(x.device).expand(flat_shape).clone()
+    if box is not None:
+        low, high = (b.expand(shape).reshape(flat_shape) for b in box)
     m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
+    ones, zero = torch.ones_like(x), x.new_zeros(())
 
-    def evaluate(points: Tensor) -> tuple[Tensor, Tensor]:
-        points = points.detach().requires_grad_(True)
+    def evaluate(points: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+        """Objective (B K,), its gradient (B K, D), zero where the value is not finite, and the
+        mask of non-finite values (None when all are finite, the usual case, checked on their
+        sum so that the graph needs no masking node)."""
+        points.requires_grad_(True)
         val = fn(points)
-        (grad,) = torch.autograd.grad(_finite_or(val, 0.0).sum(), points)
-        return val.detach(), torch.nan_to_num(grad, nan=0.0, posinf=0.0, neginf=0.0)
+        total = val.sum()
+        bad = None
+        if not math.isfinite(total.item()):
+            bad = ~torch.isfinite(val)
+            total = torch.where(bad, zero, val).sum()
+        (grad,) = torch.autograd.grad(total, points)
+        return val.detach(), torch.nan_to_num_(grad, nan=0.0, posinf=0.0, neginf=0.0), bad
 
-    val, grad = evaluate(x)
+    val, grad, _ = evaluate(x)
+    x = x.detach()
     best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
     history = [best_v]
     b1, b2 = betas
@@ -378,31 +410,41 @@ def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
         for t in range(1, num_iter + 1):
             rgrad = geo.proju(x, grad)
             if sgd:
-                direction = rgrad
+                step = rgrad * lr
             else:
-                m1 = b1 * m1 + (1 - b1) * rgrad
-                m2 = b2 * m2 + (1 - b2) * rgrad * rgrad
-                direction = (m1 / (1 - b1**t)) / ((m2 / (1 - b2**t)).sqrt() + eps)
-                direction = geo.proju(x, direction)
-            new = project_box(geo.expmap(x, lr * scale * direction), box)
+                m1.lerp_(rgrad, 1.0 - b1)
+                m2.lerp_(rgrad * rgrad, 1.0 - b2)
+                # lr (m1 / c1) / (sqrt(m2 / c2) + eps) = lr (sqrt(c2) / c1) m1 / (sqrt(m2) +
+                # eps sqrt(c2)), c_i = 1 - b_i^t the bias corrections.
+                root_c2 = math.sqrt(1.0 - b2**t)
+                denom = m2.sqrt().add_(ones, alpha=eps * root_c2)
+                step = torch.addcdiv(zero, m1, denom, value=root_c2 / (1.0 - b1**t))
+                step = geo.proju(x, step.mul_(lr))
+            new = geo.expmap(x, step)
+            if box is not None:
+                new = torch.clamp(new, low, high)
             with torch.enable_grad():
-                new_val, new_grad = evaluate(new)
-            bad = ~torch.isfinite(new_val)
+                new_val, new_grad, bad = evaluate(new)
+            new = new.detach()
             if sgd:
-                bad = bad | (new_val < val)
-            if bad.any():
-                new = torch.where(bad[..., None], x, new)
+                # Fixed-length steps overshoot where the objective is steep: a step that
+                # lowers the objective is undone and that start's step halved.
+                worse = new_val < val
+                bad = worse if bad is None else bad | worse
+            if bad is not None and bad.any():
+                new = torch.where(bad[:, None], x, new)
                 new_val = torch.where(bad, val, new_val)
-                new_grad = torch.where(bad[..., None], grad, new_grad)
-                scale = torch.where(bad[..., None], 0.5 * scale, scale)
+                new_grad = torch.where(bad[:, None], grad, new_grad)
+                lr = torch.where(bad[:, None], 0.5 * lr, lr)
             x, val, grad = new, new_val, new_grad
             if not sgd:
                 m1 = geo.proju(x, m1)  # vector transport by projection
             improved = val > best_v
-            best_x = torch.where(improved[..., None], x, best_x)
-            best_v = torch.where(improved, val, best_v)
+            best_x = torch.where(improved[:, None], x, best_x)
+            best_v = torch.maximum(best_v, val)
             history.append(best_v)
-    return best_x, history
+    history = [h.reshape(shape[:2]) for h in history]
+    return best_x.reshape(shape), history
 
 
 def _split_box(manifold: Manifold, box: Bounds) -> list[Bounds | None]:

@@ -7,13 +7,14 @@ Quaternion())`` holds 7 numbers (x, y, z, qw, qx, qy, qz); its distance is
 :class:`BlockGeometry` applies ``proju``, ``expmap`` and ``projx`` of a product of Euclidean
 and sphere factors without splitting the tensor into factors: with the (D, F) indicator matrix
 :math:`B` of the sphere factors' coordinates, per-factor inner products are
-:math:`((x \odot u) B) B^\top` (zero on Euclidean coordinates), so
+:math:`(x \odot u) B B^\top` (zero on Euclidean coordinates; one matrix product with
+:math:`S = B B^\top`), so
 
 .. math::
 
     P_x u = u - ((x \odot u) B B^\top) \odot x, \qquad
     \exp_x(u) = \cos(n) \odot x + \operatorname{sinc}(n) \odot u,\quad
-    n = \sqrt{(u \odot u) B}\, B^\top,
+    n = \sqrt{(u \odot u) B B^\top},
 
 which is the flat step :math:`x + u` where :math:`n = 0`, i.e. on Euclidean coordinates. The
 inner loops of MAP and MCMC use it (:meth:`Product.block_geometry`).
@@ -21,6 +22,7 @@ inner loops of MAP and MCMC use it (:meth:`Product.block_geometry`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import geoopt
@@ -132,12 +134,17 @@ def factor_row(manifold: Manifold, values: Sequence[float], dtype: torch.dtype) 
 
 
 class BlockGeometry:
-    """``proju``, ``expmap`` and ``projx`` of a product of Euclidean and sphere factors on
-    whole (N, D) tensors (see the module docstring for the mathematics).
+    r"""``proju``, ``expmap`` and ``projx`` of a product of Euclidean and sphere factors on
+    whole (..., D) tensors (see the module docstring for the mathematics).
 
     Args:
         manifold: a product of :class:`Euclidean` and :class:`Sphere` factors (quaternions
             included), or one such factor.
+
+    One (D, D) matrix :math:`S = B B^\top` (1 where two coordinates lie in the same sphere
+    factor) turns per-coordinate products into per-factor sums spread back over the factor's
+    coordinates, :math:`(x \odot u) S`, in one matrix product; a step costs about a dozen tensor
+    operations whatever the number of factors.
     """
 
     def __init__(self, manifold: Manifold) -> None:
@@ -154,39 +161,56 @@ class BlockGeometry:
             start += f.D
         self.has_sphere = bool(cols)
         self.block = torch.stack(cols, 1) if cols else torch.zeros(manifold.D, 0)
-        self.block_t = self.block.T.contiguous()
+        self.same = self.block @ self.block.T
         self.flat = (1.0 - self.block.sum(1)).reshape(1, -1)
+        self._cache: dict = {}
 
     @staticmethod
     def supports(manifold: Manifold) -> bool:
         """Whether every factor is Euclidean or a sphere."""
         return all(isinstance(f, (Sphere, Euclidean)) for f in manifold.factors)
 
-    def _spread(self, per_factor: Tensor) -> Tensor:
-        return per_factor @ self.block_t.to(per_factor)
+    def _constants(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """(S, flat, 1/pi) in x's dtype and on its device, made once per (dtype, device)."""
+        key = (x.dtype, x.device)
+        found = self._cache.get(key)
+        if found is None:
+            found = (
+                self.same.to(x),
+                self.flat.to(x),
+                torch.tensor(1.0 / math.pi, dtype=x.dtype, device=x.device),
+            )
+            self._cache[key] = found
+        return found
 
-    def _sum(self, v: Tensor) -> Tensor:
-        return v @ self.block.to(v)
+    def factor_sum(self, v: Tensor) -> Tensor:
+        """Per-factor sums of v (..., D) over each sphere factor's coordinates, spread back over
+        them; zero on Euclidean coordinates."""
+        return v @ self._constants(v)[0]
 
     def proju(self, x: Tensor, u: Tensor) -> Tensor:
-        """Tangent projection of u (N, D) at x (N, D)."""
+        """Tangent projection of u (..., D) at x (..., D)."""
         if not self.has_sphere:
             return u
-        return u - self._spread(self._sum(x * u)) * x
+        return torch.addcmul(u, self.factor_sum(x * u), x, value=-1.0)
 
     def projx(self, x: Tensor) -> Tensor:
-        """Normalise the sphere factors of x (N, D)."""
+        """Normalise the sphere factors of x (..., D)."""
         if not self.has_sphere:
             return x
-        return x / (self._spread(self._sum(x * x).sqrt()) + self.flat.to(x))
+        same, flat, _ = self._constants(x)
+        if x.dim() == 2:
+            return x * torch.rsqrt(torch.addmm(flat, x * x, same))
+        return x * torch.rsqrt((x * x) @ same + flat)
 
     def expmap(self, x: Tensor, u: Tensor) -> Tensor:
-        """Exponential map of tangent vectors u (N, D) at x (N, D)."""
+        """Exponential map of tangent vectors u (..., D) at x (..., D)."""
         if not self.has_sphere:
             return x + u
-        n = self._spread(self._sum(u * u).sqrt())
-        n_safe = n.clamp_min(1e-12)
-        return self.projx(torch.cos(n) * x + (torch.sin(n_safe) / n_safe) * u)
+        same, _, inv_pi = self._constants(x)
+        n = ((u * u) @ same).sqrt_()
+        # sin(n) / n = sinc(n / pi), 1 at n = 0 (the Euclidean coordinates): x + u there.
+        return self.projx(torch.addcmul(torch.cos(n) * x, torch.sinc(n * inv_pi), u))
 
 
 def geometry(manifold: Manifold) -> BlockGeometry | Manifold:
