@@ -482,3 +482,83 @@ def _check_points_raise() -> None:
     ]:
         with pytest.raises(ValueError, match="support"):
             dist.log_prob(bad)
+
+
+# ---- one-pass value and gradient (the MAP's inner loop) ----------------------------------------
+
+
+@pytest.mark.parametrize("antipodal", [True, False])
+@pytest.mark.parametrize("kappa", [0.0, 0.5, 1.0, 8.0, "mixed", 60.0, 1e3])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_one_pass_mixture_matches_the_component_form(antipodal, kappa, dtype) -> None:
+    """Value and Riemannian gradient of the one-pass density (power form for antipodal
+    mixtures with 1 <= kappa <= 60, logarithms otherwise) against autograd through the
+    component densities, at random points, at the modes and at the antipodes."""
+    torch.manual_seed(0)
+    locs = _unit(20, 4, dtype=dtype)
+    weights = torch.rand(20, dtype=dtype)
+    weights = weights / weights.sum()
+    k = torch.linspace(1.0, 50.0, 20, dtype=dtype) if kappa == "mixed" else float(kappa)
+    mix = PowerSphericalMixture(locs, k, weights, antipodal=antipodal)
+    power = antipodal and kappa in (1.0, 8.0, "mixed", 60.0)
+    assert (mix._power_constants(dtype) is not None) == power
+    x = torch.cat([_unit(300, 4, dtype=dtype), locs, -locs, mix.sample((100,)).to(dtype)])
+    x = x / x.norm(dim=-1, keepdim=True)
+    xa, xb = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    lp = mix.log_prob(xa)
+    lp.sum().backward()
+    ref = torch.logsumexp(torch.log(mix.weights) + mix.component_log_prob(xb), -1)
+    ref.sum().backward()
+    assert torch.equal(torch.isfinite(lp), torch.isfinite(ref)) and torch.isfinite(xa.grad).all()
+    fin = torch.isfinite(ref)
+    scale = 1.0 if kappa != 1e3 else 1e3
+    tol = (1e-5 if dtype == torch.float32 else 1e-12) * scale
+    # At x = nu a half with kappa < 1 is (1 - t)^kappa with 1 - t ~ eps instead of exactly 0.
+    val_tol = tol if dtype == torch.float32 or kappa != 0.5 else 1e-9
+    torch.testing.assert_close(lp[fin], ref[fin], atol=val_tol, rtol=0)
+    # Riemannian gradients away from the modes and antipodes (kappa < 1 is singular there).
+    rows = torch.cat([torch.arange(300), torch.arange(340, 440)])
+    ga, gb = _tangential(x, xa.grad)[rows], _tangential(x, xb.grad)[rows]
+    torch.testing.assert_close(ga, gb, atol=tol * 30, rtol=1e-4 if dtype == torch.float32 else 0)
+    if antipodal:
+        assert torch.equal(mix.log_prob(x), mix.log_prob(-x))
+
+
+def test_one_pass_paths_are_taken_only_for_constant_parameters() -> None:
+    """A mixture whose parameters need gradients goes through autograd (and gets them); a prior
+    gets one autograd node for its value and gradient."""
+    locs = _unit(5, 4).requires_grad_(True)
+    mix = PowerSphericalMixture(locs, 8.0, antipodal=True)
+    mix.log_prob(_unit(7, 4)).sum().backward()
+    assert locs.grad is not None and locs.grad.abs().sum() > 0
+    prior = ProductDistribution(
+        [
+            UniformBox(-torch.ones(3), torch.ones(3)),
+            PowerSphericalMixture(_unit(5, 4), 8.0, antipodal=True),
+        ]
+    )
+    theta = prior.sample((6,)).requires_grad_(True)
+    lp = prior.log_prob(theta)
+    assert type(lp.grad_fn).__name__ == "_FusedLogProbBackward"
+    (grad,) = torch.autograd.grad(lp.sum(), theta)
+    assert torch.equal(grad[:, :3], torch.zeros(6, 3)) and grad[:, 3:].abs().sum() > 0
+    parts = prior.distributions
+    ref = theta.detach().clone().requires_grad_(True)
+    total = parts[0].log_prob(ref[:, :3]) + torch.logsumexp(
+        torch.log(parts[1].weights) + parts[1].component_log_prob(ref[:, 3:]), -1
+    )
+    (ref_grad,) = torch.autograd.grad(total.sum(), ref)
+    torch.testing.assert_close(lp, total, atol=1e-5, rtol=0)
+    q = theta.detach()[:, 3:]
+    torch.testing.assert_close(
+        _tangential(q, grad[:, 3:]), _tangential(q, ref_grad[:, 3:]), atol=1e-5, rtol=1e-4
+    )
+    # Under no_grad no node is made; outside the box the density is -inf, NaN is outside too.
+    with torch.no_grad():
+        assert prior.log_prob(theta).grad_fn is None
+    box = UniformBox(-torch.ones(2), torch.ones(2), validate_args=False)
+    pts = torch.tensor([[1.0, -1.0], [1.0001, 0.0], [float("nan"), 0.0]], requires_grad=True)
+    lp_box = box.log_prob(pts)
+    assert lp_box[0] == -math.log(4.0) and lp_box[1:].eq(-math.inf).all()
+    (g,) = torch.autograd.grad(lp_box[0], pts)
+    assert torch.equal(g, torch.zeros(3, 2))

@@ -185,7 +185,8 @@ class PowerSphericalMixture(Distribution):
         contiguous; the transposed locations (*batch, d, K); the mask ``kappa == 0`` (None when
         no concentration is zero); and 0-d tensors 1/2 and 1 (a Python number in a tensor
         operation costs a conversion per call)."""
-        key = tuple((id(t), t._version) for t in (self.locs, self.concentration, self.weights))
+        locs, kappa, weights = self.locs, self.concentration, self.weights
+        key = (id(locs), locs._version, id(kappa), kappa._version, id(weights), weights._version)
         cached = getattr(self, "_constants_cache", None)
         if cached is None or cached[0] != key:
             c = _log_normalizer_half(self.concentration, self.dim) + torch.log(self.weights)
@@ -204,6 +205,36 @@ class PowerSphericalMixture(Distribution):
             self._constants_cache = cached
         return cached[1:]
 
+    def _power_constants(self, dtype: torch.dtype) -> tuple | None:
+        """Constants of :func:`_antipodal_power_form` for an antipodal mixture without batch
+        shape, or None where that form does not apply (a concentration below 1, or above
+        :data:`POWER_FORM_MAX_CONCENTRATION` for ``dtype``)."""
+        locs, kappa, weights = self.locs, self.concentration, self.weights
+        key = (id(locs), locs._version, id(kappa), kappa._version, id(weights), weights._version)
+        cached = getattr(self, "_power_cache", None)
+        if cached is None or cached[0] != key or cached[1] != dtype:
+            c, kappa, locs_t = self._density_constants()[:3]
+            limit = POWER_FORM_MAX_CONCENTRATION.get(dtype, 0.0)
+            applies = self.antipodal and locs.dim() == 2 and dtype == locs.dtype
+            if not applies or not bool(((kappa >= 1) & (kappa <= limit)).all()):
+                constants = None
+            else:
+                top = c.max()
+                w = torch.exp(c - top)
+                constants = (
+                    locs_t,
+                    kappa,
+                    kappa - 1.0,
+                    w,
+                    (w * kappa * 0.5).unsqueeze(-1) * locs,
+                    top,
+                    locs.new_tensor(0.5),
+                    locs.new_tensor(1.0),
+                )
+            cached = (key, dtype, constants)
+            self._power_cache = cached
+        return cached[2]
+
     def log_prob(self, value: Tensor) -> Tensor:
         """Log density at points ``value`` (..., d) broadcastable with the batch.
 
@@ -219,7 +250,11 @@ class PowerSphericalMixture(Distribution):
         return fused_log_prob(value, self._value_and_grad)
 
     def _fusable(self) -> bool:
-        return not any(t.requires_grad for t in (self.locs, self.concentration, self.weights))
+        return not (
+            self.locs.requires_grad
+            or self.concentration.requires_grad
+            or self.weights.requires_grad
+        )
 
     def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, Tensor | None]:
         r"""log p(x) and, with ``need_grad``, its gradient in x, in one pass.
@@ -252,6 +287,9 @@ class PowerSphericalMixture(Distribution):
         Returns:
             log p of the broadcast shape (...,), and the gradient (..., d) or None.
         """
+        power = self._power_constants(value.dtype)
+        if power is not None:
+            return _antipodal_power_form(value, power, need_grad)
         c, kappa, locs_t, zero, half_t, one = self._density_constants()
         if locs_t.dim() == 2:
             t = value @ locs_t
@@ -326,3 +364,40 @@ class PowerSphericalMixture(Distribution):
         ) * (1.0 - mu2)
         second = (self.weights.unsqueeze(-1) * second).sum(-2)
         return second - self.mean**2
+
+
+#: Largest concentration for which :func:`_antipodal_power_form` is used, per dtype: the
+#: density of every component is at least 2^-kappa times its weight there, far above the
+#: smallest normal number, so the sum of powers neither underflows nor loses precision.
+POWER_FORM_MAX_CONCENTRATION = {torch.float32: 60.0, torch.float64: 500.0}
+
+
+def _antipodal_power_form(value: Tensor, constants: tuple, need_grad: bool) -> tuple:
+    r"""log p and its gradient for an antipodal mixture with concentrations in [1, 60] (float32),
+    in powers rather than logarithms (about 18 tensor operations instead of 30).
+
+    With :math:`s_k = |\nu_k^\top x|`, :math:`b^\pm_k = (1 \pm s_k) / 2` and
+    :math:`w'_k = \exp(c_k - \max_j c_j)`,
+
+    .. math:: \log p = \max_j c_j + \log \sum_k w'_k \big((b^+_k)^{\kappa_k}
+              + (b^-_k)^{\kappa_k}\big), \qquad
+              \nabla_x \log p = \frac{\sum_k w'_k \tfrac{\kappa_k}{2}
+              \operatorname{sign}(t_k) \big((b^+_k)^{\kappa_k - 1} - (b^-_k)^{\kappa_k - 1}\big)
+              \nu_k}{\sum_k w'_k \big((b^+_k)^{\kappa_k} + (b^-_k)^{\kappa_k}\big)}.
+
+    :math:`b^+ \ge 1/2`, so the sum is at least :math:`2^{-\kappa}`; :math:`b^- = 1 - b^+` is
+    exact; :math:`\kappa \ge 1` keeps the gradient's powers finite at :math:`b^- = 0`. As in
+    the logarithmic form, x enters through :math:`|t_k|` only: :math:`p(x) = p(-x)` bit for
+    bit.
+    """
+    locs_t, kappa, kappa_m1, w, grad_locs, top, half_t, one = constants
+    t = value @ locs_t
+    s = t.abs().clamp_max_(1.0)
+    b_plus = torch.add(half_t, s, alpha=0.5)
+    b_minus = one - b_plus
+    density = b_plus.pow(kappa).add_(b_minus.pow(kappa)) @ w
+    lp = torch.log(density).add_(top)
+    if not need_grad:
+        return lp, None
+    slope = b_plus.pow(kappa_m1).sub_(b_minus.pow(kappa_m1)).mul_(torch.sign(t))
+    return lp, (slope @ grad_locs).div_(density.unsqueeze(-1))

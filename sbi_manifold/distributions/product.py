@@ -174,7 +174,10 @@ class ProductDistribution(Distribution):
         return total
 
     def _fusable(self) -> bool:
-        return all(not d.batch_shape and fusable(d) for d in self.distributions)
+        for d in self.distributions:
+            if d.batch_shape or not fusable(d):
+                return False
+        return True
 
     def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, Tensor | None]:
         """Sum of the factors' log densities and, with ``need_grad``, the gradient (..., D)

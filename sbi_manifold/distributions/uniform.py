@@ -225,13 +225,16 @@ class UniformBox(Distribution):
     def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, None]:
         """-log volume inside the box, -inf outside, and a zero gradient (see
         ``fused_log_prob``); the log volume is computed once per set of bounds."""
-        key = tuple((id(t), t._version) for t in (self.low, self.high))
+        low, high = self.low, self.high
+        key = (id(low), low._version, id(high), high._version, value.dtype)
         cached = getattr(self, "_volume_cache", None)
         if cached is None or cached[0] != key:
-            cached = (key, -torch.log(self.high - self.low).sum(-1))
+            neg_log_volume = -torch.log(high - low).sum(-1).to(value.dtype)
+            cached = (key, neg_log_volume, torch.full_like(neg_log_volume, -math.inf))
             self._volume_cache = cached
-        inside = ((value >= self.low) & (value <= self.high)).all(-1)
-        return torch.where(inside, cached[1].to(value.dtype), -math.inf), None
+        # clamp(x) == x exactly inside the closed box (and never for NaN).
+        inside = (torch.clamp(value, low, high) == value).all(-1)
+        return torch.where(inside, cached[1], cached[2]), None
 
     def entropy(self) -> Tensor:
         return torch.log(self.high - self.low).sum(-1)
