@@ -70,5 +70,8 @@ def test_network_refuses_an_embedding_whose_volumes_it_no_longer_holds():
 def test_a_saved_configuration_without_the_field_has_no_hand_view():
     values = GraspNetworkConfig().to_dict()
     del values["hand_view"]
-    assert GraspNetworkConfig.from_dict(values).hand_view is False
-    assert GraspNetworkConfig().hand_view is True
+    assert GraspNetworkConfig.from_dict(values).hand_view is None
+    assert GraspNetworkConfig().hand_view == (6, 4, 6)
+    values["hand_view"] = [3, 2, 3]  # as read back from JSON
+    assert GraspNetworkConfig.from_dict(values).hand_view == (3, 2, 3)
+    assert len(GraspRatioNetwork(GraspNetworkConfig.from_dict(values)).lattice) == 18

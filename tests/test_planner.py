@@ -79,6 +79,8 @@ def test_plan_from_tsdf_equals_plan_from_the_scene(planner, scene):
     np.testing.assert_allclose(a.h, b.h, atol=1e-6)
     with pytest.raises(ValueError, match="40"):
         planner.plan_from_tsdf(np.ones((20, 20, 20), dtype=np.float32))
+    with pytest.raises(ValueError, match="cube"):
+        planner.plan_from_tsdf(scene.tsdf, origin=(-0.2, -0.15, 0.0))
 
 
 def test_member_scores_are_ordered(planner, scene):

@@ -88,9 +88,9 @@ class GraspNetworkConfig:
         embedding_features: size of the voxel embedding e(V).
         hidden_features, num_hidden: the head's fully connected layers (2 x 256).
         quaternion_features: ``"outer"`` (10 sign-invariant numbers) or ``"raw"`` (q itself).
-        hand_view: also feed the head the TSDF at the default lattice of points in the grasp
-            frame (:mod:`simulators.grasping.hand_view`); a model saved without the field
-            has none.
+        hand_view: points per axis of the lattice in the grasp frame at which the head also
+            reads the TSDF (:mod:`simulators.grasping.hand_view`; its extent is that of
+            ``DEFAULT_LATTICE``), or None for no hand view (a model saved without the field).
         workspace_size: side l of the TSDF cube (m), to scale positions.
         prior: the prior whose position box rescales h.
     """
@@ -102,7 +102,7 @@ class GraspNetworkConfig:
     hidden_features: int = 256
     num_hidden: int = 2
     quaternion_features: str = "outer"
-    hand_view: bool = True
+    hand_view: tuple[int, int, int] | None = DEFAULT_LATTICE[0]
     workspace_size: float = 0.30
     prior: PriorConfig = field(default_factory=PriorConfig)
 
@@ -125,7 +125,8 @@ class GraspNetworkConfig:
         values["channels"] = tuple(values["channels"])
         values["kernels"] = tuple(values["kernels"])
         values["prior"] = PriorConfig.from_dict(values.get("prior", {}))
-        values.setdefault("hand_view", False)
+        view = values.get("hand_view")
+        values["hand_view"] = None if view is None else tuple(int(n) for n in view)
         return cls(**values)
 
 
@@ -184,9 +185,10 @@ class GraspRatioNetwork(RatioEstimator):
         q_size = 10 if config.quaternion_features == "outer" else 4
         self._scene_size = config.embedding_features + 5
         self._q_size = q_size
-        view = len(lattice_points(*DEFAULT_LATTICE)) if config.hand_view else 0
+        lattice = lattice_points(config.hand_view or (1, 1, 1), *DEFAULT_LATTICE[1:])
+        view = len(lattice) if config.hand_view else 0
         head_in = self._scene_size + 1 + 6 + 3 + q_size + view
-        self.register_buffer("lattice", lattice_points(*DEFAULT_LATTICE), persistent=False)
+        self.register_buffer("lattice", lattice, persistent=False)
         self._volumes: OrderedDict[int, Tensor] = OrderedDict()
         layers: list[nn.Module] = []
         for _ in range(config.num_hidden):

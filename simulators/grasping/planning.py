@@ -51,7 +51,7 @@ from sbi_manifold.inference.map import riemannian_map
 from simulators.grasping.context import grasp_manifold, pack_context
 from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.model import top_down_quaternion
-from simulators.grasping.network import GraspNetworkConfig, load_model
+from simulators.grasping.network import WORKSPACE_ORIGIN, GraspNetworkConfig, load_model
 from simulators.grasping.objective import DrawCache, PlanningPrior
 from simulators.grasping.perception.tsdf import TSDFVolume
 from simulators.grasping.prior import ContextGraspPrior
@@ -276,6 +276,12 @@ class GraspPlanner:
         n = self.network_config.resolution
         if volume.resolution != n:
             raise ValueError(f"the model takes a {n}^3 TSDF, got {volume.resolution}^3")
+        side = self.network_config.workspace_size
+        if abs(volume.size - side) > 1e-9 or not np.allclose(volume.origin, WORKSPACE_ORIGIN):
+            raise ValueError(
+                f"the model works on the {side} m cube with lower corner {WORKSPACE_ORIGIN}, got "
+                f"a {volume.size} m cube at {tuple(volume.origin.tolist())}"
+            )
         return self.plan_context(tsdf_context(volume), method, seed)
 
     def plan_context(self, context: Tensor, method: str, seed: int) -> PlannedGrasp:
