@@ -82,6 +82,27 @@ def test_mcmc_pose_matches_the_reference_on_both_factors():
     assert len(info.factor_step_sizes) == 2
 
 
+def test_short_many_chain_mcmc_matches_the_exact_posteriors():
+    """100 chains started from SIR draws, 100 warm-up steps, thin 3 (130 steps in all, the
+    setting benchmarks/map_speed.py times against the 0.1 s target): still the exact
+    posteriors, within the error of as many independent draws."""
+    fast = dict(method="mcmc", num_chains=100, warmup=100, thin=3)
+    task = DirectionTask(concentration=10.0)
+    _, x = task.sample_joint(3, seed=10)
+    errors = []
+    for i in range(3):
+        samples = _posterior(task).sample((2000,), x[i], seed=11 + i, **fast)
+        assert _on_manifold(task.manifold, samples)
+        errors.append(float((samples @ x[i]).mean()) - 0.8333)
+    # sd(theta . x) = 0.2 under PS(x, 10): 0.0045 per estimate from 2000 independent draws.
+    assert max(abs(e) for e in errors) < 0.015
+    rot = RotationTask()
+    _, xr = rot.sample_joint(1, seed=2)
+    samples = _posterior(rot).sample((2000,), xr[0], seed=3, **fast)
+    ref = rot.reference_posterior(xr[0], 20_000, seed=4)
+    assert (_quat_moment(samples) - _quat_moment(ref)).abs().max() < 0.03
+
+
 def test_sir_direction_matches_reference_and_reports_ess():
     task = DirectionTask(concentration=10.0)
     _, x = task.sample_joint(1, seed=8)

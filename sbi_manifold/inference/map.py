@@ -289,7 +289,9 @@ def riemannian_map(
     order = torch.argsort(values, dim=-1, descending=True)
     points, values = _gather_rows(points, order), values.gather(1, order)
     _check_on_manifold(manifold, points)
-    history_t = torch.stack(history, -1).max(-2).values
+    if isinstance(history, list):  # geoopt's steps: one (B, K) tensor per step
+        history = torch.stack(history, -1)
+    history_t = history.max(-2).values
     result = MAPResult(points[:, 0], values[:, 0], points, values, history_t)
     if not batched:
         result = MAPResult(*(t[0] for t in (result.point, result.value, result.points,
@@ -374,7 +376,7 @@ def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
     loop has about 35 tensor operations per step besides the objective, mostly in place and
     with no Python number inside a tensor operation (each costs a conversion): at ten points a
     step's time is their dispatch. Returns the best iterate of every start (B, K, D) and the
-    per-step best values (B, K).
+    running best value of every start after each step (B, K, num_iter + 1).
     """
     geo = geometry(manifold)
     sgd = optimizer == "sgd"
@@ -403,8 +405,10 @@ def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
 
     val, grad, _ = evaluate(x)
     x = x.detach()
-    best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
-    history = [best_v]
+    # NaN or +inf starts count as -inf: a step from them is kept if it reaches a finite value.
+    val = _finite_or(val, float("-inf"))
+    # Every iterate and value is kept (a few kB); the best of each start is picked at the end.
+    iterates, values = [x], [val]
     b1, b2 = betas
     with torch.no_grad():
         for t in range(1, num_iter + 1):
@@ -439,11 +443,12 @@ def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
             x, val, grad = new, new_val, new_grad
             if not sgd:
                 m1 = geo.proju(x, m1)  # vector transport by projection
-            improved = val > best_v
-            best_x = torch.where(improved[:, None], x, best_x)
-            best_v = torch.maximum(best_v, val)
-            history.append(best_v)
-    history = [h.reshape(shape[:2]) for h in history]
+            iterates.append(x)
+            values.append(val)
+        values_t = torch.stack(values)  # (T + 1, B K)
+        first_best = values_t.argmax(0)  # the first maximum: the earliest best iterate
+        best_x = torch.stack(iterates)[first_best, torch.arange(x.shape[0], device=x.device)]
+        history = values_t.cummax(0).values.T.reshape(*shape[:2], -1)
     return best_x.reshape(shape), history
 
 

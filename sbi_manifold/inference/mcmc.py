@@ -190,12 +190,13 @@ def metropolis(
                 f"step_size must hold one value per factor ({len(manifold.factors)}), got "
                 f"{len(sigmas)}"
             )
-    sigma = factor_row(manifold, sigmas, init.dtype)
+    sigma = factor_row(manifold, sigmas, init.dtype).to(init.device)
     chains = init.shape[0]
     per_chain = math.ceil(num_samples / chains)
     total = warmup + per_chain * thin
     use_grad = method == "mala"
     geo = geometry(manifold)
+    dtype, device = init.dtype, init.device
 
     def evaluate(points: Tensor) -> tuple[Tensor, Tensor | None]:
         if not use_grad:
@@ -212,24 +213,28 @@ def metropolis(
     lp, grad = evaluate(x)
     if not torch.isfinite(lp).all():
         raise ValueError("log_prob must be finite at every initial point")
-    log_s = torch.zeros(chains, 1, dtype=x.dtype)
-    accepted = torch.zeros(chains, dtype=x.dtype)
+    log_s = torch.zeros(chains, 1, dtype=dtype, device=device)
+    accepted = torch.zeros(chains, dtype=dtype, device=device)
     kept = []
+    # About 25 tensor operations per step besides log_prob (random walk), no Python number
+    # inside a tensor operation: the scale is fixed after warm-up and computed once.
+    scale = sigma * log_s.exp()
+    h = scale * scale
     for t in range(total):
-        h = (sigma * log_s.exp()) ** 2
         # An isotropic ambient Gaussian projected on the tangent space is isotropic there.
-        xi = torch.randn(x.shape, generator=generator, dtype=x.dtype)
-        noise = geo.proju(x, xi) * h.sqrt()
-        drift = 0.5 * h * grad if use_grad else 0.0
-        y = geo.expmap(x, drift + noise)
+        xi = torch.randn(x.shape, generator=generator, dtype=dtype, device=device)
+        step = geo.proju(x, xi).mul_(scale)
+        if use_grad:
+            step = torch.addcmul(step, h, grad, value=0.5)
+        y = geo.expmap(x, step)
         lp_y, grad_y = evaluate(y)
         log_alpha = lp_y - lp
         if use_grad:
-            fwd = _sphere_logmap(manifold, x, y) - 0.5 * h * grad
-            bwd = _sphere_logmap(manifold, y, x) - 0.5 * h * grad_y
-            log_alpha = log_alpha + ((fwd**2 - bwd**2) / (2 * h)).sum(-1)
-        log_alpha = torch.nan_to_num(log_alpha, nan=float("-inf"))
-        u = torch.rand(chains, generator=generator, dtype=x.dtype)
+            fwd = torch.addcmul(_sphere_logmap(manifold, x, y), h, grad, value=-0.5)
+            bwd = torch.addcmul(_sphere_logmap(manifold, y, x), h, grad_y, value=-0.5)
+            log_alpha = log_alpha + ((fwd * fwd - bwd * bwd) / (2 * h)).sum(-1)
+        u = torch.rand(chains, generator=generator, dtype=dtype, device=device)
+        # NaN (e.g. a proposal outside the support) is never accepted: NaN comparisons fail.
         accept = torch.log(u) < log_alpha
         x = torch.where(accept[:, None], y, x)
         lp = torch.where(accept, lp_y, lp)
@@ -237,11 +242,15 @@ def metropolis(
             grad = torch.where(accept[:, None], grad_y, grad)
         if t < warmup:
             rate = 1.0 / (t + 1) ** 0.6
-            log_s = log_s + rate * (log_alpha.clamp(max=0).exp() - target)[:, None]
+            alpha = torch.nan_to_num(log_alpha, nan=-math.inf).clamp_(max=0.0).exp_()
+            log_s = log_s + (alpha - target).mul_(rate)[:, None]
+            scale = sigma * log_s.exp()  # fixed once warm-up ends
+            if use_grad:
+                h = scale * scale
         else:
-            accepted += accept.to(x.dtype)
+            accepted += accept
             if (t - warmup + 1) % thin == 0:
-                kept.append(x.clone())
+                kept.append(x)  # x is a new tensor at every step: no copy needed
     states = torch.stack(kept)  # (per_chain, C, D)
     samples = manifold.projx(states.reshape(-1, manifold.D)[:num_samples])
     steps_after = max(total - warmup, 1)
