@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator
-from sbi_manifold.rotations import quaternion_to_matrix
+from sbi_manifold.rotations import quaternion_multiply, quaternion_to_matrix
 from simulators.grasping import GraspPlanner, GraspSimulator
 from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork
 from simulators.grasping.planning import (
@@ -95,6 +95,34 @@ def test_member_scores_are_ordered(planner, scene):
     assert torch.all(values["mean"] <= values["ensemble"] + 1e-6)  # Jensen
     with pytest.raises(ValueError, match="score"):
         PlanConfig(score="max")
+
+
+def test_smoothed_score_is_the_average_over_its_fixed_hand_perturbations(planner, scene):
+    context = scene_context(scene)
+    h = planner._draws(context, 2)[:5]
+    emb = planner.estimator.embed(torch.ones(1), context[None])
+    plain = ScoredEnsemble(planner.estimator, "mean")
+    smooth = ScoredEnsemble(planner.estimator, "mean", smoothing=(0.004, 0.06), samples=3)
+    shift, turn = smooth.offsets
+    moved = [
+        torch.cat([h[:, :3] + shift[i], quaternion_multiply(h[:, 3:], turn[i].expand(5, 4))], -1)
+        for i in range(3)
+    ]
+    manual = torch.stack([plain.log_ratio_from_embedding(m, emb) for m in moved]).mean(0)
+    torch.testing.assert_close(smooth.log_ratio_from_embedding(h, emb), manual)
+    assert torch.allclose(turn.norm(dim=-1), torch.ones(3)) and shift.abs().max() < 0.03
+    zero = ScoredEnsemble(planner.estimator, "mean", smoothing=(0.0, 0.0))
+    assert torch.equal(
+        zero.log_ratio_from_embedding(h, emb), plain.log_ratio_from_embedding(h, emb)
+    )
+    smoothed = GraspPlanner(planner.estimator, planner.network_config,
+                            PlanConfig(num_init_samples=64, num_iter=15, start="ratio",
+                                       keep_best_draw=True, smoothing=(0.003, 0.05)))  # fmt: skip
+    h_map, _ = smoothed.plan(scene, "map", seed=4)
+    h_best, _ = smoothed.plan(scene, "best_of_prior", seed=4)
+    assert smoothed._score(h_map, context) >= smoothed._score(h_best, context) - 1e-6
+    with pytest.raises(ValueError, match="smoothing"):
+        PlanConfig(smoothing=(-0.1, 0.0))
 
 
 def test_geometric_grasp_is_top_down_across_the_principal_axis(scene):

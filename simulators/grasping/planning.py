@@ -48,6 +48,7 @@ from torch import Tensor
 
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldPosterior, RatioEstimator
 from sbi_manifold.inference.map import riemannian_map
+from sbi_manifold.rotations import quaternion_multiply
 from simulators.grasping.context import grasp_manifold, pack_context
 from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.model import top_down_quaternion
@@ -89,6 +90,10 @@ class PlanConfig:
         start: ``"posterior"`` (the paper: the ascent starts from the draws with the highest
             log r + log p) or ``"ratio"`` (from the draws with the highest log r, the
             ``best_of_prior`` grasp first).
+        smoothing: standard deviations (m, rad) of the hand-pose noise the MAP and MLE
+            average their score over (:class:`ScoredEnsemble`); ``(0, 0)``: off.
+        smoothing_samples: noise draws of that average (fixed per planner: common random
+            numbers, so the objective stays a smooth, deterministic function of h).
     """
 
     num_init_samples: int = 1000
@@ -99,6 +104,8 @@ class PlanConfig:
     score: str = "ensemble"
     keep_best_draw: bool = False
     start: str = "posterior"
+    smoothing: tuple[float, float] = (0.0, 0.0)
+    smoothing_samples: int = 8
 
     def __post_init__(self) -> None:
         if self.score not in SCORES:
@@ -109,6 +116,11 @@ class PlanConfig:
             raise ValueError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
         if self.num_init_samples < 1 or self.num_to_optimize < 1 or self.num_iter < 0:
             raise ValueError("num_init_samples, num_to_optimize must be >= 1, num_iter >= 0")
+        if len(self.smoothing) != 2 or min(self.smoothing) < 0 or self.smoothing_samples < 1:
+            raise ValueError(
+                f"smoothing must be two standard deviations >= 0 and smoothing_samples >= 1, "
+                f"got {self.smoothing} and {self.smoothing_samples}"
+            )
 
 
 class PlannedGrasp(NamedTuple):
@@ -120,26 +132,60 @@ class PlannedGrasp(NamedTuple):
 
 
 class ScoredEnsemble(RatioEstimator):
-    """An ensemble whose log ratio is the ``"mean"`` or ``"min"`` of its members' (or, for
+    r"""An ensemble whose log ratio is the ``"mean"`` or ``"min"`` of its members' (or, for
     ``"ensemble"``, the ensemble's own log-mean-exp); shapes as the ensemble's.
+
+    With ``smoothing = (sigma_x, sigma_r)`` the score is averaged over ``samples`` fixed
+    perturbations of the hand pose, :math:`\bar s(h) = \frac1n \sum_i s(x + \delta_i,
+    q \otimes \exp(\omega_i / 2))`, :math:`\delta_i \sim N(0, \sigma_x^2 I_3)`,
+    :math:`\omega_i \sim N(0, \sigma_r^2 I_3)` (axis-angle in the hand frame): the ascent then
+    seeks grasps whose predicted outcome survives the millimetre and degree errors that flip a
+    trial's outcome, instead of a narrow peak of the classifier.
 
     Args:
         ensemble: an :class:`EnsembleRatioEstimator` (a single network is used as it is).
         score: one of :data:`SCORES`.
+        smoothing: ``(sigma_x (m), sigma_r (rad))``; ``(0, 0)`` for none.
+        samples: the number ``n`` of perturbations (seeded by ``seed``).
     """
 
-    def __init__(self, ensemble: RatioEstimator, score: str) -> None:
+    def __init__(
+        self,
+        ensemble: RatioEstimator,
+        score: str,
+        smoothing: tuple[float, float] = (0.0, 0.0),
+        samples: int = 8,
+        seed: int = 0,
+    ) -> None:
         super().__init__(
             ensemble.manifold, ensemble.x_shape, ensemble.context_shape, ensemble.embedding_dim
         )
         if score not in SCORES:
             raise ValueError(f"score must be one of {SCORES}, got {score!r}")
         self.ensemble, self.score = ensemble, score
+        self.offsets = None
+        if max(smoothing) > 0:
+            g = torch.Generator().manual_seed(seed)
+            shift = smoothing[0] * torch.randn(samples, 3, generator=g)
+            omega = smoothing[1] * torch.randn(samples, 3, generator=g)
+            angle = omega.norm(dim=-1, keepdim=True)
+            axis = omega / angle.clamp_min(1e-12)
+            turn = torch.cat([torch.cos(angle / 2), axis * torch.sin(angle / 2)], dim=-1)
+            self.offsets = (shift, turn)
 
     def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
         return self.ensemble.embed(x, context)
 
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
+        if self.offsets is None:
+            return self._score(theta, embedding)
+        shift, turn = (t.to(theta).reshape(-1, *([1] * (theta.dim() - 1)), t.shape[-1])
+                       for t in self.offsets)  # fmt: skip
+        x = theta[..., :3] + shift
+        q = quaternion_multiply(theta[..., 3:].expand_as(turn.expand(*x.shape[:-1], 4)), turn)
+        return self._score(torch.cat([x, q], dim=-1), embedding).mean(0)
+
+    def _score(self, theta: Tensor, embedding: Tensor) -> Tensor:
         if self.score == "ensemble" or not isinstance(self.ensemble, EnsembleRatioEstimator):
             return self.ensemble.log_ratio_from_embedding(theta, embedding)
         members = self.ensemble.member_log_ratios_from_embedding(theta, embedding)
@@ -243,14 +289,19 @@ class GraspPlanner:
             )
         return cls.load(folder, config)
 
-    def posterior(self, score: str | None = None, prior: str = "map") -> ManifoldPosterior:
-        """The planner's objective as a posterior: r(S | h, V) (member ``score``) times
-        ``p_paper(h | V)`` (``prior="map"``) or 1 (``"mle"``) on the prior's support."""
+    def posterior(
+        self, score: str | None = None, prior: str = "map", smooth: bool = False
+    ) -> ManifoldPosterior:
+        """The planner's objective as a posterior: r(S | h, V) (member ``score``, averaged over
+        ``config.smoothing`` if ``smooth``) times ``p_paper(h | V)`` (``prior="map"``) or 1
+        (``"mle"``) on the prior's support."""
         score = score or self.config.score
-        key = f"{score}/{prior}"
+        cfg = self.config
+        smoothing = tuple(cfg.smoothing) if smooth else (0.0, 0.0)
+        key = f"{score}/{prior}/{smoothing}/{cfg.smoothing_samples}"
         if key not in self._posteriors:
             self._posteriors[key] = ManifoldPosterior(
-                ScoredEnsemble(self.estimator, score),
+                ScoredEnsemble(self.estimator, score, smoothing, cfg.smoothing_samples),
                 PlanningPrior(self.prior, prior == "map", self._cache),
                 grasp_manifold(),
             )
@@ -299,7 +350,7 @@ class GraspPlanner:
                 scores = post.log_ratio(draws, success, context)
             h = draws[torch.argmax(scores)]
             if method != "best_of_prior" and cfg.start == "posterior":
-                result = self.posterior(prior=method).map(
+                result = self.posterior(prior=method, smooth=True).map(
                     success, context, num_init_samples=len(draws),
                     num_to_optimize=cfg.num_to_optimize, num_iter=cfg.num_iter,
                     learning_rate=cfg.learning_rate, prior=True,
@@ -336,7 +387,7 @@ class GraspPlanner:
     def _ascend(self, init: Tensor, context: Tensor, method: str):
         """Riemannian ascent of the objective from the given starts ``(K, 7)`` (``start="ratio"``:
         the draws the score ranks highest), steps projected onto the prior's box."""
-        post = self.posterior(prior=method)
+        post = self.posterior(prior=method, smooth=True)
         objective = post.potential(torch.ones(1), context, prior=True)
         box = post.prior_at(context).distributions[0]
         inf = torch.full((4,), math.inf)
@@ -358,13 +409,13 @@ class GraspPlanner:
             return draw
         best = result.points[int(torch.nonzero(ok)[0])]
         if self.config.keep_best_draw and self._score(best, context) < self._score(draw, context):
-            return draw
+            return draw  # (scores smoothed as the ascent's objective)
         return best
 
     def _score(self, h: Tensor, context: Tensor) -> float:
         h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
         with torch.no_grad():
-            return float(self.posterior().log_ratio(h, torch.ones(1), context)[0])
+            return float(self.posterior(smooth=True).log_ratio(h, torch.ones(1), context)[0])
 
     def _objective(self, h: Tensor, context: Tensor, method: str) -> float:
         h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
