@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -34,6 +35,8 @@ from simulators.toy import DirectionTask
 from simulators.toy.exact import ExactRatioEstimator
 
 RESULTS = Path(__file__).parent / "results"
+MAP_TARGET_S = 0.25
+SAMPLE_TARGET_S = 0.1
 
 
 def timed(fn: Callable[[], object], repeats: int) -> dict:
@@ -98,17 +101,50 @@ def map_protocol(repeats: int) -> dict:
     return out
 
 
+#: MCMC settings that meet the sampling target: 100 chains started from SIR draws, 100 warm-up
+#: steps, thin 3 (130 steps in all; tests/test_mcmc.py checks them against the exact posteriors).
+FAST_MCMC = dict(num_chains=100, warmup=100, thin=3)
+
+
 def sampling(repeats: int) -> dict:
-    """1000 posterior samples on the direction task with the exact ratio."""
+    """1000 posterior samples on the direction task, with the exact ratio and with a 128x2
+    ratio network (untrained: its cost is that of a trained one): SIR (the default), MCMC with
+    the posterior's default settings (50 chains, 300 warm-up steps, thin 5: 400 steps) and
+    with :data:`FAST_MCMC`."""
     task = DirectionTask(concentration=10.0)
-    post = ManifoldPosterior(ExactRatioEstimator(task), task.prior)
     x = task.sample_joint(1, seed=0)[1][0]
+    torch.manual_seed(0)
+    estimators = {
+        "exact ratio": ExactRatioEstimator(task),
+        "head 128x2": RatioNetwork(task.manifold, task.x_shape, hidden_features=128, num_blocks=2),
+    }
+    settings = {"sir": {}, "mcmc": {"method": "mcmc"}, "mcmc fast": {"method": "mcmc", **FAST_MCMC}}
     out = {}
-    for method in ("sir", "mcmc"):
-        out[f"1000 samples, {method}"] = timed(
-            lambda m=method: post.sample((1000,), x, method=m, seed=0), repeats
-        )
+    for est_name, est in estimators.items():
+        post = ManifoldPosterior(est, task.prior)
+        for name, kw in settings.items():
+            out[f"1000 samples, {name}, {est_name}"] = timed(
+                lambda kw=kw, post=post: post.sample((1000,), x, seed=0, **kw), repeats
+            )
     return out
+
+
+def verdicts(result: dict) -> list[str]:
+    """The two targets against the measured CPU times."""
+    lines = []
+    for hidden in (64, 128):
+        for k in (1, 10):
+            row = result["map"][f"block adam, head {hidden}x2, {k} optimised"]
+            ok = "met" if row["cpu_s"] <= MAP_TARGET_S else "missed"
+            lines.append(
+                f"- MAP protocol, head {hidden}x2, {k} optimised: {row['cpu_s']:.3f} s CPU "
+                f"(target {MAP_TARGET_S} s: {ok})"
+            )
+    for name, row in result["sampling"].items():
+        if "head 128x2" in name:
+            ok = "met" if row["cpu_s"] <= SAMPLE_TARGET_S else "missed"
+            lines.append(f"- {name}: {row['cpu_s']:.3f} s CPU (target {SAMPLE_TARGET_S} s: {ok})")
+    return lines
 
 
 def batched(repeats: int, n_obs: int = 100) -> dict:
@@ -153,10 +189,14 @@ def to_markdown(result: dict) -> str:
         "",
         f"Command: `{result['command']}` ({result['machine']}, torch {result['torch']}, 1 thread). "
         "Best of several repeats; CPU = process time (comparable across runs on a shared "
-        "machine), wall = elapsed.",
+        "machine), wall = elapsed. Load average of the 2-core machine (other work running): "
+        f"{result['load_average_before']:.1f} before, {result['load_average_after']:.1f} after.",
         "",
         "Targets: MAP protocol (1000 draws, 300 steps, 20-mode antipodal prior) at most 0.25 s; "
-        "1000 samples on the direction task at most 0.1 s.",
+        "1000 samples on the direction task at most 0.1 s. "
+        f"Fast MCMC: {FAST_MCMC}.",
+        "",
+        *verdicts(result),
         "",
         "| measurement | CPU (s) | wall (s) | value |",
         "|---|---|---|---|",
@@ -181,9 +221,11 @@ def main() -> None:
         "command": "python benchmarks/map_speed.py" + (" --quick" if args.quick else ""),
         "machine": platform.machine(),
         "torch": torch.__version__,
+        "load_average_before": os.getloadavg()[0],
         "map": map_protocol(repeats),
         "sampling": sampling(repeats),
         "batched": batched(repeats),
+        "load_average_after": os.getloadavg()[0],
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "map_speed.json").write_text(json.dumps(result, indent=2))

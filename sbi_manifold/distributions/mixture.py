@@ -395,9 +395,11 @@ def _antipodal_power_form(value: Tensor, constants: tuple, need_grad: bool) -> t
     s = t.abs().clamp_max_(1.0)
     b_plus = torch.add(half_t, s, alpha=0.5)
     b_minus = one - b_plus
-    density = b_plus.pow(kappa).add_(b_minus.pow(kappa)) @ w
-    lp = torch.log(density).add_(top)
     if not need_grad:
-        return lp, None
-    slope = b_plus.pow(kappa_m1).sub_(b_minus.pow(kappa_m1)).mul_(torch.sign(t))
-    return lp, (slope @ grad_locs).div_(density.unsqueeze(-1))
+        density = b_plus.pow(kappa).add_(b_minus.pow(kappa)) @ w
+        return torch.log(density).add_(top), None
+    # b^kappa = b b^(kappa - 1): the powers of the gradient give the density's too.
+    q_plus, q_minus = b_plus.pow(kappa_m1), b_minus.pow(kappa_m1)
+    density = torch.addcmul(b_plus * q_plus, b_minus, q_minus) @ w
+    slope = q_plus.sub_(q_minus).mul_(torch.sign(t))
+    return torch.log(density).add_(top), (slope @ grad_locs).div_(density.unsqueeze(-1))

@@ -188,8 +188,16 @@ class ProductDistribution(Distribution):
             lp, g = d._value_and_grad(p, need_grad)
             total = lp if total is None else total + lp
             grads.append(g)
-        if not need_grad or all(g is None for g in grads):
+        if not need_grad:
             return total, None
+        given = [i for i, g in enumerate(grads) if g is not None]
+        if not given:
+            return total, None
+        if len(given) == 1:  # one factor with a gradient (a box times a mixture): pad it
+            i = given[0]
+            before = sum(self.dims[:i])
+            after = sum(self.dims[i + 1 :])
+            return total, torch.nn.functional.pad(grads[i], (before, after))
         full = [torch.zeros_like(p) if g is None else g for g, p in zip(grads, parts, strict=True)]
         return total, torch.cat(full, -1)
 

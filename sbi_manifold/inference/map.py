@@ -24,15 +24,13 @@ Two implementations of the same steps (``backend=``):
   factor's inner products, so no tensor is split per factor; Adam's second moment per
   coordinate).
 
-Why ``"block"`` is the default (``benchmarks/map_speed.py`` and an interleaved comparison, one
-thread, R^3 x S^3, 1000 draws scored, 10 optimised for 300 steps, 20-mode antipodal mixture
-prior, 64x2 head): both reach the same optimum (objective -4.4858 for both), and the geoopt
-steps cost about 30% more CPU time (0.60 s against 0.46 s, best of 8 interleaved runs on a
-loaded machine; 0.48 s against 0.41 s in a quieter run): geoopt runs about 20 small tensor
-operations per factor per step where the block geometry runs about 15 for all factors, and at
-ten points per step the time goes to the number of operations, not their size. The rest of a
-step is the network's forward and backward pass (about 0.5 ms) and the prior's (about 0.6 ms),
-which together already exceed 0.25 s over 300 steps.
+Why ``"block"`` is the default (``benchmarks/map_speed.py --quick``, one thread, R^3 x S^3,
+1000 draws scored, 10 optimised for 300 steps, 20-mode antipodal mixture prior, 64x2 head, on
+the shared 2-core machine at a load average of 7-8): both reach the same optimum (objective
+-4.4858 for both), and the geoopt steps cost about 40% more CPU time (0.39 s against 0.27 s):
+geoopt runs about 20 small tensor operations per factor per step where the block steps run
+about 30 for all factors, and at ten points per step the time goes to the number of
+operations, not their size.
 
 Box constraints (a prior uniform on a box :math:`[l, u]` over a Euclidean factor, e.g. the
 position of a grasp; :mod:`sbi_manifold.distributions.support`) are handled by a *projected*
@@ -55,10 +53,20 @@ Batches of problems: ``init`` of shape ``(B, N, D)`` and an objective mapping ``
 ``(B, K)`` solve ``B`` independent problems (one per observation) in the same steps; the sum
 over all starts of all problems is one loss, so every start still sees its own gradient.
 
-Speed (``benchmarks/map_speed.py``, one thread, R^3 x S^3, 1000 draws scored, 10 optimised,
-300 steps, 20-mode antipodal mixture prior, 64x2 head): the geoopt steps cost what the
-hand-written block geometry they replace cost, within the run-to-run noise (the time goes to the
-network's forward and backward pass and the prior's density; see the benchmark's results).
+Speed (the protocol above, ``benchmarks/map_speed.py --quick``, CPU time, best of 2, same
+machine and load, this code against the one before it): 0.24 s with 1 start optimised and
+0.27 s with 10 (head 64x2; 0.39 s and 0.41 s before), 0.25 s and 0.29 s with a 128x2 head (0.43
+s and 0.47 s before). Of a step's ~0.8 ms, the head's forward and backward pass takes ~0.42 ms
+(0.127 s over 300 steps, measured alone), the prior's value and gradient ~0.13 ms (0.038 s;
+0.127 s before: :mod:`~sbi_manifold.distributions.fused`), the steps themselves ~0.1 ms; what
+is left is the cost of running them one after another (caches). The target of 0.25 s is met
+with one start and missed by about 10% with ten on this loaded machine. What made the
+difference: the prior's density returns its gradient with its value (one autograd node for
+the whole product instead of about ten), the block geometry needs one matrix product per
+factor sum, the Adam update runs in place on the (B K, D) matrix of all starts without Python
+numbers inside tensor operations (each costs a conversion), the finiteness of the values is
+checked on their sum (no masking node in the graph), and the best iterate of each start is
+picked once after the loop.
 """
 
 from __future__ import annotations
