@@ -562,3 +562,16 @@ def test_one_pass_paths_are_taken_only_for_constant_parameters() -> None:
     assert lp_box[0] == -math.log(4.0) and lp_box[1:].eq(-math.inf).all()
     (g,) = torch.autograd.grad(lp_box[0], pts)
     assert torch.equal(g, torch.zeros(3, 2))
+
+
+def test_one_pass_density_refuses_second_derivatives() -> None:
+    mix = PowerSphericalMixture(_unit(5, 4), 8.0, antipodal=True)
+    q = _unit(3, 4).requires_grad_(True)
+    (g,) = torch.autograd.grad(mix.log_prob(q).sum(), q, create_graph=True)
+    with pytest.raises(RuntimeError):  # not a Hessian of zeros
+        torch.autograd.grad(g.sum(), q)
+    # Also where the incoming gradient itself carries a graph.
+    w = torch.ones(3, requires_grad=True)
+    (g,) = torch.autograd.grad((w * mix.log_prob(q)).sum(), q, create_graph=True)
+    with pytest.raises(RuntimeError):
+        torch.autograd.grad(g.sum(), q)

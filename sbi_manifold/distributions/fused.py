@@ -20,7 +20,8 @@ sphere may be differentiated.
 
 The gradient returned is that of ``value`` only: parameters of the distribution get none, so
 a distribution takes this path only when none of its parameters requires a gradient (a prior),
-see ``_fusable``.
+see ``_fusable``. The node is differentiable once: a second derivative (``create_graph=True``)
+raises rather than coming out as zero.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from collections.abc import Callable
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 from torch.distributions import Distribution
 
 __all__ = ["fused_log_prob", "fusable"]
@@ -47,6 +49,7 @@ class _FusedLogProb(torch.autograd.Function):
         return lp
 
     @staticmethod
+    @once_differentiable  # second derivatives raise instead of coming out as zero
     def backward(ctx, grad_output: Tensor) -> tuple[Tensor, None]:  # noqa: D102
         grad = ctx.grad
         if grad is None:
