@@ -131,3 +131,13 @@ def test_train_model_resumes_across_members(tiny_data, tmp_path):
     assert record["members"][1]["seed"] == 1 and record["hardware"]["device"] == "cpu"
     with pytest.raises(ValueError, match="other options"):
         train_model(tiny_data, out, TrainOptions(ensemble=3), show_progress=False)
+    # members trained one per call (one per process or machine), then assembled
+    split = tmp_path / "split"
+    for members in ([1], [0], None):
+        done = train_model(tiny_data, split, options, show_progress=False, log=lambda *_: None,
+                           members=members)  # fmt: skip
+        assert (done is None) == (members is not None)
+    for key, value in full.state_dict().items():
+        assert torch.equal(value, load_model(split)[0].state_dict()[key]), key
+    with pytest.raises(ValueError, match="members"):
+        train_model(tiny_data, split, options, show_progress=False, members=[2])

@@ -90,8 +90,12 @@ def _cmd_train(args) -> None:
         epoch_budget=args.epoch_budget,
         show_progress=not args.quiet,
         allow_incomplete=args.allow_incomplete,
+        members=args.members,
     )
-    print(f"model written to {args.out}" if done is not None else "stopped; run again to resume")
+    if done is not None:
+        print(f"model written to {args.out}")
+    elif args.members is None:
+        print("stopped; run again to resume")
 
 
 def _planner(args) -> GraspPlanner:
@@ -253,6 +257,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--allow-incomplete", action="store_true", help="train on the shards present so far"
     )
+    t.add_argument(
+        "--members", type=int, nargs="+", default=None,
+        help="train only these members (one process each, same --out); then run without it",
+    )  # fmt: skip
     t.add_argument("--seed", type=int, default=0)
     t.set_defaults(run=_cmd_train)
 

@@ -40,6 +40,7 @@ import math
 import os
 import platform
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -341,6 +342,7 @@ def train_model(
     show_progress: bool = True,
     allow_incomplete: bool = False,
     log=print,
+    members: Sequence[int] | None = None,
 ) -> EnsembleRatioEstimator | None:
     """Train (or resume) the ensemble on a dataset folder and save it to ``out``.
 
@@ -354,6 +356,10 @@ def train_model(
             ensemble is written only once every member is done, else None is returned.
         allow_incomplete: train on the shards present while a generation is still running
             (the scenes used are recorded in ``train.json``).
+        members: train only these members (e.g. one per process or machine, all writing to
+            the same ``out``) and return None; a later call without it loads the finished
+            members and writes the ensemble, the same as training them in one call, since
+            member ``i`` depends only on its seed ``seed + i`` and the data.
 
     Raises:
         ValueError: ``out`` holds a training run with other options, network or data.
@@ -377,8 +383,12 @@ def train_model(
         f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}) on {device}"
     )
     scenes = SceneTensors.from_dataset(dataset, options.volume_dtype)
-    members, histories, budget = [], [], epoch_budget
+    if members is not None and not set(members) <= set(range(options.ensemble)):
+        raise ValueError(f"members must lie in 0..{options.ensemble - 1}, got {list(members)}")
+    trained, histories, budget = [], [], epoch_budget
     for i in range(options.ensemble):
+        if members is not None and i not in members:
+            continue
         folder = out / f"member-{i}"
         if (folder / "model.json").is_file():
             member, _ = load_model(folder)
@@ -401,9 +411,12 @@ def train_model(
                 f"validation loss {history['best_validation_loss']:.4f} at epoch "
                 f"{history['best_epoch'] + 1} (chance: ln 2 = 0.6931)"
             )
-        members.append(member)
+        trained.append(member)
         histories.append(history)
-    ensemble = EnsembleRatioEstimator(members).eval()
+    if members is not None:
+        log(f"members {sorted(members)} done; run again without members to write the ensemble")
+        return None
+    ensemble = EnsembleRatioEstimator(trained).eval()
     save_model(ensemble, config, out)
     run.update(members=histories, hardware=_hardware(device))
     write_json_atomic(meta, run)
