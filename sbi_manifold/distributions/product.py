@@ -182,7 +182,7 @@ class ProductDistribution(Distribution):
     def _value_and_grad(self, value: Tensor, need_grad: bool) -> tuple[Tensor, Tensor | None]:
         """Sum of the factors' log densities and, with ``need_grad``, the gradient (..., D)
         (None where every factor's gradient is zero); see ``fused_log_prob``."""
-        parts = torch.split(value, self.dims, dim=-1)
+        parts = value.split_with_sizes(self.dims, dim=-1)
         total, grads = None, []
         for d, p in zip(self.distributions, parts, strict=True):
             lp, g = d._value_and_grad(p, need_grad)
