@@ -44,13 +44,19 @@ def main() -> None:
     p.add_argument("--score", default="ensemble", choices=("ensemble", "mean", "min"))
     p.add_argument("--start", default="posterior", choices=("posterior", "ratio"))
     p.add_argument("--keep", action="store_true", help="PlanConfig.keep_best_draw")
+    p.add_argument(
+        "--smoothing", type=float, nargs=2, default=(0.0, 0.0), metavar=("M", "RAD"),
+        help="PlanConfig.smoothing: hand-pose noise the MAP / MLE average over",
+    )  # fmt: skip
+    p.add_argument("--smoothing-samples", type=int, default=8)
     p.add_argument("--out", default="runs/grasp_evaluation")
     p.add_argument("--name", default="grasp_evaluation")
     args = p.parse_args()
     torch.set_num_threads(1)
     plan = PlanConfig(
-        num_iter=args.iters, score=args.score, start=args.start, keep_best_draw=args.keep
-    )
+        num_iter=args.iters, score=args.score, start=args.start, keep_best_draw=args.keep,
+        smoothing=tuple(args.smoothing), smoothing_samples=args.smoothing_samples,
+    )  # fmt: skip
     planner = (
         GraspPlanner.pretrained(plan) if args.model is None else GraspPlanner.load(args.model, plan)
     )

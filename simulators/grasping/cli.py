@@ -107,6 +107,7 @@ def _planner(args) -> GraspPlanner:
         score=args.score,
         keep_best_draw=args.keep_best_draw,
         start=args.start,
+        smoothing=tuple(args.smoothing),
     )
     if args.model is None:
         return GraspPlanner.pretrained(config)
@@ -296,6 +297,10 @@ def _parser() -> argparse.ArgumentParser:
             default="posterior",
             help="ascent from the best draws by r x prior (paper) or by r",
         )
+        e.add_argument(
+            "--smoothing", type=float, nargs=2, default=PlanConfig().smoothing,
+            metavar=("M", "RAD"), help="hand-pose noise the MAP / MLE average their score over",
+        )  # fmt: skip
         e.add_argument(
             "--recomputes",
             type=int,

@@ -40,11 +40,18 @@ def model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = 
     mix = ", ".join(f"{k} {v} ({v / grasps:.1%})" for k, v in reasons.items() if grasps)
     hw = run.get("hardware", {})
     total = sum(m.get("seconds", 0.0) for m in members)
+    view = run.get("network", {}).get("hand_view")
+    view_text = (
+        f", and the TSDF read at {' x '.join(map(str, view))} points in the grasp frame "
+        "(`simulators.grasping.hand_view`)"
+        if view
+        else ""
+    )
     lines = [
         "# Grasp model card",
         "",
         "Ratio-estimator ensemble log r(S | h, V) of the paper's d_phi (3D CNN on the 40^3 TSDF,"
-        " 2 x 256 head), trained by NRE with negatives from the same scene's prior grasps.",
+        f" 2 x 256 head{view_text}), trained by NRE with negatives from the same scene's trials.",
         "",
         "## Data",
         "",
