@@ -13,7 +13,7 @@ with its own step size :math:`\alpha_i` (the paper: 0.008 for position, 0.005 fo
 The direction :math:`d_k` is the Riemannian gradient (``optimizer="sgd"``, the paper's rule)
 or Riemannian Adam (``optimizer="adam"``, Becigneul & Ganea 2019: the first moment carried along
 by vector transport), which makes the step length insensitive to the scale of :math:`\nabla f`.
-Two implementations of the same steps (``backend=``):
+Two implementations of the same steps (``backend=``; :mod:`~sbi_manifold.inference.map_steps`):
 
 - ``"geoopt"``: geoopt's optimisers. Every factor is one ``geoopt.ManifoldParameter``
   (``geoopt.Euclidean`` or ``geoopt.SphereExact``, whose retraction is the exponential map) in
@@ -71,11 +71,9 @@ picked once after the loop.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import geoopt
 import torch
 from torch import Tensor
 
@@ -85,13 +83,16 @@ from sbi_manifold.distributions.support import (
     project_box,
     support_box,
 )
+from sbi_manifold.inference.map_steps import (
+    block_steps,
+    finite_or,
+    geoopt_factors,
+    geoopt_steps,
+)
 from sbi_manifold.manifolds import (
     BlockGeometry,
-    Euclidean,
     Manifold,
-    Sphere,
     factor_row,
-    geometry,
 )
 
 __all__ = [
@@ -153,20 +154,6 @@ def evaluate_in_chunks(
         return torch.cat([fn(t) for t in torch.split(theta, chunk, dim=dim)], dim=dim)
 
 
-def geoopt_factors(manifold: Manifold) -> list[geoopt.Manifold]:
-    """The geoopt manifold of each factor: ``Euclidean(ndim=1)`` for R^n, ``SphereExact()``
-    (retraction = exponential map) for spheres and quaternions, else ``factor.to_geoopt()``."""
-    out = []
-    for f in manifold.factors:
-        if isinstance(f, Euclidean):
-            out.append(geoopt.Euclidean(ndim=1))
-        elif isinstance(f, Sphere):
-            out.append(geoopt.SphereExact())
-        else:
-            out.append(f.to_geoopt())
-    return out
-
-
 def _check_bounds(manifold: Manifold, bounds: Bounds, init: Tensor) -> Bounds:
     """bounds as (B or 1, N or 1, D) tensors of init's dtype (init (B, N, D)), checked."""
     low, high = (torch.as_tensor(b, dtype=init.dtype, device=init.device) for b in bounds)
@@ -189,10 +176,6 @@ def _check_bounds(manifold: Manifold, bounds: Bounds, init: Tensor) -> Bounds:
             "on the others)"
         )
     return low, high
-
-
-def _finite_or(values: Tensor, fill: float) -> Tensor:
-    return torch.where(torch.isfinite(values), values, torch.full_like(values, fill))
 
 
 def _gather_rows(values: Tensor, index: Tensor) -> Tensor:
@@ -269,7 +252,7 @@ def riemannian_map(
     box = None if bounds is None else _check_bounds(manifold, bounds, init)
     init = project_box(init, box)
 
-    scores = _finite_or(evaluate_in_chunks(fn, init, dim=1), float("-inf"))
+    scores = finite_or(evaluate_in_chunks(fn, init, dim=1), float("-inf"))
     dead = ~torch.isfinite(scores).any(-1)
     if dead.any():
         where = f" of problem {int(torch.nonzero(dead)[0])}" if batched else ""
@@ -281,19 +264,17 @@ def riemannian_map(
         box = tuple(_gather_rows(b.expand(init.shape[0], -1, -1), kept) for b in box)
 
     if backend == "geoopt":
-        best_x, history = _geoopt_steps(
-            fn, manifold, x, box, rates, optimizer, betas, eps, num_iter
-        )
+        best_x, history = geoopt_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter)
     else:
         # The block steps run on the (B K, D) matrix of all starts; one problem's objective
         # takes it as it is, without reshaping nodes in its graph.
         b, k, d = x.shape
         flat_fn = objective if not batched else (lambda t: objective(t.view(b, k, d)).reshape(-1))
-        best_x, history = _block_steps(
+        best_x, history = block_steps(
             flat_fn, manifold, x, box, rates, optimizer, betas, eps, num_iter
         )
     points = project_box(manifold.projx(best_x), box)
-    values = _finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
+    values = finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))
     order = torch.argsort(values, dim=-1, descending=True)
     points, values = _gather_rows(points, order), values.gather(1, order)
     _check_on_manifold(manifold, points)
@@ -305,168 +286,6 @@ def riemannian_map(
         result = MAPResult(*(t[0] for t in (result.point, result.value, result.points,
                                              result.values, result.history)))  # fmt: skip
     return result
-
-
-def _geoopt_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
-    """The steps through geoopt: one ManifoldParameter and parameter group per factor.
-
-    Returns the best iterate of every start (B, K, D) and the per-step best values.
-    """
-    params = [
-        geoopt.ManifoldParameter(part.clone(), manifold=m)
-        for part, m in zip(manifold.split(x), geoopt_factors(manifold), strict=True)
-    ]
-    groups = [{"params": [p], "lr": r} for p, r in zip(params, rates, strict=True)]
-    if optimizer == "adam":
-        opt: torch.optim.Optimizer = geoopt.optim.RiemannianAdam(groups, betas=betas, eps=eps)
-    else:
-        opt = geoopt.optim.RiemannianSGD(groups, lr=rates[0])
-    boxes = [None] * len(params) if box is None else _split_box(manifold, box)
-    scale = torch.ones(x.shape[:-1] + (1,), dtype=x.dtype, device=x.device)
-    active = torch.ones(x.shape[:-1], dtype=torch.bool, device=x.device)
-
-    sgd = optimizer == "sgd"
-    frozen = False  # some Adam start was stopped (see the module docstring)
-
-    def evaluate() -> tuple[Tensor, list[Tensor]]:
-        val = fn(torch.cat(params, -1))
-        # Gradients with respect to the points only: the objective's own parameters (network
-        # weights) need none, and backward() would compute them too.
-        grads = torch.autograd.grad((-_finite_or(val, 0.0)).sum(), params)
-        return val.detach(), [torch.nan_to_num(g, nan=0.0, posinf=0.0, neginf=0.0) for g in grads]
-
-    val, grads = evaluate()
-    best_x, best_v = x.clone(), _finite_or(val, float("-inf"))
-    history = [best_v]
-    prev_x, prev_v, prev_g = x, val, grads
-    for _ in range(num_iter):
-        for p, g in zip(params, prev_g, strict=True):
-            p.grad = g * scale if sgd else g
-        opt.step()
-        with torch.no_grad():
-            for p, b, old in zip(params, boxes, manifold.split(prev_x), strict=True):
-                if b is not None:
-                    p.copy_(project_box(p, b))
-                if frozen:
-                    p.copy_(torch.where(active[..., None], p, old))
-        val, grads = evaluate()
-        with torch.no_grad():
-            bad = ~torch.isfinite(val)
-            if sgd:
-                # Fixed-length gradient steps overshoot where the objective is steep: a step
-                # that lowers the objective is undone and that start's step halved.
-                bad = bad | (val < prev_v)
-            if bad.any():
-                for p, old in zip(params, manifold.split(prev_x), strict=True):
-                    p.copy_(torch.where(bad[..., None], old, p))
-                val = torch.where(bad, prev_v, val)
-                grads = [
-                    torch.where(bad[..., None], a, b) for a, b in zip(prev_g, grads, strict=True)
-                ]
-                if sgd:
-                    scale = torch.where(bad[..., None], 0.5 * scale, scale)
-                else:
-                    active, frozen = active & ~bad, True
-            now = torch.cat([p.detach() for p in params], -1)
-            improved = val > best_v
-            best_x = torch.where(improved[..., None], now, best_x)
-            best_v = torch.where(improved, val, best_v)
-            history.append(best_v)
-            prev_x, prev_v, prev_g = now, val, grads
-    return best_x, history
-
-
-def _block_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter):
-    """The same steps written on whole tensors with the product's block geometry
-    (:class:`~sbi_manifold.manifolds.BlockGeometry`); Adam's second moment is per coordinate.
-
-    ``fn`` maps the (B K, D) matrix of all starts to (B K,) values; ``x`` is (B, K, D). The
-    loop has about 35 tensor operations per step besides the objective, mostly in place and
-    with no Python number inside a tensor operation (each costs a conversion): at ten points a
-    step's time is their dispatch. Returns the best iterate of every start (B, K, D) and the
-    running best value of every start after each step (B, K, num_iter + 1).
-    """
-    geo = geometry(manifold)
-    sgd = optimizer == "sgd"
-    shape = x.shape
-    flat_shape = (shape[0] * shape[1], shape[2])
-    x = x.detach().reshape(flat_shape).clone()
-    lr = factor_row(manifold, rates, x.dtype).to(x.device).expand(flat_shape).clone()
-    if box is not None:
-        low, high = (b.expand(shape).reshape(flat_shape) for b in box)
-    m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
-    ones, zero = torch.ones_like(x), x.new_zeros(())
-
-    def evaluate(points: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
-        """Objective (B K,), its gradient (B K, D), zero where the value is not finite, and the
-        mask of non-finite values (None when all are finite, the usual case, checked on their
-        sum so that the graph needs no masking node)."""
-        points.requires_grad_(True)
-        val = fn(points)
-        total = val.sum()
-        bad = None
-        if not math.isfinite(total.item()):
-            bad = ~torch.isfinite(val)
-            total = torch.where(bad, zero, val).sum()
-        (grad,) = torch.autograd.grad(total, points)
-        return val.detach(), torch.nan_to_num_(grad, nan=0.0, posinf=0.0, neginf=0.0), bad
-
-    val, grad, _ = evaluate(x)
-    x = x.detach()
-    # NaN or +inf starts count as -inf: a step from them is kept if it reaches a finite value.
-    val = _finite_or(val, float("-inf"))
-    # Every iterate and value is kept (a few kB); the best of each start is picked at the end.
-    iterates, values = [x], [val]
-    b1, b2 = betas
-    with torch.no_grad():
-        for t in range(1, num_iter + 1):
-            rgrad = geo.proju(x, grad)
-            if sgd:
-                step = rgrad * lr
-            else:
-                m1.lerp_(rgrad, 1.0 - b1)
-                m2.lerp_(rgrad * rgrad, 1.0 - b2)
-                # lr (m1 / c1) / (sqrt(m2 / c2) + eps) = lr (sqrt(c2) / c1) m1 / (sqrt(m2) +
-                # eps sqrt(c2)), c_i = 1 - b_i^t the bias corrections.
-                root_c2 = math.sqrt(1.0 - b2**t)
-                denom = m2.sqrt().add_(ones, alpha=eps * root_c2)
-                step = torch.addcdiv(zero, m1, denom, value=root_c2 / (1.0 - b1**t))
-                step = geo.proju(x, step.mul_(lr))
-            new = geo.expmap(x, step)
-            if box is not None:
-                new = torch.clamp(new, low, high)
-            with torch.enable_grad():
-                new_val, new_grad, bad = evaluate(new)
-            new = new.detach()
-            if sgd:
-                # Fixed-length steps overshoot where the objective is steep: a step that
-                # lowers the objective is undone and that start's step halved.
-                worse = new_val < val
-                bad = worse if bad is None else bad | worse
-            if bad is not None and bad.any():
-                new = torch.where(bad[:, None], x, new)
-                new_val = torch.where(bad, val, new_val)
-                new_grad = torch.where(bad[:, None], grad, new_grad)
-                lr = torch.where(bad[:, None], 0.5 * lr, lr)
-            x, val, grad = new, new_val, new_grad
-            if not sgd:
-                m1 = geo.proju(x, m1)  # vector transport by projection
-            iterates.append(x)
-            values.append(val)
-        values_t = torch.stack(values)  # (T + 1, B K)
-        first_best = values_t.argmax(0)  # the first maximum: the earliest best iterate
-        best_x = torch.stack(iterates)[first_best, torch.arange(x.shape[0], device=x.device)]
-        history = values_t.cummax(0).values.T.reshape(*shape[:2], -1)
-    return best_x.reshape(shape), history
-
-
-def _split_box(manifold: Manifold, box: Bounds) -> list[Bounds | None]:
-    """Per-factor bounds (None for factors without a finite bound)."""
-    out: list[Bounds | None] = []
-    for low, high in zip(manifold.split(box[0]), manifold.split(box[1]), strict=True):
-        finite = torch.isfinite(low).any() or torch.isfinite(high).any()
-        out.append((low, high) if finite else None)
-    return out
 
 
 def _check_on_manifold(manifold: Manifold, points: Tensor, atol: float = 1e-6) -> None:
