@@ -40,10 +40,13 @@ def main() -> None:
     )
     p.add_argument("--scenes", type=int, default=200)
     p.add_argument("--calibration-grasps", type=int, default=16)
-    p.add_argument("--iters", type=int, default=300)
+    p.add_argument("--iters", type=int, default=PlanConfig().num_iter)
     p.add_argument("--score", default="ensemble", choices=("ensemble", "mean", "min"))
-    p.add_argument("--start", default="posterior", choices=("posterior", "ratio"))
-    p.add_argument("--keep", action="store_true", help="PlanConfig.keep_best_draw")
+    p.add_argument("--start", default=PlanConfig().start, choices=("posterior", "ratio"))
+    p.add_argument(
+        "--keep", action=argparse.BooleanOptionalAction, default=PlanConfig().keep_best_draw,
+        help="PlanConfig.keep_best_draw",
+    )  # fmt: skip
     p.add_argument(
         "--smoothing", type=float, nargs=2, default=(0.0, 0.0), metavar=("M", "RAD"),
         help="PlanConfig.smoothing: hand-pose noise the MAP / MLE average over",

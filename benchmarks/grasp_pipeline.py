@@ -28,28 +28,31 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from simulators.grasping import GraspPlanner
 from simulators.grasping.evaluate import EvalConfig, evaluate_planner, wilson_interval
-from simulators.grasping.planning import PlanConfig
+from simulators.grasping.planning import PAPER_PROTOCOL
 
 RESULTS = Path(__file__).parent / "results"
 
 VARIANTS = {
-    "paper": PlanConfig(),
-    "mean": PlanConfig(score="mean"),
-    "min": PlanConfig(score="min"),
-    "keep": PlanConfig(keep_best_draw=True),
-    "mean+keep": PlanConfig(score="mean", keep_best_draw=True),
-    "starts8": PlanConfig(num_to_optimize=8),
-    "adam": PlanConfig(optimizer="adam"),
-    "iters100": PlanConfig(num_iter=100),
-    "ratio-start": PlanConfig(start="ratio"),
-    "ratio-start+keep": PlanConfig(start="ratio", keep_best_draw=True),
-    "ratio-start+keep+mean": PlanConfig(start="ratio", keep_best_draw=True, score="mean"),
+    "paper": PAPER_PROTOCOL,
+    "mean": replace(PAPER_PROTOCOL, score="mean"),
+    "min": replace(PAPER_PROTOCOL, score="min"),
+    "keep": replace(PAPER_PROTOCOL, keep_best_draw=True),
+    "mean+keep": replace(PAPER_PROTOCOL, score="mean", keep_best_draw=True),
+    "starts8": replace(PAPER_PROTOCOL, num_to_optimize=8),
+    "adam": replace(PAPER_PROTOCOL, optimizer="adam"),
+    "iters100": replace(PAPER_PROTOCOL, num_iter=100),
+    "ratio-start": replace(PAPER_PROTOCOL, start="ratio"),
+    "ratio-start+keep": replace(PAPER_PROTOCOL, start="ratio", keep_best_draw=True),
+    "ratio-start+keep+mean": replace(
+        PAPER_PROTOCOL, start="ratio", keep_best_draw=True, score="mean"
+    ),
 }
 
 
@@ -72,7 +75,7 @@ def main() -> None:
     rows = {}
     runs = [(name, args.model, VARIANTS[name]) for name in args.variants]
     if args.noise_model:
-        runs.append(("noise-trained", args.noise_model, PlanConfig()))
+        runs.append(("noise-trained", args.noise_model, PAPER_PROTOCOL))
     for name, model, plan in runs:
         methods = ("map", "best_of_prior") if name in ("paper", "noise-trained") else ("map",)
         config = EvalConfig(

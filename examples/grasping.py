@@ -5,9 +5,10 @@
    ``simulators/grasping/models/grasp/MODEL.md``). With ``--train``, instead generate a small
    dataset and train a small ensemble from scratch (minutes, and a much weaker model).
 2. On ``--scenes`` unseen scenes of the "test" objects, plan grasps from
-   p(h | S = 1, V) ~ r p: the MAP (1000 prior draws, the best kept, Riemannian steps of
-   0.008 / 0.005: 100 here, the paper's 300 with ``--iters 300``; benchmarks/grasp_pipeline.py
-   measured the same success with 100 at a third of the planning time), the MLE (without
+   p(h | S = 1, V) ~ r p: the MAP (1000 prior draws; the ascent, 100 Riemannian steps of
+   0.008 / 0.005, starts from the draw ranked highest by r and its result is kept only if r
+   rates it at least as high: ``PlanConfig``'s defaults; the paper's protocol is
+   ``planning.PAPER_PROTOCOL``), the MLE (without
    the prior), the best of the 1000 draws ranked by r, a random prior draw, and the geometric
    baseline (top-down at the centroid, across the principal axis); execute each in the
    simulator, recompute after a collision (at most 3 times), and print the success rates with
@@ -42,7 +43,10 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--scenes", type=int, default=30, help="unseen test scenes")
     p.add_argument(
-        "--iters", type=int, default=100, help="Riemannian steps of MAP and MLE (paper: 300)"
+        "--iters",
+        type=int,
+        default=PlanConfig().num_iter,
+        help="Riemannian steps of MAP and MLE (paper: 300)",
     )
     p.add_argument("--pictures", type=int, default=3, help="scenes drawn before/after the lift")
     p.add_argument("--train", action="store_true", help="train a small model from scratch")

@@ -3,6 +3,7 @@ start, planning from a TSDF equals planning from the scene, member scores, the g
 baseline."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from sbi_manifold.rotations import quaternion_multiply, quaternion_to_matrix
 from simulators.grasping import GraspPlanner, GraspSimulator
 from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork
 from simulators.grasping.planning import (
+    PAPER_PROTOCOL,
     PlanConfig,
     ScoredEnsemble,
     geometric_grasp,
@@ -20,7 +22,7 @@ from simulators.grasping.planning import (
     scene_context,
 )
 
-FAST = PlanConfig(num_init_samples=64, num_iter=15)
+FAST = replace(PAPER_PROTOCOL, num_init_samples=64, num_iter=15)
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +73,8 @@ def test_map_never_scores_below_its_start_and_ranked_draw_is_the_best(planner, s
         assert planned.log_r >= log_r - 1e-5
     with pytest.raises(ValueError, match="start"):
         PlanConfig(start="best")
+    assert PlanConfig().keep_best_draw and PlanConfig().start == "ratio"
+    assert PAPER_PROTOCOL.num_iter == 300 and PAPER_PROTOCOL.start == "posterior"
 
 
 def test_plan_from_tsdf_equals_plan_from_the_scene(planner, scene):

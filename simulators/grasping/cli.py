@@ -273,7 +273,7 @@ def _parser() -> argparse.ArgumentParser:
         e.add_argument("--model", default=None, help="model folder (default: the shipped one)")
         e.add_argument("--num-init", type=int, default=1000, help="prior draws scored")
         e.add_argument("--starts", type=int, default=1, help="best draws optimised")
-        e.add_argument("--iters", type=int, default=300, help="Riemannian steps")
+        e.add_argument("--iters", type=int, default=PlanConfig().num_iter, help="Riemannian steps")
         e.add_argument(
             "--optimizer",
             choices=("sgd", "adam"),
@@ -288,14 +288,16 @@ def _parser() -> argparse.ArgumentParser:
         )
         e.add_argument(
             "--keep-best-draw",
-            action="store_true",
-            help="never return an optimised grasp whose log r is below the best draw's",
+            action=argparse.BooleanOptionalAction,
+            default=PlanConfig().keep_best_draw,
+            help="never return an optimised grasp whose log r is below the best draw's "
+            "(--no-keep-best-draw: the paper's, always return it)",
         )
         e.add_argument(
             "--start",
             choices=("posterior", "ratio"),
-            default="posterior",
-            help="ascent from the best draws by r x prior (paper) or by r",
+            default=PlanConfig().start,
+            help="ascent from the best draws by r x prior (the paper's) or by r",
         )
         e.add_argument(
             "--smoothing", type=float, nargs=2, default=PlanConfig().smoothing,

@@ -61,6 +61,7 @@ __all__ = [
     "METHODS",
     "SCORES",
     "PlanConfig",
+    "PAPER_PROTOCOL",
     "PlannedGrasp",
     "GraspPlanner",
     "ScoredEnsemble",
@@ -76,7 +77,13 @@ SCORES = ("ensemble", "mean", "min")
 
 @dataclass(frozen=True)
 class PlanConfig:
-    """The planning protocol (defaults: the paper's MAP protocol, see the module docstring).
+    """The planning protocol (see the module docstring).
+
+    The defaults make the MAP pay off against the ranked draw it starts from: the ascent starts
+    from the ``best_of_prior`` grasp and its result is kept only if it scores at least as high,
+    over 100 steps (within the 1 s planning budget on one core). :data:`PAPER_PROTOCOL` is the
+    paper's: 300 steps from the draws with the highest posterior density, the result always
+    kept.
 
     Args:
         num_init_samples: prior draws scored.
@@ -98,12 +105,12 @@ class PlanConfig:
 
     num_init_samples: int = 1000
     num_to_optimize: int = 1
-    num_iter: int = 300
+    num_iter: int = 100
     learning_rate: tuple[float, float] = (0.008, 0.005)
     optimizer: str = "sgd"
     score: str = "ensemble"
-    keep_best_draw: bool = False
-    start: str = "posterior"
+    keep_best_draw: bool = True
+    start: str = "ratio"
     smoothing: tuple[float, float] = (0.0, 0.0)
     smoothing_samples: int = 8
 
@@ -121,6 +128,11 @@ class PlanConfig:
                 f"smoothing must be two standard deviations >= 0 and smoothing_samples >= 1, "
                 f"got {self.smoothing} and {self.smoothing_samples}"
             )
+
+
+#: The paper's MAP protocol: 1000 draws, the one with the highest log r + log p optimised by
+#: 300 plain Riemannian steps, the result returned whatever its score.
+PAPER_PROTOCOL = PlanConfig(num_iter=300, keep_best_draw=False, start="posterior")
 
 
 class PlannedGrasp(NamedTuple):
