@@ -13,8 +13,14 @@ the best of the 1000 prior draws ranked by the ensemble's r. Variants (``PlanCon
 - ``ratio-start``: the ascent starts from the draw ranked highest by r (the best-of-prior
   grasp) instead of the draw with the highest r x prior; ``+keep``: and the optimised grasp is
   kept only where its log r is at least the start's; ``+mean``: with the members' mean log r;
+- ``default``: ``PlanConfig()``, the package's default (the ascent from the ranked draw, kept
+  only where r rates it at least as high, 100 steps); ``smooth``: the default with the score
+  averaged over hand-pose noise of 3 mm and 0.05 rad (``PlanConfig.smoothing``);
 - with ``--noise-model``: a model trained with noise on h (``--position-noise``,
   ``--orientation-noise`` of ``sbi-grasp train``), paper protocol.
+
+Every row is also compared with the reference on the same scenes, pair by pair
+(``evaluate.paired_difference``: the scenes where only one of the two succeeds).
 
 Writes ``benchmarks/results/grasp_pipeline.{json,md}``; every scene resumes from ``--out``.
 
@@ -34,8 +40,13 @@ from pathlib import Path
 import torch
 
 from simulators.grasping import GraspPlanner
-from simulators.grasping.evaluate import EvalConfig, evaluate_planner, wilson_interval
-from simulators.grasping.planning import PAPER_PROTOCOL
+from simulators.grasping.evaluate import (
+    EvalConfig,
+    evaluate_planner,
+    paired_difference,
+    wilson_interval,
+)
+from simulators.grasping.planning import PAPER_PROTOCOL, PlanConfig
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -53,6 +64,8 @@ VARIANTS = {
     "ratio-start+keep+mean": replace(
         PAPER_PROTOCOL, start="ratio", keep_best_draw=True, score="mean"
     ),
+    "default": PlanConfig(),
+    "smooth": PlanConfig(smoothing=(0.003, 0.05)),
 }
 
 
@@ -72,7 +85,7 @@ def main() -> None:
     p.add_argument("--out", default="runs/grasp_pipeline")
     args = p.parse_args()
     torch.set_num_threads(1)
-    rows = {}
+    rows, records = {}, {}
     runs = [(name, args.model, VARIANTS[name]) for name in args.variants]
     if args.noise_model:
         runs.append(("noise-trained", args.noise_model, PAPER_PROTOCOL))
@@ -85,12 +98,18 @@ def main() -> None:
         model_id = str(Path(model).resolve())
         result = evaluate_planner(planner, config, out=Path(args.out) / name, model_id=model_id)
         rows[name] = {m: _cell(result["summary"], m) for m in methods}
+        records[name] = {r["seed"]: r for r in result["scenes"] if r.get("status") == "ok"}
         print(name, json.dumps(rows[name]), flush=True)
     RESULTS.mkdir(exist_ok=True)
     payload = {"model": args.model, "noise_model": args.noise_model, "scenes": args.scenes,
                "variants": {k: str(v) for k, v in VARIANTS.items()}, "rows": rows}  # fmt: skip
-    (RESULTS / "grasp_pipeline.json").write_text(json.dumps(payload, indent=2))
     ref = rows.get("paper", {}).get("best_of_prior")
+    reference = {seed: r["best_of_prior"] for seed, r in records.get("paper", {}).items()}
+    for name, by_seed in records.items():
+        pairs = [{"map": r["map"], "best_of_prior": reference[seed]}
+                 for seed, r in by_seed.items() if seed in reference]  # fmt: skip
+        rows[name]["paired"] = paired_difference(pairs, "map", "best_of_prior")
+    (RESULTS / "grasp_pipeline.json").write_text(json.dumps(payload, indent=2))
     lines = [
         "# A MAP that pays off (benchmarks/grasp_pipeline.py)",
         "",
@@ -98,17 +117,21 @@ def main() -> None:
         "prior draws for every row; success after up to 3 recomputes (first try in brackets), "
         "95% Wilson intervals. CPU, 1 thread, 2 shared cores.",
         "",
-        "| variant | MAP success (1st try) | 95% CI | plan s (median) |",
-        "|---|---|---|---|",
+        "| variant | MAP success (1st try) | 95% CI | plan s (median) | MAP wins / losses "
+        "against the reference, same scenes | paired difference (95% CI) |",
+        "|---|---|---|---|---|---|",
     ]
     if ref:
         lines.append(f"| best of 1000 prior draws by r (reference) | {ref['rate']:.1%} "
                      f"({ref['first_rate']:.1%}) | {ref['ci'][0]:.0%}-{ref['ci'][1]:.0%} | "
-                     f"{ref['plan_s_median']:.2f} |")  # fmt: skip
+                     f"{ref['plan_s_median']:.2f} | | |")  # fmt: skip
     for name, row in rows.items():
-        c = row["map"]
+        c, d = row["map"], row["paired"]
+        paired = (f"{d['wins']} / {d['losses']} | {d['difference']:+.1%} ({d['ci'][0]:+.1%} to "
+                  f"{d['ci'][1]:+.1%})" if d["n"] else " | ")  # fmt: skip
         lines.append(f"| {name} | {c['rate']:.1%} ({c['first_rate']:.1%}) | "
-                     f"{c['ci'][0]:.0%}-{c['ci'][1]:.0%} | {c['plan_s_median']:.2f} |")  # fmt: skip
+                     f"{c['ci'][0]:.0%}-{c['ci'][1]:.0%} | {c['plan_s_median']:.2f} | "
+                     f"{paired} |")  # fmt: skip
     (RESULTS / "grasp_pipeline.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
