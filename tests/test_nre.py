@@ -285,6 +285,59 @@ def test_ensemble_training_returns_ensemble():
     assert not torch.equal(a(theta[:5], x[:5]), b(theta[:5], x[:5]))
 
 
+class ShiftedRatio(RatioEstimator):
+    """A member ``log r(theta, x) + c(x)``: what NRE-B learns, with its own constant per x."""
+
+    def __init__(self, base: RatioEstimator, shift: float) -> None:
+        super().__init__(base.manifold, base.x_shape, embedding_dim=base.embedding_dim)
+        self.base, self.shift = base, shift
+
+    def embed(self, x, context=None):
+        return self.base.embed(x, context)
+
+    def log_ratio_from_embedding(self, theta, embedding):
+        c = self.shift * embedding.sum(-1)  # a function of x alone
+        return self.base.log_ratio_from_embedding(theta, embedding) + c
+
+
+def test_mean_log_ratio_ensemble_ignores_each_members_constant():
+    manifold = Sphere(2)
+    torch.manual_seed(0)
+    nets = [RatioNetwork(manifold, (3,), hidden_features=16) for _ in range(2)]
+    theta, x = direction_task(8)
+    grid = fibonacci_sphere(50)
+    for combine, invariant in (("log_ratio", True), ("ratio", False)):
+        plain = EnsembleRatioEstimator(nets, combine=combine)
+        shifted = EnsembleRatioEstimator(
+            [ShiftedRatio(nets[0], 0.0), ShiftedRatio(nets[1], 30.0)], combine=combine
+        )
+        with torch.no_grad():  # (G, B) log posteriors on a grid, normalised over the grid
+            a = torch.log_softmax(plain(grid[:, None], x), 0)
+            b = torch.log_softmax(shifted(grid[:, None], x), 0)
+        assert torch.allclose(a, b, atol=1e-4) == invariant, combine
+    with torch.no_grad():
+        mean = torch.stack([n(theta, x) for n in nets]).mean(0)
+        out = EnsembleRatioEstimator(nets, combine="log_ratio")(theta, x)
+    torch.testing.assert_close(out, mean)
+    with pytest.raises(ValueError, match="combine"):
+        EnsembleRatioEstimator(nets, combine="mean")
+
+
+def test_contrastive_ensemble_averages_log_ratios_and_keeps_it_in_checkpoints(tmp_path):
+    from sbi_manifold.inference import load_estimator, save_estimator
+
+    theta, x = direction_task(600)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
+    est = trainer.train(loss="nre_b", num_negatives=3, ensemble=2, max_epochs=2)
+    assert est.combine == "log_ratio"
+    assert trainer.train(ensemble=2, max_epochs=1).combine == "ratio"
+    save_estimator(est, tmp_path / "ens.pt")
+    loaded = load_estimator(tmp_path / "ens.pt")
+    assert loaded.combine == "log_ratio"
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(theta[:5], x[:5]), est(theta[:5], x[:5]))
+
+
 def test_training_is_reproducible():
     theta, x = direction_task(400)
     outs = []

@@ -79,10 +79,13 @@ def manifold_from_spec(spec: dict) -> Any:
 def estimator_spec(estimator: RatioEstimator) -> dict:
     """Plain description of an estimator's architecture (see the module docstring)."""
     if isinstance(estimator, EnsembleRatioEstimator):
-        return {
+        spec = {
             "class": "EnsembleRatioEstimator",
             "members": [estimator_spec(e) for e in estimator.estimators],
         }
+        if estimator.combine != "ratio":  # absent in files written before the option
+            spec["combine"] = estimator.combine
+        return spec
     if not isinstance(estimator, RatioEstimator):
         raise ValueError(f"estimator must be a RatioEstimator, got {type(estimator).__name__}.")
     spec = {
@@ -144,7 +147,8 @@ def save_estimator(estimator: RatioEstimator, path: str | os.PathLike) -> None:
 
 def _build_from_spec(spec: dict) -> RatioEstimator:
     if spec["class"] == "EnsembleRatioEstimator":
-        return EnsembleRatioEstimator([_build_from_spec(s) for s in spec["members"]])
+        members = [_build_from_spec(s) for s in spec["members"]]
+        return EnsembleRatioEstimator(members, combine=spec.get("combine", "ratio"))
     if spec["class"] != "RatioNetwork" or "config" not in spec:
         raise ValueError(
             f"the checkpoint holds a {spec['class']}, which cannot be rebuilt from the file: "

@@ -11,6 +11,21 @@ computed with ``torch.logsumexp`` so that large or very negative member logits n
 nor underflow. Averaging ratios is what the source paper does (an ensemble of 4) and is known to
 give more conservative posteriors than single members (Hermans et al. 2022, "A trust crisis in
 simulation-based inference?").
+
+Members trained with the contrastive loss (NRE-B) learn :math:`\log r_i + c_i(x)` with a
+constant :math:`c_i(x)` of their own, and the log-mean-exp then weights member :math:`i` by
+:math:`e^{c_i(x)}`, an arbitrary factor that lets one member dominate. For them,
+``combine="log_ratio"`` averages the logits instead,
+
+.. math::
+
+    \log r(\theta, x \mid c) = \frac{1}{n} \sum_{i=1}^n \log r_i(\theta, x \mid c),
+
+whose :math:`\theta`-dependence does not depend on the constants: the normalised geometric mean
+of the members' posteriors. Measured on the rotation task (10^4 simulations, four NRE-B members
+with K = 15, 40 observations): KL(exact || learned) 0.016-0.026 for the members, 0.017 for the
+log-mean-exp and 0.014 for the mean of the logits, the same as a normalised mixture of the
+members' posteriors (which needs a normalising constant per observation).
 """
 
 from __future__ import annotations
@@ -25,13 +40,18 @@ from sbi_manifold.estimator import RatioEstimator
 
 __all__ = ["EnsembleRatioEstimator"]
 
+COMBINE = ("ratio", "log_ratio")
+
 
 class EnsembleRatioEstimator(RatioEstimator):
-    """Log-mean-exp of the members' log ratios.
+    """Log-mean-exp (or mean) of the members' log ratios.
 
     Args:
         estimators: at least one :class:`RatioEstimator`, all on the same manifold (equal ``D``)
             with the same ``x_shape`` and ``context_shape``.
+        combine: ``"ratio"`` (default: log-mean-exp, the average ratio) or ``"log_ratio"``
+            (the mean log ratio, for members that are exact only up to a constant in theta,
+            such as NRE-B's; see the module docstring).
 
     Attributes:
         estimators: the members, an ``nn.ModuleList``.
@@ -41,7 +61,9 @@ class EnsembleRatioEstimator(RatioEstimator):
     :meth:`embed` runs every member's (possibly expensive) observation network once.
     """
 
-    def __init__(self, estimators: Sequence[RatioEstimator]) -> None:
+    def __init__(self, estimators: Sequence[RatioEstimator], combine: str = "ratio") -> None:
+        if combine not in COMBINE:
+            raise ValueError(f"combine must be one of {COMBINE}, got {combine!r}.")
         estimators = list(estimators)
         if not estimators:
             raise ValueError("estimators must hold at least one RatioEstimator.")
@@ -69,6 +91,7 @@ class EnsembleRatioEstimator(RatioEstimator):
             embedding_dim=sum(e.embedding_dim for e in estimators),
         )
         self.estimators = nn.ModuleList(estimators)
+        self.combine = combine
         self.splits = [e.embedding_dim for e in estimators]
 
     def __len__(self) -> int:
@@ -104,6 +127,9 @@ class EnsembleRatioEstimator(RatioEstimator):
         return self.member_log_ratios_from_embedding(theta, self.embed(x, context))
 
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
-        """``logsumexp_i log r_i - log n``, shape ``broadcast(S, S')``."""
+        """``logsumexp_i log r_i - log n`` (or ``mean_i log r_i`` with
+        ``combine="log_ratio"``), shape ``broadcast(S, S')``."""
         members = self.member_log_ratios_from_embedding(theta, embedding)
+        if self.combine == "log_ratio":
+            return members.mean(dim=0)
         return torch.logsumexp(members, dim=0) - math.log(len(self.estimators))
