@@ -5,7 +5,9 @@
 - epoch: one epoch of ``training.train_member`` (the full step: quarter turns, prior negatives,
   CNN, head on all M grasps and their negatives, Adam, and the validation pass), scenes / s of
   training data, on synthetic scenes (random volumes, boxes on the table, M grasps each), so the
-  figure does not depend on a generated dataset.
+  figure does not depend on a generated dataset; for the paper's head and for the default one
+  with the hand view (``simulators.grasping.hand_view``: the TSDF read at 144 points per
+  grasp), which the encoder-only bound does not include.
 
 The target is an epoch within 1.5x of the bound (epoch scenes / s >= bound / 1.5). Writes
 ``benchmarks/results/train_throughput.json`` and ``.md``.
@@ -19,6 +21,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
+import itertools
 import json
 import time
 from pathlib import Path
@@ -62,11 +65,13 @@ def encoder_bound(threads: int, batch: int = 32, repeats: int = 12) -> float:
     return {"wall": batch * repeats / wall, "cpu": batch * repeats / cpu}
 
 
-def epoch_rate(scenes: SceneTensors, threads: int, options: TrainOptions) -> dict:
+def epoch_rate(
+    scenes: SceneTensors, threads: int, options: TrainOptions, config: GraspNetworkConfig
+) -> dict:
     """Scenes / s of training data in the fastest epoch of ``train_member``."""
     torch.set_num_threads(threads)
     cpu = time.process_time()
-    _, history = train_member(scenes, options, GraspNetworkConfig(), 0)
+    _, history = train_member(scenes, options, config, 0)
     cpu = (time.process_time() - cpu) / history["epochs"]  # setup included: conservative
     seconds = min(history["epoch_seconds"])
     return {
@@ -98,16 +103,20 @@ def main() -> None:
     if args.volume_dtype == "float16":
         scenes.grid = scenes.grid.half()
     rows = []
-    for threads in args.threads:
+    heads = {
+        "paper's head": GraspNetworkConfig(hand_view=None),
+        "with hand view": GraspNetworkConfig(),
+    }
+    for threads, (head, config) in itertools.product(args.threads, heads.items()):
         # The cores are shared: alternate the two measurements and keep the best of each, the
         # figure least disturbed by other work.
         bounds, epochs = [], []
         for _ in range(args.repeats):
             bounds.append(encoder_bound(threads))
-            epochs.append(epoch_rate(scenes, threads, options))
+            epochs.append(epoch_rate(scenes, threads, options, config))
         bound = max(b["wall"] for b in bounds)
         epoch = max(epochs, key=lambda e: e["scenes_per_s"])
-        row = {"threads": threads, "bound_volumes_per_s": bound, **epoch}
+        row = {"threads": threads, "head": head, "bound_volumes_per_s": bound, **epoch}
         row["bound_over_epoch"] = bound / epoch["scenes_per_s"]
         # CPU time is not stretched by other processes on the shared cores (one thread only)
         row["bound_volumes_per_cpu_s"] = max(b["cpu"] for b in bounds)
@@ -115,7 +124,7 @@ def main() -> None:
         row["bound_over_epoch_cpu"] = row["bound_volumes_per_cpu_s"] / row["scenes_per_cpu_s"]
         rows.append(row)
         print(
-            f"{threads} thread(s): encoder bound {bound:.0f} volumes/s, epoch "
+            f"{threads} thread(s), {head}: encoder bound {bound:.0f} volumes/s, epoch "
             f"{epoch['scenes_per_s']:.0f} scenes/s ({epoch['seconds_per_epoch']:.1f} s for "
             f"{epoch['train_scenes']} scenes), bound / epoch = {row['bound_over_epoch']:.2f}; "
             f"per CPU second {row['bound_volumes_per_cpu_s']:.0f} / "
@@ -138,8 +147,9 @@ def main() -> None:
         "",
         f"Encoder bound: VoxelEncoder forward + backward, batches of 32 volumes of 40^3. Epoch: "
         f"training.train_member on {args.scenes} synthetic scenes x {args.grasps} grasps (90% "
-        f"train), {args.scenes_per_batch} scenes per step, one negative per grasp (another "
-        f"grasp of its scene), a random quarter turn per scene, validation pass included; "
+        f"train), {args.scenes_per_batch} scenes per step, one negative per grasp (the outcome "
+        f"of another trial of its scene), a random quarter turn per scene, validation pass "
+        f"included; "
         f"{args.volume_dtype} volumes. "
         f"CPU, 2 cores shared with other work: best of {args.repeats} alternating repeats. "
         "Target: bound / epoch <= 1.5.",
@@ -147,13 +157,14 @@ def main() -> None:
         "Per CPU second: the same rates divided by the process's CPU time instead of wall "
         "time (with 2 threads that counts both).",
         "",
-        "| threads | encoder bound (volumes/s) | epoch (scenes/s) | s / epoch | bound / epoch "
-        "| bound / epoch per CPU s |",
-        "|---|---|---|---|---|---|",
+        "| threads | head | encoder bound (volumes/s) | epoch (scenes/s) | s / epoch | "
+        "bound / epoch | bound / epoch per CPU s |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['threads']} | {r['bound_volumes_per_s']:.0f} | {r['scenes_per_s']:.0f} | "
+            f"| {r['threads']} | {r['head']} | {r['bound_volumes_per_s']:.0f} | "
+            f"{r['scenes_per_s']:.0f} | "
             f"{r['seconds_per_epoch']:.1f} | {r['bound_over_epoch']:.2f} | "
             f"{r['bound_over_epoch_cpu']:.2f} |"
         )
