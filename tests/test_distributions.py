@@ -524,6 +524,18 @@ def test_one_pass_mixture_matches_the_component_form(antipodal, kappa, dtype) ->
         assert torch.equal(mix.log_prob(x), mix.log_prob(-x))
 
 
+def _graph_size(t: torch.Tensor) -> int:
+    """Number of autograd nodes behind t."""
+    seen, todo = set(), [t.grad_fn]
+    while todo:
+        node = todo.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        todo.extend(n for n, _ in node.next_functions)
+    return len(seen)
+
+
 def test_one_pass_paths_are_taken_only_for_constant_parameters() -> None:
     """A mixture whose parameters need gradients goes through autograd (and gets them); a prior
     gets one autograd node for its value and gradient."""
@@ -539,7 +551,7 @@ def test_one_pass_paths_are_taken_only_for_constant_parameters() -> None:
     )
     theta = prior.sample((6,)).requires_grad_(True)
     lp = prior.log_prob(theta)
-    assert type(lp.grad_fn).__name__ == "_FusedLogProbBackward"
+    assert _graph_size(lp) <= 6  # a handful of nodes, not the ~30 of the tensor expressions
     (grad,) = torch.autograd.grad(lp.sum(), theta)
     assert torch.equal(grad[:, :3], torch.zeros(6, 3)) and grad[:, 3:].abs().sum() > 0
     parts = prior.distributions

@@ -317,9 +317,10 @@ class PowerSphericalMixture(Distribution):
         rho = e / total
         if self.antipodal:
             k = self.num_components
-            # rho / tiny is finite; where 1 - s = 0 a half with kappa > 0 has rho = 0 exactly.
-            tiny = torch.finfo(value.dtype).tiny
-            coef = rho[..., :k] / (s + one) - rho[..., k:] / (one - s).clamp_min_(tiny)
+            # Where 1 - s < eps only a half with kappa < 1 has a weight (its gradient is singular
+            # there): the floor keeps the gradient finite. With kappa >= 1, rho = O((1 - s)).
+            eps = torch.finfo(value.dtype).eps
+            coef = rho[..., :k] / (s + one) - rho[..., k:] / (one - s).clamp_min_(eps)
             coef = coef.mul_(kappa).mul_(torch.sign(t))
         else:
             # NaN only where p = 0 (every component vanishes): a zero gradient there.
