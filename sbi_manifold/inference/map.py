@@ -53,20 +53,21 @@ Batches of problems: ``init`` of shape ``(B, N, D)`` and an objective mapping ``
 ``(B, K)`` solve ``B`` independent problems (one per observation) in the same steps; the sum
 over all starts of all problems is one loss, so every start still sees its own gradient.
 
-Speed (the protocol above, ``benchmarks/map_speed.py --quick``, CPU time, best of 2, same
-machine and load, this code against the one before it): 0.24 s with 1 start optimised and
-0.27 s with 10 (head 64x2; 0.39 s and 0.41 s before), 0.25 s and 0.29 s with a 128x2 head (0.43
-s and 0.47 s before). Of a step's ~0.8 ms, the head's forward and backward pass takes ~0.42 ms
-(0.127 s over 300 steps, measured alone), the prior's value and gradient ~0.13 ms (0.038 s;
-0.127 s before: :mod:`~sbi_manifold.distributions.fused`), the steps themselves ~0.1 ms; what
-is left is the cost of running them one after another (caches). The target of 0.25 s is met
-with one start and missed by about 10% with ten on this loaded machine. What made the
-difference: the prior's density returns its gradient with its value (one autograd node for
-the whole product instead of about ten), the block geometry needs one matrix product per
-factor sum, the Adam update runs in place on the (B K, D) matrix of all starts without Python
-numbers inside tensor operations (each costs a conversion), the finiteness of the values is
-checked on their sum (no masking node in the graph), and the best iterate of each start is
-picked once after the loop.
+Speed (the protocol above, ``benchmarks/map_speed.py``, CPU time, best of 2-5, three runs at
+load averages of 5-10 on the shared 2-core machine, this code against the one before it in the
+same window): 0.24-0.25 s with 1 start optimised and 0.27-0.29 s with 10 (head 64x2; 0.39 s and
+0.41-0.42 s before), 0.25-0.27 s and 0.28-0.30 s with a 128x2 head (0.39-0.43 s and 0.43-0.47 s
+before). Of a step's ~0.9 ms, the head's forward and backward pass takes ~0.42 ms (0.13 s over
+300 steps, measured alone), the prior's value and gradient ~0.13 ms (0.038 s; 0.127 s before:
+:mod:`~sbi_manifold.distributions.fused`), the steps themselves ~0.1 ms; what is left is the
+cost of running them one after another (caches, on a loaded machine). The 0.25 s target is
+reached with one start in some runs and missed by 10-15% with ten: half of it goes to the
+head's own pass. What made the difference: the prior's density returns its gradient with its
+value (one autograd node for the whole product instead of about ten), the block geometry needs
+one matrix product per factor sum, the Adam update runs in place on the (B K, D) matrix of all
+starts without Python numbers inside tensor operations (each costs a conversion), the finiteness
+of the values is checked on their sum (no masking node in the graph), and the best iterate of
+each start is picked once after the loop.
 """
 
 from __future__ import annotations
