@@ -6,7 +6,8 @@ posteriori estimation" and "Simulated experiments"):
 
 - ``"map"``: :math:`\arg\max_h s(h) + \log p(h \mid V)`, ``"mle"``: :math:`\arg\max_h s(h)` over
   the prior's support, with :math:`s = \log \hat r(S{=}1 \mid h, V)`. 1000 prior draws are
-  scored, the best ``num_to_optimize`` are optimised for 300 Riemannian steps
+  scored, the best ``num_to_optimize`` are optimised for ``num_iter`` Riemannian steps (the
+  paper: 300, :data:`PAPER_PROTOCOL`; default 100)
   :math:`h \leftarrow \exp_h(\alpha \operatorname{grad} f)` (position step 0.008, orientation step
   0.005; ``ManifoldPosterior.map``: projected onto the prior's position box, and a step that
   lowers :math:`f` is undone and its step size halved, so the ascent never loses ground on
@@ -20,9 +21,11 @@ conservative: gradient ascent on a classifier seeks the places where it is wrong
 all members agree on is less likely to be one. ``start="ratio"`` starts the ascent from the
 draws ranked highest by :math:`s` (the ``best_of_prior`` grasp first) instead of those with the
 highest :math:`f`, and with ``keep_best_draw`` the optimised grasp is returned only if its
-score :math:`s` is at least that of the best ranked draw, which is returned otherwise. The
-predicted log r returned with a grasp is always the paper's ensemble
-:math:`\log \hat r(S{=}1 \mid h, V)`.
+score :math:`s` is at least that of the best ranked draw, which is returned otherwise: the
+defaults (``start="ratio"``, ``keep_best_draw=True``), so that the MAP is never predicted to
+do worse than ranking the draws. ``smoothing`` averages the score over small hand-pose
+perturbations (:class:`ScoredEnsemble`). The predicted log r returned with a grasp is always
+the paper's ensemble :math:`\log \hat r(S{=}1 \mid h, V)`.
 
 Predicted success probability: the head gives :math:`\ell_S = \log \hat r(S \mid h, V)` for both
 outcomes, and with a base rate :math:`a \approx p(S{=}1)` (the training data's),
