@@ -74,13 +74,19 @@ def sample_volumes(
     # grid_sample's (x, y, z) index (W, H, D) = the grid's (z, y, x); -1 and 1 are the cube's
     # faces (align_corners=False puts the voxel centres at origin + (i + 1/2) l / N).
     unit = ((points - origin_t) * (2.0 / size) - 1.0).flip(-1)
+    free = (volumes - 1.0).to(unit.dtype)[:, None]  # 0 outside the cube = free space
+    if num == 1:  # one scene (planning): no grouping
+        read = nn.functional.grid_sample(
+            free, unit.reshape(1, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+            align_corners=False,
+        )  # fmt: skip
+        return read.reshape(rows, p) + 1.0
     order = torch.argsort(index, stable=True)
     counts = torch.bincount(index, minlength=num)
     starts = torch.cumsum(counts, 0) - counts
     slot = torch.arange(rows, device=points.device) - starts[index[order]]
     block = torch.full((num, int(counts.max()), p, 3), 2.0, dtype=unit.dtype, device=unit.device)
     block = block.index_put((index[order], slot), unit[order])
-    free = (volumes - 1.0).to(unit.dtype)[:, None]  # 0 outside the cube = free space
     read = nn.functional.grid_sample(
         free, block.reshape(num, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
         align_corners=False,

@@ -232,13 +232,14 @@ class GraspRatioNetwork(RatioEstimator):
 
     def _view_features(self, theta: Tensor, ids: Tensor, batch: torch.Size) -> Tensor:
         """Hand view (*batch, Q) of ``theta`` on the volumes named by ``ids`` (*S', 2)."""
-        tokens = ids[..., 0].unique()
-        if len(tokens) != 1 or int(tokens[0]) not in self._volumes:
+        tokens = ids[..., 0].reshape(-1)
+        token = int(tokens[0]) if len(tokens) else -1
+        if token not in self._volumes or not bool((tokens == tokens[0]).all()):
             raise ValueError(
                 "the embedding refers to scene volumes this network no longer holds (or to "
                 "several batches of them); embed the contexts again"
             )
-        volumes = self._volumes[int(tokens[0])]
+        volumes = self._volumes[token]
         # Read each distinct (grasp, volume) pair once: drop the dimensions along which theta
         # is broadcast and the embedding names one volume (training's K + 1 outcomes per grasp).
         rows = (
