@@ -129,6 +129,26 @@ def test_smoothed_score_is_the_average_over_its_fixed_hand_perturbations(planner
         PlanConfig(smoothing=(-0.1, 0.0))
 
 
+def test_ascent_margin_keeps_the_ascent_clear_or_leaves_the_draw(planner, scene):
+    context = scene_context(scene)
+    prior = planner.prior(context[None])
+    draws = planner._draws(context, 3)
+    strict = prior.with_margin(0.012).feasible(draws)
+    assert (strict <= prior.feasible(draws)).all() and strict.sum() < prior.feasible(draws).sum()
+    cfg = PlanConfig(num_init_samples=64, num_iter=15)
+    for margin in (0.008, 0.045):
+        margined = GraspPlanner(planner.estimator, planner.network_config,
+                                replace(cfg, ascent_margin=margin))  # fmt: skip
+        h_map, _ = margined.plan(scene, "map", seed=3)
+        h_best, _ = margined.plan(scene, "best_of_prior", seed=3)
+        moved = not np.allclose(h_map, h_best)
+        clear = bool(prior.with_margin(margin).feasible(torch.as_tensor(h_map[None]).float())[0])
+        assert clear or not moved  # a moved grasp keeps the margin's clearance
+    assert not moved  # no grasp clears 4.5 cm around the hand: the ranked draw is returned
+    with pytest.raises(ValueError, match="ascent_margin"):
+        PlanConfig(ascent_margin=0.2)
+
+
 def test_geometric_grasp_is_top_down_across_the_principal_axis(scene):
     h = geometric_grasp(scene.volume)
     rot = quaternion_to_matrix(h[3:])

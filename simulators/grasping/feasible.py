@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor
@@ -109,6 +109,13 @@ class FeasibleGraspPrior(Distribution):
     @property
     def support(self):
         return self.base.support
+
+    def with_margin(self, margin: float) -> FeasibleGraspPrior:
+        """The same prior with the hand's boxes inflated by ``margin`` (m) instead: a stricter
+        (larger margin) or looser feasible set on the same base and object points."""
+        config = replace(self.config, margin=float(margin))
+        points = self.points if self.batch_shape else self.points[0]
+        return FeasibleGraspPrior(self.base, points, config, validate_args=False)
 
     def _clear(self, h: Tensor, i: int) -> Tensor:
         """Whether grasps h (N, 7) clear what V number i shows, (N,) bool."""

@@ -31,15 +31,26 @@ class _PlanningPrior(ProductDistribution):
     As a product with a box factor, the library projects every Riemannian step onto the box.
     Outside the truncated prior's support the log density is ``-inf``, so a step that leaves it
     is undone (without the test, measured on a test scene, the MAP slid down to the table top
-    where the open hand hits the table). The truncated prior's normaliser Z(V) is left out: a
+    where the open hand hits the table). With ``margin``, the support is that of the prior with
+    the hand's boxes inflated by ``margin`` instead: an ascent that must keep more clearance
+    than the draws. The truncated prior's normaliser Z(V) is left out: a
     constant per V, it moves neither the MAP nor its gradient.
     """
 
     def __init__(
-        self, draws: Distribution, paper: ProductDistribution, density: bool, cache=None, key=b""
+        self,
+        draws: Distribution,
+        paper: ProductDistribution,
+        density: bool,
+        cache=None,
+        key=b"",
+        margin: float | None = None,
     ) -> None:
         super().__init__(paper.distributions, validate_args=False)
         self.draws, self.density, self.cache, self.key = draws, density, cache, key
+        self.support_prior = draws
+        if margin is not None and hasattr(draws, "with_margin"):
+            self.support_prior = draws.with_margin(margin)
 
     def sample(self, sample_shape=()) -> Tensor:
         if self.cache is None:
@@ -57,8 +68,8 @@ class _PlanningPrior(ProductDistribution):
 
     def feasible(self, value: Tensor) -> Tensor:
         """Whether grasps ``value`` (*S, 7) lie in the scene prior's support."""
-        if hasattr(self.draws, "feasible"):
-            return self.draws.feasible(value)
+        if hasattr(self.support_prior, "feasible"):
+            return self.support_prior.feasible(value)
         return torch.ones(value.shape[:-1], dtype=torch.bool)
 
 
@@ -88,8 +99,14 @@ class PlanningPrior:
     """Conditional prior ``context (1, C) -> _PlanningPrior`` for the planner's objective.
     The scene prior of a context is built once and kept (``cache`` its draws)."""
 
-    def __init__(self, prior: ContextGraspPrior, density: bool, cache: DrawCache) -> None:
-        self.prior, self.density, self.cache = prior, density, cache
+    def __init__(
+        self,
+        prior: ContextGraspPrior,
+        density: bool,
+        cache: DrawCache,
+        margin: float | None = None,
+    ) -> None:
+        self.prior, self.density, self.cache, self.margin = prior, density, cache, margin
         self._last: tuple[bytes, Distribution] | None = None
 
     def scene_prior(self, context: Tensor) -> tuple[Distribution, bytes]:
@@ -107,4 +124,4 @@ class PlanningPrior:
             low.double().numpy(), high.double().numpy(), self.prior.config, validate_args=False
         )
         scene, digest = self.scene_prior(context)
-        return _PlanningPrior(scene, paper, self.density, self.cache, digest)
+        return _PlanningPrior(scene, paper, self.density, self.cache, digest, self.margin)

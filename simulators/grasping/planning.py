@@ -104,6 +104,9 @@ class PlanConfig:
             average their score over (:class:`ScoredEnsemble`); ``(0, 0)``: off.
         smoothing_samples: noise draws of that average (fixed per planner: common random
             numbers, so the objective stays a smooth, deterministic function of h).
+        ascent_margin: clearance (m) the hand must keep along the approach at every point of
+            the ascent, instead of the prior's (``ClearanceConfig.margin``, 4 mm); a start
+            closer than that is not moved. None: the prior's.
     """
 
     num_init_samples: int = 1000
@@ -116,6 +119,7 @@ class PlanConfig:
     start: str = "ratio"
     smoothing: tuple[float, float] = (0.0, 0.0)
     smoothing_samples: int = 8
+    ascent_margin: float | None = None
 
     def __post_init__(self) -> None:
         if self.score not in SCORES:
@@ -126,6 +130,8 @@ class PlanConfig:
             raise ValueError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
         if self.num_init_samples < 1 or self.num_to_optimize < 1 or self.num_iter < 0:
             raise ValueError("num_init_samples, num_to_optimize must be >= 1, num_iter >= 0")
+        if self.ascent_margin is not None and not 0 <= self.ascent_margin < 0.05:
+            raise ValueError(f"ascent_margin must be in [0, 0.05) m, got {self.ascent_margin}")
         if len(self.smoothing) != 2 or min(self.smoothing) < 0 or self.smoothing_samples < 1:
             raise ValueError(
                 f"smoothing must be two standard deviations >= 0 and smoothing_samples >= 1, "
@@ -305,19 +311,21 @@ class GraspPlanner:
         return cls.load(folder, config)
 
     def posterior(
-        self, score: str | None = None, prior: str = "map", smooth: bool = False
+        self, score: str | None = None, prior: str = "map", ascent: bool = False
     ) -> ManifoldPosterior:
-        """The planner's objective as a posterior: r(S | h, V) (member ``score``, averaged over
-        ``config.smoothing`` if ``smooth``) times ``p_paper(h | V)`` (``prior="map"``) or 1
-        (``"mle"``) on the prior's support."""
+        """The planner's objective as a posterior: r(S | h, V) (member ``score``) times
+        ``p_paper(h | V)`` (``prior="map"``) or 1 (``"mle"``) on the prior's support; with
+        ``ascent``, the objective the MAP's ascent climbs (the score averaged over
+        ``config.smoothing``, the support with ``config.ascent_margin``)."""
         score = score or self.config.score
         cfg = self.config
-        smoothing = tuple(cfg.smoothing) if smooth else (0.0, 0.0)
-        key = f"{score}/{prior}/{smoothing}/{cfg.smoothing_samples}"
+        smoothing = tuple(cfg.smoothing) if ascent else (0.0, 0.0)
+        margin = cfg.ascent_margin if ascent else None
+        key = f"{score}/{prior}/{smoothing}/{cfg.smoothing_samples}/{margin}"
         if key not in self._posteriors:
             self._posteriors[key] = ManifoldPosterior(
                 ScoredEnsemble(self.estimator, score, smoothing, cfg.smoothing_samples),
-                PlanningPrior(self.prior, prior == "map", self._cache),
+                PlanningPrior(self.prior, prior == "map", self._cache, margin),
                 grasp_manifold(),
             )
         return self._posteriors[key]
@@ -365,7 +373,7 @@ class GraspPlanner:
                 scores = post.log_ratio(draws, success, context)
             h = draws[torch.argmax(scores)]
             if method != "best_of_prior" and cfg.start == "posterior":
-                result = self.posterior(prior=method, smooth=True).map(
+                result = self.posterior(prior=method, ascent=True).map(
                     success, context, num_init_samples=len(draws),
                     num_to_optimize=cfg.num_to_optimize, num_iter=cfg.num_iter,
                     learning_rate=cfg.learning_rate, prior=True,
@@ -374,8 +382,13 @@ class GraspPlanner:
                 h = self._accept(result, h, context, method)
             elif method != "best_of_prior":
                 top = torch.argsort(scores, descending=True)[: cfg.num_to_optimize]
-                result = self._ascend(draws[top], context, method)
-                h = self._accept(result, h, context, method)
+                starts = draws[top]
+                if cfg.ascent_margin is not None:  # starts closer than the margin stay put
+                    starts = starts[self.posterior(prior=method, ascent=True)
+                                    .prior_at(context).feasible(starts)]  # fmt: skip
+                if len(starts):
+                    result = self._ascend(starts, context, method)
+                    h = self._accept(result, h, context, method)
         h = h.detach().double().cpu().numpy()
         h[3:] /= np.linalg.norm(h[3:])
         return PlannedGrasp(h, float(self.log_ratio(h, context)))
@@ -402,7 +415,7 @@ class GraspPlanner:
     def _ascend(self, init: Tensor, context: Tensor, method: str):
         """Riemannian ascent of the objective from the given starts ``(K, 7)`` (``start="ratio"``:
         the draws the score ranks highest), steps projected onto the prior's box."""
-        post = self.posterior(prior=method, smooth=True)
+        post = self.posterior(prior=method, ascent=True)
         objective = post.potential(torch.ones(1), context, prior=True)
         box = post.prior_at(context).distributions[0]
         inf = torch.full((4,), math.inf)
@@ -430,7 +443,7 @@ class GraspPlanner:
     def _score(self, h: Tensor, context: Tensor) -> float:
         h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
         with torch.no_grad():
-            return float(self.posterior(smooth=True).log_ratio(h, torch.ones(1), context)[0])
+            return float(self.posterior(ascent=True).log_ratio(h, torch.ones(1), context)[0])
 
     def _objective(self, h: Tensor, context: Tensor, method: str) -> float:
         h = torch.as_tensor(h, dtype=torch.float32).reshape(1, 7)
