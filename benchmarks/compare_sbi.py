@@ -21,12 +21,23 @@ too slow); the fraction of returned points (MAP and samples) off the manifold or
 prior's support; wall times of training, one MAP and 1000 samples. A last measurement times
 the MAP protocol (1000 prior draws, 300 steps) on R^3 x S^3 with a small head.
 
-Run (about 15 minutes on one core)::
+What limits the rotation task (measured with NRE-B, K = 15, 10^4 simulations, on the five test
+observations): not the MAP, whose point scores at least as high under the learned posterior as
+the exact mode does in every case (the learned maximum itself lies 2-16 degrees off, farthest
+for the observation in the tail of x, whose posterior is widest along one axis); partly the
+sampler (with the exact ratio, 50 chains gave C2ST 0.519 and 200 chains 0.505); mostly the
+estimator's variance: members trained with other seeds differ by as much as they err, and
+averaging four members' log ratios or using K = 63 negatives cuts the KL divergence to the
+exact posterior by a third (on 40 observations; 3 x 10^4 simulations did about as much).
 
-    .venv/bin/python benchmarks/compare_sbi.py
+Run (``--targets``: the rows the issue's targets are about plus sbi's NRE_A; 47 minutes wall
+on a shared 2-core machine, 25 of them the training CPU of the two NRE-B ensembles)::
 
-It writes ``benchmarks/results/compare_sbi.json`` and ``compare_sbi.md``; ``--quick`` runs a
-small smoke version and writes ``compare_sbi_quick.*`` instead.
+    .venv/bin/python benchmarks/compare_sbi.py --targets
+
+It writes ``benchmarks/results/compare_sbi_targets.json`` and ``compare_sbi_targets.md``
+(without ``--targets``: ``compare_sbi.*``); ``--quick`` runs a small smoke version and writes
+``compare_sbi_quick*`` instead.
 """
 
 from __future__ import annotations
@@ -219,7 +230,9 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
             est = post.map(xo, num_init_samples=1000, num_iter=300, seed=i)
             map_t.append(time.perf_counter() - start)
             start = time.perf_counter()
-            samples = post.sample((cfg["num_samples"],), xo, method="mcmc", seed=i)
+            samples = post.sample(
+                (cfg["num_samples"],), xo, method="mcmc", seed=i, num_chains=MCMC_CHAINS
+            )
             samp_t.append(time.perf_counter() - start)
             start = time.process_time()
             post.sample((cfg["num_samples"],), xo, seed=i)  # the default sampler (SIR)
@@ -264,6 +277,13 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
         coverage_time_s=time.perf_counter() - start,
     )
     return row
+
+
+# Chains of our MCMC. With the exact ratio of the rotation task (``ExactRatioEstimator``), 50
+# chains of 20 draws each gave C2ST 0.519 against exact samples, 200 chains of 5 draws 0.505
+# in the same time (300 warm-up steps each; exact against exact: 0.50): draws of 50 chains
+# are correlated enough for the classifier to notice.
+MCMC_CHAINS = 200
 
 
 def _on_manifold(manifold, points, atol=1e-6):
@@ -322,6 +342,8 @@ def run(cfg: dict) -> dict:
         (RotationTask(noise=0.4), ["Euler ZYZ", "raw 4-vector"]),
     ]
     tasks = [(t, p) for t, p in tasks if t.name in cfg.get("tasks", ("direction", "rotation"))]
+    if cfg.get("targets"):  # the rotation targets first: rows are saved as they finish
+        tasks = tasks[::-1]
     rows = []
     for task, params in tasks:
         theta, x = task.sample_joint(cfg["num_simulations"], seed=0)
@@ -341,12 +363,15 @@ def run(cfg: dict) -> dict:
                 f" x{ensemble} ensemble" if ensemble > 1 else ""
             )
             name += f" (K={k})" if k > 1 else ""
+            if ensemble > 1 and loss == "nre_b":
+                name += ", mean log ratio"
             row = evaluate(task, name, "ours", post, obs, refs, modes, pairs, cfg)
             rows.append({**row, "train_time_s": train_time, "train_cpu_s": train_cpu})
             print(json.dumps(rows[-1]), flush=True)
             _save_partial(rows, cfg)
         for param in params if cfg.get("sbi", True) else ():
             methods = ("NRE_A", "BNRE") if param != "raw 4-vector" else ("NRE_A",)
+            methods = methods[:1] if cfg.get("targets") else methods
             for method in methods:
                 torch.manual_seed(0)  # sbi draws its split and batches from torch's generator
                 start, cpu_start = time.perf_counter(), time.process_time()
@@ -368,14 +393,14 @@ def run(cfg: dict) -> dict:
     }
 
 
-OURS = (("nre", 1, 1), ("bnre", 1, 1), ("nre", 4, 1), ("nre_b", 1, 15))
+OURS = (("nre", 1, 1), ("bnre", 1, 1), ("nre", 4, 1), ("nre_b", 1, 15), ("nre_b", 4, 63))
 
 
 def _save_partial(rows: list, cfg: dict) -> None:
     """Rows so far, so that an interrupted run leaves its measurements behind."""
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "compare_sbi" if cfg["num_simulations"] >= 10_000 else "compare_sbi_quick"
-    stem += "" if cfg.get("sbi", True) else "_targets"
+    stem += "_targets" if cfg.get("targets") else ""
     path = RESULTS / f"{stem}.partial.json"
     path.write_text(json.dumps({"config": cfg, "rows": rows}, indent=2))
 
@@ -414,8 +439,10 @@ def to_markdown(result: dict, command: str) -> str:
         "geodesic distance (rad; rotation angle for quaternions) to the exact mode. Off manifold: "
         "share of returned points (MAP and samples) off the manifold or outside the prior. "
         "Ours: NRE and BNRE (binary cross-entropy, one negative per positive), a x4 NRE "
-        "ensemble, and NRE-B (the contrastive loss, K = 15 negatives per positive). "
-        "Samples: ours by Riemannian random-walk MCMC, sbi by its own slice sampler; MAP: ours "
+        "ensemble (average ratio), NRE-B (the contrastive loss, K = 15 negatives per positive) "
+        "and a x4 NRE-B ensemble with K = 63 (average log ratio: NRE-B members are exact up to a "
+        f"constant per observation). Samples: ours by Riemannian random-walk MCMC ({MCMC_CHAINS} "
+        "chains), sbi by its own slice sampler (50 chains); MAP: ours "
         "Riemannian Adam (1000 prior draws, 10 optimised, 300 steps), sbi its own `map()` (1000 "
         "draws, 100 optimised, 300 steps). Coverage: each method's learned ratio times the "
         "prior on the manifold, HPD ranks from importance-resampled draws (sbi's ratio through "
@@ -460,8 +487,8 @@ def main() -> None:
     parser.add_argument(
         "--targets",
         action="store_true",
-        help="only the rows the targets are about: ours NRE and NRE-B on both tasks, no sbi "
-        "(written to compare_sbi_targets.*)",
+        help="only the rows the targets are about: ours NRE, NRE-B and an NRE-B ensemble on "
+        "both tasks, and sbi's NRE_A on each parameterisation (written to compare_sbi_targets.*)",
     )
     args = parser.parse_args()
     cfg = dict(
@@ -484,7 +511,7 @@ def main() -> None:
             sbi_epochs=3,
         )
     if args.targets:
-        cfg.update(ours=(("nre", 1, 1), ("nre_b", 1, 15)), sbi=False)
+        cfg.update(ours=(("nre", 1, 1), ("nre_b", 1, 15), ("nre_b", 4, 63)), targets=True)
     result = run(cfg)
     stem = "compare_sbi_quick" if args.quick else "compare_sbi"
     stem += "_targets" if args.targets else ""
