@@ -35,7 +35,12 @@ from pathlib import Path
 import numpy as np
 
 from simulators.grasping.perception.camera import CameraIntrinsics
-from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth
+from simulators.grasping.perception.tsdf import (
+    WORKSPACE_ORIGIN,
+    WORKSPACE_SIZE,
+    TSDFVolume,
+    tsdf_from_depth,
+)
 
 __all__ = ["write_depth_folder", "read_depth_folder", "tsdf_from_folder"]
 
@@ -48,8 +53,8 @@ def write_depth_folder(
     intrinsics: CameraIntrinsics,
     extrinsics: np.ndarray,
     depth_unit: str = "m",
-    size: float = 0.30,
-    origin: tuple[float, float, float] = (-0.15, -0.15, 0.0),
+    size: float = WORKSPACE_SIZE,
+    origin: tuple[float, float, float] = WORKSPACE_ORIGIN,
 ) -> Path:
     """Write depth images (V, H, W) in metres with their cameras: ``.npy`` files in metres, or
     16-bit PNGs in millimetres with ``depth_unit="mm"``. Returns the folder."""
@@ -134,8 +139,8 @@ def read_depth_folder(folder: str | os.PathLike, depth_unit: str = "m") -> dict:
         "depths": np.stack(depths),
         "intrinsics": intrinsics,
         "extrinsics": np.stack(extrinsics),
-        "size": float(workspace.get("size", 0.30)),
-        "origin": np.asarray(workspace.get("origin", (-0.15, -0.15, 0.0)), dtype=np.float64),
+        "size": float(workspace.get("size", WORKSPACE_SIZE)),
+        "origin": np.asarray(workspace.get("origin", WORKSPACE_ORIGIN), dtype=np.float64),
         "depth_unit": depth_unit,
     }
 

@@ -30,6 +30,7 @@ import torch
 from torch import Tensor, nn
 
 from sbi_manifold.rotations import quaternion_apply
+from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, WORKSPACE_SIZE
 
 __all__ = ["DEFAULT_LATTICE", "lattice_points", "sample_volumes", "hand_view"]
 
@@ -100,8 +101,8 @@ def hand_view(
     index: Tensor,
     theta: Tensor,
     lattice: Tensor,
-    size: float = 0.30,
-    origin: Sequence[float] = (-0.15, -0.15, 0.0),
+    size: float = WORKSPACE_SIZE,
+    origin: Sequence[float] = WORKSPACE_ORIGIN,
 ) -> Tensor:
     r"""The hand view :math:`f(h)` (module docstring) of grasps on their scenes' volumes.
 

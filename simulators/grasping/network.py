@@ -61,6 +61,7 @@ from sbi_manifold.inference import (
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
 from simulators.grasping.hand_view import DEFAULT_LATTICE, hand_view, lattice_points
+from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN
 from simulators.grasping.prior import PriorConfig, position_box
 
 __all__ = [
@@ -71,8 +72,6 @@ __all__ = [
     "load_model",
 ]
 
-#: Lower corner of the TSDF cube in the world (``perception.tsdf``'s default).
-WORKSPACE_ORIGIN = (-0.15, -0.15, 0.0)
 #: Batches of scene volumes a network holds for the hand view of its embeddings.
 VOLUMES_HELD = 16
 _TOKENS = itertools.count(1)

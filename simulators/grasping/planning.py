@@ -55,9 +55,9 @@ from sbi_manifold.rotations import quaternion_multiply
 from simulators.grasping.context import grasp_manifold, pack_context
 from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.model import top_down_quaternion
-from simulators.grasping.network import WORKSPACE_ORIGIN, GraspNetworkConfig, load_model
+from simulators.grasping.network import GraspNetworkConfig, load_model
 from simulators.grasping.objective import DrawCache, PlanningPrior
-from simulators.grasping.perception.tsdf import TSDFVolume
+from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, TSDFVolume
 from simulators.grasping.prior import ContextGraspPrior
 
 __all__ = [
@@ -342,7 +342,7 @@ class GraspPlanner:
         method: str = "map",
         seed: int = 0,
         size: float = 0.30,
-        origin: tuple[float, float, float] = (-0.15, -0.15, 0.0),
+        origin: tuple[float, float, float] = WORKSPACE_ORIGIN,
     ) -> PlannedGrasp:
         """Plan a grasp for a TSDF from elsewhere: a grid (N, N, N) in [-1, 1] over the cube of
         side ``size`` at ``origin`` (world frame, table top at z = 0), or a ``TSDFVolume``."""

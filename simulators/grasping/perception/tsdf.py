@@ -39,7 +39,20 @@ import numpy as np
 
 from simulators.grasping.perception.camera import CameraIntrinsics, check_extrinsic
 
-__all__ = ["TSDFVolume", "NoObjectError", "tsdf_from_depth", "check_depths", "MIN_OBJECT_HEIGHT"]
+__all__ = [
+    "TSDFVolume",
+    "NoObjectError",
+    "tsdf_from_depth",
+    "check_depths",
+    "MIN_OBJECT_HEIGHT",
+    "WORKSPACE_SIZE",
+    "WORKSPACE_ORIGIN",
+]
+
+#: The workspace cube every TSDF of the package covers by default: side (m) and lower corner
+#: in the world frame (table top at z = 0).
+WORKSPACE_SIZE = 0.30
+WORKSPACE_ORIGIN = (-0.15, -0.15, 0.0)
 
 #: Object points must lie at least this far (metres) above the table top (see object_points).
 MIN_OBJECT_HEIGHT = 0.015
@@ -66,8 +79,8 @@ class TSDFVolume:
     def __init__(
         self,
         grid: np.ndarray,
-        size: float = 0.30,
-        origin: Sequence[float] = (-0.15, -0.15, 0.0),
+        size: float = WORKSPACE_SIZE,
+        origin: Sequence[float] = WORKSPACE_ORIGIN,
         table_height: float = 0.0,
     ) -> None:
         grid = np.asarray(grid)
@@ -95,7 +108,10 @@ class TSDFVolume:
 
     @classmethod
     def from_grid(
-        cls, grid: np.ndarray, size: float = 0.30, origin: Sequence[float] = (-0.15, -0.15, 0.0)
+        cls,
+        grid: np.ndarray,
+        size: float = WORKSPACE_SIZE,
+        origin: Sequence[float] = WORKSPACE_ORIGIN,
     ) -> TSDFVolume:
         """Wrap a user's own TSDF grid after validating it (see the class for the convention)."""
         return cls(grid, size, origin)
@@ -292,9 +308,9 @@ def tsdf_from_depth(
     depths: np.ndarray | Sequence[np.ndarray],
     intrinsics: CameraIntrinsics | np.ndarray,
     extrinsics: np.ndarray | Sequence[np.ndarray],
-    size: float = 0.30,
+    size: float = WORKSPACE_SIZE,
     resolution: int = 40,
-    origin: Sequence[float] = (-0.15, -0.15, 0.0),
+    origin: Sequence[float] = WORKSPACE_ORIGIN,
     depth_unit: str = "m",
     truncation: float | None = None,
     max_depth: float = 3.0,
