@@ -37,6 +37,7 @@ __all__ = [
     "quaternion_conjugate",
     "quaternion_apply",
     "axis_angle_to_quaternion",
+    "rotation_vector_to_quaternion",
     "quaternion_to_axis_angle",
     "rotation_angle",
     "canonical_quaternion",
@@ -174,6 +175,16 @@ def axis_angle_to_quaternion(axis: ArrayT, angle: ArrayT | float) -> ArrayT:
     v = (torch.sin(half)[..., None] * axis / norm).expand(*lead, 3)
     out = torch.cat([w, v], -1)
     return _back(was_numpy, out)
+
+
+def rotation_vector_to_quaternion(omega: Tensor) -> Tensor:
+    r"""The rotation by :math:`\|\omega\|` about :math:`\omega / \|\omega\|` for rotation vectors
+    ``omega (..., 3)``: :math:`(\cos(\|\omega\|/2), \sin(\|\omega\|/2)\, \omega / \|\omega\|)`,
+    the identity at :math:`\omega = 0` (where :func:`axis_angle_to_quaternion` has no axis)."""
+    _check_last(omega, 3, "omega")
+    angle = omega.norm(dim=-1, keepdim=True)
+    axis = omega / angle.clamp_min(1e-12)
+    return torch.cat([torch.cos(angle / 2), axis * torch.sin(angle / 2)], dim=-1)
 
 
 def quaternion_to_axis_angle(q: ArrayT) -> tuple[ArrayT, ArrayT]:

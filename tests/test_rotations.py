@@ -17,6 +17,7 @@ from sbi_manifold.rotations import (
     quaternion_to_matrix,
     random_quaternion,
     rotation_angle,
+    rotation_vector_to_quaternion,
 )
 
 torch.set_num_threads(1)
@@ -90,6 +91,11 @@ def test_axis_angle_round_trip_and_rotation_angle():
     one = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
     torch.testing.assert_close(rotation_angle(q, one), angle)
     torch.testing.assert_close(rotation_angle(-q, one), angle)
+    omega = axis * angle[:, None]
+    torch.testing.assert_close(rotation_vector_to_quaternion(omega), q)
+    torch.testing.assert_close(
+        rotation_vector_to_quaternion(torch.zeros(2, 3)), one.float().expand(2, 4)
+    )
 
 
 def test_numpy_in_numpy_out():

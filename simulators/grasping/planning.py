@@ -51,7 +51,7 @@ from torch import Tensor
 
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldPosterior, RatioEstimator
 from sbi_manifold.inference.map import riemannian_map
-from sbi_manifold.rotations import quaternion_multiply
+from sbi_manifold.rotations import quaternion_multiply, rotation_vector_to_quaternion
 from simulators.grasping.context import grasp_manifold, pack_context
 from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.model import top_down_quaternion
@@ -189,10 +189,7 @@ class ScoredEnsemble(RatioEstimator):
             g = torch.Generator().manual_seed(seed)
             shift = smoothing[0] * torch.randn(samples, 3, generator=g)
             omega = smoothing[1] * torch.randn(samples, 3, generator=g)
-            angle = omega.norm(dim=-1, keepdim=True)
-            axis = omega / angle.clamp_min(1e-12)
-            turn = torch.cat([torch.cos(angle / 2), axis * torch.sin(angle / 2)], dim=-1)
-            self.offsets = (shift, turn)
+            self.offsets = (shift, rotation_vector_to_quaternion(omega))
 
     def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
         return self.ensemble.embed(x, context)
@@ -203,7 +200,7 @@ class ScoredEnsemble(RatioEstimator):
         shift, turn = (t.to(theta).reshape(-1, *([1] * (theta.dim() - 1)), t.shape[-1])
                        for t in self.offsets)  # fmt: skip
         x = theta[..., :3] + shift
-        q = quaternion_multiply(theta[..., 3:].expand_as(turn.expand(*x.shape[:-1], 4)), turn)
+        q = quaternion_multiply(theta[..., 3:], turn)  # (n, *S, 4), broadcast
         return self._score(torch.cat([x, q], dim=-1), embedding).mean(0)
 
     def _score(self, theta: Tensor, embedding: Tensor) -> Tensor:

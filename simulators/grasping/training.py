@@ -49,7 +49,7 @@ import torch
 from torch import Tensor, nn
 
 from sbi_manifold.inference import BNRELoss, EnsembleRatioEstimator, NRELoss
-from sbi_manifold.rotations import quaternion_multiply
+from sbi_manifold.rotations import quaternion_multiply, rotation_vector_to_quaternion
 from simulators.grasping.batches import SceneTensors, scene_negatives, training_batch
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import write_json_atomic
@@ -121,10 +121,7 @@ def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
     if options.position_noise == 0 and options.orientation_noise == 0:
         return h
     pos = h[..., :3] + options.position_noise * torch.randn_like(h[..., :3])
-    axis_angle = options.orientation_noise * torch.randn_like(h[..., :3])
-    angle = axis_angle.norm(dim=-1, keepdim=True)
-    axis = axis_angle / angle.clamp_min(1e-12)
-    dq = torch.cat([torch.cos(angle / 2), axis * torch.sin(angle / 2)], dim=-1)
+    dq = rotation_vector_to_quaternion(options.orientation_noise * torch.randn_like(h[..., :3]))
     q = quaternion_multiply(dq, h[..., 3:])
     return torch.cat([pos, q / q.norm(dim=-1, keepdim=True)], dim=-1)
 
