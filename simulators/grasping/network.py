@@ -184,9 +184,12 @@ class GraspRatioNetwork(RatioEstimator):
         q_size = 10 if config.quaternion_features == "outer" else 4
         self._scene_size = config.embedding_features + 5
         self._q_size = q_size
-        lattice = lattice_points(config.hand_view or (1, 1, 1), *DEFAULT_LATTICE[1:])
-        view = len(lattice) if config.hand_view else 0
-        head_in = self._scene_size + 1 + 6 + 3 + q_size + view
+        lattice = (
+            lattice_points(config.hand_view, *DEFAULT_LATTICE[1:])
+            if config.hand_view
+            else torch.zeros(0, 3)
+        )
+        head_in = self._scene_size + 1 + 6 + 3 + q_size + len(lattice)
         self.register_buffer("lattice", lattice, persistent=False)
         self._volumes: OrderedDict[int, Tensor] = OrderedDict()
         layers: list[nn.Module] = []
