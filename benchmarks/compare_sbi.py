@@ -230,9 +230,7 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
             est = post.map(xo, num_init_samples=1000, num_iter=300, seed=i)
             map_t.append(time.perf_counter() - start)
             start = time.perf_counter()
-            samples = post.sample(
-                (cfg["num_samples"],), xo, method="mcmc", seed=i, num_chains=MCMC_CHAINS
-            )
+            samples = post.sample((cfg["num_samples"],), xo, method="mcmc", seed=i, **MCMC)
             samp_t.append(time.perf_counter() - start)
             start = time.process_time()
             post.sample((cfg["num_samples"],), xo, seed=i)  # the default sampler (SIR)
@@ -282,8 +280,9 @@ def evaluate(task, name, kind, model, obs, refs, modes, pairs, cfg):
 # Chains of our MCMC. With the exact ratio of the rotation task (``ExactRatioEstimator``), 50
 # chains of 20 draws each gave C2ST 0.519 against exact samples, 200 chains of 5 draws 0.505
 # in the same time (300 warm-up steps each; exact against exact: 0.50): draws of 50 chains
-# are correlated enough for the classifier to notice.
-MCMC_CHAINS = 200
+# are correlated enough for the classifier to notice. More chains and a longer warm-up than the
+# posterior's defaults, so that the sampler adds as little as it can to the estimator's error.
+MCMC = dict(num_chains=200, warmup=300, thin=5)
 
 
 def _on_manifold(manifold, points, atol=1e-6):
@@ -441,8 +440,9 @@ def to_markdown(result: dict, command: str) -> str:
         "Ours: NRE and BNRE (binary cross-entropy, one negative per positive), a x4 NRE "
         "ensemble (average ratio), NRE-B (the contrastive loss, K = 15 negatives per positive) "
         "and a x4 NRE-B ensemble with K = 63 (average log ratio: NRE-B members are exact up to a "
-        f"constant per observation). Samples: ours by Riemannian random-walk MCMC ({MCMC_CHAINS} "
-        "chains), sbi by its own slice sampler (50 chains); MAP: ours "
+        "constant per observation). Samples: ours by Riemannian random-walk MCMC "
+        f"({MCMC['num_chains']} chains, {MCMC['warmup']} warm-up steps, thin {MCMC['thin']}), sbi "
+        "by its own slice sampler (50 chains); MAP: ours "
         "Riemannian Adam (1000 prior draws, 10 optimised, 300 steps), sbi its own `map()` (1000 "
         "draws, 100 optimised, 300 steps). Coverage: each method's learned ratio times the "
         "prior on the manifold, HPD ranks from importance-resampled draws (sbi's ratio through "

@@ -101,16 +101,15 @@ def map_protocol(repeats: int) -> dict:
     return out
 
 
-#: MCMC settings that meet the sampling target: 100 chains started from SIR draws, 100 warm-up
-#: steps, thin 3 (130 steps in all; tests/test_mcmc.py checks them against the exact posteriors).
-FAST_MCMC = dict(num_chains=100, warmup=100, thin=3)
+#: The posterior's former MCMC defaults (400 steps), timed for comparison with the current ones
+#: (100 chains started from SIR draws, 100 warm-up steps, thin 3: 130 steps).
+FORMER_MCMC = dict(num_chains=50, warmup=300, thin=5)
 
 
 def sampling(repeats: int) -> dict:
     """1000 posterior samples on the direction task, with the exact ratio and with a 128x2
     ratio network (untrained: its cost is that of a trained one): SIR (the default), MCMC with
-    the posterior's default settings (50 chains, 300 warm-up steps, thin 5: 400 steps) and
-    with :data:`FAST_MCMC`."""
+    the posterior's default settings and with :data:`FORMER_MCMC`."""
     task = DirectionTask(concentration=10.0)
     x = task.sample_joint(1, seed=0)[1][0]
     torch.manual_seed(0)
@@ -118,7 +117,11 @@ def sampling(repeats: int) -> dict:
         "exact ratio": ExactRatioEstimator(task),
         "head 128x2": RatioNetwork(task.manifold, task.x_shape, hidden_features=128, num_blocks=2),
     }
-    settings = {"sir": {}, "mcmc": {"method": "mcmc"}, "mcmc fast": {"method": "mcmc", **FAST_MCMC}}
+    settings = {
+        "sir": {},
+        "mcmc": {"method": "mcmc"},
+        "mcmc, former defaults": {"method": "mcmc", **FORMER_MCMC},
+    }
     out = {}
     for est_name, est in estimators.items():
         post = ManifoldPosterior(est, task.prior)
@@ -194,7 +197,7 @@ def to_markdown(result: dict) -> str:
         "",
         "Targets: MAP protocol (1000 draws, 300 steps, 20-mode antipodal prior) at most 0.25 s; "
         "1000 samples on the direction task at most 0.1 s. "
-        f"Fast MCMC: {FAST_MCMC}.",
+        f"MCMC at the posterior's defaults; former defaults: {FORMER_MCMC}.",
         "",
         *verdicts(result),
         "",

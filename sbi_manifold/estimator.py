@@ -32,12 +32,19 @@ whose contexts are ``contexts[context_index]`` for a table ``contexts`` of shape
 expensive context embedding override it to embed each of the ``U`` contexts once (training batches
 grouped by scene).
 
+``log_ratio_given(embedding)`` returns the function :math:`\theta \mapsto \log r` at one fixed
+embedding, which inference calls many times; the default wraps ``log_ratio_from_embedding`` and
+:class:`~sbi_manifold.nn.RatioNetwork` folds the embedding into its first layer
+(:mod:`sbi_manifold.folding`).
+
 ``forward(theta, x, context)`` composes both. For instance, 1000 parameters for one observation:
 ``emb = est.embed(x[None])`` (shape ``(1, E)``), then ``est.log_ratio_from_embedding(theta, emb)``
 with ``theta`` of shape ``(1000, D)`` gives ``(1000,)``.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 from torch import Tensor, nn
@@ -199,6 +206,20 @@ class RatioEstimator(nn.Module):
             Log ratios of shape ``broadcast(S, S')``, differentiable in ``theta``.
         """
         raise NotImplementedError
+
+    def log_ratio_given(self, embedding: Tensor) -> Callable[[Tensor], Tensor]:
+        r"""The function :math:`\theta \mapsto \log r(\theta, x \mid c)` at one fixed embedding,
+        for inference (MAP, MCMC, sampling); networks override it with a faster form.
+
+        Args:
+            embedding: output of :meth:`embed`, shape ``(*S', embedding_dim)``.
+
+        Returns:
+            A function of ``theta (*S, D)`` giving ``broadcast(S, S')`` log ratios,
+            differentiable in ``theta`` (not necessarily in the estimator's weights: train with
+            :meth:`log_ratio_from_embedding`).
+        """
+        return lambda theta: self.log_ratio_from_embedding(theta, embedding)
 
     def forward(self, theta: Tensor, x: Tensor, context: Tensor | None = None) -> Tensor:
         r"""Log ratio :math:`\log r(\theta, x \mid c)`.

@@ -23,6 +23,7 @@ i.e. :math:`\log r` (Hermans et al. 2020).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import torch
@@ -34,6 +35,7 @@ from sbi_manifold.estimator import (
     broadcast_leading,
     broadcast_theta_embedding,
 )
+from sbi_manifold.folding import FoldedRatio, fold_features
 from sbi_manifold.manifolds import Euclidean, Manifold, Product, Quaternion, Sphere
 from sbi_manifold.rotations import quaternion_to_matrix
 
@@ -484,6 +486,20 @@ class RatioNetwork(RatioEstimator):
         the ``U`` contexts goes through the context network once."""
         self.check_context(contexts)
         return torch.cat([self._embed_x(x), self._embed_context(contexts)[context_index]], dim=-1)
+
+    def log_ratio_given(self, embedding: Tensor) -> Callable[[Tensor], Tensor]:
+        """``theta (*S, D) -> log r (broadcast(S, S'))`` at ``embedding (*S', E)``, with the
+        embedding and the feature map folded into the first layer (:mod:`sbi_manifold.folding`;
+        detached from the weights). Networks with the bilinear term use the plain form."""
+        if embedding.dim() < 1 or embedding.shape[-1] != self.embedding_dim:
+            raise ValueError(
+                f"embedding must have shape (*batch, {self.embedding_dim}), got "
+                f"{tuple(embedding.shape)}."
+            )
+        fold = fold_features(self.theta_features) if self.bilinear is None else None
+        if fold is not None:
+            return FoldedRatio(self.theta_features, fold, self.head, embedding)
+        return super().log_ratio_given(embedding)
 
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         """``theta (*S, D)``, ``embedding (*S', E)`` -> log r of shape ``broadcast(S, S')``."""

@@ -82,11 +82,11 @@ def test_mcmc_pose_matches_the_reference_on_both_factors():
     assert len(info.factor_step_sizes) == 2
 
 
-def test_short_many_chain_mcmc_matches_the_exact_posteriors():
-    """100 chains started from SIR draws, 100 warm-up steps, thin 3 (130 steps in all, the
-    setting benchmarks/map_speed.py times against the 0.1 s target): still the exact
-    posteriors, within the error of as many independent draws."""
-    fast = dict(method="mcmc", num_chains=100, warmup=100, thin=3)
+def test_default_mcmc_matches_the_exact_posteriors():
+    """The posterior's MCMC defaults, 100 chains started from SIR draws, 100 warm-up steps and
+    thin 3 (130 steps in all, the setting benchmarks/map_speed.py times against the 0.1 s
+    target): the exact posteriors, within the error of as many independent draws."""
+    fast = dict(method="mcmc")
     task = DirectionTask(concentration=10.0)
     _, x = task.sample_joint(3, seed=10)
     errors = []

@@ -86,10 +86,10 @@ class BatchedPosterior:
     def _batched_log_ratio(self, xb: Tensor, cb: Tensor | None) -> Callable[[Tensor], Tensor]:
         """theta (*S, B, D) -> log r (*S, B), each column against its own observation."""
         est = self.estimator
-        if hasattr(est, "embed") and hasattr(est, "log_ratio_from_embedding"):
+        if hasattr(est, "embed") and hasattr(est, "log_ratio_given"):
             with torch.no_grad():
                 emb = est.embed(xb, cb)
-            return lambda theta: est.log_ratio_from_embedding(theta, emb)
+            return est.log_ratio_given(emb)
 
         def full(theta: Tensor) -> Tensor:
             lead = theta.shape[:-1]

@@ -31,7 +31,7 @@ members' posteriors (which needs a normalising constant per observation).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor, nn
@@ -109,18 +109,22 @@ class EnsembleRatioEstimator(RatioEstimator):
 
     def member_log_ratios_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         """Members' log ratios, shape ``(n, *broadcast(S, S'))``."""
-        if embedding.shape[-1] != self.embedding_dim:
-            raise ValueError(
-                f"embedding must have last dimension {self.embedding_dim} (the ensemble's "
-                f"concatenated member embeddings), got {embedding.shape[-1]}."
-            )
-        parts = embedding.split(self.splits, dim=-1)
+        parts = self._split(embedding)
         return torch.stack(
             [
                 est.log_ratio_from_embedding(theta, part)
                 for est, part in zip(self.estimators, parts, strict=True)
             ]
         )
+
+    def _split(self, embedding: Tensor) -> tuple[Tensor, ...]:
+        """The members' parts of a concatenated embedding."""
+        if embedding.dim() < 1 or embedding.shape[-1] != self.embedding_dim:
+            raise ValueError(
+                f"embedding must have last dimension {self.embedding_dim} (the ensemble's "
+                f"concatenated member embeddings), got shape {tuple(embedding.shape)}."
+            )
+        return embedding.split(self.splits, dim=-1)
 
     def member_log_ratios(self, theta: Tensor, x: Tensor, context: Tensor | None = None) -> Tensor:
         """Members' log ratios ``(n, *batch)`` for ``theta (*S, D)``, ``x (*B, *x_shape)``."""
@@ -129,7 +133,19 @@ class EnsembleRatioEstimator(RatioEstimator):
     def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
         """``logsumexp_i log r_i - log n`` (or ``mean_i log r_i`` with
         ``combine="log_ratio"``), shape ``broadcast(S, S')``."""
-        members = self.member_log_ratios_from_embedding(theta, embedding)
+        return self._combined(self.member_log_ratios_from_embedding(theta, embedding))
+
+    def log_ratio_given(self, embedding: Tensor) -> Callable[[Tensor], Tensor]:
+        """The combined log ratio at one fixed embedding, from each member's own
+        :meth:`~sbi_manifold.estimator.RatioEstimator.log_ratio_given` (for inference)."""
+        members = [
+            est.log_ratio_given(part)
+            for est, part in zip(self.estimators, self._split(embedding), strict=True)
+        ]
+        return lambda theta: self._combined(torch.stack([member(theta) for member in members]))
+
+    def _combined(self, members: Tensor) -> Tensor:
+        """The members' log ratios ``(n, *batch)`` combined into ``(*batch)``."""
         if self.combine == "log_ratio":
             return members.mean(dim=0)
         return torch.logsumexp(members, dim=0) - math.log(len(self.estimators))

@@ -26,8 +26,8 @@ Two implementations of the same steps (``backend=``; :mod:`~sbi_manifold.inferen
 
 Why ``"block"`` is the default (``benchmarks/map_speed.py --quick``, one thread, R^3 x S^3,
 1000 draws scored, 10 optimised for 300 steps, 20-mode antipodal mixture prior, 64x2 head, on
-the shared 2-core machine at a load average of 7-8): both reach the same optimum (objective
--4.4858 for both), and the geoopt steps cost about 40% more CPU time (0.39 s against 0.27 s):
+the shared 2-core machine): both reach the same optimum (objective -4.4858 for both), and the
+geoopt steps cost about 50% more CPU time (0.34 s against 0.22 s):
 geoopt runs about 20 small tensor operations per factor per step where the block steps run
 about 30 for all factors, and at ten points per step the time goes to the number of
 operations, not their size.
@@ -53,21 +53,20 @@ Batches of problems: ``init`` of shape ``(B, N, D)`` and an objective mapping ``
 ``(B, K)`` solve ``B`` independent problems (one per observation) in the same steps; the sum
 over all starts of all problems is one loss, so every start still sees its own gradient.
 
-Speed (the protocol above, ``benchmarks/map_speed.py``, CPU time, best of 2-5, three runs at
-load averages of 5-10 on the shared 2-core machine, this code against the one before it in the
-same window): 0.24-0.25 s with 1 start optimised and 0.27-0.29 s with 10 (head 64x2; 0.39 s and
-0.41-0.42 s before), 0.25-0.27 s and 0.28-0.30 s with a 128x2 head (0.39-0.43 s and 0.43-0.47 s
-before). Of a step's ~0.9 ms, the head's forward and backward pass takes ~0.42 ms (0.13 s over
-300 steps, measured alone), the prior's value and gradient ~0.13 ms (0.038 s; 0.127 s before:
-:mod:`~sbi_manifold.distributions.fused`), the steps themselves ~0.1 ms; what is left is the
-cost of running them one after another (caches, on a loaded machine). The 0.25 s target is
-reached with one start in some runs and missed by 10-15% with ten: half of it goes to the
-head's own pass. What made the difference: the prior's density returns its gradient with its
-value (one autograd node for the whole product instead of about ten), the block geometry needs
-one matrix product per factor sum, the Adam update runs in place on the (B K, D) matrix of all
-starts without Python numbers inside tensor operations (each costs a conversion), the finiteness
-of the values is checked on their sum (no masking node in the graph), and the best iterate of
-each start is picked once after the loop.
+Speed (the protocol above, ``benchmarks/map_speed.py --quick``, CPU time, one thread, best of
+several repeats on the shared 2-core machine): 0.18 s with 1 start optimised and 0.22 s with 10
+(head 64x2), 0.19 s and 0.23 s with a 128x2 head, against the 0.25 s target (0.25-0.30 s before
+the head was folded, 0.39-0.47 s before the fused prior). Of a step, the head's forward and
+backward pass takes ~0.27 ms at ten points (0.081 s over 300 steps, measured alone; 0.13 s
+unfolded), the prior's value and gradient ~0.12 ms (0.036 s). What made the difference: the
+ratio network evaluated at a fixed observation folds the observation and its feature map into
+its first layer (:mod:`sbi_manifold.folding`), the prior's density returns its gradient with
+its value (one autograd node for the whole product instead of about ten:
+:mod:`~sbi_manifold.distributions.fused`), the block geometry needs one matrix product per
+factor sum, the Adam update runs in place on the (B K, D) matrix of all starts without Python
+numbers inside tensor operations (each costs a conversion), the finiteness of the values is
+checked on their sum (no masking node in the graph), and the best iterate of each start is
+picked once after the loop. geoopt's optimisers on the same problem take 0.32-0.39 s.
 """
 
 from __future__ import annotations

@@ -26,16 +26,14 @@ rule on :math:`\log s` towards a target acceptance rate (0.3 for RW, 0.574 for M
 relative step sizes :math:`\sigma_i` of the factors come from the spread of the initial points.
 
 Speed (``benchmarks/map_speed.py --quick``, 1000 samples on the direction task, one thread, CPU
-time on the shared 2-core machine at a load average of 7-8; before/after on the same machine):
-with a 128x2 ratio network, SIR (the posterior's default) takes 0.08 s; the random walk with
-the posterior's default settings (50 chains, 300 warm-up steps, thin 5: 400 steps) 0.15 s
-(0.17 s before), of which about 0.1 s is the network's forward pass on 50 points, 400 times,
-so no loop overhead cut reaches 0.1 s at that number of steps. Chains started from SIR draws
-need little burn-in: 100 chains, 100 warm-up steps and thin 3 (130 steps) take 0.08 s and
-match the exact posteriors within the error of as many independent draws
-(``tests/test_mcmc.py``). A step costs about 25 tensor operations besides the density: the
-proposal scale is fixed after warm-up, kept states are not copied, and no Python number
-enters a tensor operation.
+time): with a 128x2 ratio network, SIR (the posterior's default sampler) takes 0.08 s. The
+random walk at the posterior's MCMC defaults, 100 chains started from SIR draws, 100 warm-up
+steps and thin 3 (130 steps), takes 0.06 s; chains started that close to the posterior need
+little burn-in, and these settings match the exact posteriors within the error of as many
+independent draws (``tests/test_mcmc.py``). The former defaults, 50 chains, 300 warm-up steps
+and thin 5 (400 steps), took 0.13 s, most of it the network's forward pass. A step costs about
+25 tensor operations besides the density: the proposal scale is fixed after warm-up, kept
+states are not copied, and no Python number enters a tensor operation.
 """
 
 from __future__ import annotations

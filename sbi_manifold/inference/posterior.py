@@ -93,7 +93,7 @@ class ManifoldPosterior(BatchedPosterior):
 
     Args:
         estimator: a ratio estimator (``nn.Module``) with ``embed(x, context)`` and
-            ``log_ratio_from_embedding(theta, embedding)`` (see
+            ``log_ratio_given(embedding)`` (see
             :class:`~sbi_manifold.inference.estimator.RatioEstimator`), or any module whose
             ``forward(theta (B, D), x (B, *X), context)`` returns log r (B,).
         prior: a distribution with event_shape (D,), or a conditional prior ``context (B, *C)
@@ -202,10 +202,10 @@ class ManifoldPosterior(BatchedPosterior):
 
     def _log_ratio_fn(self, xb: Tensor, cb: Tensor | None) -> Callable[[Tensor], Tensor]:
         est = self.estimator
-        if hasattr(est, "embed") and hasattr(est, "log_ratio_from_embedding"):
+        if hasattr(est, "embed") and hasattr(est, "log_ratio_given"):
             with torch.no_grad():
                 emb = est.embed(xb, cb)
-            return lambda theta: est.log_ratio_from_embedding(theta, emb)
+            return est.log_ratio_given(emb)
 
         def full(theta: Tensor) -> Tensor:
             n = theta.shape[0]
@@ -376,9 +376,9 @@ class ManifoldPosterior(BatchedPosterior):
         method: str = "sir",
         seed: int | None = None,
         oversampling_factor: int = 32,
-        num_chains: int = 50,
-        warmup: int = 300,
-        thin: int = 5,
+        num_chains: int = 100,
+        warmup: int = 100,
+        thin: int = 3,
         mcmc_method: str = "rw",
         step_size: float | Sequence[float] | None = None,
         return_info: bool = False,
@@ -394,7 +394,9 @@ class ManifoldPosterior(BatchedPosterior):
             oversampling_factor: SIR draws this many prior proposals per sample (and at least
                 1000 proposals to start the MCMC chains).
             num_chains, warmup, thin, step_size: MCMC settings (see
-                :func:`~sbi_manifold.inference.mcmc.metropolis`).
+                :func:`~sbi_manifold.inference.mcmc.metropolis`); the chains start from SIR
+                draws, close to the posterior already, so a short warm-up suffices (tested
+                against the exact posteriors in ``tests/test_mcmc.py``).
             mcmc_method: ``"rw"`` (geodesic random-walk Metropolis) or ``"mala"``.
             return_info: also return the SIRResult (with its effective sample size) or the
                 MCMCResult (with acceptance rates).
