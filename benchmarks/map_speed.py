@@ -144,7 +144,7 @@ def verdicts(result: dict) -> list[str]:
                 f"(target {MAP_TARGET_S} s: {ok})"
             )
     for name, row in result["sampling"].items():
-        if "head 128x2" in name:
+        if "head 128x2" in name and "former" not in name:
             ok = "met" if row["cpu_s"] <= SAMPLE_TARGET_S else "missed"
             lines.append(f"- {name}: {row['cpu_s']:.3f} s CPU (target {SAMPLE_TARGET_S} s: {ok})")
     return lines
