@@ -29,10 +29,17 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.rotations import quaternion_apply
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, WORKSPACE_SIZE
 
-__all__ = ["DEFAULT_LATTICE", "lattice_points", "sample_volumes", "hand_view"]
+__all__ = [
+    "DEFAULT_LATTICE",
+    "lattice_points",
+    "sample_volumes",
+    "read_unit",
+    "lattice_unit",
+    "hand_view",
+]
 
 #: (points per axis, low corner, high corner) of the default lattice, in the TCP frame (m).
 DEFAULT_LATTICE = ((6, 4, 6), (-0.0625, -0.045, -0.11), (0.0625, 0.045, 0.015))
@@ -57,10 +64,6 @@ def sample_volumes(
 ) -> Tensor:
     r"""Trilinear interpolation of voxel grids at world points, 1 outside the cube.
 
-    The rows are grouped by volume and read with one ``grid_sample`` call (volume ``u`` gets a
-    block of its rows' points, padded to the largest group): ten times faster on a CPU than
-    gathering the eight corners by index.
-
     Args:
         volumes: (U, N, N, N) grids over the cube ``[origin, origin + size]``, indexed
             [x, y, z].
@@ -70,22 +73,45 @@ def sample_volumes(
     Returns:
         (R, P) values; differentiable in ``points``.
     """
-    num, (rows, p) = len(volumes), points.shape[:2]
     origin_t = torch.as_tensor(origin, dtype=points.dtype, device=points.device)
     # grid_sample's (x, y, z) index (W, H, D) = the grid's (z, y, x); -1 and 1 are the cube's
     # faces (align_corners=False puts the voxel centres at origin + (i + 1/2) l / N).
     unit = ((points - origin_t) * (2.0 / size) - 1.0).flip(-1)
-    free = (volumes - 1.0).to(unit.dtype)[:, None]  # 0 outside the cube = free space
+    return read_unit(volumes - 1.0, index, unit)
+
+
+def read_unit(free: Tensor, index: Tensor, unit: Tensor) -> Tensor:
+    """The values of ``free + 1`` at grid_sample coordinates ``unit (R, P, 3)`` ((z, y, x) in
+    [-1, 1] over the cube), 1 outside; ``free (U, N, N, N)`` is the grids minus 1 (0 = free
+    space, grid_sample's padding), row ``r`` reads ``free[index[r]]``.
+
+    The rows are grouped by volume and read with one ``grid_sample`` call (volume ``u`` gets a
+    block of its rows' points, padded to the largest group): ten times faster on a CPU than
+    gathering the eight corners by index. Rows already grouped in order, as many per volume
+    (a training batch: M grasps per scene), are that block as they are.
+    """
+    num, (rows, p) = len(free), unit.shape[:2]
+    free = free.to(unit.dtype)[:, None]
     if num == 1:  # one scene (planning): no grouping
         read = nn.functional.grid_sample(
             free, unit.reshape(1, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
             align_corners=False,
         )  # fmt: skip
         return read.reshape(rows, p) + 1.0
-    order = torch.argsort(index, stable=True)
     counts = torch.bincount(index, minlength=num)
+    if (
+        rows % num == 0
+        and bool((counts == rows // num).all())
+        and bool((index[1:] >= index[:-1]).all())
+    ):
+        read = nn.functional.grid_sample(
+            free, unit.reshape(num, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+            align_corners=False,
+        )  # fmt: skip
+        return read.reshape(rows, p) + 1.0
+    order = torch.argsort(index, stable=True)
     starts = torch.cumsum(counts, 0) - counts
-    slot = torch.arange(rows, device=points.device) - starts[index[order]]
+    slot = torch.arange(rows, device=unit.device) - starts[index[order]]
     block = torch.full((num, int(counts.max()), p, 3), 2.0, dtype=unit.dtype, device=unit.device)
     block = block.index_put((index[order], slot), unit[order])
     read = nn.functional.grid_sample(
@@ -94,6 +120,29 @@ def sample_volumes(
     )  # fmt: skip
     values = read.reshape(num, -1, p)[index[order], slot] + 1.0
     return torch.empty_like(values).index_copy(0, order, values)
+
+
+def lattice_unit(
+    theta: Tensor,
+    lattice: Tensor,
+    size: float = WORKSPACE_SIZE,
+    origin: Sequence[float] = WORKSPACE_ORIGIN,
+) -> Tensor:
+    r"""The world points :math:`w_k = x + R(q) p_k` of the lattice for grasps ``theta (R, 7)``,
+    in grid_sample's coordinates (:func:`read_unit`), shape ``(R, Q, 3)``.
+
+    One product per grasp: with :math:`s = 2 / l` and :math:`F` the axis reversal
+    (x, y, z) -> (z, y, x), :math:`F(s (x + R p - o) - 1) = F(s (x - o) - 1) + (s p)^\top
+    (F R)^\top`.
+    """
+    scale = 2.0 / size
+    origin_t = torch.as_tensor(origin, dtype=theta.dtype, device=theta.device)
+    centre = ((theta[:, :3] - origin_t) * scale - 1.0).flip(-1)  # (R, 3)
+    rotation = quaternion_to_matrix(theta[:, 3:]).flip(-2)  # (R, 3, 3): F R
+    return torch.baddbmm(
+        centre[:, None, :], (scale * lattice.to(theta)).expand(len(theta), -1, -1),
+        rotation.transpose(-1, -2),
+    )  # fmt: skip
 
 
 def hand_view(
@@ -113,7 +162,7 @@ def hand_view(
         lattice: (Q, 3) points in the TCP frame (:func:`lattice_points`).
 
     Returns:
-        (R, Q) TSDF values.
+        (R, Q) TSDF values; differentiable in ``theta`` (the gradient in q is exact along the
+        sphere's tangent space, which is what the Riemannian ascent uses).
     """
-    world = theta[:, None, :3] + quaternion_apply(theta[:, None, 3:], lattice.to(theta))
-    return sample_volumes(volumes, index, world, size, origin)
+    return read_unit(volumes - 1.0, index, lattice_unit(theta, lattice, size, origin))

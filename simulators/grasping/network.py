@@ -60,7 +60,7 @@ from sbi_manifold.inference import (
 )
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
-from simulators.grasping.hand_view import DEFAULT_LATTICE, hand_view, lattice_points
+from simulators.grasping.hand_view import DEFAULT_LATTICE, lattice_points, lattice_unit, read_unit
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN
 from simulators.grasping.prior import PriorConfig, position_box
 
@@ -225,9 +225,10 @@ class GraspRatioNetwork(RatioEstimator):
 
     def _remember(self, grids: Tensor) -> int:
         """Hold the volumes an embedding refers to (its token and row columns) for the hand
-        view; the last ``VOLUMES_HELD`` batches of volumes are kept."""
+        view, as ``grids - 1`` (what the reads use); the last ``VOLUMES_HELD`` batches of
+        volumes are kept."""
         token = next(_TOKENS) % 2**23  # exact in float32
-        self._volumes[token] = grids.detach()
+        self._volumes[token] = grids.detach() - 1.0
         while len(self._volumes) > VOLUMES_HELD:
             self._volumes.popitem(last=False)
         return token
@@ -241,7 +242,7 @@ class GraspRatioNetwork(RatioEstimator):
                 "the embedding refers to scene volumes this network no longer holds (or to "
                 "several batches of them); embed the contexts again"
             )
-        volumes = self._volumes[token]
+        free = self._volumes[token]
         # Read each distinct (grasp, volume) pair once: drop the dimensions along which theta
         # is broadcast and the embedding names one volume (training's K + 1 outcomes per grasp).
         rows = (
@@ -252,10 +253,11 @@ class GraspRatioNetwork(RatioEstimator):
             if size == 1 and rows.shape[d] > 1 and bool((rows == rows.narrow(d, 0, 1)).all()):
                 rows = rows.narrow(d, 0, 1)
         reduced = torch.broadcast_shapes(t_shape, rows.shape)
-        view = hand_view(
-            volumes, rows.expand(reduced).reshape(-1), theta.expand(*reduced, 7).reshape(-1, 7),
-            self.lattice, self.config.workspace_size, WORKSPACE_ORIGIN,
+        unit = lattice_unit(
+            theta.expand(*reduced, 7).reshape(-1, 7), self.lattice, self.config.workspace_size,
+            WORKSPACE_ORIGIN,
         )  # fmt: skip
+        view = read_unit(free, rows.expand(reduced).reshape(-1), unit)
         return view.reshape(*reduced, -1).expand(*batch, -1)
 
     def _join(self, scene: Tensor, outcome: Tensor) -> Tensor:
