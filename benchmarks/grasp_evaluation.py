@@ -10,6 +10,7 @@ reliability plot ``grasp_evaluation_reliability.png`` (also copied to
 
     python benchmarks/grasp_evaluation.py --scenes 200
     python benchmarks/grasp_evaluation.py --model runs/model --scenes 50 --sets test
+    python benchmarks/grasp_evaluation.py --arm ur5 --name grasp_evaluation_ur5 --out runs/eval-ur5
 """
 
 # ruff: noqa: E402
@@ -52,6 +53,7 @@ def main() -> None:
         help="PlanConfig.smoothing: hand-pose noise the MAP / MLE average over",
     )  # fmt: skip
     p.add_argument("--smoothing-samples", type=int, default=8)
+    p.add_argument("--arm", choices=("ur5",), default=None, help="default: the floating hand")
     p.add_argument("--out", default="runs/grasp_evaluation")
     p.add_argument("--name", default="grasp_evaluation")
     args = p.parse_args()
@@ -66,16 +68,18 @@ def main() -> None:
     model_id = "pretrained" if args.model is None else str(Path(args.model).resolve())
     results = {}
     for object_set in args.sets:
-        config = EvalConfig(object_set=object_set, num_scenes=args.scenes,
+        config = EvalConfig(object_set=object_set, num_scenes=args.scenes, arm=args.arm,
                             calibration_grasps=args.calibration_grasps, plan=plan)  # fmt: skip
         folder = Path(args.out) / object_set.replace(":", "_")
         results[object_set] = evaluate_planner(planner, config, out=folder, model_id=model_id)
     header = (
         f"# Grasp evaluation (benchmarks/grasp_evaluation.py)\n\nModel: {model_id}. Scenes "
-        f"scene_seed(1000, j), j < {args.scenes}, per object set; floating hand; plan: "
-        f"{plan}. A grasp ending in a collision is recomputed from fresh prior draws (at most 3 "
-        f"times). CPU ({platform.processor() or platform.machine()}), 1 torch thread, 2 cores "
-        "shared with other work (planning times are inflated by it)."
+        f"scene_seed(1000, j), j < {args.scenes}, per object set; "
+        f"{'the UR5 arm' if args.arm == 'ur5' else 'floating hand'}; plan: "
+        f"{plan}. A grasp ending in a failure the planner could foresee (a collision; with the "
+        "arm also unreachable, no path or an arm collision) is recomputed from fresh prior draws "
+        f"(at most 3 times). CPU ({platform.processor() or platform.machine()}), 1 torch thread, "
+        "2 cores shared with other work (planning times are inflated by it)."
     )
     paths = write_report(results, RESULTS, args.name, header)
     DOCS_IMG.mkdir(parents=True, exist_ok=True)
