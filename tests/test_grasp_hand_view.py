@@ -34,6 +34,31 @@ def test_trilinear_reads_a_linear_field_exactly_and_free_space_outside():
     )
 
 
+def test_rows_in_order_shuffled_or_alone_read_the_same_values():
+    """The three read paths (rows grouped in order with as many per volume, rows in any order
+    padded into blocks, one volume) agree with reading each row's volume on its own."""
+    g = torch.Generator().manual_seed(1)
+    volumes = torch.rand(3, N, N, N, generator=g, dtype=torch.float64) * 2 - 1
+    low = torch.tensor(ORIGIN, dtype=torch.float64) - 0.02  # some points outside the cube
+    points = low + torch.rand(6, 5, 3, generator=g, dtype=torch.float64) * (SIZE + 0.04)
+    alone = torch.stack(
+        [sample_volumes(volumes[i : i + 1], torch.zeros(1, dtype=torch.long), points[r : r + 1],
+                        SIZE, ORIGIN)[0] for r, i in enumerate([0, 0, 1, 1, 2, 2])]
+    )  # fmt: skip
+    in_order = sample_volumes(volumes, torch.tensor([0, 0, 1, 1, 2, 2]), points, SIZE, ORIGIN)
+    torch.testing.assert_close(in_order, alone)
+    shuffle = torch.tensor([4, 0, 3, 5, 1, 2])
+    index = torch.tensor([0, 0, 1, 1, 2, 2])[shuffle]
+    torch.testing.assert_close(sample_volumes(volumes, index, points[shuffle], SIZE, ORIGIN),
+                               alone[shuffle])  # fmt: skip
+    uneven = torch.tensor([0, 1, 1, 1, 2, 2])  # sorted, unequal groups: the padded path
+    expected = torch.stack(
+        [sample_volumes(volumes[i : i + 1], torch.zeros(1, dtype=torch.long), points[r : r + 1],
+                        SIZE, ORIGIN)[0] for r, i in enumerate(uneven.tolist())]
+    )  # fmt: skip
+    torch.testing.assert_close(sample_volumes(volumes, uneven, points, SIZE, ORIGIN), expected)
+
+
 def test_view_turns_with_the_hand_and_its_gradient_points_across_the_surface():
     x, y, z = _centres()
     volumes = (x / 0.05).clamp(-1, 1)[None]  # a wall at x = 0, object at x < 0
