@@ -334,7 +334,10 @@ def _parser() -> argparse.ArgumentParser:
             e.set_defaults(run=_cmd_grasp)
     c = sub.add_parser("card", help="write MODEL.md beside a trained model")
     c.add_argument("--model", required=True, help="model folder written by train")
-    c.add_argument("--evaluation", default=None, help="report JSON written by evaluate")
+    c.add_argument(
+        "--evaluation", nargs="+", default=None,
+        help="report JSONs written by evaluate (e.g. the floating hand's and the arm's)",
+    )  # fmt: skip
     c.add_argument("--command", default="", help="the training command, as run")
     c.add_argument("--notes", default="")
     c.add_argument("--ship", action="store_true", help="copy it into the package's model folder")

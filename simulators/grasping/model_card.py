@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 from simulators.grasping.evaluate import format_results
@@ -21,10 +22,14 @@ __all__ = ["model_card", "write_model_card", "ship_model", "SHIPPED_FILES", "MAX
 SHIPPED_FILES = ("model.pt", "model.json", "train.json", "MODEL.md")
 MAX_SHIPPED_BYTES = 20 * 2**20
 
+#: One evaluation report JSON, several, or none.
+EvaluationFiles = str | os.PathLike | Sequence[str | os.PathLike] | None
 
-def model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = None,
+
+def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
                command: str = "", notes: str = "") -> str:  # fmt: skip
-    """The card's markdown for the model folder ``model`` (and an evaluation report JSON).
+    """The card's markdown for the model folder ``model`` (and evaluation report JSONs: one
+    path or several, e.g. the floating hand's and the arm's).
 
     Raises:
         FileNotFoundError: ``model`` has no ``train.json`` (not written by ``sbi-grasp train``).
@@ -85,20 +90,23 @@ def model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = 
     if evaluation is None:
         lines += ["Not evaluated yet: run `sbi-grasp evaluate` and write the card again.", ""]
     else:
-        report = json.loads(Path(evaluation).read_text())
-        for key, part in report.items():
-            cfg = part["config"]
-            lines.append(format_results(
-                part["summary"],
-                f"### {key} (scenes from seed {cfg['seed']}, plan: {json.dumps(cfg['plan'])})\n",
-            ))  # fmt: skip
-            lines.append("")
+        reports = [evaluation] if isinstance(evaluation, (str, os.PathLike)) else evaluation
+        for path in reports:
+            for key, part in json.loads(Path(path).read_text()).items():
+                cfg = part["config"]
+                hand = "the UR5 arm" if cfg.get("arm") == "ur5" else "floating hand"
+                lines.append(format_results(
+                    part["summary"],
+                    f"### {key}, {hand} (scenes from seed {cfg['seed']}, plan: "
+                    f"{json.dumps(cfg['plan'])})\n",
+                ))  # fmt: skip
+                lines.append("")
     if notes:
         lines += ["## Notes", "", notes]
     return "\n".join(lines) + "\n"
 
 
-def write_model_card(model: str | os.PathLike, evaluation: str | os.PathLike | None = None,
+def write_model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
                      command: str = "", notes: str = "") -> Path:  # fmt: skip
     """Write ``MODEL.md`` into the model folder and return its path."""
     path = Path(model) / "MODEL.md"
