@@ -27,9 +27,10 @@ and a quadratic form's from polarisation, :math:`S_{ii} = \phi(e_i) - k` and
 points against the module; a feature map that is not of this form is not folded.
 
 Per gradient step this replaces the feature map's dozen small tensor operations, the
-concatenation with the embedding and the first layer's full product by one product per factor:
-at the ten points of a MAP step, where the cost is the operations' dispatch, the head's forward
-and backward pass is about a third faster (``benchmarks/map_speed.py``). The folded function
+concatenation with the embedding and the first layer's full product by the lifts, concatenated,
+and one product with the stacked :math:`B_f`: at the ten points of a MAP step, where the cost is
+the operations' dispatch, the head's forward and backward pass is about a third faster (0.081 s
+against 0.13 s over 300 steps, ``benchmarks/map_speed.py``). The folded function
 is for inference: it is differentiable in :math:`\theta` and detached from the weights (train
 with ``log_ratio_from_embedding``).
 """
