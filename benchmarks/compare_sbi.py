@@ -320,7 +320,7 @@ def map_timing(repeats: int = 5) -> dict:
             for k in (1, 10, 100):
                 times = []
                 for r in range(repeats):
-                    start = time.perf_counter()
+                    start = time.process_time()  # CPU: comparable on a shared machine
                     post.map(
                         x,
                         num_init_samples=1000,
@@ -329,7 +329,7 @@ def map_timing(repeats: int = 5) -> dict:
                         learning_rate=(0.008, 0.005),
                         seed=r,
                     )
-                    times.append(time.perf_counter() - start)
+                    times.append(time.process_time() - start)
                 out[f"head {hidden}x2, {pname}, {k} optimised"] = min(times)
     return out
 
@@ -473,7 +473,7 @@ def to_markdown(result: dict, command: str) -> str:
         "(one thread), the figure to compare across runs.",
         "",
         "MAP protocol timing on R^3 x S^3 (1000 prior draws scored, 300 Riemannian Adam "
-        "steps, best of 5, one thread):",
+        "steps, best of 5, one thread, CPU time):",
         "",
     ]
     for k, v in result["map_timing_s"].items():
