@@ -234,7 +234,9 @@ class GraspRatioNetwork(RatioEstimator):
         return token
 
     def _view_features(self, theta: Tensor, ids: Tensor, batch: torch.Size) -> Tensor:
-        """Hand view (*batch, Q) of ``theta`` on the volumes named by ``ids`` (*S', 2)."""
+        """Hand view of ``theta`` on the volumes named by ``ids`` (*S', 2): shape (*reduced, Q),
+        ``reduced`` the batch shape with size 1 along every dimension where the reads are the
+        same (it broadcasts to ``batch``), so the first layer multiplies each view once."""
         tokens = ids[..., 0].reshape(-1)
         token = int(tokens[0]) if len(tokens) else -1
         if token not in self._volumes or not bool((tokens == tokens[0]).all()):
@@ -258,7 +260,7 @@ class GraspRatioNetwork(RatioEstimator):
             WORKSPACE_ORIGIN,
         )  # fmt: skip
         view = read_unit(free, rows.expand(reduced).reshape(-1), unit)
-        return view.reshape(*reduced, -1).expand(*batch, -1)
+        return view.reshape(*reduced, -1)  # broadcasts against (*batch, Q)
 
     def _join(self, scene: Tensor, outcome: Tensor) -> Tensor:
         h = self.config.hidden_features
