@@ -122,27 +122,43 @@ def read_unit(free: Tensor, index: Tensor, unit: Tensor) -> Tensor:
     return torch.empty_like(values).index_copy(0, order, values)
 
 
+def lattice_map(lattice: Tensor, size: float = WORKSPACE_SIZE) -> Tensor:
+    r"""The constant matrix :math:`G` (16, 3 Q) that carries :math:`\operatorname{vec}(q q^\top)`
+    to the lattice's offsets in grid_sample's coordinates (:func:`lattice_unit`).
+
+    :math:`R(q)` is a quadratic form in q, :math:`R(q) = \sum_{cd} q_c q_d S_{cd}` with
+    :math:`S_{cd} = (R(e_c + e_d) - R(e_c) - R(e_d)) / 2` (polarisation of
+    ``rotations.quaternion_to_matrix``), so the offset of point k along grid axis i, with
+    :math:`s = 2 / l` and :math:`F` the axis reversal (x, y, z) -> (z, y, x), is
+    :math:`s (F R(q) p_k)_i = \sum_{cd} q_c q_d\, s (F S_{cd} p_k)_i`.
+    """
+    eye = torch.eye(4, dtype=torch.float64)
+    single = quaternion_to_matrix(eye)  # (4, 3, 3)
+    pair = quaternion_to_matrix(eye[:, None] + eye[None])  # (4, 4, 3, 3)
+    forms = (pair - single[:, None] - single[None]) / 2  # S_cd (S_cc = R(e_c))
+    offsets = (2.0 / size) * torch.einsum("cdij,kj->cdki", forms.flip(-2), lattice.double())
+    return offsets.reshape(16, 3 * len(lattice)).to(lattice.dtype)
+
+
 def lattice_unit(
     theta: Tensor,
-    lattice: Tensor,
+    grasp_map: Tensor,
     size: float = WORKSPACE_SIZE,
     origin: Sequence[float] = WORKSPACE_ORIGIN,
 ) -> Tensor:
     r"""The world points :math:`w_k = x + R(q) p_k` of the lattice for grasps ``theta (R, 7)``,
-    in grid_sample's coordinates (:func:`read_unit`), shape ``(R, Q, 3)``.
-
-    One product per grasp: with :math:`s = 2 / l` and :math:`F` the axis reversal
-    (x, y, z) -> (z, y, x), :math:`F(s (x + R p - o) - 1) = F(s (x - o) - 1) + (s p)^\top
-    (F R)^\top`.
+    in grid_sample's coordinates (:func:`read_unit`), shape ``(R, Q, 3)``:
+    :math:`F(s (x - o) - 1) + \operatorname{vec}(q q^\top) G` with ``grasp_map`` =
+    :math:`G` = :func:`lattice_map` of the lattice. A handful of tensor operations whatever the
+    number of grasps: the MAP's single grasp costs no more than a rotation, a training batch's
+    thousands one product.
     """
     scale = 2.0 / size
     origin_t = torch.as_tensor(origin, dtype=theta.dtype, device=theta.device)
     centre = ((theta[:, :3] - origin_t) * scale - 1.0).flip(-1)  # (R, 3)
-    rotation = quaternion_to_matrix(theta[:, 3:]).flip(-2)  # (R, 3, 3): F R
-    return torch.baddbmm(
-        centre[:, None, :], (scale * lattice.to(theta)).expand(len(theta), -1, -1),
-        rotation.transpose(-1, -2),
-    )  # fmt: skip
+    q = theta[:, 3:]
+    offsets = (q[:, :, None] * q[:, None, :]).reshape(-1, 16) @ grasp_map.to(theta)
+    return centre[:, None, :] + offsets.reshape(len(theta), -1, 3)
 
 
 def hand_view(
@@ -165,4 +181,5 @@ def hand_view(
         (R, Q) TSDF values; differentiable in ``theta`` (the gradient in q is exact along the
         sphere's tangent space, which is what the Riemannian ascent uses).
     """
-    return read_unit(volumes - 1.0, index, lattice_unit(theta, lattice, size, origin))
+    unit = lattice_unit(theta, lattice_map(lattice, size), size, origin)
+    return read_unit(volumes - 1.0, index, unit)

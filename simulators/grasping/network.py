@@ -60,7 +60,13 @@ from sbi_manifold.inference import (
 )
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
-from simulators.grasping.hand_view import DEFAULT_LATTICE, lattice_points, lattice_unit, read_unit
+from simulators.grasping.hand_view import (
+    DEFAULT_LATTICE,
+    lattice_map,
+    lattice_points,
+    lattice_unit,
+    read_unit,
+)
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN
 from simulators.grasping.prior import PriorConfig, position_box
 
@@ -191,6 +197,10 @@ class GraspRatioNetwork(RatioEstimator):
         )
         head_in = self._scene_size + 1 + 6 + 3 + q_size + len(lattice)
         self.register_buffer("lattice", lattice, persistent=False)
+        # vec(q q^T) -> the lattice's offsets in grid_sample's coordinates (hand_view).
+        self.register_buffer(
+            "grasp_map", lattice_map(lattice, config.workspace_size), persistent=False
+        )
         self._volumes: OrderedDict[int, Tensor] = OrderedDict()
         layers: list[nn.Module] = []
         for _ in range(config.num_hidden):
@@ -256,7 +266,7 @@ class GraspRatioNetwork(RatioEstimator):
                 rows = rows.narrow(d, 0, 1)
         reduced = torch.broadcast_shapes(t_shape, rows.shape)
         unit = lattice_unit(
-            theta.expand(*reduced, 7).reshape(-1, 7), self.lattice, self.config.workspace_size,
+            theta.expand(*reduced, 7).reshape(-1, 7), self.grasp_map, self.config.workspace_size,
             WORKSPACE_ORIGIN,
         )  # fmt: skip
         view = read_unit(free, rows.expand(reduced).reshape(-1), unit)
