@@ -54,6 +54,7 @@ def main() -> None:
     )  # fmt: skip
     p.add_argument("--smoothing-samples", type=int, default=8)
     p.add_argument("--arm", choices=("ur5",), default=None, help="default: the floating hand")
+    p.add_argument("--reach-aware", action="store_true", help="EvalConfig.reach_aware (--arm)")
     p.add_argument("--out", default="runs/grasp_evaluation")
     p.add_argument("--name", default="grasp_evaluation")
     args = p.parse_args()
@@ -69,13 +70,15 @@ def main() -> None:
     results = {}
     for object_set in args.sets:
         config = EvalConfig(object_set=object_set, num_scenes=args.scenes, arm=args.arm,
-                            calibration_grasps=args.calibration_grasps, plan=plan)  # fmt: skip
+                            calibration_grasps=args.calibration_grasps, plan=plan,
+                            reach_aware=args.reach_aware)  # fmt: skip
         folder = Path(args.out) / object_set.replace(":", "_")
         results[object_set] = evaluate_planner(planner, config, out=folder, model_id=model_id)
     header = (
         f"# Grasp evaluation (benchmarks/grasp_evaluation.py)\n\nModel: {model_id}. Scenes "
         f"scene_seed(1000, j), j < {args.scenes}, per object set; "
-        f"{'the UR5 arm' if args.arm == 'ur5' else 'floating hand'}; plan: "
+        f"{'the UR5 arm' if args.arm == 'ur5' else 'floating hand'}"
+        f"{' (planning with its reach)' if args.reach_aware else ''}; plan: "
         f"{plan}. A grasp ending in a failure the planner could foresee (a collision; with the "
         "arm also unreachable, no path or an arm collision) is recomputed from fresh prior draws "
         f"(at most 3 times). CPU ({platform.processor() or platform.machine()}), 1 torch thread, "

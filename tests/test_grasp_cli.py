@@ -65,10 +65,18 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     main(args)  # resumed from the per-scene records: the same summary
     again = json.loads((ev / "test" / "results.json").read_text())
     assert again["summary"] == results["summary"]
+    meta = ev / "test" / "eval_config.json"  # written before a field was added: still resumed
+    stored = json.loads(meta.read_text())
+    del stored["config"]["reach_aware"], stored["config"]["plan"]["ascent_margin"]
+    meta.write_text(json.dumps(stored))
+    main(args)
+    assert json.loads((ev / "test" / "results.json").read_text())["summary"] == results["summary"]
     main([*args[:6], "1", *args[7:]])  # fewer scenes: the first record, reused
     assert json.loads((ev / "test" / "results.json").read_text())["scenes"] == results["scenes"][:1]
     with pytest.raises(ValueError, match="another config"):
         main([*args, "--iters", "4"])
+    with pytest.raises(ValueError, match="reach_aware needs an arm"):
+        main([*args, "--reach-aware"])
     main(["card", "--model", str(model), "--evaluation", str(ev / "grasp_evaluation.json"),
           "--command", "sbi-grasp train --ensemble 2"])  # fmt: skip
     card = (model / "MODEL.md").read_text()

@@ -184,3 +184,34 @@ def test_remembered_draws_equal_fresh_ones_and_leave_the_same_random_state(plann
     torch.manual_seed(11)
     assert torch.equal(fresh.sample((50,)).reshape(50, 7), draws[0].reshape(50, 7))
     assert torch.equal(torch.rand(3), after)
+
+
+def test_a_feasibility_check_picks_the_best_passing_draw_and_vetoes_the_ascent(planner, scene):
+    """``feasible``: the best-ranked draw that passes; an ascended grasp that fails it gives way
+    to that draw; with no draw passing, the best-ranked one (checks at most 20 draws)."""
+    context = scene_context(scene)
+    draws = planner._draws(context, scene.seed).double().numpy()
+    scores = planner.log_ratio(draws, context).numpy()
+    order = np.argsort(-scores, kind="stable")
+    banned = {tuple(np.round(draws[i], 5)) for i in order[:3]}  # the three best are "unreachable"
+    checked = []
+
+    def feasible(h):
+        checked.append(h)
+        return tuple(np.round(h, 5)) not in banned
+
+    h, _ = planner.plan(scene, "best_of_prior", feasible=feasible)
+    best = draws[order[3]]
+    np.testing.assert_allclose(h, [*best[:3], *(best[3:] / np.linalg.norm(best[3:]))], atol=1e-6)
+    assert len(checked) == 4
+    for method in ("map", "mle"):
+        planned, _ = planner.plan(scene, method, feasible=feasible)
+        assert tuple(np.round(planned, 5)) not in banned
+        veto, _ = planner.plan(
+            scene, method, feasible=lambda g: tuple(np.round(g, 5)) == tuple(np.round(h, 5))
+        )
+        np.testing.assert_allclose(veto, h, atol=1e-6)  # the ascent's result failed: the draw
+    checked.clear()
+    h, _ = planner.plan(scene, "best_of_prior", feasible=lambda g: checked.append(g) or False)
+    assert len(checked) == 20
+    np.testing.assert_allclose(h[:3], draws[order[0], :3], atol=1e-6)

@@ -127,6 +127,7 @@ def _cmd_evaluate(args) -> None:
             calibration_grasps=args.calibration_grasps,
             arm=args.arm,
             plan=planner.config,
+            reach_aware=args.reach_aware,
         )
         folder = Path(args.out) / object_set.replace(":", "_").replace("/", "_")
         model_id = str(Path(args.model).resolve()) if args.model else "pretrained"
@@ -319,6 +320,11 @@ def _parser() -> argparse.ArgumentParser:
             e.add_argument("--methods", nargs="+", choices=EVAL_METHODS, default=EVAL_METHODS)
             e.add_argument("--calibration-grasps", type=int, default=16)
             e.add_argument("--arm", choices=("ur5",), default=None)
+            e.add_argument(
+                "--reach-aware", action="store_true",
+                help="with --arm: plan with the arm's reach (IK and a path checked on the "
+                "ranked draws and the ascended grasp)",
+            )  # fmt: skip
             e.set_defaults(run=_cmd_evaluate)
         else:
             e.add_argument("--object-set", default="test")

@@ -77,6 +77,9 @@ class EvalConfig:
         calibration_grasps: random prior draws simulated per scene for the reliability plot.
         arm: None (the floating hand) or ``"ur5"``.
         plan: the planning protocol.
+        reach_aware: with the arm, the learned methods plan with its reach: they pass
+            ``feasible = cell.feasibility(h) == "ok"`` (IK and a path, no physics) to
+            :meth:`~simulators.grasping.planning.GraspPlanner.plan_context`.
     """
 
     object_set: str = "test"
@@ -87,6 +90,7 @@ class EvalConfig:
     calibration_grasps: int = 16
     arm: str | None = None
     plan: PlanConfig = field(default_factory=PlanConfig)
+    reach_aware: bool = False
 
     def __post_init__(self) -> None:
         bad = [m for m in self.methods if m not in EVAL_METHODS]
@@ -94,6 +98,8 @@ class EvalConfig:
             raise ValueError(f"methods must be a non-empty subset of {EVAL_METHODS}, got {bad}")
         if self.num_scenes < 1 or self.max_recomputes < 0 or self.calibration_grasps < 0:
             raise ValueError("num_scenes must be >= 1, max_recomputes, calibration_grasps >= 0")
+        if self.reach_aware and self.arm is None:
+            raise ValueError("reach_aware needs an arm (arm='ur5')")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -143,12 +149,27 @@ def paired_difference(
             "ci": (d - half, d + half), "p_value": min(1.0, 2 * tail)}  # fmt: skip
 
 
-def _attempt(sim, planner, scene, context, method: str, seed: int) -> dict:
+def _with_defaults(stored: dict) -> dict:
+    """A stored ``eval_config.json`` with the fields it predates (added to ``EvalConfig`` or
+    ``PlanConfig`` since) at their defaults, which is what it was run with."""
+    defaults = json.loads(json.dumps(asdict(EvalConfig())))
+    config = {**{k: v for k, v in defaults.items() if k != "num_scenes"}, **stored["config"]}
+    config["plan"] = {**defaults["plan"], **stored["config"].get("plan", {})}
+    return {**stored, "config": config}
+
+
+def _attempt(
+    sim, planner, scene, context, method: str, seed: int, reach_aware: bool = False
+) -> dict:
     start = time.perf_counter()
     if method == "geometric":
         h = geometric_grasp(scene.volume)
     else:
-        h = planner.plan_context(context, method, seed).h
+        feasible = None
+        if reach_aware and sim.cell is not None:
+            sim.cell.set_scene(scene.latent, scene.fine_volume)  # (a no-op when current)
+            feasible = lambda h: sim.cell.feasibility(h) == "ok"  # noqa: E731
+        h = planner.plan_context(context, method, seed, feasible).h
     seconds = time.perf_counter() - start
     outcome = sim.simulate(h, scene)
     return {
@@ -167,7 +188,8 @@ def _evaluate_scene(sim, planner, scene, config: EvalConfig) -> dict:
         attempts = []
         tries = 1 if method == "geometric" else config.max_recomputes + 1
         for attempt in range(tries):
-            a = _attempt(sim, planner, scene, context, method, scene.seed * 10 + attempt)
+            a = _attempt(sim, planner, scene, context, method, scene.seed * 10 + attempt,
+                         config.reach_aware)  # fmt: skip
             attempts.append(a)
             if a["reason"] not in RECOMPUTE_ON:
                 break
@@ -220,7 +242,7 @@ def evaluate_planner(
         # same evaluation reuses the records.
         same = {k: v for k, v in asdict(config).items() if k != "num_scenes"}
         wanted = json.loads(json.dumps({"config": same, "model": model_id}))
-        if meta.is_file() and json.loads(meta.read_text()) != wanted:
+        if meta.is_file() and _with_defaults(json.loads(meta.read_text())) != wanted:
             raise ValueError(
                 f"{str(out)!r} holds an evaluation with another config or model; use another "
                 "--out or delete it"

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -63,6 +64,7 @@ from simulators.grasping.prior import ContextGraspPrior
 __all__ = [
     "METHODS",
     "SCORES",
+    "MAX_FEASIBILITY_CHECKS",
     "PlanConfig",
     "PAPER_PROTOCOL",
     "PlannedGrasp",
@@ -76,6 +78,30 @@ __all__ = [
 
 METHODS = ("map", "mle", "best_of_prior", "prior")
 SCORES = ("ensemble", "mean", "min")
+
+#: A check of the executing robot, ``h (7,) -> bool`` (e.g. the arm's reach), or None.
+Feasible = Callable[[np.ndarray], bool] | None
+#: Ranked draws a ``feasible`` check is tried on before the planner gives up on it.
+MAX_FEASIBILITY_CHECKS = 20
+
+
+def _unit_grasp(h: Tensor) -> np.ndarray:
+    """h (7,) as float64 numbers with a unit quaternion."""
+    out = h.detach().double().cpu().numpy()
+    out[3:] /= np.linalg.norm(out[3:])
+    return out
+
+
+def _passing(draws: Tensor, order: Tensor, feasible, k: int) -> Tensor:
+    """The first ``k`` indices of ``order`` whose draws pass ``feasible`` (at most
+    :data:`MAX_FEASIBILITY_CHECKS` tried, in order), or ``order[:1]`` when none does."""
+    chosen = []
+    for i in order[:MAX_FEASIBILITY_CHECKS].tolist():
+        if feasible(_unit_grasp(draws[i])):
+            chosen.append(i)
+            if len(chosen) == k:
+                break
+    return torch.tensor(chosen, dtype=torch.long) if chosen else order[:1]
 
 
 @dataclass(frozen=True)
@@ -328,10 +354,13 @@ class GraspPlanner:
         return self._posteriors[key]
 
     # ------------------------------------------------------------------ planning
-    def plan(self, scene, method: str = "map", seed: int | None = None) -> PlannedGrasp:
-        """Plan a grasp for a simulator ``Scene`` (seed: default the scene's seed)."""
+    def plan(
+        self, scene, method: str = "map", seed: int | None = None, feasible: Feasible = None
+    ) -> PlannedGrasp:
+        """Plan a grasp for a simulator ``Scene`` (seed: default the scene's seed; ``feasible``:
+        see :meth:`plan_context`)."""
         seed = scene.seed if seed is None else seed
-        return self.plan_context(scene_context(scene), method, seed)
+        return self.plan_context(scene_context(scene), method, seed, feasible)
 
     def plan_from_tsdf(
         self,
@@ -355,8 +384,17 @@ class GraspPlanner:
             )
         return self.plan_context(tsdf_context(volume), method, seed)
 
-    def plan_context(self, context: Tensor, method: str, seed: int) -> PlannedGrasp:
-        """Plan a grasp for one packed context (N^3 + 10,)."""
+    def plan_context(
+        self, context: Tensor, method: str, seed: int, feasible: Feasible = None
+    ) -> PlannedGrasp:
+        """Plan a grasp for one packed context (N^3 + 10,).
+
+        ``feasible``: a check of the robot that will execute the grasp, ``h (7,) -> bool``
+        (e.g. the arm's reach, ``lambda h: cell.feasibility(h) == "ok"``). The ranked draws are
+        then taken in order of r until one passes (at most :data:`MAX_FEASIBILITY_CHECKS`
+        tried; the best-ranked draw when none does), the ascent starts from the passing ones,
+        and an ascended grasp that fails the check gives way to the draw it started from.
+        """
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         cfg = self.config
@@ -368,7 +406,10 @@ class GraspPlanner:
             post = self.posterior()
             with torch.no_grad():
                 scores = post.log_ratio(draws, success, context)
-            h = draws[torch.argmax(scores)]
+            order = torch.argsort(scores, descending=True, stable=True)  # ties: argmax first
+            if feasible is not None:
+                order = _passing(draws, order, feasible, cfg.num_to_optimize)
+            h = start = draws[order[0]]
             if method != "best_of_prior" and cfg.start == "posterior":
                 result = self.posterior(prior=method, ascent=True).map(
                     success, context, num_init_samples=len(draws),
@@ -378,16 +419,16 @@ class GraspPlanner:
                 )  # fmt: skip
                 h = self._accept(result, h, context, method)
             elif method != "best_of_prior":
-                top = torch.argsort(scores, descending=True)[: cfg.num_to_optimize]
-                starts = draws[top]
+                starts = draws[order[: cfg.num_to_optimize]]
                 if cfg.ascent_margin is not None:  # starts closer than the margin stay put
                     starts = starts[self.posterior(prior=method, ascent=True)
                                     .prior_at(context).feasible(starts)]  # fmt: skip
                 if len(starts):
                     result = self._ascend(starts, context, method)
                     h = self._accept(result, h, context, method)
-        h = h.detach().double().cpu().numpy()
-        h[3:] /= np.linalg.norm(h[3:])
+            if feasible is not None and h is not start and not feasible(_unit_grasp(h)):
+                h = start
+        h = _unit_grasp(h)
         return PlannedGrasp(h, float(self.log_ratio(h, context)))
 
     def _draws(self, context: Tensor, seed: int, n: int | None = None) -> Tensor:
