@@ -95,6 +95,7 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
             for key, part in json.loads(Path(path).read_text()).items():
                 cfg = part["config"]
                 hand = "the UR5 arm" if cfg.get("arm") == "ur5" else "floating hand"
+                hand += ", planning with its reach" if cfg.get("reach_aware") else ""
                 lines.append(format_results(
                     part["summary"],
                     f"### {key}, {hand} (scenes from seed {cfg['seed']}, plan: "
