@@ -37,6 +37,7 @@ __all__ = [
     "lattice_points",
     "sample_volumes",
     "read_unit",
+    "lattice_map",
     "lattice_unit",
     "hand_view",
 ]
@@ -73,11 +74,24 @@ def sample_volumes(
     Returns:
         (R, P) values; differentiable in ``points``.
     """
+    return read_unit(volumes - 1.0, index, _to_unit(points, size, origin))
+
+
+def _to_unit(points: Tensor, size: float, origin: Sequence[float]) -> Tensor:
+    """World points (*, 3) in grid_sample's coordinates: grid_sample's (x, y, z) index
+    (W, H, D) is the grid's (z, y, x); -1 and 1 are the cube's faces (align_corners=False puts
+    the voxel centres at origin + (i + 1/2) l / N)."""
     origin_t = torch.as_tensor(origin, dtype=points.dtype, device=points.device)
-    # grid_sample's (x, y, z) index (W, H, D) = the grid's (z, y, x); -1 and 1 are the cube's
-    # faces (align_corners=False puts the voxel centres at origin + (i + 1/2) l / N).
-    unit = ((points - origin_t) * (2.0 / size) - 1.0).flip(-1)
-    return read_unit(volumes - 1.0, index, unit)
+    return ((points - origin_t) * (2.0 / size) - 1.0).flip(-1)
+
+
+def _grid_sample(free: Tensor, coords: Tensor) -> Tensor:
+    """Trilinear reads of ``free (U, 1, N, N, N)`` at ``coords (U, P, 3)``, 0 outside: (U, P)."""
+    read = nn.functional.grid_sample(
+        free, coords.reshape(len(free), -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
+        align_corners=False,
+    )  # fmt: skip
+    return read.reshape(len(free), -1)
 
 
 def read_unit(free: Tensor, index: Tensor, unit: Tensor) -> Tensor:
@@ -92,32 +106,21 @@ def read_unit(free: Tensor, index: Tensor, unit: Tensor) -> Tensor:
     """
     num, (rows, p) = len(free), unit.shape[:2]
     free = free.to(unit.dtype)[:, None]
-    if num == 1:  # one scene (planning): no grouping
-        read = nn.functional.grid_sample(
-            free, unit.reshape(1, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
-            align_corners=False,
-        )  # fmt: skip
-        return read.reshape(rows, p) + 1.0
+    if num == 1:  # one scene (planning): no grouping, and no check of the index
+        return _grid_sample(free, unit).reshape(rows, p) + 1.0
     counts = torch.bincount(index, minlength=num)
     if (
         rows % num == 0
         and bool((counts == rows // num).all())
         and bool((index[1:] >= index[:-1]).all())
     ):
-        read = nn.functional.grid_sample(
-            free, unit.reshape(num, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
-            align_corners=False,
-        )  # fmt: skip
-        return read.reshape(rows, p) + 1.0
+        return _grid_sample(free, unit).reshape(rows, p) + 1.0
     order = torch.argsort(index, stable=True)
     starts = torch.cumsum(counts, 0) - counts
     slot = torch.arange(rows, device=unit.device) - starts[index[order]]
     block = torch.full((num, int(counts.max()), p, 3), 2.0, dtype=unit.dtype, device=unit.device)
     block = block.index_put((index[order], slot), unit[order])
-    read = nn.functional.grid_sample(
-        free, block.reshape(num, -1, 1, 1, 3), mode="bilinear", padding_mode="zeros",
-        align_corners=False,
-    )  # fmt: skip
+    read = _grid_sample(free, block)
     values = read.reshape(num, -1, p)[index[order], slot] + 1.0
     return torch.empty_like(values).index_copy(0, order, values)
 
@@ -153,9 +156,7 @@ def lattice_unit(
     number of grasps: the MAP's single grasp costs no more than a rotation, a training batch's
     thousands one product.
     """
-    scale = 2.0 / size
-    origin_t = torch.as_tensor(origin, dtype=theta.dtype, device=theta.device)
-    centre = ((theta[:, :3] - origin_t) * scale - 1.0).flip(-1)  # (R, 3)
+    centre = _to_unit(theta[:, :3], size, origin)  # (R, 3)
     q = theta[:, 3:]
     offsets = (q[:, :, None] * q[:, None, :]).reshape(-1, 16) @ grasp_map.to(theta)
     return centre[:, None, :] + offsets.reshape(len(theta), -1, 3)
