@@ -42,9 +42,6 @@ from torch import Tensor, nn
 
 __all__ = ["FoldedRatio", "fold_features"]
 
-_QUATERNION_LIFT = 16  # vec(q q^T)
-
-
 def _lift(kind: str, piece: Tensor) -> Tensor:
     """u_f of one factor's coordinates (*, d): the coordinates, or vec(q q^T) (*, 16)."""
     if kind == "quaternion":
