@@ -42,6 +42,7 @@ from torch import Tensor, nn
 
 __all__ = ["FoldedRatio", "fold_features"]
 
+
 def _lift(kind: str, piece: Tensor) -> Tensor:
     """u_f of one factor's coordinates (*, d): the coordinates, or vec(q q^T) (*, 16)."""
     if kind == "quaternion":
