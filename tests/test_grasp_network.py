@@ -149,3 +149,62 @@ def test_save_and_load_model(tmp_path, net):
     torch.testing.assert_close(loaded(h, torch.ones(1), ctx[0]), ens(h, torch.ones(1), ctx[0]))
     with pytest.raises(FileNotFoundError, match="model.json"):
         load_model(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("outcome_input", [False, True])
+def test_training_batch_of_outcomes_equals_each_outcome_alone(outcome_input):
+    """The 1 + K outcomes of each grasp (training's layout) give, with shared hidden layers or
+    with S as an input, the log r of each (grasp, outcome) pair computed on its own, values and
+    weight gradients alike."""
+    torch.manual_seed(7)
+    g = torch.Generator().manual_seed(7)
+    config = GraspNetworkConfig(
+        resolution=RES, embedding_features=16, hidden_features=32, outcome_input=outcome_input
+    )
+    net = GraspRatioNetwork(config)
+    ctx = _contexts(3, g)
+    h = ContextGraspPrior(PAPER, resolution=RES)(ctx).sample((5,)).transpose(0, 1)  # (3, 5, 7)
+    s = (torch.rand(3, 3, 5, 1, generator=g) < 0.5).float()  # (1 + K, U, M, 1), K = 2
+    s[1] = 1 - s[0]  # both outcomes appear for every grasp
+    rows = []
+    hook = net.head[1].register_forward_hook(lambda m, i, o: rows.append(o.shape[:-1]))
+    batch = net.log_ratio_from_embedding(h, net.embed(s, ctx[:, None]))
+    hook.remove()
+    assert rows == [(1, 3, 5) if not outcome_input else (3, 3, 5)]  # one pass per grasp
+    batch.square().sum().backward()
+    grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    alone = torch.stack([
+        torch.stack([
+            torch.stack([net(h[u, m], s[k, u, m], ctx[u]) for m in range(5)]) for u in range(3)
+        ]) for k in range(3)
+    ])  # fmt: skip
+    alone.square().sum().backward()
+    torch.testing.assert_close(batch, alone)
+    for got, want in zip(grads, (p.grad for p in net.parameters()), strict=True):
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
+
+
+def test_outcome_free_head_shares_its_hidden_layers_between_the_outcomes():
+    config = GraspNetworkConfig(resolution=RES, embedding_features=16, hidden_features=32)
+    assert not config.outcome_input
+    net = GraspRatioNetwork(config)
+    with_input = GraspRatioNetwork(GraspNetworkConfig(**{**config.__dict__, "outcome_input": True}))
+    assert with_input.head[0].in_features == net.head[0].in_features + 1
+    g = torch.Generator().manual_seed(8)
+    ctx = _contexts(1, g)
+    h = ContextGraspPrior(PAPER, resolution=RES)(ctx).sample((4,)).reshape(4, 7)
+    # without the input, log r(S | h, V) is the S-th logit of one hidden vector: moving the
+    # S = 0 output's weights leaves log r(S = 1) unchanged
+    before = net(h, torch.ones(1), ctx[0])
+    with torch.no_grad():
+        net.head[-1].weight[0] += 1.0
+    torch.testing.assert_close(net(h, torch.ones(1), ctx[0]), before)
+    assert not torch.allclose(net(h, torch.zeros(1), ctx[0]), before)
+
+
+def test_a_saved_configuration_without_the_field_keeps_the_outcome_input():
+    values = GraspNetworkConfig().to_dict()
+    del values["outcome_input"]
+    assert GraspNetworkConfig.from_dict(values).outcome_input
+    assert not GraspNetworkConfig.from_dict(GraspNetworkConfig().to_dict()).outcome_input

@@ -30,11 +30,16 @@ Architecture (paper, "Density ratio estimation"; encoder as VGN's):
   :math:`\psi(q)` is either the 10 sign-invariant entries of :math:`q q^\top` (default:
   :math:`q` and :math:`-q` are the same rotation, and the prior is antipodal) or, as in the
   paper, the 4 numbers of :math:`q`.
-- :math:`S` enters the head as an input, and the head's last layer has one output per outcome,
-  :math:`\log \hat r = (1 - S)\, \ell_0 + S\, \ell_1`. With a single output, a head that has
-  not yet learned to let the one scalar :math:`S` flip the meaning of every other feature
-  fits the majority outcome (failures, about 90% of the prior grasps) and scores failures
-  *above* successes for :math:`S = 1`; the two outputs make that dependence explicit.
+- the head's last layer has one output per outcome,
+  :math:`\log \hat r = (1 - S)\, \ell_0(h, V) + S\, \ell_1(h, V)`. With a single output, a
+  head that has not yet learned to let the one scalar :math:`S` flip the meaning of every
+  other feature fits the majority outcome (failures, about 90% of the prior grasps) and scores
+  failures *above* successes for :math:`S = 1`; the two outputs make that dependence explicit.
+  Then :math:`S` need not enter the hidden layers (``outcome_input=False``, the default): the
+  hidden features depend on :math:`(h, V)` alone and are computed once per grasp for the
+  positive and all the negatives of training (:math:`1 + K` outcomes per grasp), where an
+  input :math:`S` (``outcome_input=True``, models saved without the field) needs a pass per
+  outcome.
 
 The packed context is :mod:`simulators.grasping.context`; the conditional prior over the same
 contexts is :class:`simulators.grasping.prior.ContextGraspPrior`.
@@ -96,6 +101,8 @@ class GraspNetworkConfig:
         hand_view: points per axis of the lattice in the grasp frame at which the head also
             reads the TSDF (:mod:`simulators.grasping.hand_view`; its extent is that of
             ``DEFAULT_LATTICE``), or None for no hand view (a model saved without the field).
+        outcome_input: whether S is also an input of the head's first layer (the module
+            docstring); True for a model saved without the field.
         workspace_size: side l of the TSDF cube (m), to scale positions.
         prior: the prior whose position box rescales h.
     """
@@ -108,6 +115,7 @@ class GraspNetworkConfig:
     num_hidden: int = 2
     quaternion_features: str = "outer"
     hand_view: tuple[int, int, int] | None = DEFAULT_LATTICE[0]
+    outcome_input: bool = False
     workspace_size: float = 0.30
     prior: PriorConfig = field(default_factory=PriorConfig)
 
@@ -132,6 +140,7 @@ class GraspNetworkConfig:
         values["prior"] = PriorConfig.from_dict(values.get("prior", {}))
         view = values.get("hand_view")
         values["hand_view"] = None if view is None else tuple(int(n) for n in view)
+        values["outcome_input"] = bool(values.get("outcome_input", True))
         return cls(**values)
 
 
@@ -195,7 +204,8 @@ class GraspRatioNetwork(RatioEstimator):
             if config.hand_view
             else torch.zeros(0, 3)
         )
-        head_in = self._scene_size + 1 + 6 + 3 + q_size + len(lattice)
+        self._outcome_size = 1 if config.outcome_input else 0
+        head_in = self._scene_size + self._outcome_size + 6 + 3 + q_size + len(lattice)
         self.register_buffer("lattice", lattice, persistent=False)
         # vec(q q^T) -> the lattice's offsets in grid_sample's coordinates (hand_view).
         self.register_buffer(
@@ -209,10 +219,12 @@ class GraspRatioNetwork(RatioEstimator):
         layers.append(nn.Linear(head_in, 2))  # one logit per outcome, see the module docstring
         self.head = nn.Sequential(*layers)
 
-    def _first_layer(self) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """Columns of ``head[0]``: ``(W_V for [e, phi(p)], w_S, W_V for phi(B), W_h, b)``."""
-        w, e = self.head[0].weight, self._scene_size
-        return w[:, :e], w[:, e], w[:, e + 1 : e + 7], w[:, e + 7 :], self.head[0].bias
+    def _first_layer(self) -> tuple[Tensor, Tensor | None, Tensor, Tensor, Tensor]:
+        """Columns of ``head[0]``: ``(W_V for [e, phi(p)], w_S (None without the outcome
+        input), W_V for phi(B), W_h, b)``."""
+        w, e, o = self.head[0].weight, self._scene_size, self._outcome_size
+        w_outcome = w[:, e] if o else None
+        return w[:, :e], w_outcome, w[:, e + o : e + o + 6], w[:, e + o + 6 :], self.head[0].bias
 
     def _scene_features(self, context: Tensor) -> Tensor:
         """(U, C) -> (U, H + 6): ``[W_V f_V + b, m, s]``."""
@@ -312,19 +324,45 @@ class GraspRatioNetwork(RatioEstimator):
                 f"{tuple(embedding.shape[:-1])} do not broadcast"
             ) from err
         hidden, nq = self.config.hidden_features, self._q_size
+        outcome = embedding[..., hidden : hidden + 1]
+        scene = embedding
+        if not self.config.outcome_input:
+            scene = _shared_rows(embedding, hidden, theta.shape[:-1])
         sizes = [hidden, 1, 3, 3] + ([2] if self.config.hand_view else [])
-        pre_scene, outcome, centre, half, *ids = embedding.split(sizes, dim=-1)
+        pre_scene, _, centre, half, *ids = scene.split(sizes, dim=-1)
         u = (theta[..., :3] - centre) / half
         q = theta[..., 3:]
         q_feat = quaternion_outer_features(q) if self.config.quaternion_features == "outer" else q
         _, w_outcome, _, w_grasp, _ = self._first_layer()
         q_part = q_feat @ w_grasp[:, 3 : 3 + nq].T
-        pre = pre_scene + outcome * w_outcome + u @ w_grasp[:, :3].T + q_part
+        pre = pre_scene + u @ w_grasp[:, :3].T + q_part
+        if w_outcome is not None:
+            pre = pre + outcome * w_outcome
         if ids:
-            pre = pre + self._view_features(theta, ids[0], batch) @ w_grasp[:, 3 + nq :].T
+            view_batch = torch.broadcast_shapes(theta.shape[:-1], pre_scene.shape[:-1])
+            pre = pre + self._view_features(theta, ids[0], view_batch) @ w_grasp[:, 3 + nq :].T
         logits = self.head[2:](self.head[1](pre))  # log r(S=0 | h, V), log r(S=1 | h, V)
         out = (1 - outcome) * logits[..., :1] + outcome * logits[..., 1:]
         return out.squeeze(-1).expand(batch)  # (a no-op unless h or S' is empty)
+
+
+def _shared_rows(embedding: Tensor, column: int, theta_batch: torch.Size) -> Tensor:
+    """``embedding (*S', E)`` narrowed to size 1 along every batch dimension where ``theta`` has
+    size 1 (or none) and the rows agree in every column but the outcome's (``column``): the
+    ``1 + K`` outcomes of a training grasp share one scene part when S is not an input, so the
+    hidden layers run once for them and the logits broadcast back over the outcomes. The
+    outcome column of the result is that of the first row; the caller keeps the full one."""
+    lead = embedding.dim() - 1
+    offset = lead - len(theta_batch)  # batch shapes align on the right
+    for d in range(lead):
+        theta_size = theta_batch[d - offset] if d >= offset else 1
+        if theta_size == 1 and embedding.shape[d] > 1:
+            first = embedding.narrow(d, 0, 1)
+            if bool((embedding[..., :column] == first[..., :column]).all()) and bool(
+                (embedding[..., column + 1 :] == first[..., column + 1 :]).all()
+            ):
+                embedding = first
+    return embedding
 
 
 def _template(config: GraspNetworkConfig, size: int | None) -> RatioEstimator:
