@@ -9,8 +9,16 @@
   with the hand view (``simulators.grasping.hand_view``: the TSDF read at 144 points per
   grasp), which the encoder-only bound does not include.
 
-The target is an epoch within 1.5x of the bound (epoch scenes / s >= bound / 1.5). Writes
-``benchmarks/results/train_throughput.json`` and ``.md``.
+The target is an epoch within 1.5x of the bound (epoch scenes / s >= bound / 1.5).
+
+Protocol. The cores here are shared, and their speed drifts by a factor of up to two within a
+minute (the bound alone, measured twice in a row, gave 230 and 470 volumes / s). So each round
+times the bound on as many volumes as the epoch's training scenes, one epoch, and the bound
+again, back to back; the round's ratio is the epoch's time over the mean of the two bound
+times, and the figure reported is the median ratio over the rounds, with its range. Rates
+alone (volumes / s, scenes / s) are the best of the rounds.
+
+Writes ``benchmarks/results/train_throughput.json`` and ``.md``.
 
     python benchmarks/train_throughput.py --scenes 320 --grasps 64
 """
@@ -23,6 +31,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import argparse
 import itertools
 import json
+import statistics
 import time
 from pathlib import Path
 
@@ -50,37 +59,38 @@ def synthetic_scenes(num: int, grasps: int, resolution: int = 40, seed: int = 0)
     return SceneTensors(grid, pose, centre - half, centre + half, torch.cat([pos, q], -1), success)
 
 
-def encoder_bound(threads: int, batch: int = 32, repeats: int = 12) -> float:
-    """Volumes / s of the encoder's forward + backward (after 3 warm-up steps)."""
+def encoder_bound(threads: int, volumes: int, batch: int = 32) -> float:
+    """Seconds of the encoder's forward + backward on ``volumes`` volumes in batches of
+    ``batch`` (after one warm-up step)."""
     torch.set_num_threads(threads)
     enc = VoxelEncoder(GraspNetworkConfig())
     grid = torch.rand(batch, 40, 40, 40) * 2 - 1
-    for _ in range(3):
-        enc(grid).sum().backward()
-    start, cpu = time.perf_counter(), time.process_time()
-    for _ in range(repeats):
+    enc(grid).sum().backward()
+    start = time.perf_counter()
+    for b in range(0, volumes, batch):
         enc.zero_grad()
-        enc(grid).sum().backward()
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu
-    return {"wall": batch * repeats / wall, "cpu": batch * repeats / cpu}
+        enc(grid[: min(batch, volumes - b)]).sum().backward()
+    return time.perf_counter() - start
 
 
-def epoch_rate(
+def epoch_seconds(
     scenes: SceneTensors, threads: int, options: TrainOptions, config: GraspNetworkConfig
-) -> dict:
-    """Scenes / s of training data in the fastest epoch of ``train_member``."""
+) -> tuple[float, int]:
+    """(seconds, training scenes) of one epoch of ``train_member`` (validation included, the
+    network's set-up not)."""
     torch.set_num_threads(threads)
-    cpu = time.process_time()
     _, history = train_member(scenes, options, config, 0)
-    cpu = (time.process_time() - cpu) / history["epochs"]  # setup included: conservative
-    seconds = min(history["epoch_seconds"])
-    return {
-        "seconds_per_epoch": seconds,
-        "train_scenes": history["num_train"],
-        "scenes_per_s": history["num_train"] / seconds,
-        "cpu_seconds_per_epoch": cpu,
-        "scenes_per_cpu_s": history["num_train"] / cpu,
-    }
+    return history["epoch_seconds"][0], history["num_train"]
+
+
+def paired_round(scenes, threads, options, config) -> dict:
+    """Bound, epoch, bound, back to back (module docstring)."""
+    num_train = len(scenes) - max(1, round(options.validation_fraction * len(scenes)))
+    before = encoder_bound(threads, num_train)
+    epoch, num_train = epoch_seconds(scenes, threads, options, config)
+    after = encoder_bound(threads, num_train)
+    bound = 0.5 * (before + after)
+    return {"bound_s": bound, "epoch_s": epoch, "num_train": num_train, "ratio": epoch / bound}
 
 
 def main() -> None:
@@ -89,16 +99,15 @@ def main() -> None:
     p.add_argument("--grasps", type=int, default=64)
     p.add_argument("--scenes-per-batch", type=int, default=32)
     p.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--repeats", type=int, default=3, help="alternating repeats, best kept")
+    p.add_argument("--repeats", type=int, default=7, help="paired rounds (median kept)")
     p.add_argument("--volume-dtype", default="float32", choices=("float32", "float16"))
     args = p.parse_args()
     scenes = synthetic_scenes(args.scenes, args.grasps)
     options = TrainOptions(
         ensemble=1,
-        epochs=3,
+        epochs=1,
         scenes_per_batch=args.scenes_per_batch,
         volume_dtype=args.volume_dtype,
-        stop_after_epochs=10,
     )
     if args.volume_dtype == "float16":
         scenes.grid = scenes.grid.half()
@@ -108,27 +117,27 @@ def main() -> None:
         "with hand view": GraspNetworkConfig(),
     }
     for threads, (head, config) in itertools.product(args.threads, heads.items()):
-        # The cores are shared: alternate the two measurements and keep the best of each, the
-        # figure least disturbed by other work.
-        bounds, epochs = [], []
-        for _ in range(args.repeats):
-            bounds.append(encoder_bound(threads))
-            epochs.append(epoch_rate(scenes, threads, options, config))
-        bound = max(b["wall"] for b in bounds)
-        epoch = max(epochs, key=lambda e: e["scenes_per_s"])
-        row = {"threads": threads, "head": head, "bound_volumes_per_s": bound, **epoch}
-        row["bound_over_epoch"] = bound / epoch["scenes_per_s"]
-        # CPU time is not stretched by other processes on the shared cores (one thread only)
-        row["bound_volumes_per_cpu_s"] = max(b["cpu"] for b in bounds)
-        row["scenes_per_cpu_s"] = max(e["scenes_per_cpu_s"] for e in epochs)
-        row["bound_over_epoch_cpu"] = row["bound_volumes_per_cpu_s"] / row["scenes_per_cpu_s"]
+        epoch_seconds(scenes, threads, options, config)  # warm-up
+        rounds = [paired_round(scenes, threads, options, config) for _ in range(args.repeats)]
+        ratios = [r["ratio"] for r in rounds]
+        n = rounds[0]["num_train"]
+        row = {
+            "threads": threads,
+            "head": head,
+            "rounds": rounds,
+            "bound_volumes_per_s": max(n / r["bound_s"] for r in rounds),
+            "scenes_per_s": max(n / r["epoch_s"] for r in rounds),
+            "train_scenes": n,
+            "bound_over_epoch": statistics.median(ratios),
+            "bound_over_epoch_min": min(ratios),
+            "bound_over_epoch_max": max(ratios),
+        }
         rows.append(row)
         print(
-            f"{threads} thread(s), {head}: encoder bound {bound:.0f} volumes/s, epoch "
-            f"{epoch['scenes_per_s']:.0f} scenes/s ({epoch['seconds_per_epoch']:.1f} s for "
-            f"{epoch['train_scenes']} scenes), bound / epoch = {row['bound_over_epoch']:.2f}; "
-            f"per CPU second {row['bound_volumes_per_cpu_s']:.0f} / "
-            f"{row['scenes_per_cpu_s']:.0f} = {row['bound_over_epoch_cpu']:.2f}",
+            f"{threads} thread(s), {head}: bound / epoch = {row['bound_over_epoch']:.2f} "
+            f"(median of {len(rounds)} rounds, {min(ratios):.2f} to {max(ratios):.2f}); best "
+            f"rates: encoder {row['bound_volumes_per_s']:.0f} volumes/s, epoch "
+            f"{row['scenes_per_s']:.0f} scenes/s",
             flush=True,
         )
     payload = {
@@ -149,24 +158,22 @@ def main() -> None:
         f"training.train_member on {args.scenes} synthetic scenes x {args.grasps} grasps (90% "
         f"train), {args.scenes_per_batch} scenes per step, one negative per grasp (the outcome "
         f"of another trial of its scene), a random quarter turn per scene, validation pass "
-        f"included; "
-        f"{args.volume_dtype} volumes. "
-        f"CPU, 2 cores shared with other work: best of {args.repeats} alternating repeats. "
-        "Target: bound / epoch <= 1.5.",
+        f"included; {args.volume_dtype} volumes; the default head computes its hidden layers "
+        "once per grasp for both outcomes. CPU, 2 cores shared with other work. Each of "
+        f"{args.repeats} rounds times the bound on as many volumes as the epoch has training "
+        "scenes, the epoch, and the bound again; the ratio is the epoch's time over the mean "
+        "bound time, as a median over the rounds (range in brackets). Target: bound / epoch "
+        "<= 1.5.",
         "",
-        "Per CPU second: the same rates divided by the process's CPU time instead of wall "
-        "time (with 2 threads that counts both).",
-        "",
-        "| threads | head | encoder bound (volumes/s) | epoch (scenes/s) | s / epoch | "
-        "bound / epoch | bound / epoch per CPU s |",
-        "|---|---|---|---|---|---|---|",
+        "| threads | head | bound / epoch, median (range) | best encoder rate (volumes/s) | "
+        "best epoch rate (scenes/s) |",
+        "|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['threads']} | {r['head']} | {r['bound_volumes_per_s']:.0f} | "
-            f"{r['scenes_per_s']:.0f} | "
-            f"{r['seconds_per_epoch']:.1f} | {r['bound_over_epoch']:.2f} | "
-            f"{r['bound_over_epoch_cpu']:.2f} |"
+            f"| {r['threads']} | {r['head']} | {r['bound_over_epoch']:.2f} "
+            f"({r['bound_over_epoch_min']:.2f}-{r['bound_over_epoch_max']:.2f}) | "
+            f"{r['bound_volumes_per_s']:.0f} | {r['scenes_per_s']:.0f} |"
         )
     (RESULTS / "train_throughput.md").write_text("\n".join(lines) + "\n")
 

@@ -22,9 +22,9 @@ entries) on the unit quaternions, since both the entries of :math:`q q^\top` and
 
 where :math:`c` is computed once per observation. The affine map :math:`(k, A_f)` is read off the
 feature module itself: :math:`k = \phi(0)`, the linear coefficients from :math:`\phi(e_i) - k`,
-and a quadratic form's from polarisation, :math:`S_{ii} = \phi(e_i) - k` and
-:math:`2 S_{ij} = \phi(e_i + e_j) - \phi(e_i) - \phi(e_j) + k`. It is then checked on random
-points against the module; a feature map that is not of this form is not folded.
+and a quadratic form's from polarisation (``rotations.quadratic_form``), :math:`S_{ii} =
+\phi(e_i) - k` and :math:`2 S_{ij} = \phi(e_i + e_j) - \phi(e_i) - \phi(e_j) + k`. It is then
+checked on random points against the module; a feature map that is not of this form is not folded.
 
 Per gradient step this replaces the feature map's dozen small tensor operations, the
 concatenation with the embedding and the first layer's full product by the lifts, concatenated,
@@ -39,6 +39,8 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+
+from sbi_manifold.rotations import quadratic_form
 
 __all__ = ["FoldedRatio", "fold_features"]
 
@@ -70,19 +72,13 @@ def fold_features(features: nn.Module) -> tuple[Tensor, list[Tensor]] | None:
     k = phi(torch.zeros(1, total))[0]
     blocks, start = [], 0
     for kind, d in zip(kinds, dims, strict=True):
-        eye = torch.eye(total, dtype=torch.float64)[start : start + d]
-        single = phi(eye) - k  # (d, F): phi(e_i) - k
         if kind == "quaternion":
-            pairs = eye[:, None, :] + eye[None, :, :]  # (d, d, D): e_i + e_j
-            both = phi(pairs.reshape(d * d, total)).reshape(d, d, -1)
-            cross = both - single[:, None] - single[None, :] - k  # 2 S_ij
-            block = torch.zeros(d, d, k.shape[0], dtype=torch.float64)
-            upper = torch.triu_indices(d, d, offset=1)
-            block[upper[0], upper[1]] = cross[upper[0], upper[1]]
-            block[range(d), range(d)] = single
-            blocks.append(block.reshape(d * d, -1))
+            # phi - k is a quadratic form in this factor, sum_ij q_i q_j S_ij = vec(q q^T) S
+            form = quadratic_form(lambda q, at=start: phi(_place(q, at, total)) - k, d)
+            blocks.append(form.reshape(d * d, -1))
         else:
-            blocks.append(single)
+            eye = torch.eye(total, dtype=torch.float64)[start : start + d]
+            blocks.append(phi(eye) - k)  # (d, F): phi(e_i) - k, linear
         start += d
     # The check: the folded map must reproduce the module (else it is not of this form).
     gen = torch.Generator().manual_seed(0)
@@ -95,6 +91,14 @@ def fold_features(features: nn.Module) -> tuple[Tensor, list[Tensor]] | None:
     if not torch.allclose(folded, reference, rtol=1e-4, atol=1e-4 * (1 + reference.abs().max())):
         return None
     return k, blocks
+
+
+def _place(points: Tensor, start: int, total: int) -> Tensor:
+    """Points ``(P, d)`` of one factor as points ``(P, total)`` of the product (zeros
+    elsewhere)."""
+    out = torch.zeros(len(points), total, dtype=points.dtype)
+    out[:, start : start + points.shape[1]] = points
+    return out
 
 
 def _dtype_of(module: nn.Module) -> torch.dtype:

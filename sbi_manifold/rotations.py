@@ -42,6 +42,7 @@ __all__ = [
     "rotation_angle",
     "canonical_quaternion",
     "random_quaternion",
+    "quadratic_form",
 ]
 
 ArrayT = TypeVar("ArrayT", Tensor, np.ndarray)
@@ -226,3 +227,20 @@ def random_quaternion(
     """Uniform rotations: normalised Gaussians in R^4, shape ``(*shape, 4)``."""
     g = torch.randn(*shape, 4, generator=generator, dtype=dtype, device=device)
     return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True)
+
+
+def quadratic_form(form, dim: int = 4, dtype: torch.dtype = torch.float64) -> Tensor:
+    r"""The symmetric coefficients :math:`S_{cd}` of a homogeneous quadratic form
+    :math:`f(q) = \sum_{cd} q_c q_d S_{cd}` (values of any shape ``F``), by polarisation:
+    :math:`S_{cc} = f(e_c)` and :math:`S_{cd} = (f(e_c + e_d) - f(e_c) - f(e_d)) / 2`.
+
+    ``form`` takes points ``(P, dim)`` to values ``(P, *F)``, as :func:`quaternion_to_matrix`
+    (``F = (3, 3)``, the :math:`S_{cd}` of :math:`R(q)`) does; it is called twice. Returns
+    ``(dim, dim, *F)``. The caller checks that ``form`` is quadratic where that is in doubt.
+    """
+    eye = torch.eye(dim, dtype=dtype)
+    single = form(eye)  # (dim, *F)
+    pairs = form((eye[:, None] + eye[None]).reshape(dim * dim, dim))
+    pairs = pairs.reshape(dim, dim, *single.shape[1:])
+    # on the diagonal f(2 e_c) = 4 f(e_c), so (4 f(e_c) - 2 f(e_c)) / 2 = f(e_c)
+    return (pairs - single[:, None] - single[None]) / 2

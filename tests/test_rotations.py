@@ -10,6 +10,7 @@ from sbi_manifold.rotations import (
     axis_angle_to_quaternion,
     canonical_quaternion,
     matrix_to_quaternion,
+    quadratic_form,
     quaternion_apply,
     quaternion_conjugate,
     quaternion_multiply,
@@ -113,3 +114,15 @@ def test_bad_shapes_are_named():
         matrix_to_quaternion(torch.zeros(4, 4))
     with pytest.raises(ValueError, match="axis must be non-zero"):
         axis_angle_to_quaternion(torch.zeros(3), 1.0)
+
+
+def test_quadratic_form_recovers_the_rotation_matrix_and_an_outer_product():
+    forms = quadratic_form(quaternion_to_matrix)  # (4, 4, 3, 3)
+    assert forms.shape == (4, 4, 3, 3)
+    torch.testing.assert_close(forms, forms.transpose(0, 1))  # symmetric in (c, d)
+    q = torch.randn(50, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    rebuilt = torch.einsum("pc,pd,cdij->pij", q, q, forms)  # also off the unit sphere
+    torch.testing.assert_close(rebuilt, quaternion_to_matrix(q))
+    weights = torch.arange(9.0, dtype=torch.float64).reshape(3, 3)
+    outer = quadratic_form(lambda x: torch.einsum("pi,ij,pj->p", x, weights, x), 3)
+    torch.testing.assert_close(outer, (weights + weights.T) / 2)

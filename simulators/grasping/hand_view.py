@@ -29,7 +29,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.rotations import quaternion_to_matrix
+from sbi_manifold.rotations import quadratic_form, quaternion_to_matrix
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, WORKSPACE_SIZE
 
 __all__ = [
@@ -135,10 +135,7 @@ def lattice_map(lattice: Tensor, size: float = WORKSPACE_SIZE) -> Tensor:
     :math:`s = 2 / l` and :math:`F` the axis reversal (x, y, z) -> (z, y, x), is
     :math:`s (F R(q) p_k)_i = \sum_{cd} q_c q_d\, s (F S_{cd} p_k)_i`.
     """
-    eye = torch.eye(4, dtype=torch.float64)
-    single = quaternion_to_matrix(eye)  # (4, 3, 3)
-    pair = quaternion_to_matrix(eye[:, None] + eye[None])  # (4, 4, 3, 3)
-    forms = (pair - single[:, None] - single[None]) / 2  # S_cd (S_cc = R(e_c))
+    forms = quadratic_form(quaternion_to_matrix)  # S_cd (4, 4, 3, 3)
     offsets = (2.0 / size) * torch.einsum("cdij,kj->cdki", forms.flip(-2), lattice.double())
     return offsets.reshape(16, 3 * len(lattice)).to(lattice.dtype)
 
