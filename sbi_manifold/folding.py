@@ -139,8 +139,7 @@ class FoldedRatio:
         self.kinds = [kind for kind, _ in features.kinds]
         self.dims = list(features.dims)
         self.theta_dim = sum(self.dims)
-        self.rest = head.blocks
-        self.out = head.out
+        self.head = head
 
     def __call__(self, theta: Tensor) -> Tensor:
         if theta.dim() < 1 or theta.shape[-1] != self.theta_dim:
@@ -162,6 +161,4 @@ class FoldedRatio:
             h = torch.addmm(self.offset, u, self.weight)
         else:
             h = self.offset + u @ self.weight
-        for block in self.rest:
-            h = h + block(h)
-        return self.out(h).squeeze(-1)
+        return self.head.from_first_layer(h).squeeze(-1)

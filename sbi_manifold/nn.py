@@ -246,7 +246,11 @@ class ResidualMLP(nn.Module):
 
     def forward(self, value: Tensor) -> Tensor:
         """``(N, in_features) -> (N, out_features)``."""
-        h = self.inp(value)
+        return self.from_first_layer(self.inp(value))
+
+    def from_first_layer(self, h: Tensor) -> Tensor:
+        """The network after its input layer: ``(*, hidden_features) -> (*, out_features)``
+        (for callers that compute the first layer's output another way)."""
         for block in self.blocks:
             h = h + block(h)
         return self.out(h)
