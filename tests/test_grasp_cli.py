@@ -39,6 +39,15 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
     assert capsys.readouterr().out.count("loaded from") == 2
     with pytest.raises(ValueError, match="other options"):
         main(["train", "--data", str(data), "--out", str(model), "--epochs", "2", "--quiet"])
+    with pytest.raises(ValueError, match="other options"):  # other data: the first 2 scenes
+        main([*train, "--scenes", "2"])
+    with pytest.raises(ValueError, match="other options"):  # another network
+        main([*train, "--outcome-input"])
+    prefix = root / "model-2"
+    main(["train", "--data", str(data), "--out", str(prefix), "--ensemble", "1", "--epochs", "1",
+          "--scenes-per-batch", "2", "--scenes", "2", "--outcome-input", "--quiet"])  # fmt: skip
+    record = json.loads((prefix / "train.json").read_text())
+    assert record["data_scenes"] == 2 and record["network"]["outcome_input"] is True
 
 
 def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):

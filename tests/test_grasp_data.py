@@ -313,3 +313,32 @@ def test_generate_command_on_a_folder_in_millimetres(tmp_path, capsys):
     assert summary["complete"] and summary["scenes"] == 1
     assert summary["config"]["object_scale"] == 0.001
     assert GraspDataset(out).objects[0].endswith("/box_mm")
+
+
+def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, full):
+    root, _ = full
+    whole = GraspDataset(root)
+    n = len(whole)
+    assert n >= 2, "the fixture keeps at least two scenes"
+    first = GraspDataset(root, max_scenes=n - 1)
+    assert len(first) == n - 1
+    for key in ARRAYS:
+        assert np.array_equal(getattr(first, key), getattr(whole, key)[: n - 1])
+    # a later shard missing (a generation still running) does not change the prefix, but a
+    # shard the prefix needs must be there
+    part = tmp_path / "part"
+    part.mkdir()
+    for path in root.iterdir():
+        (part / path.name).write_bytes(path.read_bytes())
+    (part / "shard-00002.npz").unlink()
+    counts = [len(data_module.read_shard(root / f"shard-{k:05d}.npz")["seeds"]) for k in range(2)]
+    assert _same(
+        GraspDataset(part, max_scenes=sum(counts)), GraspDataset(root, max_scenes=sum(counts))
+    )
+    with pytest.raises(ValueError, match="shard-00002.npz is missing"):
+        GraspDataset(part, max_scenes=sum(counts) + 1, allow_incomplete=True)
+    (part / "shard-00000.npz").unlink()
+    with pytest.raises(ValueError, match="shard-00000.npz is missing"):
+        GraspDataset(part, max_scenes=1, allow_incomplete=True)
+    with pytest.raises(ValueError, match="max_scenes must lie in 1..3"):
+        GraspDataset(root, max_scenes=4)

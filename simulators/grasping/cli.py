@@ -37,6 +37,7 @@ from simulators.grasping.evaluate import (
     write_report,
 )
 from simulators.grasping.model_card import ship_model, write_model_card
+from simulators.grasping.network import GraspNetworkConfig
 from simulators.grasping.planning import METHODS, SCORES, GraspPlanner, PlanConfig, tsdf_context
 from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.training import TrainOptions, train_model
@@ -91,6 +92,8 @@ def _cmd_train(args) -> None:
         show_progress=not args.quiet,
         allow_incomplete=args.allow_incomplete,
         members=args.members,
+        max_scenes=args.scenes,
+        config=GraspNetworkConfig(outcome_input=args.outcome_input),
     )
     if done is not None:
         print(f"model written to {args.out}")
@@ -259,6 +262,14 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--allow-incomplete", action="store_true", help="train on the shards present so far"
     )
+    t.add_argument(
+        "--scenes", type=int, default=None,
+        help="train on the first N scenes alone (their shards must be present)",
+    )  # fmt: skip
+    t.add_argument(
+        "--outcome-input", action="store_true",
+        help="S also enters the head's hidden layers (the architecture before outcome_input)",
+    )  # fmt: skip
     t.add_argument(
         "--members", type=int, nargs="+", default=None,
         help="train only these members (one process each, same --out); then run without it",

@@ -340,6 +340,7 @@ def train_model(
     allow_incomplete: bool = False,
     log=print,
     members: Sequence[int] | None = None,
+    max_scenes: int | None = None,
 ) -> EnsembleRatioEstimator | None:
     """Train (or resume) the ensemble on a dataset folder and save it to ``out``.
 
@@ -353,6 +354,9 @@ def train_model(
             ensemble is written only once every member is done, else None is returned.
         allow_incomplete: train on the shards present while a generation is still running
             (the scenes used are recorded in ``train.json``).
+        max_scenes: train on the dataset's first ``max_scenes`` scenes alone
+            (``GraspDataset``): the same data whatever a running generation has written
+            beyond them.
         members: train only these members (e.g. one per process or machine, all writing to
             the same ``out``) and return None; a later call without it loads the finished
             members and writes the ensemble, the same as training them in one call, since
@@ -363,7 +367,7 @@ def train_model(
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
-    dataset = GraspDataset(data, allow_incomplete=allow_incomplete)
+    dataset = GraspDataset(data, allow_incomplete=allow_incomplete, max_scenes=max_scenes)
     run = _run_record(options, config, dataset)
     meta = out / "train.json"
     if meta.is_file():

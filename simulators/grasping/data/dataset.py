@@ -94,6 +94,9 @@ class GraspDataset(torch.utils.data.Dataset):
     Args:
         root: the folder written by :func:`generate_dataset`.
         allow_incomplete: accept a folder whose generation has not finished.
+        max_scenes: use the first ``max_scenes`` scenes alone (the shards in order, the last
+            one cut), all of whose shards must be present: a fixed set of scenes, whatever a
+            generation still running has written beyond them. None: every scene present.
 
     Attributes:
         config: its :class:`DatasetConfig`.
@@ -107,18 +110,41 @@ class GraspDataset(torch.utils.data.Dataset):
         FileNotFoundError: no dataset in ``root``; ValueError: a corrupt or missing shard.
     """
 
-    def __init__(self, root: str | os.PathLike, allow_incomplete: bool = False) -> None:
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        allow_incomplete: bool = False,
+        max_scenes: int | None = None,
+    ) -> None:
         self.root = Path(root)
         self.config = read_config(self.root)
-        paths = [shard_path(self.root, k) for k in range(self.config.num_shards)]
-        for path in paths:
-            if not path.is_file() and not allow_incomplete:
+        if max_scenes is not None and not 1 <= max_scenes <= self.config.num_scenes:
+            raise ValueError(
+                f"max_scenes must lie in 1..{self.config.num_scenes} (the dataset's scenes), "
+                f"got {max_scenes}"
+            )
+        paths, counts = [], []
+        for k in range(self.config.num_shards):
+            if max_scenes is not None and sum(counts) >= max_scenes:
+                break
+            path = shard_path(self.root, k)
+            if not path.is_file():
+                if allow_incomplete and max_scenes is None:
+                    continue
                 raise ValueError(
-                    f"dataset {str(self.root)!r} is incomplete: {path.name} is "
-                    "missing; run the generation again to finish it"
+                    f"dataset {str(self.root)!r} is incomplete: {path.name} is missing; run "
+                    "the generation again to finish it"
+                    + ("" if max_scenes is None else f" (its first {max_scenes} scenes)")
                 )
-        paths = [p for p in paths if p.is_file()]
-        counts = [_scene_count(p) for p in paths]
+            paths.append(path)
+            counts.append(_scene_count(path))
+        if max_scenes is not None:
+            if sum(counts) < max_scenes:
+                raise ValueError(
+                    f"dataset {str(self.root)!r} holds {sum(counts)} scenes, fewer than "
+                    f"max_scenes = {max_scenes}"
+                )
+            counts[-1] -= sum(counts) - max_scenes  # the last shard, cut
         if sum(counts) == 0:
             raise ValueError(f"dataset {str(self.root)!r} holds no scenes")
         # V is filled in place, shard by shard: the peak memory is the dataset and one shard
@@ -127,14 +153,14 @@ class GraspDataset(torch.utils.data.Dataset):
         offset = 0
         for path, count in zip(paths, counts, strict=True):
             shard = read_shard(path)
-            if len(shard["seeds"]) != count:
+            if len(shard["seeds"]) < count:
                 raise ValueError(f"shard {str(path)!r} changed while it was read")
             if tsdf is None:
                 tsdf = np.empty((sum(counts), *shard["tsdf"].shape[1:]), dtype=np.float32)
-            tsdf[offset : offset + count] = shard["tsdf"]
+            tsdf[offset : offset + count] = shard["tsdf"][:count]
             offset += count
             for key in small:
-                small[key].append(shard[key])
+                small[key].append(shard[key][:count])
         self.tsdf = tsdf
         for key, parts in small.items():
             setattr(self, key, np.concatenate(parts))
