@@ -1,0 +1,149 @@
+"""Grasp models compared on generated scenes that none of them trained on, without simulating.
+
+A dataset's scenes ``[first, first + scenes)`` (``sbi-grasp generate`` writes them in seed
+order, and ``sbi-grasp train --scenes N`` trains on the first N) hold 64 simulated prior grasps
+each, with their outcomes. On them, for every model (default: the shipped one) and each of its
+members:
+
+- the NRE loss of training's validation, positives against K = 4 negatives per grasp (the
+  outcomes of other trials of the same scene, one fixed draw shared by all models); ln 2 is
+  chance, lower is better;
+- the within-scene AUC of log r(S = 1 | h, V): the share of (success, failure) pairs of the same
+  scene that the model orders correctly, which is what ranking draws for planning needs;
+- top-1: the realised success of the grasp the model ranks first among each scene's 64 (best of
+  64 prior draws by r, against the scene's base rate).
+
+These figures separate models that a 250-scene grasp evaluation cannot: the loss is averaged
+over every trial, not over one planned grasp per scene. Writes
+``benchmarks/results/heldout_scores.{json,md}``.
+
+    python benchmarks/heldout_scores.py --data runs/train-8k --first 1800 --scenes 200 \\
+        --models shipped runs/model-1800
+"""
+
+# ruff: noqa: E402
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from sbi_manifold.inference import EnsembleRatioEstimator, NRELoss
+from simulators.grasping.batches import SceneTensors, scene_negatives
+from simulators.grasping.data.dataset import GraspDataset
+from simulators.grasping.network import load_model
+from simulators.grasping.planning import pretrained_model_path
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def scene_scores(estimator, scenes: SceneTensors, chunk: int = 16) -> torch.Tensor:
+    """log r(S = 1 | h, V) of every grasp, ``(U, M)``."""
+    out = []
+    with torch.no_grad():
+        for b in range(0, len(scenes), chunk):
+            part = scenes.take(torch.arange(b, min(b + chunk, len(scenes))))
+            ones = torch.ones(*part.success.shape, 1)
+            emb = estimator.embed(ones, part.contexts()[:, None])
+            out.append(estimator.log_ratio_from_embedding(part.grasps, emb))
+    return torch.cat(out)
+
+
+def within_scene_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
+    """Share of (success, failure) pairs of the same scene with the success scored higher (ties
+    count one half); scenes with one outcome only have no pairs."""
+    right = pairs = 0.0
+    for s, y in zip(scores, success.bool(), strict=True):
+        pos, neg = s[y], s[~y]
+        if len(pos) and len(neg):
+            diff = pos[:, None] - neg[None, :]
+            right += float((diff > 0).sum() + 0.5 * (diff == 0).sum())
+            pairs += len(pos) * len(neg)
+    return right / pairs
+
+
+def model_rows(name: str, folder: Path, scenes: SceneTensors, negatives: torch.Tensor) -> list:
+    estimator, _ = load_model(folder)
+    members = list(estimator.estimators) if isinstance(estimator, EnsembleRatioEstimator) else []
+    rows = []
+    for label, est in [("ensemble", estimator)] + [
+        (f"member {i}", m) for i, m in enumerate(members)
+    ]:
+        scores = scene_scores(est, scenes)
+        top = scores.argmax(dim=1)
+        rows.append({
+            "model": name, "part": label,
+            "nre_loss": nre_loss(est, scenes, negatives),
+            "auc": within_scene_auc(scores, scenes.success),
+            "top1_success": float(scenes.success.gather(1, top[:, None]).mean()),
+        })  # fmt: skip
+        print(f"{name} {label}: " + ", ".join(f"{k} {v:.4f}" for k, v in rows[-1].items()
+                                              if isinstance(v, float)), flush=True)  # fmt: skip
+    return rows
+
+
+def nre_loss(estimator, scenes: SceneTensors, negatives: torch.Tensor, chunk: int = 16) -> float:
+    """Mean NRE loss over the scenes (chunks weighted by their size)."""
+    loss_fn, total = NRELoss(), 0.0
+    with torch.no_grad():
+        for b in range(0, len(scenes), chunk):
+            idx = torch.arange(b, min(b + chunk, len(scenes)))
+            part = scenes.take(idx)
+            outcome = torch.cat([part.success[None, ..., None], negatives[:, idx]])
+            emb = estimator.embed(outcome, part.contexts()[:, None])
+            log_r = estimator.log_ratio_from_embedding(part.grasps, emb)
+            loss = loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(len(negatives), -1))
+            total += float(loss) * len(idx)
+    return total / len(scenes)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--data", required=True, help="dataset folder (sbi-grasp generate)")
+    p.add_argument("--first", type=int, required=True, help="first held-out scene")
+    p.add_argument("--scenes", type=int, default=200, help="held-out scenes")
+    p.add_argument("--models", nargs="+", default=["shipped"], help="folders, or 'shipped'")
+    p.add_argument("--seed", type=int, default=0, help="seed of the negatives")
+    p.add_argument("--name", default="heldout_scores")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    data = GraspDataset(args.data, allow_incomplete=True, max_scenes=args.first + args.scenes)
+    scenes = SceneTensors.from_dataset(data).take(torch.arange(args.first, len(data)))
+    negatives = scene_negatives(scenes.success[..., None], k=4,
+                                generator=torch.Generator().manual_seed(args.seed))  # fmt: skip
+    rows = []
+    for name in args.models:
+        folder = pretrained_model_path() if name == "shipped" else Path(name)
+        train = json.loads((folder / "train.json").read_text())
+        label = f"{name} ({train['data_scenes']} training scenes)"
+        rows += model_rows(label, folder, scenes, negatives)
+    base = float(scenes.success.mean())
+    payload = {"data": args.data, "first": args.first, "scenes": len(scenes), "base_rate": base,
+               "negatives_seed": args.seed, "rows": rows}  # fmt: skip
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
+    lines = [
+        "# Held-out scores (benchmarks/heldout_scores.py)",
+        "",
+        f"Scenes {args.first} to {args.first + len(scenes) - 1} of `{args.data}` (seed order; no "
+        f"model trained on them), {scenes.success.shape[1]} prior grasps each, base success "
+        f"rate {base:.1%}. NRE loss against 4 negatives per grasp (ln 2 = 0.6931 is chance); "
+        "AUC of log r(S = 1 | h, V) over the (success, failure) pairs of each scene; top-1: the "
+        "realised success of the grasp ranked first of its scene's 64.",
+        "",
+        "| model | part | NRE loss | within-scene AUC | top-1 success |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['model']} | {r['part']} | {r['nre_loss']:.4f} | {r['auc']:.3f} | "
+                     f"{r['top1_success']:.1%} |")  # fmt: skip
+    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
