@@ -58,6 +58,7 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     main(args)
     printed = capsys.readouterr().out
     assert "MAP" in printed and "geometric baseline" in printed and "random prior draw" in printed
+    assert "(CPU " in printed
     results = json.loads((ev / "test" / "results.json").read_text())
     records = [r for r in results["scenes"] if r["status"] == "ok"]
     assert len(results["scenes"]) == 2 == len(list((ev / "test" / "scenes").glob("*.json")))
@@ -67,6 +68,7 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
             assert 1 <= len(attempts) <= 2 and len(attempts[0]["h"]) == 7
             assert all(a["reason"] == "collision" for a in attempts[:-1])
             assert 0.0 <= attempts[0]["p_success"] <= 1.0
+            assert 0.0 < attempts[0]["cpu_seconds"]  # the planning's own CPU time
         assert len(record["geometric"]["attempts"]) == 1
         assert len(record["calibration"]["success"]) == 3
     report = json.loads((ev / "grasp_evaluation.json").read_text())

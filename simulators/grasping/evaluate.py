@@ -161,7 +161,7 @@ def _with_defaults(stored: dict) -> dict:
 def _attempt(
     sim, planner, scene, context, method: str, seed: int, reach_aware: bool = False
 ) -> dict:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     if method == "geometric":
         h = geometric_grasp(scene.volume)
     else:
@@ -170,7 +170,7 @@ def _attempt(
             sim.cell.set_scene(scene.latent, scene.fine_volume)  # (a no-op when current)
             feasible = lambda h: sim.cell.feasibility(h) == "ok"  # noqa: E731
         h = planner.plan_context(context, method, seed, feasible).h
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     outcome = sim.simulate(h, scene)
     return {
         "h": h.tolist(),
@@ -178,6 +178,7 @@ def _attempt(
         "p_success": float(planner.success_probability(h, context)),
         "reason": outcome.reason,
         "seconds": seconds,
+        "cpu_seconds": cpu,
     }
 
 
@@ -286,6 +287,9 @@ def summarize_evaluation(records: Sequence[dict], methods: Sequence[str] = EVAL_
         first = sum(r["first"] for r in rows)
         final = sum(r["final"] for r in rows)
         seconds = [r["attempts"][0]["seconds"] for r in rows]
+        # CPU time of the planning process (records written before it was kept have none)
+        cpu = [r["attempts"][0].get("cpu_seconds") for r in rows]
+        cpu = cpu if n and None not in cpu else None
         summary["methods"][method] = {
             "n": n,
             "first_successes": first,
@@ -299,6 +303,8 @@ def summarize_evaluation(records: Sequence[dict], methods: Sequence[str] = EVAL_
             "final_reasons": dict(Counter(r["attempts"][-1]["reason"] for r in rows)),
             "plan_seconds_median": float(np.median(seconds)) if n else None,
             "plan_seconds_p90": float(np.percentile(seconds, 90)) if n else None,
+            "plan_cpu_seconds_median": None if cpu is None else float(np.median(cpu)),
+            "plan_cpu_seconds_p90": None if cpu is None else float(np.percentile(cpu, 90)),
             "mean_p_success": float(np.mean([r["attempts"][0]["p_success"] for r in rows]))
             if n
             else None,
@@ -343,6 +349,13 @@ def reliability(records: Sequence[dict], methods: Sequence[str], bins: int = 10)
     return {"prior_draws": table(draws), "planned": table(planned)}
 
 
+def _cpu(s: dict) -> str:
+    """The planning's CPU time for a table cell, where the records kept it."""
+    if s.get("plan_cpu_seconds_median") is None:
+        return ""
+    return f" (CPU {s['plan_cpu_seconds_median']:.2f} / {s['plan_cpu_seconds_p90']:.2f})"
+
+
 def format_results(summary: dict, title: str = "") -> str:
     """A markdown table of :func:`summarize_evaluation`'s output."""
     lines = [title] if title else []
@@ -359,7 +372,7 @@ def format_results(summary: dict, title: str = "") -> str:
             f"| {NAMES.get(method, method)} | {s['n']} | {s['first_rate']:.1%} "
             f"({s['first_ci'][0]:.0%}-{s['first_ci'][1]:.0%}) | {s['final_rate']:.1%} "
             f"({s['final_ci'][0]:.0%}-{s['final_ci'][1]:.0%}) | {reasons} | "
-            f"{s['plan_seconds_median']:.2f} / {s['plan_seconds_p90']:.2f} |"
+            f"{s['plan_seconds_median']:.2f} / {s['plan_seconds_p90']:.2f}{_cpu(s)} |"
         )
     lines.append(
         f"\n{summary['scenes']} scenes evaluated, {summary['skipped']} skipped (no object in V "
