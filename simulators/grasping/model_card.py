@@ -52,11 +52,19 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         if view
         else ""
     )
+    # a model saved before the field existed fed S to the hidden layers (network.py)
+    outcome_input = run.get("network", {}).get("outcome_input", True)
+    head_text = (
+        "S an input of the hidden layers and selecting one of two logits"
+        if outcome_input
+        else "S selecting one of two logits of hidden layers on (h, V) alone"
+    )
     lines = [
         "# Grasp model card",
         "",
         "Ratio-estimator ensemble log r(S | h, V) of the paper's d_phi (3D CNN on the 40^3 TSDF,"
-        f" 2 x 256 head{view_text}), trained by NRE with negatives from the same scene's trials.",
+        f" 2 x 256 head{view_text}; {head_text}), trained by NRE with negatives from the same "
+        "scene's trials.",
         "",
         "## Data",
         "",
