@@ -568,3 +568,24 @@ def test_embed_grouped_equals_embed_of_gathered_contexts():
     torch.testing.assert_close(
         ensemble.embed_grouped(x, contexts, index), ensemble.embed(x, contexts[index])
     )
+
+
+def test_weighted_negatives_are_the_exact_mean_over_a_listed_marginal():
+    """K = 2 weighted negatives give the loss of listing every draw of a discrete marginal."""
+    g = torch.Generator().manual_seed(0)
+    pos = torch.randn(5, generator=g)
+    values = torch.randn(2, 5, generator=g)  # the logits at the two values of the marginal
+    counts = torch.tensor([[3, 0, 1, 2, 4], [1, 4, 3, 2, 0]])  # draws of each value, 4 each
+    listed = torch.stack([
+        torch.cat([values[0, b].repeat(int(counts[0, b])), values[1, b].repeat(int(counts[1, b]))])
+        for b in range(5)
+    ], dim=1)  # fmt: skip
+    weights = counts.float() / 4
+    for loss in (NRELoss(), BNRELoss(100.0)):
+        torch.testing.assert_close(loss(pos, values, weights), loss(pos, listed))
+    with pytest.raises(ValueError, match="sum to 1"):
+        NRELoss()(pos, values, weights * 2)
+    with pytest.raises(ValueError, match="negatives' shape"):
+        NRELoss()(pos, values, weights[:, :4])
+    with pytest.raises(ValueError, match=">= 0"):
+        NRELoss()(pos, values, torch.stack([weights[0] + 1, weights[1] - 1]))

@@ -12,7 +12,12 @@ from simulators.grasping.data.dataset import rotate_scenes
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.network import GraspNetworkConfig, load_model
-from simulators.grasping.training import TrainOptions, train_member, train_model
+from simulators.grasping.training import (
+    TrainOptions,
+    expected_negatives,
+    train_member,
+    train_model,
+)
 
 RES = 16
 SMALL = GraspNetworkConfig(resolution=RES, embedding_features=16, hidden_features=32)
@@ -102,6 +107,25 @@ def test_noise_and_validation_of_options():
     noisy = TrainOptions(ensemble=1, epochs=1, position_noise=0.005, orientation_noise=0.1)
     net, history = train_member(_scenes(4), noisy, SMALL, seed=0)
     assert np.isfinite(history["train_loss"][0])
+
+
+def test_expected_negatives_weigh_each_grasps_other_trials():
+    success = torch.tensor([[1.0, 0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0, 1.0]])
+    outcomes, weights = expected_negatives(success)
+    assert outcomes.shape == (2, 2, 5, 1) and weights.shape == (2, 2, 5)
+    assert torch.equal(outcomes[:, 0, 0, 0], torch.tensor([0.0, 1.0]))
+    # grasp 0 of scene 0 succeeded: 2 of its 4 other trials did; grasp 1 failed: 3 of 4 did
+    torch.testing.assert_close(weights[1, 0], torch.tensor([0.5, 0.75, 0.75, 0.5, 0.5]))
+    torch.testing.assert_close(weights[1, 1], torch.tensor([0.25, 0.25, 0.25, 0.25, 0.0]))
+    torch.testing.assert_close(weights.sum(0), torch.ones(2, 5))
+    with pytest.raises(ValueError, match="at least 2 grasps"):
+        expected_negatives(success[:, :1])
+    with pytest.raises(ValueError, match="negatives"):
+        TrainOptions(negatives="all")
+    net, history = train_member(
+        _scenes(4), TrainOptions(ensemble=1, epochs=1, negatives="expected"), SMALL, seed=0
+    )
+    assert np.isfinite(history["train_loss"][0]) and np.isfinite(history["validation_loss"][0])
 
 
 @pytest.fixture(scope="module")

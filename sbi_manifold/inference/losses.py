@@ -23,6 +23,14 @@ Both classes are weighted equally and the :math:`K` negatives per positive are a
 The losses take logits, not the estimator, so that the caller decides how the negatives are
 drawn (from :math:`p(\theta \mid c)` for a conditional prior) and a user can swap the loss
 without touching the estimator.
+
+Weighted negatives. Where the marginal is discrete and known per positive, the expectation
+:math:`\mathbb{E}_{\text{marg}}` can be taken exactly instead of sampled:
+:class:`NRELoss` and :class:`BNRELoss` take ``marginal_weights`` of the negatives' shape
+``(K, B)``, summing to 1 over ``K`` for every positive, and weight the negatives by them
+instead of averaging them. For a binary outcome whose marginal is estimated from other trials,
+``K = 2`` negatives (the two outcomes) with weights their frequencies give the same expected
+loss as one sampled negative, with less variance.
 """
 
 from __future__ import annotations
@@ -41,11 +49,33 @@ class NRELoss(nn.Module):
 
     ``forward(log_r_joint, log_r_marginal)`` with ``log_r_joint`` of shape ``(B,)`` (positives)
     and ``log_r_marginal`` of shape ``(K, B)`` or ``(B,)`` (negatives) returns
-    :math:`-\tfrac12 \overline{\log \sigma(\ell_+)} - \tfrac12 \overline{\log \sigma(-\ell_-)}`.
+    :math:`-\tfrac12 \overline{\log \sigma(\ell_+)} - \tfrac12 \overline{\log \sigma(-\ell_-)}`;
+    with ``marginal_weights`` ``(K, B)`` (module docstring) the negatives' mean is
+    :math:`\tfrac1B \sum_b \sum_k w_{kb} \log \sigma(-\ell_{kb})`.
     """
 
-    def forward(self, log_r_joint: Tensor, log_r_marginal: Tensor) -> Tensor:
-        return -0.5 * (F.logsigmoid(log_r_joint).mean() + F.logsigmoid(-log_r_marginal).mean())
+    def forward(
+        self, log_r_joint: Tensor, log_r_marginal: Tensor, marginal_weights: Tensor | None = None
+    ) -> Tensor:
+        negative = _marginal_mean(F.logsigmoid(-log_r_marginal), marginal_weights)
+        return -0.5 * (F.logsigmoid(log_r_joint).mean() + negative)
+
+
+def _marginal_mean(values: Tensor, weights: Tensor | None) -> Tensor:
+    """The mean of the negatives' ``values``, or their weighted mean (weights ``(K, B)``
+    summing to 1 over K) averaged over the positives."""
+    if weights is None:
+        return values.mean()
+    if weights.shape != values.shape or values.dim() != 2:
+        raise ValueError(
+            f"marginal_weights must have the negatives' shape (K, B) = {tuple(values.shape)}, "
+            f"got {tuple(weights.shape)}"
+        )
+    if not torch.allclose(weights.sum(0), torch.ones_like(weights[0]), atol=1e-5):
+        raise ValueError("marginal_weights must sum to 1 over the K negatives of each positive")
+    if bool((weights < 0).any()):
+        raise ValueError("marginal_weights must be >= 0")
+    return (weights * values).sum(0).mean()
 
 
 class BNRELoss(NRELoss):
@@ -60,9 +90,13 @@ class BNRELoss(NRELoss):
         super().__init__()
         self.lmbda = float(lmbda)
 
-    def forward(self, log_r_joint: Tensor, log_r_marginal: Tensor) -> Tensor:
-        balance = torch.sigmoid(log_r_joint).mean() + torch.sigmoid(log_r_marginal).mean() - 1
-        return super().forward(log_r_joint, log_r_marginal) + self.lmbda * balance.square()
+    def forward(
+        self, log_r_joint: Tensor, log_r_marginal: Tensor, marginal_weights: Tensor | None = None
+    ) -> Tensor:
+        marginal = _marginal_mean(torch.sigmoid(log_r_marginal), marginal_weights)
+        balance = torch.sigmoid(log_r_joint).mean() + marginal - 1
+        loss = super().forward(log_r_joint, log_r_marginal, marginal_weights)
+        return loss + self.lmbda * balance.square()
 
 
 class ContrastiveNRELoss(nn.Module):

@@ -80,6 +80,7 @@ def _cmd_train(args) -> None:
         rotate=not args.no_rotate,
         position_noise=args.position_noise,
         orientation_noise=args.orientation_noise,
+        negatives=args.negatives,
         volume_dtype=args.volume_dtype,
         seed=args.seed,
     )
@@ -256,6 +257,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--no-rotate", action="store_true", help="no random quarter turns")
     t.add_argument("--position-noise", type=float, default=0.0, help="std of noise on x (m)")
     t.add_argument("--orientation-noise", type=float, default=0.0, help="std of noise on q (rad)")
+    t.add_argument(
+        "--negatives", choices=("sampled", "expected"), default="sampled",
+        help="one other trial's outcome per grasp, or both outcomes weighted by the scene's rate",
+    )  # fmt: skip
     t.add_argument("--volume-dtype", choices=("float32", "float16"), default="float32")
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (weights load on CPU)")
     t.add_argument("--epoch-budget", type=int, default=None, help="stop after N epochs (resume)")

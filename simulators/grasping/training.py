@@ -10,6 +10,13 @@ scenes (all :math:`M` grasps of each), the CNN embeds each TSDF once, and the cl
   drawn afresh at every step,
 
 so the logit converges to :math:`\log r(S \mid h, V) = \log p(S \mid h, V) / p(S \mid V)`.
+With ``negatives="expected"`` the negative of :math:`h_{jk}` is not drawn: since :math:`S` is
+binary, its expectation over the scene's other trials :math:`l \ne k` is taken exactly, the two
+outcomes weighted by their frequencies among those trials,
+:math:`w_1 = (n_j - S_{jk}) / (M - 1)` with :math:`n_j` the scene's successes and
+:math:`w_0 = 1 - w_1` (``NRELoss``'s ``marginal_weights``). The expected loss is that of the
+drawn negative, with less variance; the validation loss keeps the drawn negatives, so both
+choices are measured alike.
 The scene's grasps are i.i.d. draws of :math:`p(h \mid V_j)`, so for :math:`l \ne k` the
 outcome :math:`S_{jl}` is independent of :math:`h_{jk}` given :math:`V_j`, and
 :math:`(S_{jl}, h_{jk})` is a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`: exactly the
@@ -60,7 +67,7 @@ from simulators.grasping.network import (
     save_model,
 )
 
-__all__ = ["TrainOptions", "train_member", "train_model"]
+__all__ = ["TrainOptions", "train_member", "train_model", "expected_negatives"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +87,9 @@ class TrainOptions:
         position_noise, orientation_noise: standard deviations (m, rad) of Gaussian noise added
             to every grasp (positive and negative) at every step: a smoothing of
             p(S | h, V) over neighbouring hand configurations (0: off).
+        negatives: ``"sampled"`` (the outcome of one other trial of the scene per grasp and
+            step) or ``"expected"`` (both outcomes, weighted by their frequencies among the
+            scene's other trials; module docstring).
         volume_dtype: ``"float32"`` or ``"float16"`` storage of the volumes in memory.
         clip_max_norm: gradient-norm clipping (None: off).
         seed: base seed.
@@ -96,6 +106,7 @@ class TrainOptions:
     rotate: bool = True
     position_noise: float = 0.0
     orientation_noise: float = 0.0
+    negatives: str = "sampled"
     volume_dtype: str = "float32"
     clip_max_norm: float | None = 5.0
     seed: int = 0
@@ -106,6 +117,8 @@ class TrainOptions:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.loss not in ("nre", "bnre"):
             raise ValueError(f"loss must be 'nre' or 'bnre', got {self.loss!r}")
+        if self.negatives not in ("sampled", "expected"):
+            raise ValueError(f"negatives must be 'sampled' or 'expected', got {self.negatives!r}")
         if self.volume_dtype not in ("float32", "float16"):
             raise ValueError(f"volume_dtype must be float32 or float16, got {self.volume_dtype!r}")
         if not 0.0 < self.validation_fraction < 1.0:
@@ -127,23 +140,49 @@ def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
 
 
 def _batch_loss(
-    net, loss_fn, batch: SceneTensors, contexts: Tensor, negatives: Tensor, device
+    net,
+    loss_fn,
+    batch: SceneTensors,
+    contexts: Tensor,
+    negatives: Tensor,
+    device,
+    weights: Tensor | None = None,
 ) -> Tensor:
     """Loss of the ``U x M`` positives of ``batch`` (packed ``contexts (U, C)``) against the
-    negative outcomes ``negatives (K, U, M, 1)`` (module docstring)."""
+    negative outcomes ``negatives (K, U, M, 1)``, weighted by ``weights (K, U, M)`` if given
+    (module docstring)."""
     contexts = contexts.to(device, non_blocking=True)
     outcome = torch.cat([batch.success[None, ..., None], negatives]).to(device)  # (1 + K, U, M, 1)
     emb = net.embed(outcome, contexts[:, None])  # (1 + K, U, M, E): the CNN runs once per scene
     log_r = net.log_ratio_from_embedding(batch.grasps.to(device), emb)  # (1 + K, U, M)
-    return loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(len(negatives), -1))
+    k = len(negatives)
+    if weights is not None:
+        weights = weights.to(device).reshape(k, -1)
+    return loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(k, -1), weights)
+
+
+def expected_negatives(success: Tensor) -> tuple[Tensor, Tensor]:
+    """Both outcomes as negatives ``(2, U, M, 1)`` (0, then 1) and their weights ``(2, U, M)``,
+    the outcomes' frequencies among each grasp's ``M - 1`` other trials of its scene (``success
+    (U, M)``, 0/1)."""
+    u, m = success.shape
+    if m < 2:
+        raise ValueError(f"expected negatives need at least 2 grasps per scene, got {m}")
+    w1 = (success.sum(1, keepdim=True) - success) / (m - 1)
+    outcomes = torch.stack([torch.zeros(u, m, 1), torch.ones(u, m, 1)])
+    return outcomes, torch.stack([1.0 - w1, w1])
 
 
 def _prepare(scenes: SceneTensors, index: Tensor, turns: Tensor | None, options: TrainOptions):
     """One batch: the scenes turned, their contexts, the (noisy) grasps and negatives."""
     batch, contexts = training_batch(scenes, index, turns)
-    negatives = scene_negatives(batch.success[..., None])
+    weights = None
+    if options.negatives == "expected":
+        negatives, weights = expected_negatives(batch.success)
+    else:
+        negatives = scene_negatives(batch.success[..., None])
     batch.grasps = _perturb(batch.grasps, options)
-    return batch, contexts, negatives
+    return batch, contexts, negatives, weights
 
 
 def _prefetched(scenes: SceneTensors, order: Tensor, turns: Tensor | None, options):
@@ -277,8 +316,8 @@ def train_member(
             order = train_idx[torch.randperm(len(train_idx))]
             turns = torch.randint(0, 4, (len(order),)) if options.rotate else None
             epoch_loss = 0.0
-            for batch, contexts, negatives in _prefetched(scenes, order, turns, options):
-                loss = _batch_loss(net, loss_fn, batch, contexts, negatives, device)
+            for batch, contexts, negatives, weights in _prefetched(scenes, order, turns, options):
+                loss = _batch_loss(net, loss_fn, batch, contexts, negatives, device, weights)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if options.clip_max_norm is not None:
