@@ -18,6 +18,12 @@ again, back to back; the round's ratio is the epoch's time over the mean of the 
 times, and the figure reported is the median ratio over the rounds, with its range. Rates
 alone (volumes / s, scenes / s) are the best of the rounds.
 
+Beside it, the step alone: one training step (gather, turn, CNN, head, backward, Adam) on a
+batch of 32 scenes against the encoder's forward + backward on the same batch's volumes,
+timed alternately in CPU time 12 times, median of the ratios. It leaves out the validation pass
+and the epoch's bookkeeping, and it is steadier, because each pair is timed within a fraction
+of a second.
+
 Writes ``benchmarks/results/train_throughput.json`` and ``.md``.
 
     python benchmarks/train_throughput.py --scenes 320 --grasps 64
@@ -37,9 +43,16 @@ from pathlib import Path
 
 import torch
 
+from sbi_manifold.inference import NRELoss
 from simulators.grasping.batches import SceneTensors
-from simulators.grasping.network import GraspNetworkConfig, VoxelEncoder
-from simulators.grasping.training import TrainOptions, train_member
+from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork, VoxelEncoder
+from simulators.grasping.training import (
+    TrainOptions,
+    batch_loss,
+    prepare_batch,
+    train_member,
+    with_views,
+)
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -83,6 +96,35 @@ def epoch_seconds(
     return history["epoch_seconds"][0], history["num_train"]
 
 
+def step_ratio(scenes: SceneTensors, threads: int, config: GraspNetworkConfig, reps=12) -> dict:
+    """Median over ``reps`` alternations of (training step) / (encoder on the same volumes),
+    CPU time (module docstring)."""
+    torch.set_num_threads(threads)
+    options = TrainOptions(ensemble=1)
+    torch.manual_seed(0)
+    net = GraspRatioNetwork(config)
+    optimizer = torch.optim.Adam(net.parameters(), 1e-3)
+    scenes = with_views(scenes, net, options, "cpu")
+    index = torch.arange(options.scenes_per_batch)
+    turns = torch.randint(0, 4, (len(index),))
+    ratios = []
+    for r in range(reps + 2):
+        start = time.process_time()
+        batch, contexts, negatives, weights = prepare_batch(scenes, index, turns, options)
+        loss = batch_loss(net, NRELoss(), batch, contexts, negatives, "cpu", weights)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        step = time.process_time() - start
+        start = time.process_time()
+        net.encoder.zero_grad()
+        net.encoder(batch.grid.contiguous()).sum().backward()
+        encoder = time.process_time() - start
+        if r >= 2:  # warm-up
+            ratios.append(step / encoder)
+    return {"median": statistics.median(ratios), "min": min(ratios), "max": max(ratios)}
+
+
 def paired_round(scenes, threads, options, config) -> dict:
     """Bound, epoch, bound, back to back (module docstring)."""
     num_train = len(scenes) - max(1, round(options.validation_fraction * len(scenes)))
@@ -120,6 +162,7 @@ def main() -> None:
         epoch_seconds(scenes, threads, options, config)  # warm-up
         rounds = [paired_round(scenes, threads, options, config) for _ in range(args.repeats)]
         ratios = [r["ratio"] for r in rounds]
+        step = step_ratio(scenes, threads, config)
         n = rounds[0]["num_train"]
         row = {
             "threads": threads,
@@ -131,13 +174,16 @@ def main() -> None:
             "bound_over_epoch": statistics.median(ratios),
             "bound_over_epoch_min": min(ratios),
             "bound_over_epoch_max": max(ratios),
+            "step_over_encoder": step["median"],
+            "step_over_encoder_min": step["min"],
+            "step_over_encoder_max": step["max"],
         }
         rows.append(row)
         print(
             f"{threads} thread(s), {head}: bound / epoch = {row['bound_over_epoch']:.2f} "
             f"(median of {len(rounds)} rounds, {min(ratios):.2f} to {max(ratios):.2f}); best "
             f"rates: encoder {row['bound_volumes_per_s']:.0f} volumes/s, epoch "
-            f"{row['scenes_per_s']:.0f} scenes/s",
+            f"{row['scenes_per_s']:.0f} scenes/s; step / encoder {step['median']:.2f}",
             flush=True,
         )
     payload = {
@@ -165,14 +211,16 @@ def main() -> None:
         "bound time, as a median over the rounds (range in brackets). Target: bound / epoch "
         "<= 1.5.",
         "",
-        "| threads | head | bound / epoch, median (range) | best encoder rate (volumes/s) | "
-        "best epoch rate (scenes/s) |",
-        "|---|---|---|---|---|",
+        "| threads | head | bound / epoch, median (range) | step / encoder, median (range) | "
+        "best encoder rate (volumes/s) | best epoch rate (scenes/s) |",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['threads']} | {r['head']} | {r['bound_over_epoch']:.2f} "
             f"({r['bound_over_epoch_min']:.2f}-{r['bound_over_epoch_max']:.2f}) | "
+            f"{r['step_over_encoder']:.2f} ({r['step_over_encoder_min']:.2f}-"
+            f"{r['step_over_encoder_max']:.2f}) | "
             f"{r['bound_volumes_per_s']:.0f} | {r['scenes_per_s']:.0f} |"
         )
     (RESULTS / "train_throughput.md").write_text("\n".join(lines) + "\n")

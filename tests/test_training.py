@@ -11,12 +11,13 @@ from simulators.grasping.batches import SceneTensors, rotate_batch, scene_negati
 from simulators.grasping.data.dataset import rotate_scenes
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.network import GraspNetworkConfig, load_model
+from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork, load_model
 from simulators.grasping.training import (
     TrainOptions,
     expected_negatives,
     train_member,
     train_model,
+    with_views,
 )
 
 RES = 16
@@ -165,3 +166,35 @@ def test_train_model_resumes_across_members(tiny_data, tmp_path):
         assert torch.equal(value, load_model(split)[0].state_dict()[key]), key
     with pytest.raises(ValueError, match="members"):
         train_model(tiny_data, split, options, show_progress=False, members=[2])
+
+
+def test_hand_views_read_once_match_the_views_read_on_the_fly_and_survive_quarter_turns():
+    torch.manual_seed(0)
+    scenes = _scenes(5, 6)
+    net = GraspRatioNetwork(SMALL)
+    assert net.config.hand_view
+    views = net.views(scenes.grid, scenes.grasps)
+    assert views.shape == (5, 6, len(net.lattice))
+    # turned together, grid and grasps give the same view: the turns keep the views as they are
+    turned = rotate_batch(scenes, torch.tensor([1, 2, 3, 0, 1]))
+    torch.testing.assert_close(net.views(turned.grid, turned.grasps), views, atol=1e-5, rtol=0)
+    contexts = turned.contexts()
+    outcome = torch.stack([turned.success, 1 - turned.success])[..., None]
+    emb = net.embed(outcome, contexts[:, None])
+    torch.testing.assert_close(
+        net.log_ratio_from_embedding(turned.grasps, emb, views=views),
+        net.log_ratio_from_embedding(turned.grasps, emb),
+        atol=1e-5,
+        rtol=1e-5,
+    )
+    with pytest.raises(ValueError, match="views must have shape"):
+        net.log_ratio_from_embedding(turned.grasps, emb, views=views[..., :-1])
+    # training reads them once, and not where noise moves the grasps at every step
+    options = TrainOptions(ensemble=1, epochs=1)
+    assert with_views(scenes, net, options, "cpu").views is not None
+    noisy = TrainOptions(ensemble=1, epochs=1, position_noise=0.001)
+    assert with_views(scenes, net, noisy, "cpu").views is None
+    paper = GraspRatioNetwork(GraspNetworkConfig(resolution=RES, hand_view=None))
+    assert with_views(scenes, paper, options, "cpu").views is None
+    with pytest.raises(ValueError, match="no hand view"):
+        paper.views(scenes.grid, scenes.grasps)

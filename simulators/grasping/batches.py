@@ -30,7 +30,10 @@ __all__ = ["SceneTensors", "rotate_batch", "training_batch", "scene_negatives"]
 @dataclass
 class SceneTensors:
     """A dataset as contiguous tensors: ``grid (S, N, N, N)``, ``pose (S, 4)``, ``low (S, 3)``,
-    ``high (S, 3)``, ``grasps (S, M, 7)``, ``success (S, M)`` float 0/1."""
+    ``high (S, 3)``, ``grasps (S, M, 7)``, ``success (S, M)`` float 0/1, and optionally the
+    grasps' hand views ``views (S, M, Q)`` read once (``GraspRatioNetwork.views``). A view is
+    read in the grasp's frame, so a quarter turn of the scene (grid and grasp turned together)
+    leaves it unchanged: the turns of :func:`rotate_batch` keep it as it is."""
 
     grid: Tensor
     pose: Tensor
@@ -38,6 +41,7 @@ class SceneTensors:
     high: Tensor
     grasps: Tensor
     success: Tensor
+    views: Tensor | None = None
 
     @classmethod
     def from_dataset(cls, dataset, volume_dtype: str = "float32") -> SceneTensors:
@@ -61,6 +65,7 @@ class SceneTensors:
         return SceneTensors(
             self.grid[index].float(), self.pose[index], self.low[index], self.high[index],
             self.grasps[index], self.success[index],
+            None if self.views is None else self.views[index],
         )  # fmt: skip
 
     def contexts(self) -> Tensor:
@@ -122,7 +127,7 @@ def rotate_batch(batch: SceneTensors, k: Tensor) -> SceneTensors:
     k = k.long() % 4
     grid = torch.empty_like(batch.grid)
     _turn_grids(batch.grid, k, grid)
-    return SceneTensors(grid, *_turn_scene_parts(batch, k), batch.success)
+    return SceneTensors(grid, *_turn_scene_parts(batch, k), batch.success, batch.views)
 
 
 def training_batch(
@@ -134,6 +139,7 @@ def training_batch(
     parts = SceneTensors(
         scenes.grid[index], scenes.pose[index], scenes.low[index], scenes.high[index],
         scenes.grasps[index], scenes.success[index],
+        None if scenes.views is None else scenes.views[index],
     )  # fmt: skip
     contexts = torch.empty(u, n**3 + 10)
     grid = contexts[:, : n**3].view(u, n, n, n)
@@ -145,7 +151,7 @@ def training_batch(
         _turn_grids(parts.grid, k, grid)
         pose, low, high, grasps = _turn_scene_parts(parts, k)
     contexts[:, n**3 :] = torch.cat([pose, low, high], dim=1)
-    return SceneTensors(grid, pose, low, high, grasps, parts.success), contexts
+    return SceneTensors(grid, pose, low, high, grasps, parts.success, parts.views), contexts
 
 
 def scene_negatives(values: Tensor, k: int = 1, generator: torch.Generator | None = None) -> Tensor:

@@ -309,11 +309,29 @@ class GraspRatioNetwork(RatioEstimator):
         scene = self._scene_features(contexts.float())[context_index]
         return self._join(scene, x.float())
 
-    def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
+    def views(self, grids: Tensor, grasps: Tensor) -> Tensor:
+        """The hand view of ``grasps (U, M, 7)`` on their scenes' ``grids (U, N, N, N)``,
+        ``(U, M, Q)``, as :meth:`log_ratio_from_embedding` reads it (for a caller that reads
+        it once and passes it as ``views``)."""
+        if not self.config.hand_view:
+            raise ValueError("this network has no hand view")
+        u, m = grasps.shape[:2]
+        unit = lattice_unit(
+            grasps.reshape(-1, 7), self.grasp_map, self.config.workspace_size, WORKSPACE_ORIGIN
+        )
+        rows = torch.arange(u, device=grasps.device).repeat_interleave(m)
+        return read_unit(grids.float() - 1.0, rows, unit).reshape(u, m, -1)
+
+    def log_ratio_from_embedding(
+        self, theta: Tensor, embedding: Tensor, views: Tensor | None = None
+    ) -> Tensor:
         """``h (*S, 7)``, embedding ``(*S', H + 7)`` -> log r of shape ``broadcast(S, S')``.
 
         The embedding is broadcast against ``h``, never copied per grasp: many grasps (or many
-        negatives) of one scene share one row of it, and its gradient is a sum over them."""
+        negatives) of one scene share one row of it, and its gradient is a sum over them.
+        ``views``: the hand view of ``h`` read beforehand (:meth:`views`), shape ``(*S, Q)``;
+        it is then not read from the volumes the embedding names (training, where neither h
+        nor V needs a gradient, reads each grasp's view once for all epochs)."""
         if theta.shape[-1:] != (self.theta_dim,):
             raise ValueError(f"theta must have shape (*batch, 7), got {tuple(theta.shape)}")
         try:
@@ -339,8 +357,15 @@ class GraspRatioNetwork(RatioEstimator):
         if w_outcome is not None:
             pre = pre + outcome * w_outcome
         if ids:
-            view_batch = torch.broadcast_shapes(theta.shape[:-1], pre_scene.shape[:-1])
-            pre = pre + self._view_features(theta, ids[0], view_batch) @ w_grasp[:, 3 + nq :].T
+            if views is None:
+                view_batch = torch.broadcast_shapes(theta.shape[:-1], pre_scene.shape[:-1])
+                views = self._view_features(theta, ids[0], view_batch)
+            elif views.shape[:-1] != theta.shape[:-1] or views.shape[-1] != len(self.lattice):
+                raise ValueError(
+                    f"views must have shape (*batch of theta, {len(self.lattice)}), got "
+                    f"{tuple(views.shape)} for theta {tuple(theta.shape)}"
+                )
+            pre = pre + views @ w_grasp[:, 3 + nq :].T
         logits = self.head[2:](self.head[1](pre))  # log r(S=0 | h, V), log r(S=1 | h, V)
         out = (1 - outcome) * logits[..., :1] + outcome * logits[..., 1:]
         return out.squeeze(-1).expand(batch)  # (a no-op unless h or S' is empty)

@@ -31,7 +31,9 @@ Speed (``benchmarks/train_throughput.py``): the volumes are kept in one contiguo
 float16) tensor, batches are gathered by indexing it, and the only augmentation is one random
 quarter turn per scene per epoch, applied to the batch with a few tensor operations instead of
 storing four copies of every volume (:mod:`simulators.grasping.batches`). The head's first
-layer runs once per scene (:class:`~simulators.grasping.network.GraspRatioNetwork`).
+layer runs once per scene (:class:`~simulators.grasping.network.GraspRatioNetwork`). The hand
+view of every grasp is read once before the first epoch: neither h nor V needs a gradient in
+training, and a quarter turn of the scene leaves the view (read in the grasp's frame) as it is.
 
 Resuming: each member ``i`` (seed ``seed + i``) writes ``member-i/checkpoint.pt`` after every
 epoch (weights, best weights, Adam's state, the scheduler, torch's random state, the history)
@@ -42,6 +44,7 @@ Weights are saved on the CPU whatever the training device.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -67,7 +70,15 @@ from simulators.grasping.network import (
     save_model,
 )
 
-__all__ = ["TrainOptions", "train_member", "train_model", "expected_negatives"]
+__all__ = [
+    "TrainOptions",
+    "train_member",
+    "train_model",
+    "expected_negatives",
+    "prepare_batch",
+    "batch_loss",
+    "with_views",
+]
 
 
 @dataclass(frozen=True)
@@ -139,7 +150,7 @@ def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
     return torch.cat([pos, q / q.norm(dim=-1, keepdim=True)], dim=-1)
 
 
-def _batch_loss(
+def batch_loss(
     net,
     loss_fn,
     batch: SceneTensors,
@@ -154,7 +165,11 @@ def _batch_loss(
     contexts = contexts.to(device, non_blocking=True)
     outcome = torch.cat([batch.success[None, ..., None], negatives]).to(device)  # (1 + K, U, M, 1)
     emb = net.embed(outcome, contexts[:, None])  # (1 + K, U, M, E): the CNN runs once per scene
-    log_r = net.log_ratio_from_embedding(batch.grasps.to(device), emb)  # (1 + K, U, M)
+    grasps = batch.grasps.to(device)
+    if batch.views is None:
+        log_r = net.log_ratio_from_embedding(grasps, emb)  # (1 + K, U, M)
+    else:
+        log_r = net.log_ratio_from_embedding(grasps, emb, views=batch.views.to(device))
     k = len(negatives)
     if weights is not None:
         weights = weights.to(device).reshape(k, -1)
@@ -173,8 +188,11 @@ def expected_negatives(success: Tensor) -> tuple[Tensor, Tensor]:
     return outcomes, torch.stack([1.0 - w1, w1])
 
 
-def _prepare(scenes: SceneTensors, index: Tensor, turns: Tensor | None, options: TrainOptions):
-    """One batch: the scenes turned, their contexts, the (noisy) grasps and negatives."""
+def prepare_batch(scenes: SceneTensors, index: Tensor, turns: Tensor | None, options: TrainOptions):
+    """One training batch of the scenes ``index`` turned by ``turns`` quarter turns:
+    ``(batch, contexts (U, C), negatives (K, U, M, 1), weights (K, U, M) or None)``, the
+    grasps perturbed by the options' noise and the negatives drawn (or expected) as
+    ``options.negatives`` says."""
     batch, contexts = training_batch(scenes, index, turns)
     weights = None
     if options.negatives == "expected":
@@ -194,8 +212,8 @@ def _prefetched(scenes: SceneTensors, order: Tensor, turns: Tensor | None, optio
     starts = list(range(0, len(order), size))
 
     def prepare(b: int):
-        return _prepare(scenes, order[b : b + size], None if turns is None else turns[b : b + size],
-                        options)  # fmt: skip
+        batch_turns = None if turns is None else turns[b : b + size]
+        return prepare_batch(scenes, order[b : b + size], batch_turns, options)
 
     with ThreadPoolExecutor(max_workers=1) as pool:
         future = pool.submit(prepare, starts[0])
@@ -204,6 +222,23 @@ def _prefetched(scenes: SceneTensors, order: Tensor, turns: Tensor | None, optio
             if i + 1 < len(starts):
                 future = pool.submit(prepare, starts[i + 1])
             yield batch
+
+
+def with_views(scenes: SceneTensors, net, options: TrainOptions, device, chunk=32):
+    """``scenes`` with the hand view of every grasp read once (``SceneTensors.views``), where
+    the network has a hand view and the grasps are not perturbed (noise moves the grasps at
+    every step, so their views are read then)."""
+    if not getattr(net.config, "hand_view", None) or scenes.views is not None:
+        return scenes
+    if options.position_noise or options.orientation_noise:
+        return scenes
+    parts = []
+    with torch.no_grad():
+        for b in range(0, len(scenes), chunk):
+            idx = torch.arange(b, min(b + chunk, len(scenes)))
+            grids, grasps = scenes.grid[idx].to(device), scenes.grasps[idx].to(device)
+            parts.append(net.views(grids, grasps).cpu())
+    return dataclasses.replace(scenes, views=torch.cat(parts))
 
 
 def _split(num_scenes: int, fraction: float, seed: int) -> tuple[Tensor, Tensor]:
@@ -222,7 +257,7 @@ def _validation_loss(net, loss_fn, val: SceneTensors, negatives: Tensor, device,
         for b in range(0, len(val), chunk):
             idx = torch.arange(b, min(b + chunk, len(val)))
             part = val.take(idx)
-            loss = _batch_loss(net, loss_fn, part, part.contexts(), negatives[:, idx], device)
+            loss = batch_loss(net, loss_fn, part, part.contexts(), negatives[:, idx], device)
             total += float(loss) * len(idx)
     return total / len(val)
 
@@ -272,13 +307,15 @@ def train_member(
     device = torch.device(device)
     loss_fn = NRELoss() if options.loss == "nre" else BNRELoss()
     train_idx, val_idx = _split(len(scenes), options.validation_fraction, seed)
-    val = scenes.take(val_idx)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed + 7919)
-        val_negatives = scene_negatives(val.success[..., None], k=min(4, val.grasps.shape[1] - 1))
+        val_success = scenes.success[val_idx, :, None]
+        val_negatives = scene_negatives(val_success, k=min(4, val_success.shape[1] - 1))
         torch.manual_seed(seed)
         net = GraspRatioNetwork(config).to(device)
         rng_state = torch.get_rng_state()
+    scenes = with_views(scenes, net, options, device)  # each grasp's hand view, read once
+    val = scenes.take(val_idx)
     optimizer = torch.optim.Adam(
         net.parameters(), lr=options.learning_rate, weight_decay=options.weight_decay
     )
@@ -317,7 +354,7 @@ def train_member(
             turns = torch.randint(0, 4, (len(order),)) if options.rotate else None
             epoch_loss = 0.0
             for batch, contexts, negatives, weights in _prefetched(scenes, order, turns, options):
-                loss = _batch_loss(net, loss_fn, batch, contexts, negatives, device, weights)
+                loss = batch_loss(net, loss_fn, batch, contexts, negatives, device, weights)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if options.clip_max_norm is not None:
