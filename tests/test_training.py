@@ -198,3 +198,6 @@ def test_hand_views_read_once_match_the_views_read_on_the_fly_and_survive_quarte
     assert with_views(scenes, paper, options, "cpu").views is None
     with pytest.raises(ValueError, match="no hand view"):
         paper.views(scenes.grid, scenes.grasps)
+    paper_emb = paper.embed(outcome, contexts[:, None])
+    with pytest.raises(ValueError, match="without a hand view"):
+        paper.log_ratio_from_embedding(turned.grasps, paper_emb, views=views)

@@ -356,6 +356,8 @@ class GraspRatioNetwork(RatioEstimator):
         pre = pre_scene + u @ w_grasp[:, :3].T + q_part
         if w_outcome is not None:
             pre = pre + outcome * w_outcome
+        if views is not None and not ids:
+            raise ValueError("views given to a network without a hand view")
         if ids:
             if views is None:
                 view_batch = torch.broadcast_shapes(theta.shape[:-1], pre_scene.shape[:-1])
