@@ -37,6 +37,7 @@ from simulators.grasping.batches import SceneTensors, scene_negatives
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.network import load_model
 from simulators.grasping.planning import pretrained_model_path
+from simulators.grasping.training import validation_loss
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -70,35 +71,19 @@ def model_rows(name: str, folder: Path, scenes: SceneTensors, negatives: torch.T
     estimator, _ = load_model(folder)
     members = list(estimator.estimators) if isinstance(estimator, EnsembleRatioEstimator) else []
     rows = []
-    for label, est in [("ensemble", estimator)] + [
-        (f"member {i}", m) for i, m in enumerate(members)
-    ]:
+    parts = [("ensemble", estimator)] + [(f"member {i}", m) for i, m in enumerate(members)]
+    for label, est in parts:
         scores = scene_scores(est, scenes)
         top = scores.argmax(dim=1)
         rows.append({
             "model": name, "part": label,
-            "nre_loss": nre_loss(est, scenes, negatives),
+            "nre_loss": validation_loss(est, NRELoss(), scenes, negatives, "cpu"),
             "auc": within_scene_auc(scores, scenes.success),
             "top1_success": float(scenes.success.gather(1, top[:, None]).mean()),
         })  # fmt: skip
         print(f"{name} {label}: " + ", ".join(f"{k} {v:.4f}" for k, v in rows[-1].items()
                                               if isinstance(v, float)), flush=True)  # fmt: skip
     return rows
-
-
-def nre_loss(estimator, scenes: SceneTensors, negatives: torch.Tensor, chunk: int = 16) -> float:
-    """Mean NRE loss over the scenes (chunks weighted by their size)."""
-    loss_fn, total = NRELoss(), 0.0
-    with torch.no_grad():
-        for b in range(0, len(scenes), chunk):
-            idx = torch.arange(b, min(b + chunk, len(scenes)))
-            part = scenes.take(idx)
-            outcome = torch.cat([part.success[None, ..., None], negatives[:, idx]])
-            emb = estimator.embed(outcome, part.contexts()[:, None])
-            log_r = estimator.log_ratio_from_embedding(part.grasps, emb)
-            loss = loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(len(negatives), -1))
-            total += float(loss) * len(idx)
-    return total / len(scenes)
 
 
 def main() -> None:

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from simulators.grasping.evaluate import format_results
+from simulators.grasping.network import GraspNetworkConfig
 
 __all__ = ["model_card", "write_model_card", "ship_model", "SHIPPED_FILES", "MAX_SHIPPED_BYTES"]
 
@@ -45,18 +46,17 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
     mix = ", ".join(f"{k} {v} ({v / grasps:.1%})" for k, v in reasons.items() if grasps)
     hw = run.get("hardware", {})
     total = sum(m.get("seconds", 0.0) for m in members)
-    view = run.get("network", {}).get("hand_view")
+    network = GraspNetworkConfig.from_dict(run["network"]) if "network" in run else None
+    view = None if network is None else network.hand_view
     view_text = (
         f", and the TSDF read at {' x '.join(map(str, view))} points in the grasp frame "
         "(`simulators.grasping.hand_view`)"
         if view
         else ""
     )
-    # a model saved before the field existed fed S to the hidden layers (network.py)
-    outcome_input = run.get("network", {}).get("outcome_input", True)
     head_text = (
         "S an input of the hidden layers and selecting one of two logits"
-        if outcome_input
+        if network is None or network.outcome_input  # (older models: network.py)
         else "S selecting one of two logits of hidden layers on (h, V) alone"
     )
     lines = [

@@ -10,13 +10,6 @@ scenes (all :math:`M` grasps of each), the CNN embeds each TSDF once, and the cl
   drawn afresh at every step,
 
 so the logit converges to :math:`\log r(S \mid h, V) = \log p(S \mid h, V) / p(S \mid V)`.
-With ``negatives="expected"`` the negative of :math:`h_{jk}` is not drawn: since :math:`S` is
-binary, its expectation over the scene's other trials :math:`l \ne k` is taken exactly, the two
-outcomes weighted by their frequencies among those trials,
-:math:`w_1 = (n_j - S_{jk}) / (M - 1)` with :math:`n_j` the scene's successes and
-:math:`w_0 = 1 - w_1` (``NRELoss``'s ``marginal_weights``). The expected loss is that of the
-drawn negative, with less variance; the validation loss keeps the drawn negatives, so both
-choices are measured alike.
 The scene's grasps are i.i.d. draws of :math:`p(h \mid V_j)`, so for :math:`l \ne k` the
 outcome :math:`S_{jl}` is independent of :math:`h_{jk}` given :math:`V_j`, and
 :math:`(S_{jl}, h_{jk})` is a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`: exactly the
@@ -26,6 +19,14 @@ features (the hand view of :mod:`simulators.grasping.hand_view` is read once per
 (Drawing fresh :math:`h' \sim p(h \mid V_j)` is equivalent in distribution; for the prior
 truncated to the grasps V does not rule out it needs rejection sampling with clearance tests,
 measured at about 0.25 s per scene of 64 draws, a hundred times the CNN's step.)
+
+With ``negatives="expected"`` the negative of :math:`h_{jk}` is not drawn: since :math:`S` is
+binary, its expectation over the scene's other trials :math:`l \ne k` is taken exactly, the two
+outcomes weighted by their frequencies among those trials,
+:math:`w_1 = (n_j - S_{jk}) / (M - 1)` with :math:`n_j` the scene's successes and
+:math:`w_0 = 1 - w_1` (``NRELoss``'s ``marginal_weights``). The expected loss is that of the
+drawn negative, with less variance; the validation loss keeps the drawn negatives, so both
+choices are measured alike.
 
 Speed (``benchmarks/train_throughput.py``): the volumes are kept in one contiguous float32 (or
 float16) tensor, batches are gathered by indexing it, and the only augmentation is one random
@@ -78,6 +79,7 @@ __all__ = [
     "prepare_batch",
     "batch_loss",
     "with_views",
+    "validation_loss",
 ]
 
 
@@ -166,7 +168,7 @@ def batch_loss(
     outcome = torch.cat([batch.success[None, ..., None], negatives]).to(device)  # (1 + K, U, M, 1)
     emb = net.embed(outcome, contexts[:, None])  # (1 + K, U, M, E): the CNN runs once per scene
     grasps = batch.grasps.to(device)
-    if batch.views is None:
+    if batch.views is None:  # (any RatioEstimator, an ensemble too)
         log_r = net.log_ratio_from_embedding(grasps, emb)  # (1 + K, U, M)
     else:
         log_r = net.log_ratio_from_embedding(grasps, emb, views=batch.views.to(device))
@@ -250,7 +252,9 @@ def _split(num_scenes: int, fraction: float, seed: int) -> tuple[Tensor, Tensor]
     return order[n_val:].sort().values, order[:n_val].sort().values
 
 
-def _validation_loss(net, loss_fn, val: SceneTensors, negatives: Tensor, device, chunk=32) -> float:
+def validation_loss(net, loss_fn, val: SceneTensors, negatives: Tensor, device, chunk=32) -> float:
+    """Mean loss of ``net`` on the scenes ``val`` against fixed negative outcomes ``negatives
+    (K, U, M, 1)``, in chunks of ``chunk`` scenes weighted by their size (no gradient)."""
     net.eval()
     total = 0.0
     with torch.no_grad():
@@ -364,7 +368,7 @@ def train_member(
                 epoch_loss += float(loss.detach()) * len(batch)
             history["train_loss"].append(epoch_loss / len(order))
             history["validation_loss"].append(
-                _validation_loss(net, loss_fn, val, val_negatives, device)
+                validation_loss(net, loss_fn, val, val_negatives, device)
             )
             epoch = history["epochs"]
             history["epochs"] = epoch + 1
