@@ -50,7 +50,7 @@ from simulators.grasping import GraspSimulator, check_grasps
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
 from simulators.grasping.perception.tsdf import MIN_OBJECT_HEIGHT, tsdf_from_depth
 from simulators.grasping.robot.cell import ArmCell, ArmConfig
-from simulators.grasping.robot.planner import PlannerConfig, plan_path
+from simulators.grasping.robot.joint_paths import PathPlannerConfig, plan_path
 from simulators.grasping.robot.ur5 import UR5Config
 
 RESULTS = Path(__file__).parent / "results"
@@ -159,7 +159,7 @@ def scene_records(hand, arm, seed: int, grasps: int, retries: int) -> dict:
     goals = [cell.reachable(h) for h in hs]
     goals = [g.q_pregrasp for g in goals if g.success]
     for backend in ("ompl", "pybullet_planning"):
-        cfg = PlannerConfig(backend=backend, direct=False)
+        cfg = PathPlannerConfig(backend=backend, direct=False)
         res = []
         for k, g in enumerate(goals[:4]):
             p = plan_path(cell.checker, cell.arm.home, g, cfg, seed=k)

@@ -26,8 +26,9 @@ from pathlib import Path
 import torch
 
 from simulators.grasping import GraspPlanner
-from simulators.grasping.evaluate import EvalConfig, evaluate_planner, write_report
+from simulators.grasping.evaluate import EvalConfig, evaluate_planner
 from simulators.grasping.planning import PlanConfig
+from simulators.grasping.results import write_report
 
 RESULTS = Path(__file__).parent / "results"
 DOCS_IMG = Path(__file__).parents[1] / "docs" / "img"

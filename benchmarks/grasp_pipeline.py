@@ -20,7 +20,7 @@ the best of the 1000 prior draws ranked by the ensemble's r. Variants (``PlanCon
   ``--orientation-noise`` of ``sbi-grasp train``), paper protocol.
 
 Every row is also compared with the reference on the same scenes, pair by pair
-(``evaluate.paired_difference``: the scenes where only one of the two succeeds).
+(``results.paired_difference``: the scenes where only one of the two succeeds).
 
 Writes ``benchmarks/results/grasp_pipeline.{json,md}``; every scene resumes from ``--out``.
 
@@ -40,13 +40,9 @@ from pathlib import Path
 import torch
 
 from simulators.grasping import GraspPlanner
-from simulators.grasping.evaluate import (
-    EvalConfig,
-    evaluate_planner,
-    paired_difference,
-    wilson_interval,
-)
+from simulators.grasping.evaluate import EvalConfig, evaluate_planner
 from simulators.grasping.planning import PAPER_PROTOCOL, PlanConfig
+from simulators.grasping.results import paired_difference, wilson_interval
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -33,11 +33,10 @@ from pathlib import Path
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator, NRELoss
-from simulators.grasping.batches import SceneTensors, scene_negatives
 from simulators.grasping.data.dataset import GraspDataset
-from simulators.grasping.network import load_model
-from simulators.grasping.planning import pretrained_model_path
-from simulators.grasping.training import validation_loss
+from simulators.grasping.model.batches import SceneTensors, scene_negatives
+from simulators.grasping.model.files import load_model, pretrained_model_path
+from simulators.grasping.model.steps import validation_loss
 
 RESULTS = Path(__file__).parent / "results"
 

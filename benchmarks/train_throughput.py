@@ -6,7 +6,7 @@
   CNN, head on all M grasps and their negatives, Adam, and the validation pass), scenes / s of
   training data, on synthetic scenes (random volumes, boxes on the table, M grasps each), so the
   figure does not depend on a generated dataset; for the paper's head and for the default one
-  with the hand view (``simulators.grasping.hand_view``: the TSDF read at 144 points per
+  with the hand view (``simulators.grasping.model.hand_view``: the TSDF read at 144 points per
   grasp), which the encoder-only bound does not include.
 
 The target is an epoch within 1.5x of the bound (epoch scenes / s >= bound / 1.5).
@@ -44,15 +44,10 @@ from pathlib import Path
 import torch
 
 from sbi_manifold.inference import NRELoss
-from simulators.grasping.batches import SceneTensors
-from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork, VoxelEncoder
-from simulators.grasping.training import (
-    TrainOptions,
-    batch_loss,
-    prepare_batch,
-    train_member,
-    with_views,
-)
+from simulators.grasping.model.batches import SceneTensors
+from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork, VoxelEncoder
+from simulators.grasping.model.steps import batch_loss, prepare_batch, with_views
+from simulators.grasping.model.training import TrainOptions, train_member
 
 RESULTS = Path(__file__).parent / "results"
 

@@ -33,9 +33,10 @@ import torch
 from simulators.grasping import GraspPlanner, GraspSimulator
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.evaluate import EvalConfig, evaluate_planner, format_results
+from simulators.grasping.evaluate import EvalConfig, evaluate_planner
+from simulators.grasping.model.training import TrainOptions, train_model
 from simulators.grasping.planning import PlanConfig
-from simulators.grasping.training import TrainOptions, train_model
+from simulators.grasping.results import format_results
 
 
 def _parse() -> argparse.Namespace:

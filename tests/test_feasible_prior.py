@@ -6,14 +6,14 @@ import torch
 
 from simulators.grasping import GraspSimulator
 from simulators.grasping.context import pack_context
-from simulators.grasping.feasible import (
+from simulators.grasping.hand.model import top_down_quaternion
+from simulators.grasping.perception.tsdf import TSDFVolume
+from simulators.grasping.prior import ContextGraspPrior, PriorConfig, grasp_prior, scene_prior
+from simulators.grasping.prior.feasible import (
     ClearanceConfig,
     FeasibleGraspPrior,
     NoFeasibleGraspError,
 )
-from simulators.grasping.hand.model import top_down_quaternion
-from simulators.grasping.perception.tsdf import TSDFVolume
-from simulators.grasping.prior import ContextGraspPrior, PriorConfig, grasp_prior, scene_prior
 
 
 def _box_tsdf(n: int = 40, size: float = 0.30) -> np.ndarray:

@@ -7,8 +7,12 @@ import numpy as np
 import pytest
 
 from simulators.grasping.cli import main
-from simulators.grasping.depth_folder import read_depth_folder, tsdf_from_folder, write_depth_folder
-from simulators.grasping.evaluate import (
+from simulators.grasping.perception.folder import (
+    read_depth_folder,
+    tsdf_from_folder,
+    write_depth_folder,
+)
+from simulators.grasping.results import (
     format_results,
     paired_difference,
     summarize_evaluation,
@@ -17,6 +21,18 @@ from simulators.grasping.evaluate import (
 from simulators.grasping.simulator import GraspSimulator
 
 SMALL_PLAN = ["--num-init", "32", "--iters", "3", "--recomputes", "1", "--quiet"]
+
+
+def _fails(args, capsys) -> str:
+    """Run ``sbi-grasp args``, which must fail on a user's error: exit status 2 and one line on
+    stderr, no traceback. Returns that line."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        main(args)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.count("\n") == 1, err
+    return err
 
 
 @pytest.fixture(scope="module")
@@ -37,12 +53,12 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
     capsys.readouterr()
     main(train)  # resumes: both members are loaded
     assert capsys.readouterr().out.count("loaded from") == 2
-    with pytest.raises(ValueError, match="other options"):
-        main(["train", "--data", str(data), "--out", str(model), "--epochs", "2", "--quiet"])
-    with pytest.raises(ValueError, match="other options"):  # other data: the first 2 scenes
-        main([*train, "--scenes", "2"])
-    with pytest.raises(ValueError, match="other options"):  # another network
-        main([*train, "--outcome-input"])
+    other = ["train", "--data", str(data), "--out", str(model), "--epochs", "2", "--quiet"]
+    assert "other options" in _fails(other, capsys)
+    assert "other options" in _fails([*train, "--scenes", "2"], capsys)  # other data
+    assert "other options" in _fails([*train, "--outcome-input"], capsys)  # another network
+    with pytest.raises(ValueError, match="other options"):  # --debug: the exception itself
+        main([*train, "--outcome-input", "--debug"])
     prefix = root / "model-2"
     main(["train", "--data", str(data), "--out", str(prefix), "--ensemble", "1", "--epochs", "1",
           "--scenes-per-batch", "2", "--scenes", "2", "--outcome-input", "--quiet"])  # fmt: skip
@@ -84,10 +100,8 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     assert json.loads((ev / "test" / "results.json").read_text())["summary"] == results["summary"]
     main([*args[:6], "1", *args[7:]])  # fewer scenes: the first record, reused
     assert json.loads((ev / "test" / "results.json").read_text())["scenes"] == results["scenes"][:1]
-    with pytest.raises(ValueError, match="another config"):
-        main([*args, "--iters", "4"])
-    with pytest.raises(ValueError, match="reach_aware needs an arm"):
-        main([*args, "--reach-aware"])
+    assert "another config" in _fails([*args, "--iters", "4"], capsys)
+    assert "reach_aware needs an arm" in _fails([*args, "--reach-aware"], capsys)
     main(["card", "--model", str(model), "--evaluation", str(ev / "grasp_evaluation.json"),
           "--command", "sbi-grasp train --ensemble 2"])  # fmt: skip
     card = (model / "MODEL.md").read_text()
@@ -124,6 +138,28 @@ def test_grasp_in_a_scene_and_from_depth_images(trained, tmp_path, capsys):
         tsdf_from_folder(tmp_path / "views_m", "mm")
     with pytest.raises(FileNotFoundError, match="cameras.json"):
         read_depth_folder(tmp_path)
+
+
+def test_bad_options_fail_before_any_file_is_written(trained, tmp_path, capsys):
+    _, data, model, train = trained
+    out = tmp_path / "m"
+    bad = ["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--quiet"]
+    assert "learning_rate must be a positive number" in _fails([*bad, "--lr", "-1"], capsys)
+    assert not out.exists()
+    # a train.json left by a run that failed before its first epoch guards nothing
+    out.mkdir()
+    (out / "train.json").write_text('{"options": {"learning_rate": -1}}')
+    main([*bad, "--ensemble", "1", "--scenes-per-batch", "2"])
+    assert (out / "model.pt").is_file()
+    ev = tmp_path / "eval"
+    typo = ["evaluate", "--model", str(model), "--out", str(ev), "--scenes", "1",
+            "--object-set", "test", "nosuchset", *SMALL_PLAN]  # fmt: skip
+    assert "nosuchset" in _fails(typo, capsys)
+    assert not ev.exists()  # refused before the first set was evaluated
+    grasp = ["grasp", "--model", str(model), "--object-set", "nosuchset", "--out",
+             str(tmp_path / "g" / "g.png"), *SMALL_PLAN]  # fmt: skip
+    assert "nosuchset" in _fails(grasp, capsys)
+    assert not (tmp_path / "g").exists()
 
 
 def test_summary_and_intervals_of_records():

@@ -1,6 +1,7 @@
 """Grasp datasets: seeded, sharded, atomic and resumable; loading by scene; runs that must fail."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -305,8 +306,13 @@ def test_generate_command_on_a_folder_in_millimetres(tmp_path, capsys):
     out = tmp_path / "data"
     args = ["generate", "--out", str(out), "--object-set", str(objects), "--scenes", "1"]
     args += ["--grasps", "2", "--workers", "1", "--quiet"]
-    with pytest.raises(ObjectFileError, match=r"box_mm\.obj.*scale=0\.002"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
         main(args)
+    err = capsys.readouterr().err
+    assert re.search(r"box_mm\.obj.*millimetres read as metres.*scale=0\.001", err)
+    with pytest.raises(ObjectFileError, match=r"box_mm\.obj"):
+        main([*args, "--debug"])
     assert not out.exists()
     main([*args, "--object-scale", "0.001"])
     summary = json.loads(capsys.readouterr().out)

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from sbi_manifold.rotations import axis_angle_to_quaternion
-from simulators.grasping.hand_view import hand_view, lattice_points, sample_volumes
-from simulators.grasping.network import VOLUMES_HELD, GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.hand_view import hand_view, lattice_points, sample_volumes
+from simulators.grasping.model.network import VOLUMES_HELD, GraspNetworkConfig, GraspRatioNetwork
 
 N, SIZE, ORIGIN = 20, 0.30, (-0.15, -0.15, 0.0)
 

@@ -1,16 +1,14 @@
 """The grasp ratio network d_phi: shapes, context packing, sign invariance, prior box, learning."""
 
+import json
+
 import pytest
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE
 from simulators.grasping.context import context_dim, grasp_manifold, pack_context, unpack_context
-from simulators.grasping.network import (
-    GraspNetworkConfig,
-    GraspRatioNetwork,
-    load_model,
-    save_model,
-)
+from simulators.grasping.model.files import load_model, model_base_rate, save_model
+from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
 from simulators.grasping.prior import ContextGraspPrior, PriorConfig, position_box
 
 RES = 16  # a small grid keeps the tests fast; the default network uses 40
@@ -149,6 +147,46 @@ def test_save_and_load_model(tmp_path, net):
     torch.testing.assert_close(loaded(h, torch.ones(1), ctx[0]), ens(h, torch.ones(1), ctx[0]))
     with pytest.raises(FileNotFoundError, match="model.json"):
         load_model(tmp_path / "missing")
+
+
+def test_every_file_the_planner_reads_is_checked_and_named(tmp_path, net):
+    from simulators.grasping import GraspPlanner
+
+    root = save_model(net, net.config, tmp_path / "m", base_rate=0.4)
+    assert model_base_rate(root) == 0.4
+    assert GraspPlanner.load(root).base_rate == 0.4
+    meta = json.loads((root / "model.json").read_text())
+    # an edited prior setting (or base rate) would plan differently: refused, file named
+    for edit in ({"config": {**meta["config"], "prior": {**meta["config"]["prior"],
+                                                         "concentration": 4.0}}},
+                 {"base_rate": 0.9}):  # fmt: skip
+        (root / "model.json").write_text(json.dumps({**meta, **edit}))
+        with pytest.raises(ValueError, match=r"model\.json.*edited"):
+            GraspPlanner.load(root)
+    (root / "model.json").write_text(json.dumps(meta))
+    save_model(GraspRatioNetwork(net.config), net.config, tmp_path / "other")
+    (root / "model.pt").write_bytes((tmp_path / "other" / "model.pt").read_bytes())
+    with pytest.raises(ValueError, match="other weights"):
+        load_model(root)
+    (root / "model.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"model\.json.*not valid JSON"):
+        load_model(root)
+    # a folder saved before model.json kept the base rate: train.json must say it
+    legacy = save_model(net, net.config, tmp_path / "legacy")
+    stored = json.loads((legacy / "model.json").read_text())
+    (legacy / "model.json").write_text(json.dumps({k: stored[k] for k in ("config", "ensemble")}))
+    load_model(legacy)  # the weights load
+    with pytest.raises(FileNotFoundError, match=r"train\.json.*base rate"):
+        GraspPlanner.load(legacy)
+    (legacy / "train.json").write_text("{garbage")
+    with pytest.raises(ValueError, match=r"train\.json.*not valid JSON"):
+        GraspPlanner.load(legacy)
+    (legacy / "train.json").write_text(json.dumps({"data_success_rate": 0.463}))
+    assert GraspPlanner.load(legacy).base_rate == 0.463
+    # a planner without a base rate plans, but gives no probability
+    planner = GraspPlanner(net, net.config)
+    with pytest.raises(ValueError, match="no base rate"):
+        planner.success_probability(torch.zeros(1, 7), torch.zeros(1))
 
 
 @pytest.mark.parametrize("outcome_input", [False, True])

@@ -300,20 +300,20 @@ def test_unreadable_file_is_named(tmp_path):
             locked.chmod(0o644)
 
 
-def test_folder_objects_of_the_wrong_size_are_refused_unless_fitted(tmp_path):
+def test_folder_objects_of_a_wrong_unit_are_refused_unless_fitted(tmp_path):
     v, f = hull_mesh(box_points(40.0, 60.0, 20.0))  # millimetres read as metres
     big = tmp_path / "big"
     big.mkdir()
     meshes.write_obj(big / "big_box.obj", v, f)
     with pytest.raises(
-        ObjectFileError, match=r"big_box\.obj.*6000 x 4000 x 2000 cm.*scale=0\.002 or"
+        ObjectFileError, match=r"big_box\.obj.*6000 x 4000 x 2000 cm.*metres.*scale=0\.001"
     ):
         object_set(big)
     small = tmp_path / "small"
     small.mkdir()
-    meshes.write_obj(small / "tiny.obj", v * 1e-4, f)  # 6 mm
-    with pytest.raises(ObjectFileError, match=r"tiny\.obj.*outside the hand's range"):
-        object_set(small)
+    meshes.write_obj(small / "tiny.obj", v * 1e-4, f)  # 6 mm: holdable, but not a trained size
+    with pytest.warns(UserWarning, match=r"1 of the 1 objects.*tiny"):
+        assert np.max(object_set(small)[0].extents) == pytest.approx(0.006)
     fitted = object_set(big, fit=True)[0]
     np.testing.assert_allclose(np.sort(fitted.extents), [0.04, 0.08, 0.12], atol=1e-9)
     scaled = object_set(big, scale=0.001)[0]
@@ -323,3 +323,51 @@ def test_folder_objects_of_the_wrong_size_are_refused_unless_fitted(tmp_path):
     (empty / "notes.txt").write_text("no meshes here")
     with pytest.raises(ValueError, match="no object file"):
         object_set(empty)
+
+
+def test_a_users_objects_load_unless_no_grasp_can_hold_them(tmp_path):
+    """The flat 12 cm object of random_urdfs 907..993 fits across its 3.4 cm side: it loads, and
+    one warning names the objects outside the trained sizes; only sizes no grasp can hold (wider
+    than the open hand, or a wrong unit) are refused."""
+    import shutil
+    import warnings
+
+    from simulators.grasping.hand.sizes import TRAINED_OBJECT_SIZES, open_width
+
+    data = meshes.pybullet_data_path()
+    folder = tmp_path / "mine"
+    for i in (907, 931, 950, 968, 993):
+        shutil.copytree(data / "random_urdfs" / f"{i:03d}", folder / f"{i:03d}")
+    for name in ("duck_vhacd.urdf", "duck.obj", "duck_vhacd.obj"):
+        shutil.copy(data / name, folder / name)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        objects = object_set(folder)
+    assert len(objects) == 6
+    extents = [np.sort(objects[i].extents)[::-1] for i in range(len(objects))]
+    flat = [e for e in extents if e[0] > TRAINED_OBJECT_SIZES.longest[1]]
+    assert flat and all(e[2] < open_width() for e in extents)  # the 12 cm object is loaded
+    mine = [w for w in caught if "trained on" in str(w.message)]
+    assert len(mine) == 1 and "longest side 3 to 12 cm" in str(mine[0].message)
+    assert str(len(flat)) in str(mine[0].message)
+    np.testing.assert_allclose(open_width(), 0.1687, atol=5e-4)
+
+    def refused(name, sides):
+        with pytest.raises(ObjectFileError, match=r"box\.obj") as err:
+            object_set(_box_folder(tmp_path / name, sides))
+        return str(err.value)
+
+    assert "no grasp can hold it" in refused("wide", (0.20, 0.19, 0.18))
+    assert "millimetres read as metres" in refused("mm", (40.0, 60.0, 50.0))
+    assert "scale=0.001" in refused("mm2", (40.0, 60.0, 50.0))
+    assert "scale=1000" in refused("tiny", (4e-5, 3e-5, 2e-5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # inside the trained sizes: no warning
+        assert len(object_set(_box_folder(tmp_path / "ok", (0.05, 0.04, 0.03)))) == 1
+
+
+def _box_folder(folder, sides):
+    folder.mkdir()
+    v, f = hull_mesh(box_points(*sides))
+    meshes.write_obj(folder / "box.obj", v, f)
+    return folder

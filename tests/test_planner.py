@@ -12,15 +12,12 @@ import torch
 from sbi_manifold.inference import EnsembleRatioEstimator
 from sbi_manifold.rotations import quaternion_multiply, quaternion_to_matrix
 from simulators.grasping import GraspPlanner, GraspSimulator
-from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork
-from simulators.grasping.planning import (
-    PAPER_PROTOCOL,
-    PlanConfig,
-    ScoredEnsemble,
-    geometric_grasp,
-    pretrained_model_path,
-    scene_context,
-)
+from simulators.grasping.baselines import geometric_grasp
+from simulators.grasping.context import scene_context
+from simulators.grasping.model.files import pretrained_model_path
+from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.scores import ScoredEnsemble
+from simulators.grasping.planning import PAPER_PROTOCOL, PlanConfig
 
 FAST = replace(PAPER_PROTOCOL, num_init_samples=64, num_iter=15)
 

@@ -7,6 +7,7 @@ from torch import nn
 from sbi_manifold.distributions import (
     HypersphericalUniform,
     PowerSpherical,
+    PowerSphericalMixture,
     ProductDistribution,
     UniformBox,
 )
@@ -170,3 +171,20 @@ def test_end_to_end_training_on_the_direction_task():
         samples = post.sample((500,), xo, seed=0)
         # Exact E[theta . x] = 0.833 for PS(x, 10).
         assert abs(float((samples @ mode).mean()) - 0.833) < 0.1
+
+
+def test_a_float64_mixture_prior_trains_scores_and_maps():
+    """A float64 prior under a float32 estimator: log_prob and the MAP promote, as torch does."""
+    torch.manual_seed(0)
+    locs = torch.eye(3, dtype=torch.float64)
+    prior = PowerSphericalMixture(locs, torch.tensor(4.0, dtype=torch.float64))
+    theta = prior.sample((400,))
+    x = PowerSpherical(theta.float(), torch.tensor(20.0)).sample()
+    inference = ManifoldNRE(prior, Sphere(2))
+    inference.append_simulations(theta, x).train(max_epochs=2)
+    posterior = inference.build_posterior()
+    lp = posterior.log_prob(theta[:3], x[0])
+    assert lp.dtype == torch.float64 and torch.isfinite(lp).all()
+    assert torch.allclose(prior.log_prob(theta[:3].float()), prior.log_prob(theta[:3]), atol=1e-5)
+    h = posterior.map(x[0], num_init_samples=32, num_iter=5)
+    assert h.shape == (3,) and abs(float(h.norm()) - 1.0) < 1e-5

@@ -6,8 +6,8 @@ import pytest
 
 from simulators.grasping.hand.model import HandGeometry, top_down_quaternion
 from simulators.grasping.robot.collision import ArmCollisionChecker, VoxelObstacles
+from simulators.grasping.robot.joint_paths import PathPlannerConfig, plan_path, time_parameterise
 from simulators.grasping.robot.kinematics import UR5Arm
-from simulators.grasping.robot.planner import PlannerConfig, plan_path, time_parameterise
 
 SIZE, ORIGIN, N = 0.30, np.array([-0.15, -0.15, 0.0]), 120
 
@@ -110,7 +110,7 @@ def test_home_is_valid_and_table_and_self_collisions_are_caught(arm, checker):
 
 
 def test_planned_path_is_collision_free_at_every_interpolated_configuration(arm, checker, goal):
-    cfg = PlannerConfig()
+    cfg = PathPlannerConfig()
     assert not checker.segment_valid(arm.home, goal, cfg.resolution)  # the wall is in the way
     result = plan_path(checker, arm.home, goal, cfg, seed=0)
     assert result.success and result.reason == "ok"
@@ -131,7 +131,9 @@ def test_planning_is_reproducible_from_its_seed(arm, checker, goal):
 
 
 def test_pybullet_planning_backend_plans_too(arm, checker, goal):
-    result = plan_path(checker, arm.home, goal, PlannerConfig(backend="pybullet_planning"), seed=0)
+    result = plan_path(
+        checker, arm.home, goal, PathPlannerConfig(backend="pybullet_planning"), seed=0
+    )
     assert result.success
     for a, b in zip(result.path[:-1], result.path[1:], strict=True):
         assert checker.segment_valid(a, b, 0.01)
@@ -142,15 +144,15 @@ def test_goal_inside_an_obstacle_and_a_spent_budget_give_no_path(arm, checker, g
     assert inside.success
     result = plan_path(checker, arm.home, inside.q)
     assert not result.success and result.reason == "invalid_goal"
-    starved = plan_path(checker, arm.home, goal, PlannerConfig(max_checks=40), seed=0)
+    starved = plan_path(checker, arm.home, goal, PathPlannerConfig(max_checks=40), seed=0)
     assert not starved.success and starved.reason == "no_path"
     with pytest.raises(ValueError, match="backend"):
-        PlannerConfig(backend="chomp")
+        PathPlannerConfig(backend="chomp")
 
 
 def test_trajectory_stays_within_the_velocity_limits(arm):
     path = np.stack([arm.home, arm.home + 0.8, arm.home + np.array([0.8, -0.5, 0.3, 0, 0, 1.2])])
-    cfg = PlannerConfig()
+    cfg = PathPlannerConfig()
     vmax = np.full(6, np.pi)
     traj = time_parameterise(path, vmax, cfg)
     assert np.allclose(traj.q[0], path[0]) and np.allclose(traj.q[-1], path[-1])

@@ -7,18 +7,19 @@ import numpy as np
 import pytest
 import torch
 
-from simulators.grasping.batches import SceneTensors, rotate_batch, scene_negatives, training_batch
 from simulators.grasping.data.dataset import rotate_scenes
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.network import GraspNetworkConfig, GraspRatioNetwork, load_model
-from simulators.grasping.training import (
-    TrainOptions,
-    expected_negatives,
-    train_member,
-    train_model,
-    with_views,
+from simulators.grasping.model.batches import (
+    SceneTensors,
+    rotate_batch,
+    scene_negatives,
+    training_batch,
 )
+from simulators.grasping.model.files import load_model
+from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.steps import expected_negatives, with_views
+from simulators.grasping.model.training import TrainOptions, train_member, train_model
 
 RES = 16
 SMALL = GraspNetworkConfig(resolution=RES, embedding_features=16, hidden_features=32)

@@ -241,10 +241,13 @@ class PowerSphericalMixture(Distribution):
         When no parameter of the mixture requires a gradient (a prior), the value and its
         gradient in ``value`` come from :meth:`_value_and_grad` in one pass (one autograd node,
         :mod:`~sbi_manifold.distributions.fused`; it matters in the MAP's inner loop);
-        otherwise autograd runs through :meth:`component_log_prob`.
+        otherwise autograd runs through :meth:`component_log_prob`. A point of another floating
+        dtype than the mixture's is promoted (``torch.promote_types``), as torch's own
+        distributions do: a float32 point under a float64 prior gives a float64 density.
         """
         if self._validate_args:
             self._validate_sample(value)
+        value = value.to(torch.promote_types(value.dtype, self.locs.dtype))
         if not self._fusable():
             return torch.logsumexp(torch.log(self.weights) + self.component_log_prob(value), dim=-1)
         return fused_log_prob(value, self._value_and_grad)

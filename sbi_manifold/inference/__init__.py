@@ -1,6 +1,6 @@
 """Amortised neural ratio estimation on manifolds: training, ensembles and posteriors."""
 
-from sbi_manifold.estimator import RatioEstimator
+from sbi_manifold.estimator import RatioEstimator, broadcast_theta_embedding
 from sbi_manifold.inference.checkpoint import load_estimator, save_estimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
 from sbi_manifold.inference.losses import BNRELoss, ContrastiveNRELoss, NRELoss

@@ -1,7 +1,14 @@
 """The grasping forward model: a floating Robotiq 3-finger hand, a randomised table scene,
 depth images fused into a TSDF, the grasp prior p(h | V), and fast grasp trials.
 
-``GraspSimulator`` is the entry point; see ``simulator.py``.
+``GraspSimulator`` is the entry point; see ``simulator.py``. The package reads by stage:
+``world/`` (what is on the table), ``hand/`` (the hand and one trial), ``robot/`` (the UR5
+cell), ``perception/`` (what the robot sees), ``prior/`` (p(h | V)), ``model/`` (the ratio
+network and its training), ``data/`` (simulate, store, load), then ``planning``, ``evaluate``,
+``results`` and ``cli`` on top.
+
+Importing the package loads the simulator alone; ``GraspPlanner`` (the network, planning and
+their dependencies) is imported the first time it is asked for.
 """
 
 import os
@@ -13,7 +20,6 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.hand.trial import REASONS, Outcome, TrialConfig
-from simulators.grasping.planning import GraspPlanner
 from simulators.grasping.simulator import GraspSimulator, Scene, SimulatorConfig, check_grasps
 
 __all__ = [
@@ -28,3 +34,12 @@ __all__ = [
     "top_down_quaternion",
     "check_grasps",
 ]
+
+
+def __getattr__(name: str):
+    # The planner pulls in the network and the MAP: load it only when it is used.
+    if name == "GraspPlanner":
+        from simulators.grasping.planning import GraspPlanner
+
+        return GraspPlanner
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,7 +11,7 @@ Subcommands::
 Without ``--model``, ``evaluate`` and ``grasp`` use the shipped ensemble.
 
 This module only parses arguments; the stages are :mod:`simulators.grasping.data.generate`,
-:mod:`simulators.grasping.training`, :mod:`simulators.grasping.planning` and
+:mod:`simulators.grasping.model.training`, :mod:`simulators.grasping.planning` and
 :mod:`simulators.grasping.evaluate`, where the protocols are described.
 """
 
@@ -19,29 +19,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.depth_folder import tsdf_from_folder
-from simulators.grasping.evaluate import (
-    EVAL_METHODS,
-    RECOMPUTE_ON,
-    EvalConfig,
-    evaluate_planner,
-    format_results,
-    write_report,
-)
-from simulators.grasping.model_card import ship_model, write_model_card
-from simulators.grasping.network import GraspNetworkConfig
-from simulators.grasping.planning import METHODS, SCORES, GraspPlanner, PlanConfig, tsdf_context
+from simulators.grasping.evaluate import RECOMPUTE_ON, EvalConfig, evaluate_planner
+from simulators.grasping.model.card import ship_model, write_model_card
+from simulators.grasping.model.network import GraspNetworkConfig
+from simulators.grasping.model.scores import SCORES
+from simulators.grasping.model.training import TrainOptions, train_model
+from simulators.grasping.perception.folder import tsdf_from_folder
+from simulators.grasping.planning import METHODS, GraspPlanner, PlanConfig
+from simulators.grasping.results import EVAL_METHODS, format_results, write_report
 from simulators.grasping.simulator import GraspSimulator
-from simulators.grasping.training import TrainOptions, train_model
 from simulators.grasping.vis import plot_tsdf_slices, render_grasp
+from simulators.grasping.world.objects import object_set as check_object_set
 
 __all__ = ["main"]
 
@@ -119,6 +117,8 @@ def _planner(args) -> GraspPlanner:
 
 
 def _cmd_evaluate(args) -> None:
+    for name in args.object_set:  # every set is checked before the first is evaluated
+        check_object_set(name)
     planner = _planner(args)
     results = {}
     for object_set in args.object_set:
@@ -178,11 +178,13 @@ def _draw_grasp(volume, h: np.ndarray, path: Path, title: str) -> Path:
 
 
 def _cmd_grasp(args) -> None:
+    if args.depth is None:
+        check_object_set(args.object_set)
     planner = _planner(args)
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     if args.depth is not None:  # a real camera: depth images -> TSDF -> grasp, no simulator
         volume = tsdf_from_folder(args.depth, args.depth_unit, planner.network_config.resolution)
+        out.parent.mkdir(parents=True, exist_ok=True)
         planned = planner.plan_from_tsdf(volume, args.method, seed=args.seed)
         p = float(planner.success_probability(planned.h, tsdf_context(volume)))
         _draw_grasp(volume, planned.h, out, f"{args.method} grasp from {args.depth}")
@@ -190,6 +192,7 @@ def _cmd_grasp(args) -> None:
               f"qw, qx, qy, qz); log r = {planned.log_r:.3f}, predicted p(success) = {p:.2f}; "
               f"wrote {out}")  # fmt: skip
         return
+    out.parent.mkdir(parents=True, exist_ok=True)
     with GraspSimulator(args.object_set) as sim:
         scene = sim.sample_scene(args.seed)
         for attempt in range(args.recomputes + 1):  # recompute on a foreseeable failure
@@ -372,14 +375,32 @@ def _parser() -> argparse.ArgumentParser:
             help="torch threads (1 is fastest for these small networks on 2 cores)",
         )
         p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.add_argument(
+            "--debug", action="store_true", help="show the traceback of an error, not one line"
+        )
     return parser
 
 
+#: Errors of the user's making (a bad option, a missing or corrupt file): one line, no traceback.
+USER_ERRORS = (ValueError, OSError)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    """Entry point of ``sbi-grasp``."""
+    """Entry point of ``sbi-grasp``.
+
+    A user's error (:data:`USER_ERRORS`: a bad value, a missing, unreadable or corrupt file)
+    ends the command with one line naming the problem on stderr and exit status 2, as
+    argparse does for a bad option; ``--debug`` shows the traceback instead.
+    """
     args = _parser().parse_args(argv)
     torch.set_num_threads(max(1, args.threads))
-    args.run(args)
+    try:
+        args.run(args)
+    except USER_ERRORS as err:
+        if args.debug:
+            raise
+        print(f"sbi-grasp {args.command}: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

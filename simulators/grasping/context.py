@@ -16,8 +16,17 @@ import torch
 from torch import Tensor
 
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion
+from simulators.grasping.perception.tsdf import TSDFVolume
 
-__all__ = ["POSE_DIM", "grasp_manifold", "context_dim", "pack_context", "unpack_context"]
+__all__ = [
+    "POSE_DIM",
+    "grasp_manifold",
+    "context_dim",
+    "pack_context",
+    "unpack_context",
+    "scene_context",
+    "tsdf_context",
+]
 
 POSE_DIM = 4  # f(V) = (x, y, z, yaw)
 _BOX_DIM = 6  # bbox low (3), high (3)
@@ -75,3 +84,18 @@ def unpack_context(context: Tensor, resolution: int = 40) -> tuple[Tensor, Tenso
         )
     grid, pose, low, high = context.split([n**3, POSE_DIM, 3, 3], dim=-1)
     return grid.reshape(*context.shape[:-1], n, n, n), pose, low, high
+
+
+def scene_context(scene) -> Tensor:
+    """The packed context (N^3 + 10,) of a simulator ``Scene``."""
+    return pack_context(scene.tsdf, scene.object_pose, scene.bbox[0], scene.bbox[1])
+
+
+def tsdf_context(volume: TSDFVolume) -> Tensor:
+    """The packed context of a TSDF from elsewhere (its object box and pose read from it).
+
+    Raises:
+        ValueError: the TSDF shows no object.
+    """
+    low, high = volume.object_bbox()
+    return pack_context(volume.grid, volume.object_pose(), low, high)

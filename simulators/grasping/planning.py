@@ -1,5 +1,5 @@
 r"""Grasp planning on a trained ensemble: ``GraspPlanner`` (MAP, MLE, ranked and random prior
-draws) and the geometric baseline.
+draws).
 
 With :math:`\hat r` the ensemble's ratio and :math:`p(h \mid V)` the prior (paper, "Maximum a
 posteriori estimation" and "Simulated experiments"):
@@ -31,9 +31,7 @@ Predicted success probability: the head gives :math:`\ell_S = \log \hat r(S \mid
 outcomes, and with a base rate :math:`a \approx p(S{=}1)` (the training data's),
 :math:`p(S{=}1 \mid h, V) \approx a e^{\ell_1} / (a e^{\ell_1} + (1 - a) e^{\ell_0})`.
 
-The geometric baseline (:func:`geometric_grasp`): top-down at the centroid of the TSDF's object
-points, the fingers closing across the points' principal horizontal axis, the fingertips
-``depth`` below the top of the points.
+The geometric baseline is :func:`simulators.grasping.baselines.geometric_grasp`.
 """
 
 from __future__ import annotations
@@ -42,42 +40,33 @@ import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldPosterior, RatioEstimator
+from sbi_manifold.inference import ManifoldPosterior, RatioEstimator
 from sbi_manifold.inference.map import riemannian_map
-from sbi_manifold.rotations import quaternion_multiply, rotation_vector_to_quaternion
-from simulators.grasping.context import grasp_manifold, pack_context
-from simulators.grasping.feasible import NoFeasibleGraspError
-from simulators.grasping.hand.model import top_down_quaternion
-from simulators.grasping.network import GraspNetworkConfig, load_model
-from simulators.grasping.objective import DrawCache, PlanningPrior
+from simulators.grasping.context import grasp_manifold, scene_context, tsdf_context
+from simulators.grasping.model.files import load_model, model_base_rate, pretrained_model_path
+from simulators.grasping.model.network import GraspNetworkConfig
+from simulators.grasping.model.scores import SCORES, ScoredEnsemble
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, TSDFVolume
-from simulators.grasping.prior import ContextGraspPrior
+from simulators.grasping.prior.feasible import NoFeasibleGraspError
+from simulators.grasping.prior.paper import ContextGraspPrior
+from simulators.grasping.prior.planning import DrawCache, PlanningPrior
 
 __all__ = [
     "METHODS",
-    "SCORES",
     "MAX_FEASIBILITY_CHECKS",
     "PlanConfig",
     "PAPER_PROTOCOL",
     "PlannedGrasp",
     "GraspPlanner",
-    "ScoredEnsemble",
-    "scene_context",
-    "tsdf_context",
-    "geometric_grasp",
-    "pretrained_model_path",
 ]
 
 METHODS = ("map", "mle", "best_of_prior", "prior")
-SCORES = ("ensemble", "mean", "min")
 
 #: A check of the executing robot, ``h (7,) -> bool`` (e.g. the arm's reach), or None.
 Feasible = Callable[[np.ndarray], bool] | None
@@ -178,104 +167,6 @@ class PlannedGrasp(NamedTuple):
     log_r: float
 
 
-class ScoredEnsemble(RatioEstimator):
-    r"""An ensemble whose log ratio is the ``"mean"`` or ``"min"`` of its members' (or, for
-    ``"ensemble"``, the ensemble's own log-mean-exp); shapes as the ensemble's.
-
-    With ``smoothing = (sigma_x, sigma_r)`` the score is averaged over ``samples`` fixed
-    perturbations of the hand pose, :math:`\bar s(h) = \frac1n \sum_i s(x + \delta_i,
-    q \otimes \exp(\omega_i / 2))`, :math:`\delta_i \sim N(0, \sigma_x^2 I_3)`,
-    :math:`\omega_i \sim N(0, \sigma_r^2 I_3)` (axis-angle in the hand frame): the ascent then
-    seeks grasps whose predicted outcome survives the millimetre and degree errors that flip a
-    trial's outcome, instead of a narrow peak of the classifier.
-
-    Args:
-        ensemble: an :class:`EnsembleRatioEstimator` (a single network is used as it is).
-        score: one of :data:`SCORES`.
-        smoothing: ``(sigma_x (m), sigma_r (rad))``; ``(0, 0)`` for none.
-        samples: the number ``n`` of perturbations (seeded by ``seed``).
-    """
-
-    def __init__(
-        self,
-        ensemble: RatioEstimator,
-        score: str,
-        smoothing: tuple[float, float] = (0.0, 0.0),
-        samples: int = 8,
-        seed: int = 0,
-    ) -> None:
-        super().__init__(
-            ensemble.manifold, ensemble.x_shape, ensemble.context_shape, ensemble.embedding_dim
-        )
-        if score not in SCORES:
-            raise ValueError(f"score must be one of {SCORES}, got {score!r}")
-        self.ensemble, self.score = ensemble, score
-        self.offsets = None
-        if max(smoothing) > 0:
-            g = torch.Generator().manual_seed(seed)
-            shift = smoothing[0] * torch.randn(samples, 3, generator=g)
-            omega = smoothing[1] * torch.randn(samples, 3, generator=g)
-            self.offsets = (shift, rotation_vector_to_quaternion(omega))
-
-    def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
-        return self.ensemble.embed(x, context)
-
-    def log_ratio_from_embedding(self, theta: Tensor, embedding: Tensor) -> Tensor:
-        if self.offsets is None:
-            return self._score(theta, embedding)
-        shift, turn = (t.to(theta).reshape(-1, *([1] * (theta.dim() - 1)), t.shape[-1])
-                       for t in self.offsets)  # fmt: skip
-        x = theta[..., :3] + shift
-        q = quaternion_multiply(theta[..., 3:], turn)  # (n, *S, 4), broadcast
-        return self._score(torch.cat([x, q], dim=-1), embedding).mean(0)
-
-    def _score(self, theta: Tensor, embedding: Tensor) -> Tensor:
-        if self.score == "ensemble" or not isinstance(self.ensemble, EnsembleRatioEstimator):
-            return self.ensemble.log_ratio_from_embedding(theta, embedding)
-        members = self.ensemble.member_log_ratios_from_embedding(theta, embedding)
-        return members.mean(0) if self.score == "mean" else members.min(0).values
-
-
-def scene_context(scene) -> Tensor:
-    """The packed context (N^3 + 10,) of a simulator ``Scene``."""
-    return pack_context(scene.tsdf, scene.object_pose, scene.bbox[0], scene.bbox[1])
-
-
-def tsdf_context(volume: TSDFVolume) -> Tensor:
-    """The packed context of a TSDF from elsewhere (its object box and pose read from it).
-
-    Raises:
-        ValueError: the TSDF shows no object.
-    """
-    low, high = volume.object_bbox()
-    return pack_context(volume.grid, volume.object_pose(), low, high)
-
-
-def geometric_grasp(volume: TSDFVolume, depth: float = 0.03, clearance: float = 0.01) -> np.ndarray:
-    """The baseline a practitioner tries first: a top-down grasp at the object points' centroid.
-
-    The TCP (the open fingertips) goes to ``(c_x, c_y, max(z_top - depth, table + clearance))``
-    with ``c`` the centroid of the object points and ``z_top`` their highest z; the fingers
-    close along the horizontal direction perpendicular to the points' principal axis (yaw
-    ``gamma`` of ``object_pose``), i.e. ``q = top_down_quaternion(gamma + pi / 2)``.
-
-    Returns:
-        h (7,) float64.
-    """
-    points = volume.object_points()
-    if len(points) < 3:
-        raise ValueError("the TSDF holds no object: no geometric grasp")
-    pose = volume.object_pose()
-    z = max(float(points[:, 2].max()) - depth, volume.table_height + clearance)
-    q = top_down_quaternion(float(pose[3]) + math.pi / 2)
-    return np.array([float(pose[0]), float(pose[1]), z, *q], dtype=np.float64)
-
-
-def pretrained_model_path() -> Path:
-    """The folder of the shipped ensemble (package data ``simulators/grasping/models/grasp``)."""
-    return Path(str(resources.files("simulators.grasping") / "models" / "grasp"))
-
-
 class GraspPlanner:
     """Plans grasps from a trained ensemble.
 
@@ -283,7 +174,8 @@ class GraspPlanner:
         estimator: the trained ratio estimator (ensemble or network).
         network_config: its architecture (the prior's parameters and the TSDF resolution).
         config: the planning protocol.
-        base_rate: p(S = 1) of the training data, for :meth:`success_probability`.
+        base_rate: p(S = 1) of the training data, for :meth:`success_probability` (None: the
+            planner plans, and refuses to turn log ratios into probabilities).
 
     Example::
 
@@ -296,27 +188,27 @@ class GraspPlanner:
         estimator: RatioEstimator,
         network_config: GraspNetworkConfig,
         config: PlanConfig | None = None,
-        base_rate: float = 0.1,
+        base_rate: float | None = None,
     ) -> None:
         self.estimator = estimator.eval()
         self.network_config = network_config
         self.config = config or PlanConfig()
-        self.base_rate = float(base_rate)
+        self.base_rate = None if base_rate is None else float(base_rate)
         self.prior = ContextGraspPrior(network_config.prior, network_config.resolution)
         self._posteriors: dict[str, ManifoldPosterior] = {}
         self._cache = DrawCache()
 
     @classmethod
     def load(cls, folder: str | os.PathLike, config: PlanConfig | None = None) -> GraspPlanner:
-        """A planner on the model in ``folder`` (written by ``sbi-grasp train``); CPU."""
-        estimator, network_config = load_model(folder)
-        train = Path(folder) / "train.json"
-        base_rate = 0.1
-        if train.is_file():
-            import json
+        """A planner on the model in ``folder`` (written by ``sbi-grasp train``); CPU.
 
-            base_rate = json.loads(train.read_text()).get("data_success_rate", base_rate)
-        return cls(estimator, network_config, config, base_rate)
+        Raises:
+            FileNotFoundError, ValueError: a file of the model is missing, corrupt or edited
+                (:func:`~simulators.grasping.model.files.load_model`,
+                :func:`~simulators.grasping.model.files.model_base_rate`); the message names it.
+        """
+        estimator, network_config = load_model(folder)
+        return cls(estimator, network_config, config, model_base_rate(folder))
 
     @classmethod
     def pretrained(cls, config: PlanConfig | None = None) -> GraspPlanner:
@@ -497,7 +389,16 @@ class GraspPlanner:
             return self.posterior("ensemble").log_ratio(h, outcomes, context)
 
     def success_probability(self, h, context: Tensor) -> Tensor:
-        """Predicted p(S = 1 | h, V) for grasps h (*, 7) (see the module docstring)."""
+        """Predicted p(S = 1 | h, V) for grasps h (*, 7) (see the module docstring).
+
+        Raises:
+            ValueError: the planner was made without the base rate of its training data.
+        """
         a = self.base_rate
+        if a is None:
+            raise ValueError(
+                "this planner has no base rate p(S = 1) of its training data, so its log "
+                "ratios give no probability: pass base_rate= (GraspPlanner.load reads it)"
+            )
         l1, l0 = self.log_ratio(h, context, 1), self.log_ratio(h, context, 0)
         return torch.sigmoid(l1 - l0 + math.log(a / (1 - a)))

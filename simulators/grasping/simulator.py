@@ -37,7 +37,7 @@ from simulators.grasping.hand.trial import GraspTrial, Outcome, TrialConfig
 from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
 from simulators.grasping.perception.tsdf import NoObjectError, TSDFVolume, tsdf_from_depth
-from simulators.grasping.prior import PriorConfig, scene_prior
+from simulators.grasping.prior.paper import PriorConfig, scene_prior
 from simulators.grasping.robot.cell import ArmCell
 from simulators.grasping.world.objects import ObjectSet
 from simulators.grasping.world.objects import object_set as get_object_set

@@ -36,9 +36,9 @@ import numpy as np
 import torch
 
 from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
-from simulators.grasping.feasible import NoFeasibleGraspError
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.perception.tsdf import NoObjectError
+from simulators.grasping.prior.feasible import NoFeasibleGraspError
 from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.world.objects import object_set
 

@@ -145,6 +145,26 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
             tmp.unlink()
 
 
+def read_json(path: str | os.PathLike) -> dict:
+    """The JSON object in the file ``path``.
+
+    Raises:
+        FileNotFoundError: there is no such file.
+        ValueError: the file is not JSON, or holds something other than an object; the message
+            names the file and where it breaks.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(path)!r} does not exist")
+    try:
+        value = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{str(path)!r} is not valid JSON ({err})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{str(path)!r} holds a JSON {type(value).__name__}, not an object")
+    return value
+
+
 def write_json_atomic(path: Path, payload: dict) -> None:
     """Write ``payload`` as indented JSON, atomically (:func:`write_bytes_atomic`)."""
     write_bytes_atomic(Path(path), json.dumps(payload, indent=2).encode())

@@ -51,14 +51,14 @@ from simulators.grasping.robot.collision import (
     CollisionConfig,
     VoxelObstacles,
 )
-from simulators.grasping.robot.kinematics import IKConfig, UR5Arm
-from simulators.grasping.robot.planner import (
-    PlannerConfig,
-    PlanResult,
+from simulators.grasping.robot.joint_paths import (
+    PathPlannerConfig,
+    PathResult,
     Trajectory,
     plan_path,
     time_parameterise,
 )
+from simulators.grasping.robot.kinematics import IKConfig, UR5Arm
 from simulators.grasping.robot.ur5 import UR5Config
 from simulators.grasping.robot.views import (
     ViewsConfig,
@@ -91,7 +91,7 @@ class ArmConfig:
     robot: UR5Config = field(default_factory=UR5Config)
     ik: IKConfig = field(default_factory=IKConfig)
     collision: CollisionConfig = field(default_factory=CollisionConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    planner: PathPlannerConfig = field(default_factory=PathPlannerConfig)
     approach_steps: int = 10
     lift_steps: int = 5
     max_joint_step: float = 0.35
@@ -139,7 +139,7 @@ class ArmReport:
 
     reason: str
     reach: Reach | None = None
-    plan: PlanResult | None = None
+    plan: PathResult | None = None
     trajectory: Trajectory | None = None
     tracking_error: float = float("nan")
     execute_seconds: float = 0.0
@@ -281,7 +281,7 @@ class ArmCell:
         q_h = self.arm.ik_near(x, q, q_pregrasp)
         return bool(self.checker.arm_table_clearance(q_h) >= 0.0)
 
-    def plan(self, reach: Reach, h) -> PlanResult:
+    def plan(self, reach: Reach, h) -> PathResult:
         """A path home -> pre-grasp against the table and V (module docstring, step 2)."""
         return plan_path(
             self.checker,

@@ -24,9 +24,9 @@ import pybullet as pb
 
 from simulators.grasping.hand.model import xyzw_to_wxyz
 from simulators.grasping.hand.trial import Outcome
-from simulators.grasping.robot.planner import time_parameterise
+from simulators.grasping.robot.joint_paths import time_parameterise
 from simulators.grasping.simulator import GraspSimulator, Scene, check_grasps
-from simulators.grasping.vis.grasp import render_rgb
+from simulators.grasping.vis.render import render_rgb
 
 __all__ = ["arm_frames", "render_arm_strip", "render_arm_gif", "render_camera_trajectory", "main"]
 

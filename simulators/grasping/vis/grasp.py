@@ -18,41 +18,14 @@ from __future__ import annotations
 import os
 
 import numpy as np
-import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.trial import Outcome
 from simulators.grasping.simulator import GraspSimulator, Scene, check_grasps
+from simulators.grasping.vis.arm import render_arm_strip
+from simulators.grasping.vis.render import render_rgb
 
-__all__ = ["render_rgb", "render_grasp", "main"]
-
-
-def render_rgb(
-    client: int, eye, target, width: int = 640, height: int = 480, fov: float = 45.0
-) -> np.ndarray:
-    """RGB image (H, W, 3) uint8 of a pybullet client, camera at ``eye`` looking at ``target``.
-
-    Args:
-        client: pybullet client id.
-        eye, target: camera position and the point it looks at, (3,) in S, metres.
-        width, height: image size in pixels.
-        fov: vertical field of view in degrees.
-    """
-    view = pb.computeViewMatrix(
-        list(map(float, eye)), list(map(float, target)), [0, 0, 1], physicsClientId=client
-    )
-    proj = pb.computeProjectionMatrixFOV(fov, width / height, 0.02, 5.0, physicsClientId=client)
-    _, _, rgba, _, _ = pb.getCameraImage(
-        width,
-        height,
-        view,
-        proj,
-        renderer=pb.ER_TINY_RENDERER,
-        shadow=0,
-        lightDirection=[1.0, -0.5, 2.0],
-        physicsClientId=client,
-    )
-    return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
+__all__ = ["render_grasp", "main"]
 
 
 def _view_directions(q: np.ndarray) -> list[np.ndarray]:
@@ -100,8 +73,6 @@ def render_grasp(
     if arr.shape[0] != 1:
         raise ValueError(f"render_grasp takes one grasp of shape (7,), got {arr.shape[0]}")
     if getattr(sim, "cell", None) is not None:  # the arm executes it: the whole cell, in frames
-        from simulators.grasping.vis.arm import render_arm_strip
-
         return render_arm_strip(sim, scene, arr[0], path)
     world = sim.world(scene.latent)
     target = np.asarray(world.object_pose()[0], dtype=float) + np.array([0.0, 0.0, 0.03])

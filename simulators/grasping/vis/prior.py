@@ -8,7 +8,7 @@ import numpy as np
 
 from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.model import APPROACH_AXIS
-from simulators.grasping.prior import prior_modes
+from simulators.grasping.prior.paper import prior_modes
 
 __all__ = ["plot_prior_modes"]
 

@@ -31,6 +31,7 @@ import numpy as np
 import pybullet as pb
 from scipy.spatial import ConvexHull, QhullError
 
+from simulators.grasping.hand.sizes import TRAINED_OBJECT_SIZES, ObjectSizes
 from simulators.grasping.world import meshes
 from simulators.grasping.world.meshes import (
     hull_mesh,
@@ -162,14 +163,14 @@ def make_spec(
     )
 
 
-def fit_to_hand(
-    vertices: np.ndarray, longest: tuple[float, float] = (0.03, 0.12), shortest_max: float = 0.09
-) -> float:
+def fit_to_hand(vertices: np.ndarray, sizes: ObjectSizes = TRAINED_OBJECT_SIZES) -> float:
     """Uniform scale factor that brings a mesh to the hand's range of sizes.
 
-    The factor is 1 when the longest side of the bounding box lies in ``longest`` and the shortest
-    side is at most ``shortest_max`` (metres); otherwise it is the smallest change that does.
+    The factor is 1 when the longest side of the bounding box lies in ``sizes.longest`` and the
+    shortest side is at most ``sizes.shortest_max`` (metres); otherwise it is the smallest
+    change that does.
     """
+    longest, shortest_max = sizes.longest, sizes.shortest_max
     ext = vertices.max(axis=0) - vertices.min(axis=0)
     scale = 1.0
     if ext.max() > longest[1]:

@@ -19,13 +19,21 @@ Object sets (:func:`object_set`):
   is read and built at once, and a broken or unreadable file, a mesh with NaN vertices or a URDF
   whose mesh is missing raises :class:`ObjectFileError` naming the file.
 
-**Sizes of a user's objects** (an explicit choice): an object of a folder whose size after
-``scale`` lies outside the hand's range (:func:`fit_to_hand`: longest side 3 to 12 cm, shortest
-side at most 9 cm) is *refused* with an :class:`ObjectFileError` that names the file, its size and
-the scale that would fit, unless the set is opened with ``fit=True``, which fits it the way the
-third-party sets are fitted. A wrong unit (a mesh in millimetres read as metres) is the common
-cause of a size 1000 times off, and silently shrinking such a mesh would hide it; the
-third-party sets, whose units are known to be arbitrary, are always fitted.
+**Sizes of a user's objects** (an explicit choice): an object of a folder is loaded at its size
+after ``scale`` unless no grasp can hold it, which raises an :class:`ObjectFileError` naming the
+file, its size and why:
+
+- its shortest side exceeds the open hand's width
+  (:func:`~simulators.grasping.hand.sizes.open_width`, 16.9 cm for the Robotiq 3F): it fits
+  between the fingers in no orientation;
+- its longest side is over 1 m or under 5 mm: the size of a wrong unit (a mesh in millimetres
+  read as metres is 1000 times too large), refused with the scale that reads it right.
+
+An object the hand can hold but outside the sizes the procedural sets are fitted to (and so a
+model trained on them has seen, :data:`~simulators.grasping.hand.sizes.TRAINED_OBJECT_SIZES`:
+longest side 3 to 12 cm, shortest at most 9 cm) is loaded as it is, with one warning per set
+that names those objects and that range. ``fit=True`` instead scales every object into the
+range, the way the third-party sets, whose units are known to be arbitrary, always are.
 
 Every object rests on a statically stable face (``bodies.make_spec``).
 Third-party objects are scaled uniformly to fit the hand when they do not (see :func:`fit_to_hand`).
@@ -35,11 +43,13 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from simulators.grasping.hand.sizes import TRAINED_OBJECT_SIZES, open_width
 from simulators.grasping.world import meshes
 from simulators.grasping.world.bodies import (
     ObjectSpec,
@@ -269,6 +279,17 @@ def _folder_set(folder: Path, size: int | None, scale: float, fit: bool) -> Obje
     name = f"folder:{folder}"
     files = folder_files(folder)[: size or None]
     specs = [_folder_object(name, folder, f, scale, fit) for f in files]
+    outside = [
+        s.name.rsplit("/", 1)[-1] for s in specs if not TRAINED_OBJECT_SIZES.contains(s.extents)
+    ]
+    if outside:
+        warnings.warn(
+            f"{len(outside)} of the {len(specs)} objects of {folder} lie outside the sizes the "
+            f"shipped model was trained on ({TRAINED_OBJECT_SIZES.describe()}): "
+            f"{', '.join(outside[:8])}{' ...' if len(outside) > 8 else ''}; they are loaded at "
+            "their size (fit=True scales them into that range)",
+            stacklevel=3,
+        )
     return ObjectSet(name, len(specs), specs.__getitem__)
 
 
@@ -279,13 +300,34 @@ def _folder_object(name: str, folder: Path, path: Path, scale: float, fit: bool)
         spec = make_spec(f"{name}/{label}", vertices, faces, str(path), parts, fit=fit)
     except (OSError, ValueError, IndexError, UnicodeDecodeError) as err:
         raise ObjectFileError(path, f"{type(err).__name__}: {err}") from err
-    factor = fit_to_hand(spec.vertices)
-    if not np.isclose(factor, 1.0, rtol=1e-6):
+    problem = _unholdable(spec.extents, scale)
+    if problem:
         size_cm = " x ".join(f"{x:.4g}" for x in np.sort(spec.extents)[::-1] * 100)
-        raise ObjectFileError(
-            path,
-            f"its size {size_cm} cm (after scale {scale:g}) is outside the hand's range "
-            f"(longest side 3 to 12 cm, shortest at most 9 cm); open the folder with "
-            f"scale={scale * factor:.4g} or fit=True",
-        )
+        raise ObjectFileError(path, f"its size {size_cm} cm (after scale {scale:g}) {problem}")
     return spec
+
+
+#: Longest sides (m) that only a wrong unit gives: no grasp holds them, whatever the hand.
+UNIT_SIZES = (0.005, 1.0)
+
+
+def _unholdable(extents: np.ndarray, scale: float) -> str | None:
+    """Why no grasp can hold an object of sides ``extents`` (m), or None (module docstring)."""
+    longest, shortest = float(np.max(extents)), float(np.min(extents))
+    if longest > UNIT_SIZES[1]:
+        return (
+            "says millimetres read as metres (a longest side over 1 m); open the folder "
+            f"with scale={scale * 0.001:g}"
+        )
+    if longest < UNIT_SIZES[0]:
+        return (
+            "is under 5 mm: too small for any grasp, or metres read as millimetres; "
+            f"open the folder with scale={scale * 1000:g}"
+        )
+    width = open_width()
+    if shortest > width:
+        return (
+            f"is wider than the open hand in every direction (shortest side {100 * shortest:.3g} "
+            f"cm, the fingers open to {100 * width:.3g} cm): no grasp can hold it"
+        )
+    return None

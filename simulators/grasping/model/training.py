@@ -15,7 +15,7 @@ outcome :math:`S_{jl}` is independent of :math:`h_{jk}` given :math:`V_j`, and
 :math:`(S_{jl}, h_{jk})` is a draw of :math:`p(S \mid V_j)\, p(h \mid V_j)`: exactly the
 negatives of the conditional prior, without sampling it. Shuffling the outcomes rather than
 the grasps gives the same pairs and lets the positives and the negatives share each grasp's
-features (the hand view of :mod:`simulators.grasping.hand_view` is read once per grasp).
+features (the hand view of :mod:`simulators.grasping.model.hand_view` is read once per grasp).
 (Drawing fresh :math:`h' \sim p(h \mid V_j)` is equivalent in distribution; for the prior
 truncated to the grasps V does not rule out it needs rejection sampling with clearance tests,
 measured at about 0.25 s per scene of 64 draws, a hundred times the CNN's step.)
@@ -31,8 +31,8 @@ choices are measured alike.
 Speed (``benchmarks/train_throughput.py``): the volumes are kept in one contiguous float32 (or
 float16) tensor, batches are gathered by indexing it, and the only augmentation is one random
 quarter turn per scene per epoch, applied to the batch with a few tensor operations instead of
-storing four copies of every volume (:mod:`simulators.grasping.batches`). The head's first
-layer runs once per scene (:class:`~simulators.grasping.network.GraspRatioNetwork`). The hand
+storing four copies of every volume (:mod:`simulators.grasping.model.batches`). The head's first
+layer runs once per scene (:class:`~simulators.grasping.model.network.GraspRatioNetwork`). The hand
 view of every grasp is read once before the first epoch: neither h nor V needs a gradient in
 training, and a quarter turn of the scene leaves the view (read in the grasp's frame) as it is.
 
@@ -45,202 +45,33 @@ Weights are saved on the CPU whatever the training device.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
 import platform
 import time
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 from torch import Tensor, nn
 
 from sbi_manifold.inference import BNRELoss, EnsembleRatioEstimator, NRELoss
-from sbi_manifold.rotations import quaternion_multiply, rotation_vector_to_quaternion
-from simulators.grasping.batches import SceneTensors, scene_negatives, training_batch
 from simulators.grasping.data.dataset import GraspDataset
-from simulators.grasping.data.shards import write_json_atomic
-from simulators.grasping.network import (
-    GraspNetworkConfig,
-    GraspRatioNetwork,
-    load_model,
-    save_model,
+from simulators.grasping.data.shards import read_json, write_json_atomic
+from simulators.grasping.model.batches import SceneTensors, scene_negatives
+from simulators.grasping.model.files import load_model, save_model
+from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.options import TrainOptions
+from simulators.grasping.model.steps import (
+    batch_loss,
+    prefetched_batches,
+    validation_loss,
+    with_views,
 )
 
-__all__ = [
-    "TrainOptions",
-    "train_member",
-    "train_model",
-    "expected_negatives",
-    "prepare_batch",
-    "batch_loss",
-    "with_views",
-    "validation_loss",
-]
-
-
-@dataclass(frozen=True)
-class TrainOptions:
-    """Training of the ensemble.
-
-    Args:
-        ensemble: members (4 in the paper); member i uses seed ``seed + i``.
-        epochs: epochs per member at most (the step size is cosine-annealed over them).
-        scenes_per_batch: U, whole scenes per gradient step (U x M positives).
-        learning_rate: Adam's initial step size; annealed to 1% of it.
-        weight_decay: Adam's L2 penalty.
-        stop_after_epochs: early stopping patience on the validation loss (best weights kept).
-        validation_fraction: share of the scenes held out (split by the member's seed).
-        loss: ``"nre"`` or ``"bnre"``.
-        rotate: one random quarter turn about the vertical per scene and epoch.
-        position_noise, orientation_noise: standard deviations (m, rad) of Gaussian noise added
-            to every grasp (positive and negative) at every step: a smoothing of
-            p(S | h, V) over neighbouring hand configurations (0: off).
-        negatives: ``"sampled"`` (the outcome of one other trial of the scene per grasp and
-            step) or ``"expected"`` (both outcomes, weighted by their frequencies among the
-            scene's other trials; module docstring).
-        volume_dtype: ``"float32"`` or ``"float16"`` storage of the volumes in memory.
-        clip_max_norm: gradient-norm clipping (None: off).
-        seed: base seed.
-    """
-
-    ensemble: int = 4
-    epochs: int = 30
-    scenes_per_batch: int = 32
-    learning_rate: float = 1e-3
-    weight_decay: float = 0.0
-    stop_after_epochs: int = 8
-    validation_fraction: float = 0.1
-    loss: str = "nre"
-    rotate: bool = True
-    position_noise: float = 0.0
-    orientation_noise: float = 0.0
-    negatives: str = "sampled"
-    volume_dtype: str = "float32"
-    clip_max_norm: float | None = 5.0
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("ensemble", "epochs", "scenes_per_batch", "stop_after_epochs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.loss not in ("nre", "bnre"):
-            raise ValueError(f"loss must be 'nre' or 'bnre', got {self.loss!r}")
-        if self.negatives not in ("sampled", "expected"):
-            raise ValueError(f"negatives must be 'sampled' or 'expected', got {self.negatives!r}")
-        if self.volume_dtype not in ("float32", "float16"):
-            raise ValueError(f"volume_dtype must be float32 or float16, got {self.volume_dtype!r}")
-        if not 0.0 < self.validation_fraction < 1.0:
-            raise ValueError(
-                f"validation_fraction must be in (0, 1), got {self.validation_fraction}"
-            )
-        if self.position_noise < 0 or self.orientation_noise < 0:
-            raise ValueError("position_noise and orientation_noise must be >= 0")
-
-
-def _perturb(h: Tensor, options: TrainOptions) -> Tensor:
-    """h with Gaussian position noise and a random rotation of angle ~ N(0, sigma) applied."""
-    if options.position_noise == 0 and options.orientation_noise == 0:
-        return h
-    pos = h[..., :3] + options.position_noise * torch.randn_like(h[..., :3])
-    dq = rotation_vector_to_quaternion(options.orientation_noise * torch.randn_like(h[..., :3]))
-    q = quaternion_multiply(dq, h[..., 3:])
-    return torch.cat([pos, q / q.norm(dim=-1, keepdim=True)], dim=-1)
-
-
-def batch_loss(
-    net,
-    loss_fn,
-    batch: SceneTensors,
-    contexts: Tensor,
-    negatives: Tensor,
-    device,
-    weights: Tensor | None = None,
-) -> Tensor:
-    """Loss of the ``U x M`` positives of ``batch`` (packed ``contexts (U, C)``) against the
-    negative outcomes ``negatives (K, U, M, 1)``, weighted by ``weights (K, U, M)`` if given
-    (module docstring)."""
-    contexts = contexts.to(device, non_blocking=True)
-    outcome = torch.cat([batch.success[None, ..., None], negatives]).to(device)  # (1 + K, U, M, 1)
-    emb = net.embed(outcome, contexts[:, None])  # (1 + K, U, M, E): the CNN runs once per scene
-    grasps = batch.grasps.to(device)
-    if batch.views is None:  # (any RatioEstimator, an ensemble too)
-        log_r = net.log_ratio_from_embedding(grasps, emb)  # (1 + K, U, M)
-    else:
-        log_r = net.log_ratio_from_embedding(grasps, emb, views=batch.views.to(device))
-    k = len(negatives)
-    if weights is not None:
-        weights = weights.to(device).reshape(k, -1)
-    return loss_fn(log_r[0].reshape(-1), log_r[1:].reshape(k, -1), weights)
-
-
-def expected_negatives(success: Tensor) -> tuple[Tensor, Tensor]:
-    """Both outcomes as negatives ``(2, U, M, 1)`` (0, then 1) and their weights ``(2, U, M)``,
-    the outcomes' frequencies among each grasp's ``M - 1`` other trials of its scene (``success
-    (U, M)``, 0/1)."""
-    u, m = success.shape
-    if m < 2:
-        raise ValueError(f"expected negatives need at least 2 grasps per scene, got {m}")
-    w1 = (success.sum(1, keepdim=True) - success) / (m - 1)
-    outcomes = torch.stack([torch.zeros(u, m, 1), torch.ones(u, m, 1)])
-    return outcomes, torch.stack([1.0 - w1, w1])
-
-
-def prepare_batch(scenes: SceneTensors, index: Tensor, turns: Tensor | None, options: TrainOptions):
-    """One training batch of the scenes ``index`` turned by ``turns`` quarter turns:
-    ``(batch, contexts (U, C), negatives (K, U, M, 1), weights (K, U, M) or None)``, the
-    grasps perturbed by the options' noise and the negatives drawn (or expected) as
-    ``options.negatives`` says."""
-    batch, contexts = training_batch(scenes, index, turns)
-    weights = None
-    if options.negatives == "expected":
-        negatives, weights = expected_negatives(batch.success)
-    else:
-        negatives = scene_negatives(batch.success[..., None])
-    batch.grasps = _perturb(batch.grasps, options)
-    return batch, contexts, negatives, weights
-
-
-def _prefetched(scenes: SceneTensors, order: Tensor, turns: Tensor | None, options):
-    """The epoch's batches, each prepared in a worker thread while the previous one trains (the
-    gathering, turning and packing took 9 ms of a 140 ms step on one core). The batches use
-    torch's random stream in their order and the training step does not use it, so the
-    result is that of preparing them in line."""
-    size = options.scenes_per_batch
-    starts = list(range(0, len(order), size))
-
-    def prepare(b: int):
-        batch_turns = None if turns is None else turns[b : b + size]
-        return prepare_batch(scenes, order[b : b + size], batch_turns, options)
-
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        future = pool.submit(prepare, starts[0])
-        for i in range(len(starts)):
-            batch = future.result()
-            if i + 1 < len(starts):
-                future = pool.submit(prepare, starts[i + 1])
-            yield batch
-
-
-def with_views(scenes: SceneTensors, net, options: TrainOptions, device, chunk=32):
-    """``scenes`` with the hand view of every grasp read once (``SceneTensors.views``), where
-    the network has a hand view and the grasps are not perturbed (noise moves the grasps at
-    every step, so their views are read then)."""
-    if not getattr(net.config, "hand_view", None) or scenes.views is not None:
-        return scenes
-    if options.position_noise or options.orientation_noise:
-        return scenes
-    parts = []
-    with torch.no_grad():
-        for b in range(0, len(scenes), chunk):
-            idx = torch.arange(b, min(b + chunk, len(scenes)))
-            grids, grasps = scenes.grid[idx].to(device), scenes.grasps[idx].to(device)
-            parts.append(net.views(grids, grasps).cpu())
-    return dataclasses.replace(scenes, views=torch.cat(parts))
+__all__ = ["TrainOptions", "train_member", "train_model"]
 
 
 def _split(num_scenes: int, fraction: float, seed: int) -> tuple[Tensor, Tensor]:
@@ -250,20 +81,6 @@ def _split(num_scenes: int, fraction: float, seed: int) -> tuple[Tensor, Tensor]
     order = torch.randperm(num_scenes, generator=torch.Generator().manual_seed(seed))
     n_val = min(num_scenes - 1, max(1, round(fraction * num_scenes)))
     return order[n_val:].sort().values, order[:n_val].sort().values
-
-
-def validation_loss(net, loss_fn, val: SceneTensors, negatives: Tensor, device, chunk=32) -> float:
-    """Mean loss of ``net`` on the scenes ``val`` against fixed negative outcomes ``negatives
-    (K, U, M, 1)``, in chunks of ``chunk`` scenes weighted by their size (no gradient)."""
-    net.eval()
-    total = 0.0
-    with torch.no_grad():
-        for b in range(0, len(val), chunk):
-            idx = torch.arange(b, min(b + chunk, len(val)))
-            part = val.take(idx)
-            loss = batch_loss(net, loss_fn, part, part.contexts(), negatives[:, idx], device)
-            total += float(loss) * len(idx)
-    return total / len(val)
 
 
 def _save_checkpoint(path: Path, state: dict) -> None:
@@ -357,7 +174,9 @@ def train_member(
             order = train_idx[torch.randperm(len(train_idx))]
             turns = torch.randint(0, 4, (len(order),)) if options.rotate else None
             epoch_loss = 0.0
-            for batch, contexts, negatives, weights in _prefetched(scenes, order, turns, options):
+            for batch, contexts, negatives, weights in prefetched_batches(
+                scenes, order, turns, options
+            ):
                 loss = batch_loss(net, loss_fn, batch, contexts, negatives, device, weights)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -426,7 +245,7 @@ def train_model(
 
     Member ``i`` trains with seed ``options.seed + i`` (:func:`train_member`, checkpoints in
     ``out/member-i``) and is saved to ``out/member-i`` when done; the ensemble goes to ``out``
-    (``network.save_model``) with ``out/train.json`` (options, network, data, per-member
+    (``files.save_model``) with ``out/train.json`` (options, network, data, per-member
     history, hardware).
 
     Args:
@@ -449,9 +268,11 @@ def train_model(
     out = Path(out)
     dataset = GraspDataset(data, allow_incomplete=allow_incomplete, max_scenes=max_scenes)
     run = _run_record(options, config, dataset)
+    if members is not None and not set(members) <= set(range(options.ensemble)):
+        raise ValueError(f"members must lie in 0..{options.ensemble - 1}, got {list(members)}")
     meta = out / "train.json"
-    if meta.is_file():
-        previous = json.loads(meta.read_text())
+    if meta.is_file() and _holds_training(out):
+        previous = read_json(meta)
         if {k: previous.get(k) for k in run} != run:
             raise ValueError(
                 f"{str(out)!r} holds a model trained with other options, network or "
@@ -464,8 +285,6 @@ def train_model(
         f"({int(dataset.success.sum())} successes, {dataset.success.mean():.1%}) on {device}"
     )
     scenes = SceneTensors.from_dataset(dataset, options.volume_dtype)
-    if members is not None and not set(members) <= set(range(options.ensemble)):
-        raise ValueError(f"members must lie in 0..{options.ensemble - 1}, got {list(members)}")
     trained, histories, budget = [], [], epoch_budget
     for i in range(options.ensemble):
         if members is not None and i not in members:
@@ -498,10 +317,20 @@ def train_model(
         log(f"members {sorted(members)} done; run again without members to write the ensemble")
         return None
     ensemble = EnsembleRatioEstimator(trained).eval()
-    save_model(ensemble, config, out)
+    save_model(ensemble, config, out, base_rate=run["data_success_rate"])
     run.update(members=histories, hardware=_hardware(device))
     write_json_atomic(meta, run)
     return ensemble
+
+
+def _holds_training(out: Path) -> bool:
+    """Whether ``out`` holds trained weights or a checkpoint (a ``train.json`` alone, left by
+    a run that failed before its first epoch, holds nothing to protect)."""
+    if (out / "model.pt").is_file():
+        return True
+    return any(
+        (m / "checkpoint.pt").is_file() or (m / "model.pt").is_file() for m in out.glob("member-*")
+    )
 
 
 def _checkpoint_epochs(folder: Path) -> int:

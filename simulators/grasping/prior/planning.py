@@ -18,7 +18,7 @@ from torch.distributions import Distribution
 
 from sbi_manifold.distributions import ProductDistribution
 from simulators.grasping.context import unpack_context
-from simulators.grasping.prior import ContextGraspPrior, grasp_prior
+from simulators.grasping.prior.paper import ContextGraspPrior, grasp_prior
 
 __all__ = ["PlanningPrior", "DrawCache"]
 

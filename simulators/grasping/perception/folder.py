@@ -109,7 +109,7 @@ def read_depth_folder(folder: str | os.PathLike, depth_unit: str = "m") -> dict:
     if not meta_file.is_file():
         raise FileNotFoundError(
             f"{str(folder)!r} has no {CAMERAS} (intrinsics, camera poses and image names; see "
-            "simulators/grasping/depth_folder.py for the format)"
+            "simulators/grasping/perception/folder.py for the format)"
         )
     try:
         meta = json.loads(meta_file.read_text())

@@ -34,9 +34,9 @@ from torch import Tensor
 
 from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
 from simulators.grasping.context import unpack_context
-from simulators.grasping.feasible import ClearanceConfig, FeasibleGraspPrior
 from simulators.grasping.hand.model import APPROACH_AXIS, HandGeometry, top_down_quaternion
 from simulators.grasping.perception.tsdf import TSDFVolume
+from simulators.grasping.prior.feasible import ClearanceConfig, FeasibleGraspPrior
 
 #: The priors by name: the default truncated to feasible grasps, and the paper's.
 PRIOR_KINDS = ("feasible", "paper")
@@ -86,7 +86,8 @@ class PriorConfig:
 
     Args:
         kind: ``"feasible"`` (default): the paper's prior truncated to the grasps that V does
-            not rule out (:mod:`simulators.grasping.feasible`); ``"paper"``: the paper's prior.
+            not rule out (:mod:`simulators.grasping.prior.feasible`); ``"paper"``: the
+            paper's prior.
         concentration: kappa of every power-spherical component (8 in the paper).
         padding: metres added on every side of the object's bounding box (0 in the paper).
         min_extent: smallest side of the position box (m); thinner boxes are widened about

@@ -13,8 +13,9 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from simulators.grasping.evaluate import format_results
-from simulators.grasping.network import GraspNetworkConfig
+from simulators.grasping.model.files import pretrained_model_path
+from simulators.grasping.model.network import GraspNetworkConfig
+from simulators.grasping.results import format_results
 
 __all__ = ["model_card", "write_model_card", "ship_model", "SHIPPED_FILES", "MAX_SHIPPED_BYTES"]
 
@@ -50,7 +51,7 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
     view = None if network is None else network.hand_view
     view_text = (
         f", and the TSDF read at {' x '.join(map(str, view))} points in the grasp frame "
-        "(`simulators.grasping.hand_view`)"
+        "(`simulators.grasping.model.hand_view`)"
         if view
         else ""
     )
@@ -132,8 +133,6 @@ def ship_model(model: str | os.PathLike, dest: str | os.PathLike | None = None) 
             :data:`MAX_SHIPPED_BYTES` in all.
     """
     import shutil
-
-    from simulators.grasping.planning import pretrained_model_path
 
     model = Path(model)
     dest = Path(dest) if dest is not None else pretrained_model_path()

@@ -48,24 +48,18 @@ contexts is :class:`simulators.grasping.prior.ContextGraspPrior`.
 from __future__ import annotations
 
 import itertools
-import json
-import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import torch
 from torch import Tensor, nn
 
 from sbi_manifold.inference import (
-    EnsembleRatioEstimator,
     RatioEstimator,
-    load_estimator,
-    save_estimator,
 )
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
-from simulators.grasping.hand_view import (
+from simulators.grasping.model.hand_view import (
     DEFAULT_LATTICE,
     lattice_map,
     lattice_points,
@@ -73,14 +67,12 @@ from simulators.grasping.hand_view import (
     read_unit,
 )
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN
-from simulators.grasping.prior import PriorConfig, position_box
+from simulators.grasping.prior.paper import PriorConfig, position_box
 
 __all__ = [
     "GraspNetworkConfig",
     "VoxelEncoder",
     "GraspRatioNetwork",
-    "save_model",
-    "load_model",
 ]
 
 #: Batches of scene volumes a network holds for the hand view of its embeddings.
@@ -99,7 +91,7 @@ class GraspNetworkConfig:
         hidden_features, num_hidden: the head's fully connected layers (2 x 256).
         quaternion_features: ``"outer"`` (10 sign-invariant numbers) or ``"raw"`` (q itself).
         hand_view: points per axis of the lattice in the grasp frame at which the head also
-            reads the TSDF (:mod:`simulators.grasping.hand_view`; its extent is that of
+            reads the TSDF (:mod:`simulators.grasping.model.hand_view`; its extent is that of
             ``DEFAULT_LATTICE``), or None for no hand view (a model saved without the field).
         outcome_input: whether S is also an input of the head's first layer (the module
             docstring); True for a model saved without the field.
@@ -390,50 +382,3 @@ def _shared_rows(embedding: Tensor, column: int, theta_batch: torch.Size) -> Ten
             ):
                 embedding = first
     return embedding
-
-
-def _template(config: GraspNetworkConfig, size: int | None) -> RatioEstimator:
-    """A bare network (``size`` None) or an ensemble of ``size`` members."""
-    if size is None:
-        return GraspRatioNetwork(config)
-    return EnsembleRatioEstimator([GraspRatioNetwork(config) for _ in range(size)])
-
-
-def save_model(
-    estimator: RatioEstimator, config: GraspNetworkConfig, path: str | os.PathLike
-) -> Path:
-    """Write a trained network or ensemble to the folder ``path``: ``model.pt`` (weights,
-    history) and ``model.json`` (architecture; ensemble size, null for a bare network); both
-    written atomically."""
-    root = Path(path)
-    root.mkdir(parents=True, exist_ok=True)
-    size = len(estimator) if isinstance(estimator, EnsembleRatioEstimator) else None
-    tmp = root / "model.pt.tmp"
-    save_estimator(estimator, tmp)
-    os.replace(tmp, root / "model.pt")
-    meta = {"config": config.to_dict(), "ensemble": size}
-    tmp_json = root / "model.json.tmp"
-    tmp_json.write_text(json.dumps(meta, indent=2))
-    os.replace(tmp_json, root / "model.json")
-    return root
-
-
-def load_model(path: str | os.PathLike) -> tuple[RatioEstimator, GraspNetworkConfig]:
-    """Read a folder written by :func:`save_model`; returns ``(estimator (eval), config)``.
-
-    Raises:
-        FileNotFoundError: ``model.json`` or ``model.pt`` is missing.
-        ValueError: the files are corrupt or do not match.
-    """
-    root = Path(path)
-    meta_file = root / "model.json"
-    if not meta_file.is_file():
-        raise FileNotFoundError(f"model folder {str(root)!r} has no model.json (train first)")
-    try:
-        meta = json.loads(meta_file.read_text())
-        config = GraspNetworkConfig.from_dict(meta["config"])
-        size = None if meta["ensemble"] is None else int(meta["ensemble"])
-    except (ValueError, KeyError, TypeError) as err:
-        raise ValueError(f"{str(meta_file)!r} is corrupt: {err}") from err
-    estimator = load_estimator(root / "model.pt", template=_template(config, size))
-    return estimator, config

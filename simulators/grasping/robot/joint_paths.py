@@ -6,7 +6,7 @@ q_a -> q_b is valid when the configurations on it, at most ``resolution`` apart 
 rad), all are; the edge is checked in one batched call. The planner is OMPL's RRT-Connect
 (Kuffner & LaValle 2000) through its nanobind bindings (``ompl`` 2.0), chosen over
 ``pybullet-planning``'s pure-Python RRT-Connect by ``benchmarks/arm_planning.py``; both
-backends are kept (``PlannerConfig.backend``). The straight segment q_0 -> q_g is tried first.
+backends are kept (``PathPlannerConfig.backend``). The straight segment q_0 -> q_g is tried first.
 
 The budget is a number of configuration checks (``max_checks``) rather than seconds, so that
 a plan is a function of (q_0, q_g, V, seed) alone: OMPL's generators are reseeded from the
@@ -37,11 +37,11 @@ import numpy as np
 
 from simulators.grasping.robot.collision import ArmCollisionChecker
 
-__all__ = ["PlannerConfig", "PlanResult", "plan_path", "time_parameterise", "Trajectory"]
+__all__ = ["PathPlannerConfig", "PathResult", "plan_path", "time_parameterise", "Trajectory"]
 
 
 @dataclass(frozen=True)
-class PlannerConfig:
+class PathPlannerConfig:
     """Path planning parameters.
 
     Args:
@@ -69,14 +69,15 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.backend not in ("ompl", "pybullet_planning"):
             raise ValueError(
-                f"PlannerConfig.backend must be 'ompl' or 'pybullet_planning', got {self.backend!r}"
+                "PathPlannerConfig.backend must be 'ompl' or 'pybullet_planning', got "
+                f"{self.backend!r}"
             )
         if not (self.resolution > 0 and self.max_checks > 0 and 0 < self.speed_scale <= 1):
-            raise ValueError("PlannerConfig: resolution, max_checks > 0, speed_scale in (0, 1]")
+            raise ValueError("PathPlannerConfig: resolution, max_checks > 0, speed_scale in (0, 1]")
 
 
 @dataclass(frozen=True)
-class PlanResult:
+class PathResult:
     """A planned path, or why there is none.
 
     Attributes:
@@ -107,7 +108,7 @@ class _Budget:
         return self.spent() > self.limit
 
 
-def _plan_ompl(checker, q0, q1, cfg: PlannerConfig, seed: int, budget: _Budget):
+def _plan_ompl(checker, q0, q1, cfg: PathPlannerConfig, seed: int, budget: _Budget):
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -152,7 +153,7 @@ def _plan_ompl(checker, q0, q1, cfg: PlannerConfig, seed: int, budget: _Budget):
     return np.array([values(s) for s in path.getStates()])
 
 
-def _plan_pybullet_planning(checker, q0, q1, cfg: PlannerConfig, seed: int, budget: _Budget):
+def _plan_pybullet_planning(checker, q0, q1, cfg: PathPlannerConfig, seed: int, budget: _Budget):
     import random
 
     from pybullet_planning.motion_planners.rrt_connect import rrt_connect
@@ -196,23 +197,23 @@ def plan_path(
     checker: ArmCollisionChecker,
     q_start,
     q_goal,
-    config: PlannerConfig | None = None,
+    config: PathPlannerConfig | None = None,
     seed: int = 0,
-) -> PlanResult:
+) -> PathResult:
     """A collision-free joint path from ``q_start`` (6,) to ``q_goal`` (6,) (module docstring).
 
     Returns:
-        ``PlanResult``; ``path`` (K, 6) starts at q_start and ends at q_goal, every edge valid
+        ``PathResult``; ``path`` (K, 6) starts at q_start and ends at q_goal, every edge valid
         at ``config.resolution``; None with the reason when the start or goal is in collision
         or the budget ran out.
     """
-    cfg = config or PlannerConfig()
+    cfg = config or PathPlannerConfig()
     t0 = time.perf_counter()
     budget = _Budget(checker, cfg.max_checks)
     q0, q1 = np.asarray(q_start, dtype=float), np.asarray(q_goal, dtype=float)
 
     def done(path, reason):
-        return PlanResult(path, reason, budget.spent(), time.perf_counter() - t0)
+        return PathResult(path, reason, budget.spent(), time.perf_counter() - t0)
 
     if not checker.valid(q0):
         return done(None, "invalid_start")
@@ -269,11 +270,11 @@ def _position(t: float, T: float, v: float, a: float, distance: float) -> tuple[
 
 
 def time_parameterise(
-    path: np.ndarray, velocity_limits, config: PlannerConfig | None = None
+    path: np.ndarray, velocity_limits, config: PathPlannerConfig | None = None
 ) -> Trajectory:
     """Sample the path (K, 6) in time within ``speed_scale`` x ``velocity_limits`` (6,)
     (module docstring); the arm stops at every waypoint."""
-    cfg = config or PlannerConfig()
+    cfg = config or PathPlannerConfig()
     path = np.asarray(path, dtype=float)
     vmax = cfg.speed_scale * np.asarray(velocity_limits, dtype=float)
     dt = 1.0 / cfg.control_rate
