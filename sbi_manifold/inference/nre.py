@@ -56,6 +56,7 @@ from sbi_manifold.inference.posterior import ManifoldPosterior
 from sbi_manifold.inference.training import Simulations, TrainConfig, TrainingHistory, fit
 from sbi_manifold.manifolds import Manifold
 from sbi_manifold.nn import RatioNetwork
+from sbi_manifold.simulator import Simulator, simulate_joint
 
 __all__ = ["NRELoss", "BNRELoss", "ManifoldNRE", "check_prior_on_manifold"]
 
@@ -79,8 +80,10 @@ class ManifoldNRE:
     Args:
         prior: a ``Distribution`` over points of shape ``(D,)``, or a conditional prior: a
             callable mapping contexts ``(B, *C)`` to a ``Distribution`` with batch shape ``(B,)``
-            and event shape ``(D,)``.
-        manifold: the parameter manifold (``manifold.D == D``).
+            and event shape ``(D,)``; or a simulator (:class:`sbi_manifold.simulator.Simulator`),
+            whose prior, manifold and embedding are then used, and whose draws
+            :meth:`simulate` appends.
+        manifold: the parameter manifold (``manifold.D == D``); a simulator's by default.
         estimator: ``None`` (a :class:`~sbi_manifold.nn.RatioNetwork` fitted on the data), a
             dict of keyword arguments for :meth:`RatioNetwork.from_data` (e.g.
             ``{"embedding_net": net, "hidden_features": 256}``), a builder
@@ -102,15 +105,28 @@ class ManifoldNRE:
         trainer = ManifoldNRE(prior, Sphere(2))
         estimator = trainer.append_simulations(theta, x).train()
         posterior = trainer.build_posterior()
+
+        trainer = ManifoldNRE(DirectionTask())  # a simulator: simulate, append, train
+        estimator = trainer.simulate(5000, seed=0).train()
     """
 
     def __init__(
         self,
-        prior: Prior,
-        manifold: Manifold,
+        prior: Prior | Simulator,
+        manifold: Manifold | None = None,
         estimator: Any = None,
         device: torch.device | str | None = None,
     ) -> None:
+        self.simulator: Simulator | None = None
+        if isinstance(prior, Simulator):
+            self.simulator = prior
+            manifold = prior.manifold if manifold is None else manifold
+            embedding = getattr(prior, "embedding_net", None)
+            if estimator is None and embedding is not None:
+                estimator = {"embedding_net": embedding}
+            prior = prior.prior
+        if manifold is None:
+            raise ValueError("manifold is required unless a simulator is given")
         self.conditional = _is_conditional(prior)
         if not isinstance(manifold, Manifold):
             raise ValueError(f"manifold must be a Manifold, got {type(manifold).__name__}.")
@@ -130,6 +146,29 @@ class ManifoldNRE:
         self.trained_estimator: RatioEstimator | None = None
 
     # ------------------------------------------------------------------ data
+    def simulate(
+        self, num_simulations: int, seed: int = 0, per_context: int = 1
+    ) -> ManifoldNRE:
+        r"""Draw ``num_simulations`` simulations of the joint from the simulator given at
+        construction and append them (:func:`sbi_manifold.simulator.simulate_joint`: with
+        contexts, ``per_context`` parameters per drawn context, stored once per context).
+
+        Returns:
+            ``self``, so calls chain: ``ManifoldNRE(task).simulate(5000).train()``.
+
+        Raises:
+            ValueError: the trainer was built from a prior, not a simulator.
+        """
+        if self.simulator is None:
+            raise ValueError(
+                "simulate needs a simulator: build ManifoldNRE(simulator), or pass your own "
+                "draws to append_simulations(theta, x)"
+            )
+        theta, x, context, index = simulate_joint(
+            self.simulator, num_simulations, seed=seed, per_context=per_context
+        )
+        return self.append_simulations(theta, x, context, index)
+
     def append_simulations(
         self,
         theta: Tensor,

@@ -26,6 +26,8 @@ __all__ = [
     "unpack_context",
     "scene_context",
     "tsdf_context",
+    "check_grasps",
+    "UNIT_TOLERANCE",
 ]
 
 POSE_DIM = 4  # f(V) = (x, y, z, yaw)
@@ -99,3 +101,46 @@ def tsdf_context(volume: TSDFVolume) -> Tensor:
     """
     low, high = volume.object_bbox()
     return pack_context(volume.grid, volume.object_pose(), low, high)
+
+
+#: A quaternion counts as unit when | |q| - 1 | is at most this.
+UNIT_TOLERANCE = 1e-4
+
+
+def check_grasps(h) -> np.ndarray:
+    """Validate grasps h = (x, y, z, qw, qx, qy, qz) and return them as a new float64 (N, 7)
+    array with unit quaternions; ``h`` itself is never modified.
+
+    The copy matters: normalising the caller's array in place would change its quaternion in
+    the last bits at every call (q / |q| is not idempotent in floating point), and the physics
+    of a grasp trial magnifies such a change into another outcome.
+
+    Args:
+        h: array-like or tensor, shape (7,) or (N, 7).
+
+    Raises:
+        ValueError: wrong shape, a NaN or infinite entry, or a quaternion whose norm differs
+            from 1 by more than ``UNIT_TOLERANCE``.
+    """
+    if isinstance(h, torch.Tensor):
+        h = h.detach().cpu().numpy()
+    arr = np.array(h, dtype=np.float64)  # a copy (see the docstring)
+    if arr.ndim == 1:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != 7:
+        raise ValueError(
+            f"h must have shape (7,) or (N, 7) (x, y, z, qw, qx, qy, qz), got {np.shape(h)}"
+        )
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise ValueError(f"h contains NaN or infinite values (rows {np.flatnonzero(bad)[:5]})")
+    norms = np.linalg.norm(arr[:, 3:], axis=1)
+    off = np.abs(norms - 1.0) > UNIT_TOLERANCE
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise ValueError(
+            f"the quaternion h[{i}, 3:7] = {arr[i, 3:].tolist()} is not unit norm "
+            f"(|q| = {norms[i]:.6f}); normalise it"
+        )
+    arr[:, 3:] /= norms[:, None]
+    return arr

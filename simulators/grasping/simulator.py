@@ -16,6 +16,18 @@ Usage::
     outcome = sim.simulate(h, scene)      # Outcome(success, reason)
     outcomes = sim.simulate_many(hs, scene)
 
+The library's simulator protocol (:class:`sbi_manifold.simulator.Simulator`), with the packed
+scene context c of :mod:`simulators.grasping.context` (V and what the prior reads from it)::
+
+    sim.manifold                          # R^3 x S^3, h as 7 numbers
+    contexts = sim.sample_contexts(8, seed=0)   # (8, N^3 + 10): 8 scenes
+    sim.prior(contexts)                   # p(h | V), batch_shape (8,)
+    x = sim.simulate_batch(h, contexts, index)  # (n, 1) float: S of each grasp
+
+so ``ManifoldNRE(sim).simulate(n, per_context=64).train()`` runs; a context must come from
+``sample_contexts`` of the same simulator (its scene, z included, is what a trial needs; a TSDF
+from elsewhere has none).
+
 One pybullet DIRECT client per simulator holds the hand and the current scene's table and
 object. Trials of one scene run in that world, reset between trials (``restoreState``), never
 rebuilt; asking for another scene's trial rebuilds the world from that scene's latent z, which
@@ -25,6 +37,7 @@ reproduces it exactly.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 from dataclasses import dataclass, field
 
@@ -32,21 +45,23 @@ import numpy as np
 import pybullet as pb
 import torch
 
+from sbi_manifold.manifolds import Product
+from simulators.grasping.context import check_grasps, grasp_manifold, pack_context
+from simulators.grasping.data.shards import scene_seed
 from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.trial import GraspTrial, Outcome, TrialConfig
 from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
-from simulators.grasping.perception.tsdf import NoObjectError, TSDFVolume, tsdf_from_depth
-from simulators.grasping.prior.paper import PriorConfig, scene_prior
+from simulators.grasping.perception.observation import Scene
+from simulators.grasping.perception.tsdf import NoObjectError, tsdf_from_depth
+from simulators.grasping.prior.feasible import NoFeasibleGraspError
+from simulators.grasping.prior.paper import ContextGraspPrior, PriorConfig, scene_prior
 from simulators.grasping.robot.cell import ArmCell
 from simulators.grasping.world.objects import ObjectSet
 from simulators.grasping.world.objects import object_set as get_object_set
 from simulators.grasping.world.scene import Latent, SceneConfig, World, sample_latent
 
 __all__ = ["SimulatorConfig", "Scene", "GraspSimulator", "check_grasps"]
-
-#: A quaternion counts as unit when | |q| - 1 | is at most this.
-UNIT_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -86,97 +101,8 @@ class SimulatorConfig:
             )
 
 
-@dataclass
-class Scene:
-    """One sampled scene: the latent variables z and what the cameras make of them.
-
-    Attributes:
-        seed: the seed it was drawn from.
-        latent: the latent variables z (``scene.Latent``).
-        tsdf: V, float32 (N, N, N), N = 40, indexed [x, y, z] over the workspace.
-        bbox: (low (3,), high (3,)) float64, the object voxels' bounding box in S (metres).
-        object_pose: f(V) = (x, y, z, yaw), float32 (4,), read from the TSDF.
-        depths: (V, H, W) float32 noisy depth images in metres.
-        extrinsics: (V, 4, 4) float64 world -> camera transforms (OpenCV convention).
-        intrinsics: the camera intrinsics.
-        volume: the 40^3 ``TSDFVolume`` (point cloud, object points).
-        fine_resolution: N of ``tsdf_fine``.
-
-    ``tsdf_fine`` (float32 (120, 120, 120), the same fusion on a finer grid, for collision
-    checks and pictures) is fused from the depth images on first access and cached: it costs
-    several times the 40^3 fusion and the network never needs it.
-    """
-
-    seed: int
-    latent: Latent
-    tsdf: np.ndarray
-    bbox: tuple[np.ndarray, np.ndarray]
-    object_pose: np.ndarray
-    depths: np.ndarray
-    extrinsics: np.ndarray
-    intrinsics: CameraIntrinsics
-    volume: TSDFVolume
-    fine_resolution: int = 120
-    _fine: TSDFVolume | None = field(default=None, repr=False)
-
-    @property
-    def fine_volume(self) -> TSDFVolume:
-        """The fine ``TSDFVolume`` (fused on first access)."""
-        if self._fine is None:
-            v = self.volume
-            self._fine = tsdf_from_depth(
-                self.depths,
-                self.intrinsics,
-                self.extrinsics,
-                size=v.size,
-                resolution=self.fine_resolution,
-                origin=tuple(v.origin),
-            )
-        return self._fine
-
-    @property
-    def tsdf_fine(self) -> np.ndarray:
-        """float32 (120, 120, 120) TSDF grid of the scene (see the class docstring)."""
-        return self.fine_volume.grid
-
-
-def check_grasps(h) -> np.ndarray:
-    """Validate grasps h = (x, y, z, qw, qx, qy, qz) and return them as a new float64 (N, 7)
-    array with unit quaternions; ``h`` itself is never modified.
-
-    The copy matters: normalising the caller's array in place would change its quaternion in
-    the last bits at every call (q / |q| is not idempotent in floating point), and the physics
-    of a grasp trial magnifies such a change into another outcome.
-
-    Args:
-        h: array-like or tensor, shape (7,) or (N, 7).
-
-    Raises:
-        ValueError: wrong shape, a NaN or infinite entry, or a quaternion whose norm differs
-            from 1 by more than ``UNIT_TOLERANCE``.
-    """
-    if isinstance(h, torch.Tensor):
-        h = h.detach().cpu().numpy()
-    arr = np.array(h, dtype=np.float64)  # a copy (see the docstring)
-    if arr.ndim == 1:
-        arr = arr[None]
-    if arr.ndim != 2 or arr.shape[1] != 7:
-        raise ValueError(
-            f"h must have shape (7,) or (N, 7) (x, y, z, qw, qx, qy, qz), got {np.shape(h)}"
-        )
-    bad = ~np.isfinite(arr).all(axis=1)
-    if bad.any():
-        raise ValueError(f"h contains NaN or infinite values (rows {np.flatnonzero(bad)[:5]})")
-    norms = np.linalg.norm(arr[:, 3:], axis=1)
-    off = np.abs(norms - 1.0) > UNIT_TOLERANCE
-    if off.any():
-        i = int(np.flatnonzero(off)[0])
-        raise ValueError(
-            f"the quaternion h[{i}, 3:7] = {arr[i, 3:].tolist()} is not unit norm "
-            f"(|q| = {norms[i]:.6f}); normalise it"
-        )
-    arr[:, 3:] /= norms[:, None]
-    return arr
+def _digest(context: torch.Tensor) -> bytes:
+    return hashlib.sha1(context.detach().float().cpu().numpy().tobytes()).digest()
 
 
 class GraspSimulator:
@@ -208,6 +134,8 @@ class GraspSimulator:
         self.client = pb.connect(pb.DIRECT)
         self._trial = GraspTrial(self.client, config=self.config.trial, geometry=self.config.hand)
         self._world: World | None = None
+        self._context_seeds: dict[bytes, int] = {}  # sample_contexts: context digest -> seed
+        self._last_scene: Scene | None = None
         self.arm = arm
         self._cell = (
             ArmCell(self.objects, self._trial, self.config.scene, self.config.hand)
@@ -296,10 +224,20 @@ class GraspSimulator:
             fine_resolution=cfg.fine_resolution,
         )
 
-    def prior(self, scene: Scene) -> torch.distributions.Distribution:
+    def prior(self, scene: Scene | torch.Tensor) -> torch.distributions.Distribution:
         """p(h | V), event_shape (7,): uniform over the scene's object bounding box x the
         20-mode orientation mixture, truncated to the grasps that V does not rule out
-        (``config.prior.kind == "feasible"``, the default) or not (``"paper"``)."""
+        (``config.prior.kind == "feasible"``, the default) or not (``"paper"``).
+
+        Args:
+            scene: a ``Scene``, or packed contexts ``(B, N^3 + 10)`` (batch_shape (B,)).
+        """
+        if isinstance(scene, torch.Tensor):
+            size = self.config.scene.workspace_size
+            prior = ContextGraspPrior(
+                self.config.prior, self.config.resolution, size, self.config.hand
+            )
+            return prior(scene)
         points = torch.as_tensor(scene.volume.object_points(), dtype=torch.float32)
         return scene_prior(
             scene.bbox[0], scene.bbox[1], points, self.config.prior, self.config.hand
@@ -326,6 +264,85 @@ class GraspSimulator:
             self._cell.set_scene(scene.latent, scene.fine_volume)
             return [self._cell.run(row, tau) for row in arr]
         return [self._trial.run(row[:3], row[3:], tau) for row in arr]
+
+    # ------------------------------------------------- the simulator protocol
+    @property
+    def manifold(self) -> Product:
+        """The grasp manifold R^3 x S^3 (h as 7 numbers)."""
+        return grasp_manifold()
+
+    #: The network of this problem is a whole ratio estimator
+    #: (:class:`~simulators.grasping.model.network.GraspRatioNetwork`), not an embedding.
+    embedding_net = None
+
+    def sample_contexts(self, num: int, seed: int | None = None) -> torch.Tensor:
+        """The packed contexts ``(num, N^3 + 10)`` of ``num`` scenes: scene seeds
+        ``scene_seed(seed, j)``, j = 0, 1, ..., skipping those whose TSDF shows no object or
+        leaves the hand no feasible grasp (as data generation does). Each scene is remembered
+        by its context for :meth:`simulate_batch`."""
+        if num < 1:
+            raise ValueError(f"num must be >= 1, got {num}")
+        contexts, j = [], 0
+        while len(contexts) < num:
+            seed_j = scene_seed(0 if seed is None else seed, j)
+            j += 1
+            try:
+                scene = self.sample_scene(seed_j)
+                with torch.random.fork_rng(devices=[]):
+                    torch.manual_seed(seed_j)
+                    self.prior(scene).sample((1,))
+            except (NoObjectError, NoFeasibleGraspError):
+                continue
+            context = pack_context(scene.tsdf, scene.object_pose, scene.bbox[0], scene.bbox[1])
+            self._context_seeds[_digest(context)] = seed_j
+            self._last_scene = scene
+            contexts.append(context)
+        return torch.stack(contexts)
+
+    def simulate_batch(
+        self,
+        theta,
+        context: torch.Tensor | None = None,
+        context_index: torch.Tensor | None = None,
+        seed: int | None = None,
+    ) -> torch.Tensor:
+        """The outcomes S ``(n, 1)`` float32 (1 = success) of the grasps ``theta (n, 7)``, row
+        ``i`` in the scene of ``context[context_index[i]]`` (or ``context[i]``). A trial is a
+        function of h and z alone, so ``seed`` changes nothing.
+
+        Raises:
+            ValueError: no context, or one that :meth:`sample_contexts` did not make here.
+        """
+        if context is None:
+            raise ValueError("a grasp trial needs its scene: pass contexts from sample_contexts")
+        grasps = check_grasps(theta)
+        index = (
+            torch.arange(len(grasps)) if context_index is None else torch.as_tensor(context_index)
+        )
+        if index.shape != (len(grasps),):
+            raise ValueError(
+                f"context_index must have shape ({len(grasps)},), got {tuple(index.shape)}"
+            )
+        success = np.zeros((len(grasps), 1), dtype=np.float32)
+        for u in torch.unique(index).tolist():
+            rows = (index == u).nonzero().flatten().numpy()
+            scene = self._scene_of(torch.as_tensor(context[u]))
+            success[rows, 0] = [o.success for o in self._run(grasps[rows], scene)]
+        return torch.from_numpy(success)
+
+    def _scene_of(self, context: torch.Tensor) -> Scene:
+        """The scene a context of :meth:`sample_contexts` was packed from (re-drawn from its
+        seed, which gives it back bit for bit, unless it is the last one drawn)."""
+        key = _digest(context)
+        if key not in self._context_seeds:
+            raise ValueError(
+                "this context was not made by sample_contexts of this simulator: a grasp trial "
+                "needs the scene's latent z, which a TSDF alone does not give"
+            )
+        seed = self._context_seeds[key]
+        if self._last_scene is None or self._last_scene.seed != seed:
+            self._last_scene = self.sample_scene(seed)
+        return self._last_scene
 
     @property
     def trial(self) -> GraspTrial:

@@ -1,12 +1,13 @@
 r"""The interface shared by the toy tasks with closed-form posteriors.
 
 A task is a prior :math:`p(\theta)` on a manifold, a simulator :math:`x \sim p(x \mid \theta)`
-and, because both are simple, the exact log-likelihood :math:`\log p(x \mid \theta)`
-(differentiable, in torch), hence the unnormalised log posterior
-:math:`\log p(x \mid \theta) + \log p(\theta)`, exact reference posterior samples and the
-posterior mode. The log-likelihood differs from the true log ratio
-:math:`\log p(x \mid \theta) - \log p(x)` by a constant in :math:`\theta`, so it can stand in for
-a perfectly trained ratio estimator when testing MAP, sampling and diagnostics.
+(the library's simulator protocol, :class:`sbi_manifold.simulator.Simulator`: ``manifold``,
+``prior``, ``sample_contexts``, ``simulate_batch``) and, because both are simple, the exact
+log-likelihood :math:`\log p(x \mid \theta)` (differentiable, in torch), hence the unnormalised
+log posterior :math:`\log p(x \mid \theta) + \log p(\theta)`, exact reference posterior samples
+and the posterior mode. The log-likelihood differs from the true log ratio :math:`\log p(x \mid
+\theta) - \log p(x)` by a constant in :math:`\theta`, so it can stand in for a perfectly trained
+ratio estimator when testing MAP, sampling and diagnostics.
 
 Simulators work in numpy float64 and hand out float32 tensors.
 """
@@ -96,6 +97,26 @@ class ToyTask(ABC):
         x = self._simulate(t.numpy(), as_rng(seed))
         out = torch.as_tensor(x, dtype=torch.float32)
         return out[0] if single else out
+
+    # ---- the simulator protocol (sbi_manifold.simulator.Simulator) --------------------------
+    #: No learned embedding of x: the observations are small vectors.
+    embedding_net = None
+
+    def sample_contexts(self, num: int, seed: int | None = None) -> None:
+        """None: a toy task has no context (its prior is p(theta))."""
+        return None
+
+    def simulate_batch(
+        self,
+        theta: Tensor,
+        context: Tensor | None = None,
+        context_index: Tensor | None = None,
+        seed: int | np.random.Generator | None = None,
+    ) -> Tensor:
+        """:meth:`simulator` on a batch ``theta (n, D)``; a toy task takes no context."""
+        if context is not None or context_index is not None:
+            raise ValueError(f"the {self.name} task has no context; pass context=None")
+        return self.simulator(theta, seed)
 
     def sample_joint(
         self, n: int, seed: int | np.random.Generator | None = None
