@@ -83,8 +83,7 @@ def simulate_joint(
     """
     if num_simulations < 1 or per_context < 1:
         raise ValueError(
-            f"num_simulations and per_context must be >= 1, got {num_simulations} and "
-            f"{per_context}"
+            f"num_simulations and per_context must be >= 1, got {num_simulations} and {per_context}"
         )
     if not isinstance(simulator, Simulator):
         raise ValueError(

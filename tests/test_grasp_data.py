@@ -1,5 +1,6 @@
 """Grasp datasets: seeded, sharded, atomic and resumable; loading by scene; runs that must fail."""
 
+import dataclasses
 import json
 import re
 
@@ -100,7 +101,8 @@ def test_shard_bytes_depend_on_the_data_alone(full):
         }
         for i in range(len(arrays["seeds"]))
     ]
-    data = data_module.encode_shard(scenes, list(arrays["skipped"]), 40, 6)
+    trial = data_module.read_shard_trial(root / "shard-00000.npz")
+    data = data_module.encode_shard(scenes, list(arrays["skipped"]), 40, 6, trial)
     assert data == (root / "shard-00000.npz").read_bytes()  # no timestamp, no process id
     empty = data_module.encode_shard([], [5, 6], 40, 6)
     path = root.parent / "empty.npz"
@@ -348,3 +350,73 @@ def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, fu
         GraspDataset(part, max_scenes=1, allow_incomplete=True)
     with pytest.raises(ValueError, match="max_scenes must lie in 1..3"):
         GraspDataset(root, max_scenes=4)
+
+
+def test_trial_version_names_the_physics_and_changes_with_it():
+    from dataclasses import replace
+
+    from simulators.grasping.hand.model import HandGeometry
+    from simulators.grasping.hand.protocol import TrialConfig
+    from simulators.grasping.hand.version import trial_version
+
+    base = trial_version()
+    assert base == trial_version(TrialConfig(), HandGeometry()) and base.startswith("robotiq_3f-")
+    for changed in (
+        trial_version(replace(TrialConfig(), time_step=1 / 480)),
+        trial_version(replace(TrialConfig(), solver_iterations=31)),
+        trial_version(replace(TrialConfig(), max_slip=0.01)),  # the success rule
+        trial_version(geometry=replace(HandGeometry(), finger_friction=0.9)),  # the hand
+    ):
+        assert changed != base
+
+
+def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):
+    import shutil
+
+    from simulators.grasping.data.shards import read_shard_trial
+    from simulators.grasping.hand.version import UNVERSIONED, trial_version
+    from simulators.grasping.model.training import TrainOptions, train_model
+
+    root, _ = full
+    assert GraspDataset(root).config.trial_version == trial_version()
+    assert all(read_shard_trial(p) == trial_version() for p in sorted(root.glob("shard-*.npz")))
+    # a shard labelled by another trial cannot join the dataset
+    mixed = tmp_path / "mixed"
+    shutil.copytree(root, mixed)
+    shard = data_module.read_shard(mixed / "shard-00001.npz")
+    scenes = [
+        {"seed": int(shard["seeds"][i]), "tsdf": shard["tsdf"][i], "pose": shard["pose"][i],
+         "bbox": shard["bbox"][i], "grasps": shard["grasps"][i], "success": shard["success"][i],
+         "reason": shard["reason"][i], "object": str(shard["objects"][i])}
+        for i in range(len(shard["seeds"]))
+    ]  # fmt: skip
+    data_module.write_shard(mixed / "shard-00001.npz", scenes, list(shard["skipped"]), 40, 6,
+                            trial="robotiq_3f-000000000000")  # fmt: skip
+    with pytest.raises(ValueError, match=r"shard-00001\.npz.*labelled by trial robotiq_3f-0000"):
+        GraspDataset(mixed)
+    # a whole dataset of another trial: read, but neither trained on nor extended by default
+    other = tmp_path / "other"
+    shutil.copytree(root, other)
+    meta = json.loads((other / "dataset.json").read_text())
+    meta["config"].pop("trial_version")  # a dataset written before versions
+    (other / "dataset.json").write_text(json.dumps(meta))
+    for path in sorted(other.glob("shard-*.npz")):
+        arrays = data_module.read_shard(path)
+        scenes = [
+            {"seed": int(arrays["seeds"][i]), "tsdf": arrays["tsdf"][i],
+             "pose": arrays["pose"][i], "bbox": arrays["bbox"][i],
+             "grasps": arrays["grasps"][i], "success": arrays["success"][i],
+             "reason": arrays["reason"][i], "object": str(arrays["objects"][i])}
+            for i in range(len(arrays["seeds"]))
+        ]  # fmt: skip
+        data_module.write_shard(path, scenes, list(arrays["skipped"]), 40, 6)  # no version
+    assert GraspDataset(other).config.trial_version == UNVERSIONED
+    options = TrainOptions(ensemble=1, epochs=1, scenes_per_batch=2)
+    with pytest.raises(ValueError, match=r"labelled by trial unversioned.*--trial-version"):
+        train_model(other, tmp_path / "m", options, show_progress=False, log=lambda *_: None)
+    assert not (tmp_path / "m").exists()
+    with pytest.raises(ValueError, match="different config"):
+        generate_dataset(other, CONFIG, show_progress=False, simulator=sim)
+    stale = dataclasses.replace(CONFIG, trial_version=UNVERSIONED)
+    with pytest.raises(ValueError, match="mix two trials"):  # the simulator runs another trial
+        generate_dataset(tmp_path / "stale", stale, show_progress=False, simulator=sim)

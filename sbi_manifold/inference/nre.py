@@ -146,9 +146,7 @@ class ManifoldNRE:
         self.trained_estimator: RatioEstimator | None = None
 
     # ------------------------------------------------------------------ data
-    def simulate(
-        self, num_simulations: int, seed: int = 0, per_context: int = 1
-    ) -> ManifoldNRE:
+    def simulate(self, num_simulations: int, seed: int = 0, per_context: int = 1) -> ManifoldNRE:
         r"""Draw ``num_simulations`` simulations of the joint from the simulator given at
         construction and append them (:func:`sbi_manifold.simulator.simulate_joint`: with
         contexts, ``per_context`` parameters per drawn context, stored once per context).

@@ -93,6 +93,7 @@ def _cmd_train(args) -> None:
         members=args.members,
         max_scenes=args.scenes,
         config=GraspNetworkConfig(outcome_input=args.outcome_input),
+        trial=args.trial_version,
     )
     if done is not None:
         print(f"model written to {args.out}")
@@ -277,6 +278,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--outcome-input", action="store_true",
         help="S also enters the head's hidden layers (the architecture before outcome_input)",
+    )  # fmt: skip
+    t.add_argument(
+        "--trial-version", default=None,
+        help="train on data labelled by this trial version (default: the simulator's trial)",
     )  # fmt: skip
     t.add_argument(
         "--members", type=int, nargs="+", default=None,

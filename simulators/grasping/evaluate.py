@@ -34,6 +34,7 @@ import torch
 from simulators.grasping.baselines import geometric_grasp
 from simulators.grasping.context import scene_context
 from simulators.grasping.data.shards import scene_seed, write_json_atomic
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.planning import PlanConfig
 from simulators.grasping.results import EVAL_METHODS, summarize_evaluation
 from simulators.grasping.simulator import GraspSimulator
@@ -167,6 +168,7 @@ def evaluate_planner(
 
     config = config or EvalConfig()
     planner.config = config.plan
+    trial = trial_version()  # the simulator's default trial runs every attempt
     cache = None
     if out is not None:
         cache = Path(out) / "scenes"
@@ -175,11 +177,11 @@ def evaluate_planner(
         # Scene j is the same whatever the number of scenes: a longer (or shorter) run of the
         # same evaluation reuses the records.
         same = {k: v for k, v in asdict(config).items() if k != "num_scenes"}
-        wanted = json.loads(json.dumps({"config": same, "model": model_id}))
+        wanted = json.loads(json.dumps({"config": same, "model": model_id, "trial": trial}))
         if meta.is_file() and _with_defaults(json.loads(meta.read_text())) != wanted:
             raise ValueError(
-                f"{str(out)!r} holds an evaluation with another config or model; use another "
-                "--out or delete it"
+                f"{str(out)!r} holds an evaluation with another config, model or trial "
+                f"(this one runs trial {trial}); use another --out or delete it"
             )
         write_json_atomic(meta, wanted)
     records = []
@@ -201,7 +203,7 @@ def evaluate_planner(
     results = {
         "config": asdict(config),
         "scenes": records,
-        "summary": summarize_evaluation(records, config.methods),
+        "summary": {**summarize_evaluation(records, config.methods), "trial_version": trial},
     }
     if out is not None:
         write_json_atomic(Path(out) / "results.json", results)

@@ -191,6 +191,7 @@ def format_results(summary: dict, title: str = "") -> str:
     lines.append(
         f"\n{summary['scenes']} scenes evaluated, {summary['skipped']} skipped (no object in V "
         "or no feasible grasp)."
+        + (f" Trial {summary['trial_version']}." if "trial_version" in summary else "")
     )
     paired = {k: v for k, v in summary.get("paired", {}).items() if v["n"]}
     if paired:

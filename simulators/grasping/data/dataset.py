@@ -23,7 +23,13 @@ from torch import Tensor
 
 from sbi_manifold.rotations import quaternion_multiply
 from simulators.grasping.context import pack_context
-from simulators.grasping.data.shards import SHARD_KEYS, read_config, read_shard, shard_path
+from simulators.grasping.data.shards import (
+    SHARD_KEYS,
+    read_config,
+    read_shard,
+    read_shard_trial,
+    shard_path,
+)
 from simulators.grasping.hand.trial import REASONS
 
 __all__ = ["rotate_scenes", "SceneBatch", "GraspDataset"]
@@ -135,6 +141,13 @@ class GraspDataset(torch.utils.data.Dataset):
                     f"dataset {str(self.root)!r} is incomplete: {path.name} is missing; run "
                     "the generation again to finish it"
                     + ("" if max_scenes is None else f" (its first {max_scenes} scenes)")
+                )
+            found = read_shard_trial(path)
+            if found != self.config.trial_version:
+                raise ValueError(
+                    f"shard {str(path)!r} was labelled by trial {found}, the dataset "
+                    f"{str(self.root)!r} by trial {self.config.trial_version}: one dataset "
+                    "holds one trial's labels"
                 )
             paths.append(path)
             counts.append(_scene_count(path))

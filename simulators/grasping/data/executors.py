@@ -37,6 +37,7 @@ import torch
 
 from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
 from simulators.grasping.hand.trial import REASONS
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.perception.tsdf import NoObjectError
 from simulators.grasping.prior.feasible import NoFeasibleGraspError
 from simulators.grasping.simulator import GraspSimulator
@@ -154,6 +155,13 @@ def simulate_shard(
         simulator: a simulator on the config's object set (default: this process's own).
     """
     sim = simulator if simulator is not None else _simulator(config)
+    running = trial_version(sim.config.trial, sim.config.hand)
+    if running != config.trial_version:
+        raise ValueError(
+            f"the dataset's labels come from trial {config.trial_version}, the simulator runs "
+            f"trial {running}: a shard of it would mix two trials' labels; generate into "
+            "another folder"
+        )
     scenes, skipped = [], []
     for j in config.shard_scenes(shard):
         seed = scene_seed(config.seed, j)
@@ -162,7 +170,9 @@ def simulate_shard(
             skipped.append(seed)
         else:
             scenes.append(scene)
-    return encode_shard(scenes, skipped, sim.config.resolution, config.grasps_per_scene)
+    return encode_shard(
+        scenes, skipped, sim.config.resolution, config.grasps_per_scene, config.trial_version
+    )
 
 
 def available_cores() -> int:

@@ -41,10 +41,12 @@ import math
 import os
 import zipfile
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from simulators.grasping.hand.version import UNVERSIONED, trial_version
 
 __all__ = [
     "DatasetConfig",
@@ -55,6 +57,7 @@ __all__ = [
     "write_bytes_atomic",
     "write_json_atomic",
     "read_shard",
+    "read_shard_trial",
     "iter_shards",
     "read_config",
     "SHARD_KEYS",
@@ -77,6 +80,10 @@ class DatasetConfig:
         seed: base seed; scene j uses ``scene_seed(seed, j)``.
         object_scale: length factor of a folder's meshes (``objects.object_set``'s ``scale``).
         fit_objects: fit a folder's objects to the hand instead of refusing the wrong sizes.
+        trial_version: the version of the trial that labels the grasps
+            (:func:`~simulators.grasping.hand.version.trial_version`; default: the
+            simulator's default trial). A dataset is generated, extended and read with one
+            trial only.
 
     Raises:
         ValueError: a count below 1, a negative seed, a bad scale, or values of the wrong type.
@@ -89,6 +96,7 @@ class DatasetConfig:
     seed: int = 0
     object_scale: float = 1.0
     fit_objects: bool = False
+    trial_version: str = field(default_factory=trial_version)
 
     def __post_init__(self) -> None:
         if not isinstance(self.object_set, str) or not self.object_set:
@@ -105,6 +113,10 @@ class DatasetConfig:
             raise ValueError(f"object_scale must be > 0, got {self.object_scale}")
         if not isinstance(self.fit_objects, bool):
             raise ValueError(f"fit_objects must be a bool, got {self.fit_objects!r}")
+        if not isinstance(self.trial_version, str) or not self.trial_version:
+            raise ValueError(
+                f"trial_version must be a non-empty string, got {self.trial_version!r}"
+            )
 
     @property
     def num_shards(self) -> int:
@@ -170,7 +182,13 @@ def write_json_atomic(path: Path, payload: dict) -> None:
     write_bytes_atomic(Path(path), json.dumps(payload, indent=2).encode())
 
 
-def encode_shard(scenes: list[dict], skipped: list[int], resolution: int, num_grasps: int) -> bytes:
+def encode_shard(
+    scenes: list[dict],
+    skipped: list[int],
+    resolution: int,
+    num_grasps: int,
+    trial: str = UNVERSIONED,
+) -> bytes:
     """The shard file of ``scenes`` as bytes: a deterministic ``.npz`` (module docstring).
 
     Args:
@@ -179,6 +197,9 @@ def encode_shard(scenes: list[dict], skipped: list[int], resolution: int, num_gr
         skipped: seeds whose TSDF showed no object.
         resolution: N, for the shape of an empty shard.
         num_grasps: M, likewise.
+        trial: the version of the trial that labelled the grasps, stored as the member
+            ``trial.npy`` (one string; none for :data:`~simulators.grasping.hand.version.UNVERSIONED`,
+            the layout of shards written before versions).
     """
 
     def stack(key: str, shape: tuple, dtype) -> np.ndarray:
@@ -198,9 +219,12 @@ def encode_shard(scenes: list[dict], skipped: list[int], resolution: int, num_gr
         "objects": np.array([s["object"] for s in scenes], dtype=str).reshape(len(scenes)),
         "skipped": np.array(skipped, dtype=np.int64).reshape(len(skipped)),
     }
+    keys = SHARD_KEYS
+    if trial != UNVERSIONED:
+        arrays["trial"], keys = np.array([trial], dtype=str), (*SHARD_KEYS, "trial")
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w") as archive:
-        for key in SHARD_KEYS:
+        for key in keys:
             member = io.BytesIO()
             np.lib.format.write_array(member, np.ascontiguousarray(arrays[key]), allow_pickle=False)
             info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_TIME)
@@ -212,10 +236,29 @@ def encode_shard(scenes: list[dict], skipped: list[int], resolution: int, num_gr
 
 
 def write_shard(
-    path: Path, scenes: list[dict], skipped: list[int], resolution: int, num_grasps: int
+    path: Path,
+    scenes: list[dict],
+    skipped: list[int],
+    resolution: int,
+    num_grasps: int,
+    trial: str = UNVERSIONED,
 ) -> None:
     """:func:`encode_shard`, written atomically to ``path``."""
-    write_bytes_atomic(path, encode_shard(scenes, skipped, resolution, num_grasps))
+    write_bytes_atomic(path, encode_shard(scenes, skipped, resolution, num_grasps, trial))
+
+
+def read_shard_trial(path: Path) -> str:
+    """The trial version a shard was labelled with (:data:`UNVERSIONED` for a shard written
+    before versions were stored).
+
+    Raises:
+        ValueError: naming the file, if it cannot be read.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return str(data["trial"][0]) if "trial" in data.files else UNVERSIONED
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise ValueError(f"shard {str(path)!r} is corrupt ({type(err).__name__}: {err})") from err
 
 
 def read_shard(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.ndarray]:
@@ -272,6 +315,8 @@ def read_config(root: Path) -> DatasetConfig:
     if not meta_file.is_file():
         raise FileNotFoundError(f"{str(root)!r} is not a grasp dataset: no dataset.json")
     try:
-        return DatasetConfig(**json.loads(meta_file.read_text())["config"])
+        stored = json.loads(meta_file.read_text())["config"]
+        # a dataset written before trial versions were recorded was labelled by an older trial
+        return DatasetConfig(**{"trial_version": UNVERSIONED, **stored})
     except (ValueError, KeyError, TypeError) as err:
         raise ValueError(f"{str(meta_file)!r} is corrupt: {err}") from err

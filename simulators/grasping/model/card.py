@@ -13,6 +13,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from simulators.grasping.hand.version import UNVERSIONED
 from simulators.grasping.model.files import pretrained_model_path
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.results import format_results
@@ -72,6 +73,8 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         f"- dataset: {run['data'].get('object_set')} objects, {run.get('data_scenes')} scenes x "
         f"{run['data'].get('grasps_per_scene')} prior grasps = {grasps} trials "
         f"(dataset config: {json.dumps(run['data'])})",
+        f"- trial version: {run['data'].get('trial_version', UNVERSIONED)} (the physics, hand "
+        "and success rule that labelled the grasps)",
         f"- outcome mix: {mix}",
         f"- success rate: {run.get('data_success_rate', float('nan')):.2%}",
         "",

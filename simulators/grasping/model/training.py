@@ -60,6 +60,7 @@ from torch import Tensor, nn
 from sbi_manifold.inference import BNRELoss, EnsembleRatioEstimator, NRELoss
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import read_json, write_json_atomic
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.model.batches import SceneTensors, scene_negatives
 from simulators.grasping.model.files import load_model, save_model
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
@@ -240,6 +241,7 @@ def train_model(
     log=print,
     members: Sequence[int] | None = None,
     max_scenes: int | None = None,
+    trial: str | None = None,
 ) -> EnsembleRatioEstimator | None:
     """Train (or resume) the ensemble on a dataset folder and save it to ``out``.
 
@@ -256,6 +258,9 @@ def train_model(
         max_scenes: train on the dataset's first ``max_scenes`` scenes alone
             (``GraspDataset``): the same data whatever a running generation has written
             beyond them.
+        trial: the trial version the data must have been labelled by (default: the
+            simulator's default trial, :func:`~simulators.grasping.hand.version.trial_version`);
+            a dataset of another trial is refused.
         members: train only these members (e.g. one per process or machine, all writing to
             the same ``out``) and return None; a later call without it loads the finished
             members and writes the ensemble, the same as training them in one call, since
@@ -267,6 +272,13 @@ def train_model(
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
     dataset = GraspDataset(data, allow_incomplete=allow_incomplete, max_scenes=max_scenes)
+    trial = trial or trial_version()
+    if dataset.config.trial_version != trial:
+        raise ValueError(
+            f"the dataset {str(data)!r} was labelled by trial {dataset.config.trial_version}, "
+            f"not by trial {trial} (the simulator's, or the one asked for); pass "
+            f"--trial-version {dataset.config.trial_version} to train on it all the same"
+        )
     run = _run_record(options, config, dataset)
     if members is not None and not set(members) <= set(range(options.ensemble)):
         raise ValueError(f"members must lie in 0..{options.ensemble - 1}, got {list(members)}")
