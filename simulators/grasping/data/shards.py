@@ -198,8 +198,9 @@ def encode_shard(
         resolution: N, for the shape of an empty shard.
         num_grasps: M, likewise.
         trial: the version of the trial that labelled the grasps, stored as the member
-            ``trial.npy`` (one string; none for :data:`~simulators.grasping.hand.version.UNVERSIONED`,
-            the layout of shards written before versions).
+            ``trial.npy`` (one string; none for
+            :data:`~simulators.grasping.hand.version.UNVERSIONED`, the layout of shards
+            written before versions).
     """
 
     def stack(key: str, shape: tuple, dtype) -> np.ndarray:
