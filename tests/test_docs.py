@@ -3,8 +3,8 @@
 - The ``python`` code blocks of the tutorials listed in ``RUN_ALL`` are run top to bottom in one
   namespace, as a reader would paste them; a block that raises fails the test and names the
   block.
-- The ``python`` blocks of the home page and of the grasping tutorials run too (one scene and
-  200 grasp trials, about 15 s); a block fenced ``py`` instead would be shown and not run.
+- The ``python`` blocks of the home page and of the grasping tutorials run too (a few scenes,
+  200 grasp trials and one planned grasp, about 20 s); no tutorial shows code it does not run.
 - ``mkdocs build --strict`` passes: every page, link and API docstring renders (about 7 s).
 - Every image link ``![...](path)`` of every Markdown page under ``docs/`` points at a file that
   exists, and every figure ``docs/make_figures.py`` writes is linked from some page.
@@ -27,7 +27,12 @@ import torch
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 RUN_ALL = ["tutorials/manifold_inference.md", "tutorials/own_problem.md"]
-OTHERS = ["index.md", "tutorials/grasp_prior.md", "tutorials/grasp_simulator.md"]
+OTHERS = [
+    "index.md",
+    "tutorials/grasp_prior.md",
+    "tutorials/grasp_simulator.md",
+    "tutorials/grasp_planning.md",
+]
 
 _BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 _IMAGE = re.compile(r"!\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
@@ -149,3 +154,15 @@ def test_readme_quick_start_runs():
     angle = torch.rad2deg(torch.arccos(torch.clamp(theta_map @ x_o, -1.0, 1.0)))
     assert float(angle) < 15.0
     assert float((samples.norm(dim=-1) - 1).abs().max()) < 1e-5
+
+
+def test_no_page_shows_python_it_does_not_run():
+    """Python is fenced ``python`` (run by the tests above), never ``py`` or ``python3``, and
+    every page with python blocks is run by a test."""
+    pages_run = set(RUN_ALL) | set(OTHERS)
+    for path in _pages():
+        page = path.relative_to(DOCS).as_posix()
+        text = path.read_text(encoding="utf-8")
+        assert not re.search(r"^```(py|python3|pycon)\s*$", text, re.M), page
+        if python_blocks(page):
+            assert page in pages_run, f"{page} has python blocks that no test runs"
