@@ -35,10 +35,11 @@ from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.scores import SCORES
 from simulators.grasping.model.training import TrainOptions, train_model
 from simulators.grasping.perception.folder import tsdf_from_folder
-from simulators.grasping.planning import METHODS, GraspPlanner, PlanConfig
+from simulators.grasping.plan_config import METHODS, PlanConfig
+from simulators.grasping.planning import GraspPlanner
 from simulators.grasping.results import EVAL_METHODS, format_results, write_report
 from simulators.grasping.simulator import GraspSimulator
-from simulators.grasping.vis import plot_tsdf_slices, render_grasp
+from simulators.grasping.vis import plot_grasp_on_tsdf, plot_tsdf_slices, render_grasp
 from simulators.grasping.world.objects import object_set as check_object_set
 
 __all__ = ["main"]
@@ -144,40 +145,6 @@ def _cmd_evaluate(args) -> None:
     print(f"wrote {paths['md']}, {paths['json']} and {paths['plot']}")
 
 
-def _draw_grasp(volume, h: np.ndarray, path: Path, title: str) -> Path:
-    """The object's TSDF surface points from above and from the side, with the grasp's TCP,
-    approach axis (arrow) and closing direction (bar)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from sbi_manifold.rotations import quaternion_to_matrix
-
-    points = volume.object_points()
-    rot = quaternion_to_matrix(h[3:])
-    approach, closing = rot[:, 2], rot[:, 0]
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
-    for ax, (i, j), name in zip(axes, ((0, 1), (0, 2)), ("top view (x, y)", "side view (x, z)"),
-                                strict=True):  # fmt: skip
-        ax.scatter(points[:, i], points[:, j], s=2, color="grey")
-        ax.scatter([h[i]], [h[j]], color="red", zorder=3, label="TCP")
-        tail = (h[i] - 0.08 * approach[i], h[j] - 0.08 * approach[j])
-        ax.annotate("", xy=(h[i], h[j]), xytext=tail, arrowprops={"arrowstyle": "->", "color": "r"})
-        ax.plot([h[i] - 0.04 * closing[i], h[i] + 0.04 * closing[i]],
-                [h[j] - 0.04 * closing[j], h[j] + 0.04 * closing[j]], color="blue",
-                label="fingers close along")  # fmt: skip
-        ax.set_aspect("equal")
-        ax.set_title(name, fontsize=9)
-    axes[0].legend(fontsize=8)
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def _cmd_grasp(args) -> None:
     if args.depth is None:
         check_object_set(args.object_set)
@@ -188,7 +155,7 @@ def _cmd_grasp(args) -> None:
         out.parent.mkdir(parents=True, exist_ok=True)
         planned = planner.plan_from_tsdf(volume, args.method, seed=args.seed)
         p = float(planner.success_probability(planned.h, tsdf_context(volume)))
-        _draw_grasp(volume, planned.h, out, f"{args.method} grasp from {args.depth}")
+        plot_grasp_on_tsdf(volume, planned.h, out, f"{args.method} grasp from {args.depth}")
         print(f"{args.method} grasp h = {np.round(planned.h, 4).tolist()} (x, y, z in m; "
               f"qw, qx, qy, qz); log r = {planned.log_r:.3f}, predicted p(success) = {p:.2f}; "
               f"wrote {out}")  # fmt: skip

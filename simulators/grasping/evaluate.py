@@ -35,7 +35,7 @@ from simulators.grasping.baselines import geometric_grasp
 from simulators.grasping.context import scene_context
 from simulators.grasping.data.shards import scene_seed, write_json_atomic
 from simulators.grasping.hand.version import trial_version
-from simulators.grasping.planning import PlanConfig
+from simulators.grasping.plan_config import PlanConfig
 from simulators.grasping.results import EVAL_METHODS, summarize_evaluation
 from simulators.grasping.simulator import GraspSimulator
 

@@ -3,6 +3,12 @@
 from simulators.grasping.vis.grasp import render_grasp
 from simulators.grasping.vis.prior import plot_prior_modes
 from simulators.grasping.vis.render import render_rgb
-from simulators.grasping.vis.tsdf import plot_tsdf_slices
+from simulators.grasping.vis.tsdf import plot_grasp_on_tsdf, plot_tsdf_slices
 
-__all__ = ["render_grasp", "render_rgb", "plot_tsdf_slices", "plot_prior_modes"]
+__all__ = [
+    "render_grasp",
+    "render_rgb",
+    "plot_tsdf_slices",
+    "plot_grasp_on_tsdf",
+    "plot_prior_modes",
+]

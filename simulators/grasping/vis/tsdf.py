@@ -16,9 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.perception.tsdf import TSDFVolume
 
-__all__ = ["plot_tsdf_slices"]
+__all__ = ["plot_tsdf_slices", "plot_grasp_on_tsdf"]
 
 
 def plot_tsdf_slices(
@@ -125,5 +126,40 @@ def plot_tsdf_slices(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
+def plot_grasp_on_tsdf(volume: TSDFVolume, h: np.ndarray, path, title: str = "") -> Path:
+    """A PNG of the object's TSDF surface points from above and from the side, with the
+    grasp's TCP, approach axis (arrow) and closing direction (bar); ``h`` (7,) is
+    (x, y, z, qw, qx, qy, qz). A grasp planned on a real camera's TSDF has no simulator to
+    render it in: this is its picture (``sbi-grasp grasp --depth``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points = volume.object_points()
+    rot = quaternion_to_matrix(h[3:])
+    approach, closing = rot[:, 2], rot[:, 0]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
+    for ax, (i, j), name in zip(axes, ((0, 1), (0, 2)), ("top view (x, y)", "side view (x, z)"),
+                                strict=True):  # fmt: skip
+        ax.scatter(points[:, i], points[:, j], s=2, color="grey")
+        ax.scatter([h[i]], [h[j]], color="red", zorder=3, label="TCP")
+        tail = (h[i] - 0.08 * approach[i], h[j] - 0.08 * approach[j])
+        ax.annotate("", xy=(h[i], h[j]), xytext=tail, arrowprops={"arrowstyle": "->", "color": "r"})
+        ax.plot([h[i] - 0.04 * closing[i], h[i] + 0.04 * closing[i]],
+                [h[j] - 0.04 * closing[j], h[j] + 0.04 * closing[j]], color="blue",
+                label="fingers close along")  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_title(name, fontsize=9)
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
