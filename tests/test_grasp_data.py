@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.generate import GenerationError, generate_dataset
 from simulators.grasping.data.lock import DatasetLockedError
 from simulators.grasping.data.shards import DatasetConfig
+from simulators.grasping.data.sources import VolumeMismatchError
+from simulators.grasping.data.volumes import encode_volumes, read_volumes
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.world import meshes
 from simulators.grasping.world.meshes import hull_mesh
@@ -50,12 +53,23 @@ def test_summary_and_files(full):
     assert sum(summary["reasons"].values()) == summary["grasps"]
     assert set(summary["reasons"]) == set(REASONS)
     assert sorted(p.name for p in root.iterdir()) == [
+        "DATASET.md",  # the dataset card
         "dataset.json",
         "shard-00000.npz",
         "shard-00001.npz",
         "shard-00002.npz",
+        "volumes",  # the cache of V, beside the label shards
     ]
-    assert json.loads((root / "dataset.json").read_text())["complete"] is True
+    assert sorted(p.name for p in (root / "volumes").iterdir()) == [
+        "shard-00000.npz",
+        "shard-00001.npz",
+        "shard-00002.npz",
+    ]
+    meta = json.loads((root / "dataset.json").read_text())
+    assert meta["complete"] is True and meta["format"] == 2 and "pybullet" in meta["environment"]
+    for k in range(3):  # labels without V: a few KB a scene
+        scenes = len(data_module.read_shard(root / f"shard-{k:05d}.npz")["seeds"])
+        assert (root / f"shard-{k:05d}.npz").stat().st_size <= 1500 + 2500 * scenes
 
 
 def test_interrupted_then_resumed_equals_one_run(tmp_path, full, sim):
@@ -85,13 +99,14 @@ def test_write_is_atomic(tmp_path, sim, monkeypatch):
     assert not (tmp_path / "generate.lock").exists()
 
 
-def test_shard_bytes_depend_on_the_data_alone(full):
-    root, _ = full
-    arrays = data_module.read_shard(root / "shard-00000.npz")
+def _scenes(root, k: int) -> tuple[list[dict], list[int]]:
+    """The scenes of shard k as the generator hands them to encode_shard, V from the cache."""
+    arrays = data_module.read_shard(root / f"shard-{k:05d}.npz")
+    _, grids = read_volumes(root / "volumes" / f"shard-{k:05d}.npz")
     scenes = [
         {
             "seed": arrays["seeds"][i],
-            "tsdf": arrays["tsdf"][i],
+            "tsdf": grids[i],
             "pose": arrays["pose"][i],
             "bbox": arrays["bbox"][i],
             "grasps": arrays["grasps"][i],
@@ -101,14 +116,61 @@ def test_shard_bytes_depend_on_the_data_alone(full):
         }
         for i in range(len(arrays["seeds"]))
     ]
+    return scenes, [int(s) for s in arrays["skipped"]]
+
+
+def test_shard_bytes_depend_on_the_data_alone(full):
+    root, _ = full
+    scenes, skipped = _scenes(root, 0)
     trial = data_module.read_shard_trial(root / "shard-00000.npz")
-    data = data_module.encode_shard(scenes, list(arrays["skipped"]), 40, 6, trial)
+    data = data_module.encode_shard(scenes, skipped, 6, trial)
     assert data == (root / "shard-00000.npz").read_bytes()  # no timestamp, no process id
-    empty = data_module.encode_shard([], [5, 6], 40, 6)
+    volumes = encode_volumes([s["seed"] for s in scenes], [s["tsdf"] for s in scenes], 40)
+    assert volumes == (root / "volumes" / "shard-00000.npz").read_bytes()
+    empty = data_module.encode_shard([], [5, 6], 6)
     path = root.parent / "empty.npz"
     path.write_bytes(empty)
     read = data_module.read_shard(path)
-    assert read["tsdf"].shape == (0, 40, 40, 40) and read["skipped"].tolist() == [5, 6]
+    assert read["digests"].shape == (0,) and read["skipped"].tolist() == [5, 6]
+
+
+def test_label_shards_and_rebuilt_volumes_give_the_one_shot_arrays(full, tmp_path):
+    """What is committed (dataset.json and the label shards) and volumes remade from the seeds
+    give the training arrays of the run that kept its volumes, byte for byte."""
+    import shutil
+
+    root, _ = full
+    committed = tmp_path / "committed"
+    committed.mkdir()
+    for path in [root / "dataset.json", *sorted(root.glob("shard-*.npz"))]:
+        shutil.copy(path, committed / path.name)
+    with pytest.raises(ValueError, match="rebuild=True"):
+        GraspDataset(committed, rebuild=False)
+    rebuilt, original = GraspDataset(committed, show_progress=False), GraspDataset(root)
+    for key in (*ARRAYS, "digests"):
+        a, b = getattr(rebuilt, key), getattr(original, key)
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), key
+    for k in range(3):  # the rebuilt cache is the generator's, byte for byte
+        name = f"volumes/shard-{k:05d}.npz"
+        assert (committed / name).read_bytes() == (root / name).read_bytes()
+    # an altered cache, or a V that cannot be remade as it was generated, is named
+    k = next(
+        k for k in range(3) if len(data_module.read_shard(root / f"shard-{k:05d}.npz")["seeds"])
+    )
+    seeds, grids = read_volumes(committed / "volumes" / f"shard-{k:05d}.npz")
+    grids[0, 0, 0, 0] += 0.5
+    (committed / "volumes" / f"shard-{k:05d}.npz").write_bytes(
+        encode_volumes(list(seeds), list(grids), 40)
+    )
+    with pytest.raises(VolumeMismatchError, match=rf"scene seed {seeds[0]} .*cache.*delete"):
+        GraspDataset(committed)
+    (committed / "volumes" / f"shard-{k:05d}.npz").unlink()
+    scenes, skipped = _scenes(root, k)
+    scenes[0]["tsdf"] = grids[0]  # a label shard whose digest another V gave
+    trial = data_module.read_shard_trial(root / f"shard-{k:05d}.npz")
+    data_module.write_shard(committed / f"shard-{k:05d}.npz", scenes, skipped, 6, trial)
+    with pytest.raises(VolumeMismatchError, match=rf"scene seed {seeds[0]} .*rebuilt.*differs"):
+        GraspDataset(committed, show_progress=False)
 
 
 def test_dataset_shapes_and_batches(full):
@@ -139,21 +201,18 @@ def test_seeds_decide_the_data(tmp_path, full, sim):
 
 def test_other_config_in_the_same_folder_is_refused(full, sim):
     root, _ = full
-    with pytest.raises(ValueError, match="different config"):
-        generate_dataset(
-            root,
-            DatasetConfig(num_scenes=4, grasps_per_scene=6, scenes_per_shard=1, seed=7),
-            show_progress=False,
-            simulator=sim,
-        )
+    for other in (
+        DatasetConfig(num_scenes=3, grasps_per_scene=5, scenes_per_shard=1, seed=7),
+        DatasetConfig(num_scenes=2, grasps_per_scene=6, scenes_per_shard=1, seed=7),  # fewer
+    ):
+        with pytest.raises(ValueError, match="different config"):
+            generate_dataset(root, other, show_progress=False, simulator=sim)
 
 
 def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
     root, _ = full
     copy = tmp_path / "copy"
-    copy.mkdir()
-    for p in root.iterdir():
-        (copy / p.name).write_bytes(p.read_bytes())
+    shutil.copytree(root, copy)
     shard = copy / "shard-00001.npz"
     shard.write_bytes(shard.read_bytes()[:200])  # truncated
     with pytest.raises(ValueError, match="shard-00001.npz.*corrupt"):
@@ -291,7 +350,8 @@ def test_shards_stream_one_at_a_time(full):
     ds = GraspDataset(root)
     streamed = list(iter_shards(root))
     assert len(streamed) == 3
-    np.testing.assert_array_equal(np.concatenate([s["tsdf"] for s in streamed]), ds.tsdf)
+    np.testing.assert_array_equal(np.concatenate([s["grasps"] for s in streamed]), ds.grasps)
+    assert "tsdf" not in streamed[0]  # the label shards alone: V stays in the cache
     small = read_shard(root / "shard-00000.npz", keys=("seeds", "reason"))
     assert set(small) == {"seeds", "reason"}
     with pytest.raises(ValueError, match="keys"):
@@ -335,9 +395,7 @@ def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, fu
     # a later shard missing (a generation still running) does not change the prefix, but a
     # shard the prefix needs must be there
     part = tmp_path / "part"
-    part.mkdir()
-    for path in root.iterdir():
-        (part / path.name).write_bytes(path.read_bytes())
+    shutil.copytree(root, part)
     (part / "shard-00002.npz").unlink()
     counts = [len(data_module.read_shard(root / f"shard-{k:05d}.npz")["seeds"]) for k in range(2)]
     assert _same(
@@ -383,14 +441,8 @@ def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):
     # a shard labelled by another trial cannot join the dataset
     mixed = tmp_path / "mixed"
     shutil.copytree(root, mixed)
-    shard = data_module.read_shard(mixed / "shard-00001.npz")
-    scenes = [
-        {"seed": int(shard["seeds"][i]), "tsdf": shard["tsdf"][i], "pose": shard["pose"][i],
-         "bbox": shard["bbox"][i], "grasps": shard["grasps"][i], "success": shard["success"][i],
-         "reason": shard["reason"][i], "object": str(shard["objects"][i])}
-        for i in range(len(shard["seeds"]))
-    ]  # fmt: skip
-    data_module.write_shard(mixed / "shard-00001.npz", scenes, list(shard["skipped"]), 40, 6,
+    scenes, skipped = _scenes(mixed, 1)
+    data_module.write_shard(mixed / "shard-00001.npz", scenes, skipped, 6,
                             trial="robotiq_3f-000000000000")  # fmt: skip
     with pytest.raises(ValueError, match=r"shard-00001\.npz.*labelled by trial robotiq_3f-0000"):
         GraspDataset(mixed)
@@ -400,16 +452,9 @@ def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):
     meta = json.loads((other / "dataset.json").read_text())
     meta["config"].pop("trial_version")  # a dataset written before versions
     (other / "dataset.json").write_text(json.dumps(meta))
-    for path in sorted(other.glob("shard-*.npz")):
-        arrays = data_module.read_shard(path)
-        scenes = [
-            {"seed": int(arrays["seeds"][i]), "tsdf": arrays["tsdf"][i],
-             "pose": arrays["pose"][i], "bbox": arrays["bbox"][i],
-             "grasps": arrays["grasps"][i], "success": arrays["success"][i],
-             "reason": arrays["reason"][i], "object": str(arrays["objects"][i])}
-            for i in range(len(arrays["seeds"]))
-        ]  # fmt: skip
-        data_module.write_shard(path, scenes, list(arrays["skipped"]), 40, 6)  # no version
+    for k in range(3):
+        scenes, skipped = _scenes(other, k)
+        data_module.write_shard(other / f"shard-{k:05d}.npz", scenes, skipped, 6)  # no version
     assert GraspDataset(other).config.trial_version == UNVERSIONED
     options = TrainOptions(ensemble=1, epochs=1, scenes_per_batch=2)
     with pytest.raises(ValueError, match=r"labelled by trial unversioned.*--trial-version"):
@@ -420,3 +465,53 @@ def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):
     stale = dataclasses.replace(CONFIG, trial_version=UNVERSIONED)
     with pytest.raises(ValueError, match="mix two trials"):  # the simulator runs another trial
         generate_dataset(tmp_path / "stale", stale, show_progress=False, simulator=sim)
+
+
+def test_a_dataset_grows_from_its_committed_files_on_another_machine(full, tmp_path, sim):
+    """Generate two scenes, keep what a repository keeps (no volumes), extend to three in a
+    fresh folder: the shards and the arrays of one run of three scenes."""
+    root, _ = full
+    first = tmp_path / "first"
+    generate_dataset(first, dataclasses.replace(CONFIG, num_scenes=2), show_progress=False,
+                     simulator=sim)  # fmt: skip
+    card = (first / "DATASET.md").read_text()
+    assert "--scenes 2" in card and CONFIG.trial_version in card
+    clone = tmp_path / "clone"
+    clone.mkdir()
+    for path in [first / "dataset.json", first / "DATASET.md", *first.glob("shard-*.npz")]:
+        shutil.copy(path, clone / path.name)
+    summary = generate_dataset(clone, CONFIG, show_progress=False, simulator=sim)
+    assert summary["complete"] and summary["shards"] == 3
+    for k in range(3):
+        name = f"shard-{k:05d}.npz"
+        assert (clone / name).read_bytes() == (root / name).read_bytes()
+    assert _same(GraspDataset(clone, show_progress=False), GraspDataset(root))
+    assert "--scenes 3" in (clone / "DATASET.md").read_text()
+    # a dataset whose last shard is partial cannot grow: that shard would change
+    odd = dataclasses.replace(CONFIG, num_scenes=1, scenes_per_shard=2)
+    generate_dataset(tmp_path / "odd", odd, show_progress=False, simulator=sim)
+    with pytest.raises(ValueError, match="whole shards"):
+        generate_dataset(tmp_path / "odd", dataclasses.replace(odd, num_scenes=4),
+                         show_progress=False, simulator=sim)  # fmt: skip
+    with pytest.raises(ValueError, match="only the number of scenes may grow"):
+        generate_dataset(clone, dataclasses.replace(CONFIG, seed=8), show_progress=False,
+                         simulator=sim)  # fmt: skip
+
+
+def test_two_machines_write_disjoint_shard_ranges(full, tmp_path, sim):
+    root, _ = full
+    a, b = tmp_path / "a", tmp_path / "b"
+    generate_dataset(a, CONFIG, shards=range(0, 2), show_progress=False, simulator=sim)
+    generate_dataset(b, CONFIG, shards=range(2, 3), show_progress=False, simulator=sim)
+    assert sorted(p.name for p in a.glob("shard-*")) == ["shard-00000.npz", "shard-00001.npz"]
+    assert sorted(p.name for p in b.glob("shard-*")) == ["shard-00002.npz"]
+    shutil.copy(b / "shard-00002.npz", a / "shard-00002.npz")  # what a merge of commits does
+    assert _same(GraspDataset(a, show_progress=False), GraspDataset(root))
+    with pytest.raises(ValueError, match="run past"):
+        generate_dataset(a, CONFIG, shards=range(2, 5), show_progress=False, simulator=sim)
+    from simulators.grasping.cli import main
+
+    capsys_args = ["generate", "--out", str(a), "--scenes", "3", "--grasps", "6", "--seed", "7",
+                   "--shard-size", "1", "--shards", "2-3", "--quiet"]  # fmt: skip
+    with pytest.raises(SystemExit):
+        main(capsys_args)

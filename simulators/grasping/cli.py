@@ -59,12 +59,23 @@ def _cmd_generate(args) -> None:
     summary = generate_dataset(
         args.out,
         config,
+        shards=_shard_range(args.shards),
         show_progress=not args.quiet,
         executor=args.executor,
         workers=args.workers,
         address=args.address,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "skipped_seeds"}, indent=2))
+
+
+def _shard_range(text: str | None) -> range | None:
+    """``"START:STOP"`` as a range of shard indices (None: all)."""
+    if text is None:
+        return None
+    start, sep, stop = text.partition(":")
+    if not sep or not start.isdigit() or not stop.isdigit() or int(stop) <= int(start):
+        raise ValueError(f"--shards must be START:STOP with 0 <= START < STOP, got {text!r}")
+    return range(int(start), int(stop))
 
 
 def _cmd_train(args) -> None:
@@ -202,6 +213,11 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--shard-size", type=int, default=10, help="scenes per shard file")
     g.add_argument("--seed", type=int, default=0, help="base seed of the scenes")
     g.add_argument("--object-scale", type=float, default=1.0, help="length factor of a folder")
+    g.add_argument(
+        "--shards", default=None,
+        help="START:STOP: write only these shards (one range per machine, so that two machines "
+        "never write the same shard)",
+    )  # fmt: skip
     g.add_argument(
         "--fit-objects", action="store_true", help="fit a folder's objects to the hand's sizes"
     )

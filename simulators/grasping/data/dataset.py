@@ -30,7 +30,10 @@ from simulators.grasping.data.shards import (
     read_shard_trial,
     shard_path,
 )
+from simulators.grasping.data.sources import VolumeSource, rebuild_volumes
+from simulators.grasping.data.volumes import volume_path
 from simulators.grasping.hand.trial import REASONS
+from simulators.grasping.simulator import SimulatorConfig
 
 __all__ = ["rotate_scenes", "SceneBatch", "GraspDataset"]
 
@@ -103,6 +106,11 @@ class GraspDataset(torch.utils.data.Dataset):
         max_scenes: use the first ``max_scenes`` scenes alone (the shards in order, the last
             one cut), all of whose shards must be present: a fixed set of scenes, whatever a
             generation still running has written beyond them. None: every scene present.
+        rebuild: remake the volumes missing from the ``volumes/`` cache from their scene
+            seeds (about 0.35 s a scene), check them against the label shards' digests and
+            cache them; False: a missing volume is an error.
+        show_progress: a progress bar while volumes are rebuilt.
+        workers: processes that rebuild volumes (one shard each at a time).
 
     Attributes:
         config: its :class:`DatasetConfig`.
@@ -113,7 +121,8 @@ class GraspDataset(torch.utils.data.Dataset):
     ``dataset[j]`` is a :class:`SceneBatch` of scene j alone; :meth:`batches` groups scenes.
 
     Raises:
-        FileNotFoundError: no dataset in ``root``; ValueError: a corrupt or missing shard.
+        FileNotFoundError: no dataset in ``root``; ValueError: a corrupt or missing shard, or
+            a volume that does not match its digest (the scene and what differs are named).
     """
 
     def __init__(
@@ -121,6 +130,9 @@ class GraspDataset(torch.utils.data.Dataset):
         root: str | os.PathLike,
         allow_incomplete: bool = False,
         max_scenes: int | None = None,
+        rebuild: bool = True,
+        show_progress: bool = True,
+        workers: int = 1,
     ) -> None:
         self.root = Path(root)
         self.config = read_config(self.root)
@@ -129,7 +141,7 @@ class GraspDataset(torch.utils.data.Dataset):
                 f"max_scenes must lie in 1..{self.config.num_scenes} (the dataset's scenes), "
                 f"got {max_scenes}"
             )
-        paths, counts = [], []
+        paths, counts, shards = [], [], []
         for k in range(self.config.num_shards):
             if max_scenes is not None and sum(counts) >= max_scenes:
                 break
@@ -151,6 +163,7 @@ class GraspDataset(torch.utils.data.Dataset):
                 )
             paths.append(path)
             counts.append(_scene_count(path))
+            shards.append(k)
         if max_scenes is not None:
             if sum(counts) < max_scenes:
                 raise ValueError(
@@ -162,15 +175,22 @@ class GraspDataset(torch.utils.data.Dataset):
             raise ValueError(f"dataset {str(self.root)!r} holds no scenes")
         # V is filled in place, shard by shard: the peak memory is the dataset and one shard
         # (2 GB for 8,000 scenes at N = 40), not twice the dataset as a concatenation would be
-        tsdf, small = None, {key: [] for key in SHARD_KEYS if key != "tsdf"}
-        offset = 0
-        for path, count in zip(paths, counts, strict=True):
+        missing = [k for k, c in zip(shards, counts, strict=True)
+                   if c and not volume_path(self.root, k).is_file()]  # fmt: skip
+        if missing and not rebuild:
+            raise ValueError(
+                f"dataset {str(self.root)!r} has no cached volumes for shards {missing}; "
+                "read it with rebuild=True to remake them from the scene seeds"
+            )
+        rebuild_volumes(self.root, self.config, missing, workers, show_progress)
+        volumes = VolumeSource(self.root, SimulatorConfig().resolution)
+        tsdf = np.empty((sum(counts), volumes.resolution, *(volumes.resolution,) * 2), np.float32)
+        small, offset = {key: [] for key in SHARD_KEYS}, 0
+        for k, path, count in zip(shards, paths, counts, strict=True):
             shard = read_shard(path)
             if len(shard["seeds"]) < count:
                 raise ValueError(f"shard {str(path)!r} changed while it was read")
-            if tsdf is None:
-                tsdf = np.empty((sum(counts), *shard["tsdf"].shape[1:]), dtype=np.float32)
-            tsdf[offset : offset + count] = shard["tsdf"][:count]
+            tsdf[offset : offset + count] = volumes.of_shard(k, shard)[:count]
             offset += count
             for key in small:
                 small[key].append(shard[key][:count])

@@ -1,9 +1,10 @@
 r"""Where the shards are simulated: in this process, a local process pool, or a Ray cluster.
 
-The unit of work is one shard: :func:`simulate_shard` ``(config, k) -> bytes`` is a pure function
-of the config and the shard index (every scene and its grasps are seeded by the scene seed; a
-trial is a pure function of (h, scene)), and returns the shard file's bytes
-(:func:`~simulators.grasping.data.shards.encode_shard`). The executors only decide where it runs;
+The unit of work is one shard: :func:`simulate_shard` ``(config, k) -> (labels, volumes)`` is a
+pure function of the config and the shard index (every scene and its grasps are seeded by the
+scene seed; a trial is a pure function of (h, scene)), and returns the bytes of the label shard
+(:func:`~simulators.grasping.data.shards.encode_shard`) and of its volume file
+(:func:`~simulators.grasping.data.volumes.encode_volumes`). The executors only decide where it runs;
 the driver writes each shard as it arrives. So every executor writes the same files, byte for
 byte, and a run stopped at any point resumes from the shards on disk.
 
@@ -36,6 +37,7 @@ import numpy as np
 import torch
 
 from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
+from simulators.grasping.data.volumes import encode_volumes
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.perception.tsdf import NoObjectError
@@ -51,6 +53,7 @@ __all__ = [
     "check_executor",
     "run_shards",
     "open_objects",
+    "simulator_for",
 ]
 
 EXECUTORS = ("local", "ray")
@@ -67,7 +70,8 @@ def open_objects(config: DatasetConfig):
     return object_set(config.object_set, scale=config.object_scale, fit=config.fit_objects)
 
 
-def _simulator(config: DatasetConfig) -> GraspSimulator:
+def simulator_for(config: DatasetConfig) -> GraspSimulator:
+    """This process's simulator on the config's object set (one per set, kept)."""
     key = (config.object_set, config.object_scale, config.fit_objects)
     if key not in _SIMULATORS:
         torch.set_num_threads(1)
@@ -146,15 +150,16 @@ def simulate_scene(sim: GraspSimulator, seed: int, num_grasps: int) -> dict | No
 
 def simulate_shard(
     config: DatasetConfig, shard: int, simulator: GraspSimulator | None = None
-) -> bytes:
-    """The bytes of shard ``shard`` of ``config`` (module docstring).
+) -> tuple[bytes, bytes]:
+    """The bytes of shard ``shard`` of ``config``: its label shard and its volume file
+    (module docstring).
 
     Args:
         config: the dataset's config.
         shard: the shard index.
         simulator: a simulator on the config's object set (default: this process's own).
     """
-    sim = simulator if simulator is not None else _simulator(config)
+    sim = simulator if simulator is not None else simulator_for(config)
     running = trial_version(sim.config.trial, sim.config.hand)
     if running != config.trial_version:
         raise ValueError(
@@ -170,9 +175,10 @@ def simulate_shard(
             skipped.append(seed)
         else:
             scenes.append(scene)
-    return encode_shard(
-        scenes, skipped, sim.config.resolution, config.grasps_per_scene, config.trial_version
-    )
+    labels = encode_shard(scenes, skipped, config.grasps_per_scene, config.trial_version)
+    volumes = encode_volumes([s["seed"] for s in scenes], [s["tsdf"] for s in scenes],
+                             sim.config.resolution)  # fmt: skip
+    return labels, volumes
 
 
 def available_cores() -> int:
@@ -187,17 +193,17 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _in_process(config, shards, simulator) -> Iterator[tuple[int, bytes]]:
+def _in_process(config, shards, simulator) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
     for k in shards:
         yield k, simulate_shard(config, k, simulator)
 
 
-def _shard_task(task: tuple[DatasetConfig, int]) -> tuple[int, bytes]:
+def _shard_task(task: tuple[DatasetConfig, int]) -> tuple[int, tuple[bytes, bytes]]:
     config, shard = task
     return shard, simulate_shard(config, shard)
 
 
-def _process_pool(config, shards, workers) -> Iterator[tuple[int, bytes]]:
+def _process_pool(config, shards, workers) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
     import multiprocessing as mp
 
     pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
@@ -213,7 +219,7 @@ def _process_pool(config, shards, workers) -> Iterator[tuple[int, bytes]]:
         pool.join()
 
 
-def _ray(config, shards, workers, address) -> Iterator[tuple[int, bytes]]:
+def _ray(config, shards, workers, address) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
     import ray
 
     own = not ray.is_initialized()
@@ -273,9 +279,9 @@ def run_shards(
     workers: int | None = None,
     address: str | None = None,
     simulator: GraspSimulator | None = None,
-) -> Iterator[tuple[int, bytes]]:
-    """Simulate ``shards`` of ``config``: an iterator of ``(shard, bytes)`` in the order they
-    finish (closing it early stops the workers).
+) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
+    """Simulate ``shards`` of ``config``: an iterator of ``(shard, (labels, volumes))`` in the
+    order they finish (closing it early stops the workers).
 
     Args:
         config: the dataset's config.

@@ -13,7 +13,10 @@ A run never loses data silently:
    refused, a lock left by a dead process is taken over;
 3. ``dataset.json`` is written with ``complete: false``, leftover temporary files of a killed
    run are removed, and the missing shards are simulated by an executor
-   (:mod:`simulators.grasping.data.executors`) and written, each atomically, as they finish;
+   (:mod:`simulators.grasping.data.executors`) and written, each atomically, as they finish:
+   its volume file into the ``volumes/`` cache, then its label shard (the shard is done once
+   its label shard exists; a folder whose label shards were committed and whose cache is gone
+   resumes with the shards that are missing, on any machine);
 4. a scene whose TSDF shows no object is skipped and its seed recorded; any other error stops the
    run (the shards written so far stay and are resumed later) and names the scene's object;
 5. once every shard exists, ``dataset.json`` gets the summary and ``complete: true``, unless no
@@ -22,11 +25,13 @@ A run never loses data silently:
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
+from simulators.grasping.data.card import write_dataset_card
 from simulators.grasping.data.executors import (
     GenerationError,
     check_executor,
@@ -36,12 +41,15 @@ from simulators.grasping.data.executors import (
 from simulators.grasping.data.lock import DatasetLock
 from simulators.grasping.data.shards import (
     DatasetConfig,
+    dataset_header,
     read_config,
+    read_json,
     read_shard,
     shard_path,
     write_bytes_atomic,
     write_json_atomic,
 )
+from simulators.grasping.data.volumes import VOLUMES, volume_path
 from simulators.grasping.hand.trial import REASONS
 
 __all__ = ["generate_dataset", "summarize_dataset", "GenerationError"]
@@ -51,6 +59,7 @@ def generate_dataset(
     root: str | os.PathLike,
     config: DatasetConfig | None = None,
     max_shards: int | None = None,
+    shards: range | None = None,
     show_progress: bool = True,
     simulator=None,
     executor: str = "local",
@@ -62,6 +71,9 @@ def generate_dataset(
     Args:
         root: the dataset folder (created).
         config: what to generate; a folder holding another config is refused.
+        shards: the shard indices this run may write (e.g. ``range(0, 400)`` on one machine and
+            ``range(400, 800)`` on another, each committing its own, so that two machines never
+            write the same shard); None: all of them.
         max_shards: write at most this many new shards, then return (to budget a run or to
             test resuming); ``None`` writes all missing ones.
         show_progress: a tqdm bar over scenes, advanced as shards finish.
@@ -89,6 +101,14 @@ def generate_dataset(
     check_executor(executor, workers, address, simulator)
     if max_shards is not None and int(max_shards) < 0:
         raise ValueError(f"max_shards must be >= 0, got {max_shards}")
+    wanted = range(config.num_shards) if shards is None else shards
+    if not isinstance(wanted, range) or wanted.step != 1 or wanted.start < 0:
+        raise ValueError(f"shards must be a range of shard indices, got {shards!r}")
+    if wanted.stop > config.num_shards:
+        raise ValueError(
+            f"shards {wanted.start}:{wanted.stop} run past the dataset's {config.num_shards} "
+            "shards (raise --scenes to extend it)"
+        )
     if simulator is None:
         open_objects(config)  # a folder's objects are checked here, before anything is written
     root = Path(root)
@@ -97,7 +117,7 @@ def generate_dataset(
     root.mkdir(parents=True, exist_ok=True)
     with DatasetLock(root):
         _start(root, config)
-        missing = [k for k in range(config.num_shards) if not shard_path(root, k).is_file()]
+        missing = [k for k in wanted if not shard_path(root, k).is_file()]
         todo = missing if max_shards is None else missing[: int(max_shards)]
         bar = tqdm(
             total=sum(len(config.shard_scenes(k)) for k in todo),
@@ -108,8 +128,12 @@ def generate_dataset(
         try:
             results = run_shards(config, todo, executor, workers, address, simulator)
             try:
-                for shard, data in results:
-                    write_bytes_atomic(shard_path(root, shard), data)
+                for shard, (labels, volumes) in results:
+                    # the volumes first: a label shard on disk is a finished shard
+                    volume_file = volume_path(root, shard)
+                    volume_file.parent.mkdir(exist_ok=True)
+                    write_bytes_atomic(volume_file, volumes)
+                    write_bytes_atomic(shard_path(root, shard), labels)
                     bar.update(len(config.shard_scenes(shard)))
             finally:
                 results.close()  # stops the workers if a shard failed
@@ -122,15 +146,40 @@ def _start(root: Path, config: DatasetConfig) -> None:
     """Check or write ``dataset.json``; remove temporary files left by a killed run."""
     if (root / "dataset.json").is_file():
         existing = read_config(root)
-        if existing != config:
+        if existing != config and not _extends(root, existing, config):
             raise ValueError(
                 f"{str(root)!r} holds a dataset with a different config "
-                f"({existing}; asked for {config}): use another folder or the same options"
+                f"({existing}; asked for {config}): use another folder or the same options "
+                "(only the number of scenes may grow)"
             )
     else:
-        write_json_atomic(root / "dataset.json", {"config": asdict(config), "complete": False})
-    for tmp in root.glob("*.tmp"):  # only the lock's holder writes here: these are orphans
+        write_json_atomic(root / "dataset.json", {**dataset_header(config), "complete": False})
+    for tmp in [
+        *root.glob("*.tmp"),
+        *(root / VOLUMES).glob("*.tmp"),
+    ]:  # only the lock's holder writes here: these are orphans
         tmp.unlink(missing_ok=True)
+
+
+def _extends(root: Path, existing: DatasetConfig, config: DatasetConfig) -> bool:
+    """Whether ``config`` asks for more scenes of the dataset ``existing`` and nothing else; if
+    so, ``dataset.json`` is updated to the larger count (the shards on disk stay valid: a shard
+    is a function of the config without the count and of its index)."""
+    if not (config.num_scenes > existing.num_scenes
+            and dataclasses.replace(existing, num_scenes=config.num_scenes) == config):  # fmt: skip
+        return False
+    if existing.num_scenes % existing.scenes_per_shard:
+        raise ValueError(
+            f"{str(root)!r} ends with a shard of {existing.num_scenes % existing.scenes_per_shard}"
+            f" scenes, fewer than scenes_per_shard = {existing.scenes_per_shard}; a dataset "
+            "grows from whole shards only"
+        )
+    meta = read_json(root / "dataset.json")
+    header = {k: meta[k] for k in ("format", "environment") if k in meta}
+    write_json_atomic(
+        root / "dataset.json", {"config": asdict(config), **header, "complete": False}
+    )
+    return True
 
 
 def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> dict:
@@ -153,8 +202,11 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
         grasps += shard["reason"].size
         counts.update(REASONS[int(r)] for r in shard["reason"].ravel())
         skipped += [int(s) for s in shard["skipped"]]
+    header = read_json(root / "dataset.json")
     summary = {
         "config": asdict(config),
+        "format": header.get("format"),
+        "environment": header.get("environment"),
         "complete": len(present) == config.num_shards,
         "shards": len(present),
         "scenes": scenes,
@@ -173,4 +225,5 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
             )
     if summary["complete"]:
         write_json_atomic(root / "dataset.json", summary)
+    write_dataset_card(root, summary)
     return summary

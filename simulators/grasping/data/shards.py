@@ -6,11 +6,16 @@ drawn and simulated, :math:`S_{jk} \sim p(S \mid h_{jk}, z_j)`. A scene's :math:
 :math:`(S_{jk}, h_{jk}, V_j)` are draws of the joint :math:`p(S, h \mid V_j)`, the positives of
 the ratio classifier; its negatives :math:`h' \sim p(h \mid V_j)` are drawn during training.
 
-Storage: a folder with ``dataset.json`` (the :class:`DatasetConfig`, and once complete, a summary
-with the outcome-reason mix) and shards ``shard-00000.npz``, ... of ``scenes_per_shard`` scenes
-each. A shard is a pure function of the config and its index (every scene and its grasps are
-seeded by the scene seed), so shards can be written in any order, by any process, an interrupted
-run resumes by skipping the shards already on disk, and the result equals one uninterrupted run.
+Storage: a folder with ``dataset.json`` (the :class:`DatasetConfig`, the format, the machine it
+was started on, and once complete, a summary with the outcome-reason mix) and label shards
+``shard-00000.npz``, ... of ``scenes_per_shard`` scenes each: everything but the volumes V,
+whose digests they hold. The volumes live in a cache beside them, ``volumes/shard-<k>.npz``,
+rebuilt from the scene seeds when missing (:mod:`simulators.grasping.data.volumes`): the label
+shards are small enough (about 2 KB a scene) to be committed to a repository, and a dataset
+grows from day to day, shard by shard, on any machine. A shard is a pure function of the config
+and its index (every scene and its grasps are seeded by the scene seed), so shards can be
+written in any order, by any process, an interrupted run resumes by skipping the shards already
+on disk, and the result equals one uninterrupted run.
 
 **Bytes.** :func:`encode_shard` writes the zip archive of ``.npy`` members itself (what
 ``np.load`` reads), with a fixed member order, a fixed timestamp (1980-01-01) and deflate level 6:
@@ -26,11 +31,12 @@ keeps them in one contiguous array (:class:`~simulators.grasping.data.dataset.Gr
 never needs random access into storage. A shard of 10 scenes already is a chunk, compressed by
 scene, and :func:`iter_shards` streams them one at a time for work that does not need them all.
 
-Shard arrays (``S`` scenes, ``M`` grasps, ``N`` = 40):
-``seeds (S,) int64``, ``tsdf (S, N, N, N) float32``, ``pose (S, 4) float32``,
-``bbox (S, 2, 3) float64``, ``grasps (S, M, 7) float32``, ``success (S, M) bool``,
-``reason (S, M) int8`` (index into ``trial.REASONS``), ``objects (S,) str``,
-``skipped (K,) int64`` (seeds whose TSDF showed no object).
+Label shard arrays (``S`` scenes, ``M`` grasps):
+``seeds (S,) int64``, ``pose (S, 4) float32``, ``bbox (S, 2, 3) float64``,
+``grasps (S, M, 7) float32``, ``success (S, M) bool``, ``reason (S, M) int8`` (index into
+``trial.REASONS``), ``objects (S,) str``, ``digests (S,) str`` (of each scene's V),
+``skipped (K,) int64`` (seeds whose TSDF showed no object), and ``trial (1,) str``, the trial
+version that labelled them.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simulators.grasping.data.volumes import environment, volume_digest
 from simulators.grasping.hand.version import UNVERSIONED, trial_version
 
 __all__ = [
@@ -58,12 +65,27 @@ __all__ = [
     "write_json_atomic",
     "read_shard",
     "read_shard_trial",
+    "read_json",
     "iter_shards",
     "read_config",
     "SHARD_KEYS",
+    "FORMAT",
+    "dataset_header",
 ]
 
-SHARD_KEYS = ("seeds", "tsdf", "pose", "bbox", "grasps", "success", "reason", "objects", "skipped")
+SHARD_KEYS = (
+    "seeds",
+    "pose",
+    "bbox",
+    "grasps",
+    "success",
+    "reason",
+    "objects",
+    "digests",
+    "skipped",
+)
+#: The layout of a dataset folder: 2, label shards with the volumes in a cache beside them.
+FORMAT = 2
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # the earliest time a zip entry can hold
 _DEFLATE_LEVEL = 6
 
@@ -183,20 +205,16 @@ def write_json_atomic(path: Path, payload: dict) -> None:
 
 
 def encode_shard(
-    scenes: list[dict],
-    skipped: list[int],
-    resolution: int,
-    num_grasps: int,
-    trial: str = UNVERSIONED,
+    scenes: list[dict], skipped: list[int], num_grasps: int, trial: str = UNVERSIONED
 ) -> bytes:
-    """The shard file of ``scenes`` as bytes: a deterministic ``.npz`` (module docstring).
+    """The label shard of ``scenes`` as bytes: a deterministic ``.npz`` (module docstring).
 
     Args:
-        scenes: dicts with ``seed``, ``tsdf (N, N, N)``, ``pose (4,)``, ``bbox (2, 3)``,
-            ``grasps (M, 7)``, ``success (M,)``, ``reason (M,)`` and ``object`` (its name).
+        scenes: dicts with ``seed``, ``tsdf (N, N, N)`` (stored as its digest), ``pose (4,)``,
+            ``bbox (2, 3)``, ``grasps (M, 7)``, ``success (M,)``, ``reason (M,)`` and
+            ``object`` (its name).
         skipped: seeds whose TSDF showed no object.
-        resolution: N, for the shape of an empty shard.
-        num_grasps: M, likewise.
+        num_grasps: M, for the shape of an empty shard.
         trial: the version of the trial that labelled the grasps, stored as the member
             ``trial.npy`` (one string; none for
             :data:`~simulators.grasping.hand.version.UNVERSIONED`, the layout of shards
@@ -208,10 +226,12 @@ def encode_shard(
             return np.zeros((0, *shape), dtype=dtype)
         return np.stack([s[key] for s in scenes]).astype(dtype)
 
-    n, m = resolution, num_grasps
+    m = num_grasps
     arrays = {
         "seeds": np.array([s["seed"] for s in scenes], dtype=np.int64),
-        "tsdf": stack("tsdf", (n, n, n), np.float32),
+        "digests": np.array([volume_digest(s["tsdf"]) for s in scenes], dtype="<U64").reshape(
+            len(scenes)
+        ),
         "pose": stack("pose", (4,), np.float32),
         "bbox": stack("bbox", (2, 3), np.float64),
         "grasps": stack("grasps", (m, 7), np.float32),
@@ -237,15 +257,10 @@ def encode_shard(
 
 
 def write_shard(
-    path: Path,
-    scenes: list[dict],
-    skipped: list[int],
-    resolution: int,
-    num_grasps: int,
-    trial: str = UNVERSIONED,
+    path: Path, scenes: list[dict], skipped: list[int], num_grasps: int, trial: str = UNVERSIONED
 ) -> None:
     """:func:`encode_shard`, written atomically to ``path``."""
-    write_bytes_atomic(path, encode_shard(scenes, skipped, resolution, num_grasps, trial))
+    write_bytes_atomic(path, encode_shard(scenes, skipped, num_grasps, trial))
 
 
 def read_shard_trial(path: Path) -> str:
@@ -310,13 +325,33 @@ def iter_shards(root: Path, missing_ok: bool = False) -> Iterator[dict[str, np.n
         yield read_shard(path)
 
 
+def dataset_header(config: DatasetConfig) -> dict:
+    """What ``dataset.json`` holds from the start: the config, the format and the environment
+    of the machine that starts it (its libraries decide V's bytes)."""
+    from dataclasses import asdict
+
+    return {"config": asdict(config), "format": FORMAT, "environment": environment()}
+
+
 def read_config(root: Path) -> DatasetConfig:
-    """The :class:`DatasetConfig` in ``root / dataset.json``."""
+    """The :class:`DatasetConfig` in ``root / dataset.json``.
+
+    Raises:
+        FileNotFoundError: no ``dataset.json``. ValueError: a corrupt one, or a dataset of
+            another format (volumes inside the shards: generate it again).
+    """
     meta_file = Path(root) / "dataset.json"
     if not meta_file.is_file():
         raise FileNotFoundError(f"{str(root)!r} is not a grasp dataset: no dataset.json")
+    meta = read_json(meta_file)
+    if meta.get("format", 1) != FORMAT:
+        raise ValueError(
+            f"{str(meta_file)!r} is a dataset of format {meta.get('format', 1)} (volumes inside "
+            f"the shards); this version reads format {FORMAT} (label shards and a volume "
+            "cache): generate it again"
+        )
     try:
-        stored = json.loads(meta_file.read_text())["config"]
+        stored = meta["config"]
         # a dataset written before trial versions were recorded was labelled by an older trial
         return DatasetConfig(**{"trial_version": UNVERSIONED, **stored})
     except (ValueError, KeyError, TypeError) as err:

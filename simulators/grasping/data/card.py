@@ -1,0 +1,72 @@
+"""The dataset card written beside a dataset's shards (``DATASET.md``): what it holds, which
+trial labelled it, and the command that extends it."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["dataset_card", "write_dataset_card"]
+
+
+def generate_command(root: str | os.PathLike, config: dict) -> str:
+    """The ``sbi-grasp generate`` command that makes (or extends, with a larger ``--scenes``)
+    the dataset ``root`` of ``config`` (a ``DatasetConfig`` as a dict)."""
+    parts = [
+        f"sbi-grasp generate --out {root}",
+        f"--object-set {config['object_set']}",
+        f"--scenes {config['num_scenes']}",
+        f"--grasps {config['grasps_per_scene']}",
+        f"--shard-size {config['scenes_per_shard']}",
+        f"--seed {config['seed']}",
+    ]
+    if config.get("object_scale", 1.0) != 1.0:
+        parts.append(f"--object-scale {config['object_scale']}")
+    if config.get("fit_objects"):
+        parts.append("--fit-objects")
+    return " ".join(parts)
+
+
+def dataset_card(root: str | os.PathLike, summary: dict) -> str:
+    """``DATASET.md`` of a dataset from its summary (``generate.summarize_dataset``)."""
+    config = summary["config"]
+    grasps = max(summary["grasps"], 1)
+    mix = ", ".join(f"{r} {n / grasps:.1%}" for r, n in summary["reasons"].items() if n)
+    env = summary.get("environment") or {}
+    done = "complete" if summary["complete"] else "being generated"
+    total = -(-config["num_scenes"] // config["scenes_per_shard"])
+    return "\n".join([
+        f"# Dataset `{Path(root).name}`",
+        "",
+        f"Grasp trials of the `{config['object_set']}` objects, labelled by trial "
+        f"`{config['trial_version']}`: {summary['scenes']} scenes x "
+        f"{config['grasps_per_scene']} prior grasps = {summary['grasps']} trials "
+        f"({summary['shards']} of {total} shards, {done}; "
+        f"{len(summary['skipped_seeds'])} scene seeds skipped: no object in V or no feasible "
+        "grasp).",
+        "",
+        f"- outcome mix: {mix or 'none yet'}",
+        f"- success rate: {summary['success_rate']:.2%}",
+        f"- config: {config}",
+        f"- started on: {', '.join(f'{k} {v}' for k, v in env.items())}",
+        "",
+        "The label shards (`shard-*.npz`) are the data; the volumes V are rebuilt from the scene "
+        "seeds into `volumes/` (not kept in the repository) when the dataset is read, and "
+        "checked against the digests the shards hold.",
+        "",
+        "Extend it (the same command with more `--scenes` goes on from the last shard):",
+        "",
+        "```sh",
+        generate_command(root, config),
+        "```",
+        "",
+    ])  # fmt: skip
+
+
+def write_dataset_card(root: str | os.PathLike, summary: dict) -> Path:
+    """Write ``DATASET.md`` into the dataset folder ``root``."""
+    path = Path(root) / "DATASET.md"
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(dataset_card(root, summary))
+    os.replace(tmp, path)
+    return path
