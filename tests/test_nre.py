@@ -323,6 +323,17 @@ def test_mean_log_ratio_ensemble_ignores_each_members_constant():
         EnsembleRatioEstimator(nets, combine="mean")
 
 
+def test_the_default_loss_is_nre_b_with_15_negatives():
+    import inspect
+
+    from sbi_manifold.inference.nre import NRE_B_NEGATIVES
+
+    theta, x = direction_task(300)
+    trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
+    assert inspect.signature(trainer.train).parameters["loss"].default == "nre_b"
+    assert trainer.train(max_epochs=1).history.loss == "nre_b" and NRE_B_NEGATIVES == 15
+
+
 def test_contrastive_ensemble_averages_log_ratios_and_keeps_it_in_checkpoints(tmp_path):
     from sbi_manifold.inference import load_estimator, save_estimator
 
@@ -330,7 +341,8 @@ def test_contrastive_ensemble_averages_log_ratios_and_keeps_it_in_checkpoints(tm
     trainer = ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(theta, x)
     est = trainer.train(loss="nre_b", num_negatives=3, ensemble=2, max_epochs=2)
     assert est.combine == "log_ratio"
-    assert trainer.train(ensemble=2, max_epochs=1).combine == "ratio"
+    assert trainer.train(ensemble=2, max_epochs=1).combine == "log_ratio"  # NRE-B, the default
+    assert trainer.train(loss="nre", ensemble=2, max_epochs=1).combine == "ratio"
     save_estimator(est, tmp_path / "ens.pt")
     loaded = load_estimator(tmp_path / "ens.pt")
     assert loaded.combine == "log_ratio"

@@ -58,9 +58,12 @@ from sbi_manifold.manifolds import Manifold
 from sbi_manifold.nn import RatioNetwork
 from sbi_manifold.simulator import Simulator, simulate_joint
 
-__all__ = ["NRELoss", "BNRELoss", "ManifoldNRE", "check_prior_on_manifold"]
+__all__ = ["NRELoss", "BNRELoss", "ManifoldNRE", "NRE_B_NEGATIVES", "check_prior_on_manifold"]
 
 Prior = Distribution | Callable[[Tensor], Distribution]
+
+#: Negatives per positive of the default loss, NRE-B (``ManifoldNRE.train``).
+NRE_B_NEGATIVES = 15
 
 
 def _is_conditional(prior: Any) -> bool:
@@ -341,7 +344,7 @@ class ManifoldNRE:
     # -------------------------------------------------------------- training
     def train(
         self,
-        loss: str = "nre",
+        loss: str = "nre_b",
         ensemble: int = 1,
         batch_size: int = 256,
         learning_rate: float = 1e-3,
@@ -351,16 +354,20 @@ class ManifoldNRE:
         clip_max_norm: float | None = 5.0,
         seed: int = 0,
         show_progress: bool = False,
-        num_negatives: int = 1,
+        num_negatives: int | None = None,
         max_steps: int = 10_000,
         lmbda: float = 100.0,
     ) -> RatioEstimator:
         """Train an estimator (or an ensemble) on the stored simulations.
 
         Args:
-            loss: ``"nre"`` (binary cross-entropy), ``"bnre"`` (balanced) or ``"nre_b"``
-                (contrastive, :class:`~sbi_manifold.inference.losses.ContrastiveNRELoss`:
-                sharper, better calibrated posteriors; use several ``num_negatives``).
+            loss: ``"nre_b"`` (the default: contrastive,
+                :class:`~sbi_manifold.inference.losses.ContrastiveNRELoss`, calibrated
+                posteriors at the accuracy of NRE, ``benchmarks/default_loss.py``), ``"nre"``
+                (binary cross-entropy: the paper's protocol, one negative per positive) or
+                ``"bnre"`` (balanced, conservative). NRE-B's log ratio is exact up to a constant
+                per observation: posteriors, MAPs and coverage are unaffected, a log ratio
+                compared across observations is not.
             ensemble: number of members; ``> 1`` returns an :class:`EnsembleRatioEstimator`
                 whose member ``i`` is trained with seed ``seed + i`` (its own split too). Its
                 members' ratios are averaged, except with ``"nre_b"``, whose members are exact
@@ -382,7 +389,8 @@ class ManifoldNRE:
             seed: seed of the split, initialisation, batching and negatives; torch's global
                 random state is left as it was.
             show_progress: a tqdm bar over epochs.
-            num_negatives: negatives per positive (``K``; sbi's ``num_atoms`` is ``K + 1``).
+            num_negatives: negatives per positive (``K``; sbi's ``num_atoms`` is ``K + 1``);
+                default :data:`NRE_B_NEGATIVES` for ``"nre_b"``, 1 for the others.
             max_steps: the gradient-step budget behind the default ``max_epochs``.
             lmbda: BNRE's balance weight.
 
@@ -392,6 +400,8 @@ class ManifoldNRE:
         """
         if loss not in ("nre", "bnre", "nre_b"):
             raise ValueError(f"loss must be 'nre', 'bnre' or 'nre_b', got {loss!r}.")
+        if num_negatives is None:
+            num_negatives = NRE_B_NEGATIVES if loss == "nre_b" else 1
         if ensemble < 1:
             raise ValueError(f"ensemble must be >= 1, got {ensemble}.")
         if not 0.0 < validation_fraction < 1.0:
