@@ -197,3 +197,6 @@ def test_paired_difference_counts_only_discordant_scenes():
     assert d["difference"] == 0.5 and abs(d["p_value"] - 0.125) < 1e-12
     half = 1.959964 * (7 - 10 * 0.25) ** 0.5 / 10
     assert abs(d["ci"][0] - (0.5 - half)) < 1e-12 and abs(d["ci"][1] - (0.5 + half)) < 1e-12
+    # 2 of 3 scenes where only A succeeds: the Wald interval would pass +100%
+    few = [{"a": {"final": x}, "b": {"final": y}} for x, y in [(True, False)] * 2 + [(True, True)]]
+    assert paired_difference(few, "a", "b")["ci"][1] == 1.0

@@ -71,8 +71,8 @@ def paired_difference(
 
     With :math:`n` scenes, :math:`w` where only ``a`` succeeds and :math:`l` where only ``b``
     does, the difference is :math:`\hat d = (w - l) / n` with the paired (Wald) interval
-    :math:`\hat d \pm z \sqrt{(w + l - n \hat d^2)} / n`, and McNemar's exact two-sided
-    p-value, :math:`2 P(X \le \min(w, l))` for :math:`X \sim \mathrm{Bin}(w + l, 1/2)`.
+    :math:`\hat d \pm z \sqrt{(w + l - n \hat d^2)} / n` (clipped to [-1, 1]), and McNemar's
+    exact two-sided p-value, :math:`2 P(X \le \min(w, l))` for :math:`X \sim \mathrm{Bin}(w + l, 1/2)`.
     Paired, the comparison is far sharper than two separate intervals: the scenes' difficulty
     cancels. ``key``: ``"first"`` (first try) or ``"final"`` (after recomputing)."""
     pairs = [(r[a][key], r[b][key]) for r in records if a in r and b in r]
@@ -85,8 +85,9 @@ def paired_difference(
     half = z * math.sqrt(max(wins + losses - n * d * d, 0.0)) / n
     k, m = min(wins, losses), wins + losses
     tail = sum(math.comb(m, i) for i in range(k + 1)) / 2**m if m else 1.0
+    ci = (max(-1.0, d - half), min(1.0, d + half))  # a difference of rates lies in [-1, 1]
     return {"n": n, "wins": wins, "losses": losses, "difference": d,
-            "ci": (d - half, d + half), "p_value": min(1.0, 2 * tail)}  # fmt: skip
+            "ci": ci, "p_value": min(1.0, 2 * tail)}  # fmt: skip
 
 
 def summarize_evaluation(records: Sequence[dict], methods: Sequence[str] = EVAL_METHODS) -> dict:
