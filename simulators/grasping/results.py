@@ -72,9 +72,9 @@ def paired_difference(
     With :math:`n` scenes, :math:`w` where only ``a`` succeeds and :math:`l` where only ``b``
     does, the difference is :math:`\hat d = (w - l) / n` with the paired (Wald) interval
     :math:`\hat d \pm z \sqrt{(w + l - n \hat d^2)} / n` (clipped to [-1, 1]), and McNemar's
-    exact two-sided p-value, :math:`2 P(X \le \min(w, l))` for
-    :math:`X \sim \mathrm{Bin}(w + l, 1/2)`. Paired, the comparison is far sharper than two
-    separate intervals: the scenes' difficulty cancels. ``key``: ``"first"`` (first try) or ``"final"`` (after recomputing)."""
+    exact two-sided p-value, :math:`2 P(X \le \min(w, l))` for :math:`X \sim \mathrm{Bin}(w +
+    l, 1/2)`. Paired, the comparison is far sharper than two separate intervals: the scenes'
+    difficulty cancels. ``key``: ``"first"`` (first try) or ``"final"`` (after recomputing)."""
     pairs = [(r[a][key], r[b][key]) for r in records if a in r and b in r]
     n = len(pairs)
     wins = sum(x and not y for x, y in pairs)
