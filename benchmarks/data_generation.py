@@ -34,6 +34,8 @@ import torch
 from simulators.grasping import GraspSimulator
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig, scene_seed, shard_path
+from simulators.grasping.data.volumes import volume_path
+from simulators.grasping.hand.version import trial_version
 
 RESULTS = Path(__file__).parent / "results"
 TARGET_SCENES, TARGET_GRASPS = 8000, 64
@@ -48,6 +50,7 @@ def run_executor(config: DatasetConfig, executor: str, workers: int) -> dict:
         )
         wall = time.perf_counter() - start
         shards = [shard_path(root, k).read_bytes() for k in range(config.num_shards)]
+        volumes = sum(volume_path(root, k).stat().st_size for k in range(config.num_shards))
     trials = summary["grasps"]
     return {
         "workers": workers,
@@ -58,6 +61,8 @@ def run_executor(config: DatasetConfig, executor: str, workers: int) -> dict:
         "trials_per_s_per_core": trials / wall / workers,
         "summary": summary,
         "bytes": sum(len(b) for b in shards),
+        "volume_bytes": volumes,
+        "scenes_per_core_hour": summary["scenes"] / (wall * workers) * 3600,
         "_shards": shards,
     }
 
@@ -130,13 +135,19 @@ def main() -> None:
         "success_rate": summary["success_rate"],
         "skipped_scenes": len(summary["skipped_seeds"]),
         "bytes_per_scene": first["bytes"] / max(1, first["scenes"]),
+        "volume_bytes_per_scene": first["volume_bytes"] / max(1, first["scenes"]),
+        "trial_version": trial_version(),
         "stages_one_process": stages,
         "target": {
             "scenes": TARGET_SCENES,
             "grasps": TARGET_GRASPS,
             "hours_at_best_rate": TARGET_SCENES * TARGET_GRASPS / best["trials_per_s"] / 3600,
             "best_executor": max(runs, key=lambda k: runs[k]["trials_per_s"]),
-            "disk_gb": TARGET_SCENES * first["bytes"] / max(1, first["scenes"]) / 1e9,
+            "repository_mb": TARGET_SCENES * first["bytes"] / max(1, first["scenes"]) / 1e6,
+            "volume_cache_gb": TARGET_SCENES
+            * first["volume_bytes"]
+            / max(1, first["scenes"])
+            / 1e9,
             "memory_gb_float32_volumes": TARGET_SCENES * 40**3 * 4 / 1e9,
         },
     }
@@ -146,20 +157,25 @@ def main() -> None:
         f"# Data generation ({args.scenes} scenes x {args.grasps} grasps, train split, "
         f"{args.workers} workers on {os.cpu_count()} cores)",
         "",
-        "| executor | workers | wall (s) | trials / s | trials / s / core |",
-        "| --- | --- | --- | --- | --- |",
+        f"Trial {result['trial_version']}.",
+        "",
+        "| executor | workers | wall (s) | trials / s | trials / s / core | scenes / core-hour |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for name, r in runs.items():
         lines.append(
             f"| {name} | {r['workers']} | {r['wall_s']:.1f} | {r['trials_per_s']:.1f} | "
-            f"{r['trials_per_s_per_core']:.1f} |"
+            f"{r['trials_per_s_per_core']:.1f} | {r['scenes_per_core_hour']:.0f} |"
         )
     mix = ", ".join(f"{k} {v:.1%}" for k, v in result["outcome_mix"].items() if v > 0)
     lines += [
         "",
         f"Same shard bytes on every executor: {identical}. Outcome mix: {mix}; "
         f"success rate {result['success_rate']:.1%}; {result['skipped_scenes']} scenes skipped "
-        f"(empty TSDF). Compressed storage {result['bytes_per_scene'] / 1e3:.0f} kB / scene.",
+        f"(empty TSDF). Label shards (committed) {result['bytes_per_scene'] / 1e3:.1f} kB / scene, "
+        f"volume cache {result['volume_bytes_per_scene'] / 1e3:.0f} kB / scene: "
+        f"{result['target']['repository_mb']:.0f} MB in the repository for {TARGET_SCENES} "
+        "scenes.",
         "",
         f"One process, per scene: scene + depth + TSDF {stages['scene_depth_tsdf_s']:.2f} s, "
         f"{args.grasps} prior draws {stages['prior_draws_s']:.3f} s, {args.grasps} trials "
@@ -173,7 +189,8 @@ def main() -> None:
         "",
         f"8,000 scenes x 64 grasps at the best rate here ({result['target']['best_executor']}): "
         f"{result['target']['hours_at_best_rate']:.1f} h; "
-        f"{result['target']['disk_gb']:.2f} GB on disk, "
+        f"{result['target']['repository_mb']:.0f} MB of label shards, "
+        f"{result['target']['volume_cache_gb']:.2f} GB of volume cache, "
         f"{result['target']['memory_gb_float32_volumes']:.2f} GB of float32 volumes in memory.",
     ]
     (RESULTS / "data_generation.md").write_text("\n".join(lines) + "\n")
