@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from compare_sbi import evaluate, train_ours  # noqa: E402  (a sibling script)
 
 from sbi_manifold.inference import ManifoldNRE  # noqa: E402
+from sbi_manifold.inference.nre import NRE_B_NEGATIVES  # noqa: E402
 from simulators.toy import DirectionTask, PoseTask, RotationTask  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
@@ -46,7 +47,10 @@ LOSSES = (("nre", 1), ("nre_b", 15), ("nre_b", 63))
 def default_loss() -> tuple[str, int]:
     """``ManifoldNRE.train``'s default (loss, num_negatives)."""
     params = inspect.signature(ManifoldNRE.train).parameters
-    return params["loss"].default, params["num_negatives"].default
+    loss, k = params["loss"].default, params["num_negatives"].default
+    if k is None:  # the loss's own default
+        k = NRE_B_NEGATIVES if loss == "nre_b" else 1
+    return loss, k
 
 
 def run(cfg: dict) -> dict:
