@@ -14,9 +14,11 @@ All times are CPU time of this process (the machine is shared, so wall clock ove
   success rate (target >= 30%, collisions <= 5%) and the CPU cost of each outcome kind;
 - label noise: how often an outcome flips when h moves by 1 mm (position, random direction)
   or by 1 degree (orientation, random axis), over draws of the default prior;
-- the hold test: of the successes, the share that still holds after a further 2 s of hold
-  followed by 0.5 s of 1 g sideways in each of four horizontal directions (a stricter test
-  than the trial's 1 s hold).
+- the hold test: of the successes, the share that still meets the trial's own success rule
+  (``TrialConfig.held``) after a further 2 s of hold and after 0.5 s of 1 g sideways in each
+  of four horizontal directions (``GraspTrial.stress``);
+- the cost of a trial as a ratio to the yardstick (``yardstick.py``: 2,000 steps of 12 boxes
+  settling on a plane), measured in the same run.
 
 Writes benchmarks/results/sim_throughput.json and .md.
 
@@ -33,10 +35,11 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
 import torch
+from yardstick import yardstick_seconds
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
+from simulators.grasping.hand.protocol import trial_version
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -62,27 +65,13 @@ def _perturb(h: np.ndarray, rng: np.random.Generator, mm: float, degrees: float)
 
 
 def _stress(sim: GraspSimulator, scene, h: np.ndarray) -> bool:
-    """Run the grasp, then 2 s more hold and 0.5 s of 1 g sideways in 4 directions: held?"""
+    """Run the grasp; a success must then still meet the trial's own success rule after 2 s
+    more hold and after 0.5 s of 1 g sideways in each of 4 directions
+    (``GraspTrial.stress``)."""
     trial = sim.trial
     sim.world(scene.latent)
     h = check_grasps(h)[0]
-    out = trial.run(h[:3], h[3:], scene.latent.tau, park=False)
-    held = out.success
-    c = sim.client
-    steps = int(round(0.5 / trial.config.time_step))
-    for gravity in [(0, 0, -9.81)] * 4 + [
-        (9.81, 0, -9.81),
-        (-9.81, 0, -9.81),
-        (0, 9.81, -9.81),
-        (0, -9.81, -9.81),
-    ]:
-        if not held:
-            break
-        pb.setGravity(*gravity, physicsClientId=c)
-        for _ in range(steps):
-            pb.stepSimulation(physicsClientId=c)
-        held = bool(trial.finger_forces())
-    pb.setGravity(0, 0, -9.81, physicsClientId=c)
+    held = trial.run(h[:3], h[3:], scene.latent.tau, park=False).success and trial.stress()
     trial.park()
     return held
 
@@ -123,6 +112,7 @@ def main(argv=None) -> dict:
     p.add_argument("--stress", type=int, default=40, help="successes put to the stress test")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    yard = [yardstick_seconds()]
     sim = GraspSimulator("train")
     scenes, scene_s = [], []
     seed = 0
@@ -179,6 +169,9 @@ def main(argv=None) -> dict:
     ][: args.stress]
     survived = [_stress(sim, s, h) for s, h in successes]
     sim.close()
+    yard.append(yardstick_seconds())
+    yardstick = float(np.mean(yard))
+    trial_ms = 1e3 * float(np.mean(feasible_cpu))
 
     result = {
         "config": vars(args),
@@ -193,6 +186,10 @@ def main(argv=None) -> dict:
         "label_flip_rate": {k: float(np.mean(v)) for k, v in flips.items()},
         "label_noise_grasps": len(picks),
         "stress_test": {"successes": len(successes), "still_held": int(sum(survived))},
+        "yardstick_s": yardstick,
+        "trial_ms": trial_ms,
+        "cost_ratio": trial_ms / (1e3 * yardstick),
+        "trial_version": trial_version(sim.config.trial, sim.config.hand),
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "sim_throughput.json").write_text(json.dumps(result, indent=2))
@@ -208,7 +205,7 @@ def main(argv=None) -> dict:
         "# Grasp simulator throughput (benchmarks/sim_throughput.py)",
         "",
         f"{args.scenes} train scenes x {args.grasps} grasps per prior; one core "
-        f"({result['machine']}); CPU time of the process.",
+        f"({result['machine']}); CPU time of the process; trial {result['trial_version']}.",
         "",
         "| quantity | value | target |",
         "| --- | --- | --- |",
@@ -226,7 +223,9 @@ def main(argv=None) -> dict:
         f"| label flips at 1 mm / 1 degree ({len(picks)} grasps) | "
         f"{result['label_flip_rate']['1 mm']:.1%} / {result['label_flip_rate']['1 degree']:.1%}"
         " | reported |",
-        f"| successes still held after 2 s more + 1 g sideways x 4 | "
+        f"| CPU per trial (default prior) / yardstick ({yardstick:.3f} s) | "
+        f"{trial_ms:.0f} ms / {result['cost_ratio']:.3f} | reported |",
+        f"| successes meeting the success rule after 2 s more + 1 g sideways x 4 | "
         f"{result['stress_test']['still_held']} / {result['stress_test']['successes']} "
         "| reported |",
         "",

@@ -60,7 +60,7 @@ class ControllerConfig:
             fingertips, 0.15 m from joint_1, at about 90 mm/s (the real hand: 22-110 mm/s).
         hold_force: torque limit of the position motors that hold joints not yet driven (N m).
         stall_speed: a driven joint slower than this (rad/s) counts as blocked.
-        min_phase_steps: physics steps a phase lasts at least before a stall can end it.
+        min_phase_time: time a phase lasts at least before a stall can end it (s).
         scissor_bend: joint_1 angle of fingers 1 and 2 in scissor mode (rad).
     """
 
@@ -71,7 +71,7 @@ class ControllerConfig:
     close_speed: float = 0.6
     hold_force: float = 2.0
     stall_speed: float = 0.05
-    min_phase_steps: int = 8
+    min_phase_time: float = 8.0 / 240.0
     scissor_bend: float = 0.75
 
     def __post_init__(self) -> None:
@@ -100,10 +100,18 @@ class HandController:
         client: pybullet client id.
         body: the hand's body id (loaded from ``hand.write_hand_urdf``).
         config: controller parameters.
+        time_step: the physics time step (s), to count phase times in steps.
     """
 
-    def __init__(self, client: int, body: int, config: ControllerConfig | None = None) -> None:
+    def __init__(
+        self,
+        client: int,
+        body: int,
+        config: ControllerConfig | None = None,
+        time_step: float = 1.0 / 240.0,
+    ) -> None:
         self.client = client
+        self.time_step = float(time_step)
         self.body = body
         self.config = config or ControllerConfig()
         names = {}
@@ -136,6 +144,7 @@ class HandController:
         self._missed = dict.fromkeys(FINGERS, False)
         self.tau = 0.0
         self._scissor_driving = False
+        self._grip: tuple[list[int], list[float]] = ([], [])
 
     # ------------------------------------------------------------------ setup
     def open_angles(self) -> dict[int, float]:
@@ -168,6 +177,7 @@ class HandController:
         self._phase_steps = dict.fromkeys(FINGERS, 0)
         self._missed = dict.fromkeys(FINGERS, False)
         self._scissor_driving = False
+        self._grip = ([], [])
 
     def _torque(self, k: int) -> float:
         return joint_torque_limits(self.tau, self.config)[k]
@@ -181,6 +191,40 @@ class HandController:
             force=self._torque(k),
             physicsClientId=self.client,
         )
+
+    # ------------------------------------------------------------------ grip
+    def grip(self) -> None:
+        """Hold the grasp with constant torques: every driven finger joint (k <= its finger's
+        phase) gets the torque T_k of the latent tau, applied as a joint force by
+        :meth:`apply_grip` before every step, instead of a velocity motor saturated at T_k.
+
+        Same torques, but the constraint solver then only solves the contacts: a saturated
+        velocity motor is one more constraint row per joint, coupled to the contacts it
+        pushes against, and at a few tens of solver iterations that coupling leaves the held
+        object sliding in the fingers (``hand.trial``).
+        """
+        c = self.client
+        joints, torques = [], []
+        if not self._scissor_driving:
+            for f, js in self.finger_joints.items():
+                for k in range(min(self.phase[f], 2) + 1):
+                    joints.append(js[k])
+                    torques.append(self._closed_sign[js[k]] * self._torque(k))
+        if joints:
+            pb.setJointMotorControlArray(
+                self.body, joints, pb.VELOCITY_CONTROL, forces=[0.0] * len(joints),
+                physicsClientId=c,
+            )  # fmt: skip
+        self._grip = (joints, torques)
+
+    def apply_grip(self) -> None:
+        """Apply the grip torques of :meth:`grip` for the next step (Bullet clears them after
+        every step)."""
+        joints, torques = self._grip
+        if joints:
+            pb.setJointMotorControlArray(
+                self.body, joints, pb.TORQUE_CONTROL, forces=torques, physicsClientId=self.client
+            )
 
     # ---------------------------------------------------------------- closing
     def start_closing(self, tau: float) -> None:
@@ -233,7 +277,7 @@ class HandController:
                 lo, hi = JOINT_LIMITS[f"joint_{k + 1}"]
                 at_limit = pos > hi - 0.02 if k < 2 else pos < lo + 0.02
                 stalled = (
-                    self._phase_steps[f] >= self.config.min_phase_steps
+                    self._phase_steps[f] * self.time_step >= self.config.min_phase_time - 1e-9
                     and abs(vel) < self.config.stall_speed
                 )
                 blocked = at_limit or stalled

@@ -105,6 +105,8 @@ class HandGeometry:
         masses: palm and link_0..link_3 masses.
         finger_friction: lateral friction of the phalanges (Bullet multiplies the coefficients
             of the two bodies, so the object's mu is the effective finger-object friction).
+        link_inertia: inertia added about each axis of every phalanx (kg m^2), the reflected
+            inertia of the finger's drive (motor and gearing), which Bullet's joints lack.
     """
 
     palm_size: tuple[float, float, float] = (0.133, 0.130, 0.105)
@@ -118,6 +120,7 @@ class HandGeometry:
     open_tilt: float = 0.35
     masses: tuple[float, float, float, float, float] = (1.3, 0.05, 0.15, 0.15, 0.05)
     finger_friction: float = 1.0
+    link_inertia: float = 0.0
 
     @property
     def palm_face(self) -> float:
@@ -144,9 +147,15 @@ class HandGeometry:
         raise ValueError(f"finger must be one of {FINGERS}, got {finger!r}")
 
 
-def _box_inertia(mass: float, size: tuple[float, float, float]) -> tuple[float, float, float]:
+def _box_inertia(
+    mass: float, size: tuple[float, float, float], extra: float = 0.0
+) -> tuple[float, float, float]:
     a, b, c = size
-    return (mass * (b * b + c * c) / 12, mass * (a * a + c * c) / 12, mass * (a * a + b * b) / 12)
+    return (
+        mass * (b * b + c * c) / 12 + extra,
+        mass * (a * a + c * c) / 12 + extra,
+        mass * (a * a + b * b) / 12 + extra,
+    )
 
 
 def _link(
@@ -155,8 +164,9 @@ def _link(
     size: tuple[float, float, float],
     centre: tuple[float, float, float],
     rgba: str = "0.2 0.2 0.22 1",
+    extra_inertia: float = 0.0,
 ) -> str:
-    ixx, iyy, izz = _box_inertia(mass, size)
+    ixx, iyy, izz = _box_inertia(mass, size, extra_inertia)
     xyz = " ".join(f"{v:.6f}" for v in centre)
     box = " ".join(f"{v:.6f}" for v in size)
     return (
@@ -262,6 +272,7 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
                     (t, w, length),
                     (0.0, 0.0, length / 2),
                     ("0.15 0.15 0.16 1", "0.25 0.25 0.27 1", "0.15 0.15 0.16 1")[k],
+                    g.link_inertia,
                 )
             )
             parts.append(

@@ -6,11 +6,34 @@ those of the floating hand, then those the arm adds (``robot``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, replace
 
 from simulators.grasping.hand.controller import ControllerConfig
+from simulators.grasping.hand.model import HandGeometry, hand_urdf
 
-__all__ = ["HAND_REASONS", "REASONS", "Outcome", "TrialConfig"]
+__all__ = [
+    "GRIPS",
+    "HAND_REASONS",
+    "LIFT_PROFILES",
+    "REASONS",
+    "TRIAL_PROTOCOL",
+    "Hold",
+    "Outcome",
+    "TrialConfig",
+    "trial_version",
+]
+
+#: Revision of the trial's code (``trial``, ``approach``, ``controller``): raised whenever a
+#: change of that code changes labels; the settings are covered by ``trial_version``'s digest.
+TRIAL_PROTOCOL = 2
+
+#: How the fingers press once closed (``TrialConfig.grip``).
+GRIPS = ("motor", "torque")
+
+#: How the hand rises during the lift (``TrialConfig.lift_profile``).
+LIFT_PROFILES = ("constant", "minimum_jerk")
 
 #: Outcomes of the floating-hand trial, in the order the trial can end.
 HAND_REASONS = ("collision", "no_contact", "slipped", "success")
@@ -39,6 +62,24 @@ class Outcome:
 
 
 @dataclass(frozen=True)
+class Hold:
+    """What the success rule reads at the end of a hold (SI units).
+
+    Args:
+        rise: rise of the object's origin along +z of S since before the lift (m).
+        slip: displacement of the object's origin in the TCP frame since the hold began (m).
+        speed: mean speed of the object's origin in the TCP frame over the last
+            ``TrialConfig.rest_window`` of the hold (m/s): 0 for an object at rest in the hand.
+        forces: total normal force (N) of each finger on the object.
+    """
+
+    rise: float
+    slip: float
+    speed: float
+    forces: dict[str, float]
+
+
+@dataclass(frozen=True)
 class TrialConfig:
     """Timing and geometry of a trial (SI units; the physics runs at 1 / time_step Hz).
 
@@ -53,17 +94,28 @@ class TrialConfig:
             "no_contact" by a kinematic check, without physics (``_closing_may_touch``).
         closing_increments: samples of joint_1, joint_2, joint_3 in that check.
         closing_margin: clearance from the object that counts as "may touch" (m).
-        close_steps: maximum steps for the fingers to close.
-        settle_steps: steps after all fingers are done, before the lift.
+        close_time: longest time the fingers may take to close (s).
+        settle_time: time after all fingers are done, before the lift (s).
         lift_height: rise of the hand along +z of S (m).
-        lift_speed: rise speed (m/s).
+        lift_speed: mean rise speed (m/s); the lift lasts lift_height / lift_speed.
+        lift_profile: "constant" (the hand starts and stops at lift_speed within one step) or
+            "minimum_jerk" (the rise s(t) = H (10 u^3 - 15 u^4 + 6 u^5), u = t / T: zero speed
+            and acceleration at both ends, peak acceleration 5.77 H / T^2, as an arm moves).
         hold_time: time held at the top before the success check (s).
         max_slip: largest motion of the object relative to the hand during the hold of a
             success (m); the fingers may still seat the object during the lift.
+        max_speed: largest speed of the object in the hand at the end of the hold of a
+            success (m/s), measured over the last ``rest_window`` (s) of the hold.
+        rest_window: see ``max_speed`` (s).
         min_fingers: fingers that must press on the object at the end of the hold.
         min_normal_force: smallest total normal force of a pressing finger (N).
-        check_every: steps between contact checks during the close and the hold.
+        check_interval: time between contact checks during the close (s).
+        drop_interval: time between the checks during the hold that end it early, once the
+            object has left the fingers or slipped by ``max_slip`` (s).
         constraint_force: maximum force of the hand's fixed constraint (N).
+        grip: how the fingers press during the lift and the hold: "motor" (the closing's
+            velocity motors, saturated at their torques) or "torque" (the same torques as
+            joint forces, ``controller.HandController.grip``).
         controller: finger controller parameters.
     """
 
@@ -75,19 +127,99 @@ class TrialConfig:
     closing_check: bool = True
     closing_increments: tuple[int, int, int] = (12, 8, 6)
     closing_margin: float = 0.01
-    close_steps: int = 480
-    settle_steps: int = 10
+    close_time: float = 2.0
+    settle_time: float = 10.0 / 240.0
     lift_height: float = 0.10
     lift_speed: float = 0.2
+    lift_profile: str = "constant"
     hold_time: float = 1.0
     max_slip: float = 0.02
+    max_speed: float = float("inf")
+    rest_window: float = 0.25
     min_fingers: int = 2
     min_normal_force: float = 0.5
-    check_every: int = 2
+    check_interval: float = 2.0 / 240.0
+    drop_interval: float = 0.1
     constraint_force: float = 500.0
+    grip: str = "motor"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    def __post_init__(self) -> None:
+        if self.grip not in GRIPS:
+            raise ValueError(f"grip must be one of {GRIPS}, got {self.grip!r}")
+        if self.lift_profile not in LIFT_PROFILES:
+            raise ValueError(
+                f"lift_profile must be one of {LIFT_PROFILES}, got {self.lift_profile!r}"
+            )
+        if not 0 < self.time_step <= 0.01 or self.solver_iterations < 1:
+            raise ValueError(
+                f"time_step must be in (0, 0.01] s and solver_iterations >= 1, got "
+                f"{self.time_step} and {self.solver_iterations}"
+            )
+
+    def held(self, hold: Hold) -> bool:
+        """The success rule: at the end of the hold the object (i) has risen by at least
+        ``lift_height - max_slip``, (ii) has moved by less than ``max_slip`` in the hand since
+        the hold began, (iii) moves in the hand at less than ``max_speed`` (it is at rest:
+        the fingers hold it, it is not sliding out slowly) and (iv) is pressed by at least
+        ``min_fingers`` fingers with ``min_normal_force`` each."""
+        pressing = sum(f >= self.min_normal_force for f in hold.forces.values())
+        return (
+            hold.rise >= self.lift_height - self.max_slip
+            and hold.slip < self.max_slip
+            and hold.speed < self.max_speed
+            and pressing >= self.min_fingers
+        )
+
+    def survives(self, holds: list[Hold]) -> bool:
+        """The stress test's verdict on the ``Hold`` after each stage of
+        ``GraspTrial.stress_holds``: the success rule holds after the longer hold (the first)
+        and upright after the pulls (the last); during each pull the object stays in the hand
+        (slip below ``max_slip``, ``min_fingers`` pressing: the rule without its speed
+        limit, since a pull of 1 g may slide an object that then rests again)."""
+        loose = replace(self, max_speed=float("inf"))
+        return (
+            self.held(holds[0]) and self.held(holds[-1]) and all(loose.held(h) for h in holds[1:-1])
+        )
+
+    def steps(self, seconds: float) -> int:
+        """Physics steps in ``seconds`` (at least 1): every duration of the protocol is a time,
+        so that refining the time step refines the numerics and nothing else."""
+        return max(1, int(round(seconds / self.time_step)))
 
     @property
     def hold_steps(self) -> int:
         """Physics steps of the hold."""
-        return int(round(self.hold_time / self.time_step))
+        return self.steps(self.hold_time)
+
+    @property
+    def lift_steps(self) -> int:
+        """Physics steps of the lift."""
+        return self.steps(self.lift_height / self.lift_speed)
+
+    def lift_fraction(self, i: int) -> float:
+        """Share of ``lift_height`` risen after lift step i of ``lift_steps`` (0 to 1)."""
+        u = min(1.0, i / self.lift_steps)
+        if self.lift_profile == "minimum_jerk":
+            return u**3 * (10.0 - 15.0 * u + 6.0 * u * u)
+        return u
+
+
+def trial_version(config: TrialConfig | None = None, geometry: HandGeometry | None = None) -> str:
+    """The identity of the trial that labels grasps: "robotiq_3f/<TRIAL_PROTOCOL>-<digest>".
+
+    The digest is the first 8 hex digits of the SHA-256 of every ``TrialConfig`` field (the
+    physics settings, the controller, the timing and the success rule) and of the hand's URDF
+    (``model.hand_urdf``: its dimensions, masses and inertias). Two trials with the same
+    version give the same labels; any change of a field changes it. Datasets and models
+    record it, so that labels of different trials are never mixed.
+
+    Args:
+        config: the trial (default ``TrialConfig()``).
+        geometry: the hand (default ``HandGeometry()``).
+    """
+    config = config or TrialConfig()
+    settings = json.dumps(asdict(config), sort_keys=True, default=repr)
+    urdf = hand_urdf(geometry or HandGeometry())
+    digest = hashlib.sha256(f"{settings}\n{urdf}".encode()).hexdigest()[:8]
+    return f"robotiq_3f/{TRIAL_PROTOCOL}-{digest}"

@@ -55,14 +55,10 @@ import numpy as np
 import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
+from simulators.grasping.hand.approach import KinematicChecks
 from simulators.grasping.hand.controller import HandController
-from simulators.grasping.hand.model import (
-    JOINT_LIMITS,
-    HandGeometry,
-    write_hand_urdf,
-    wxyz_to_xyzw,
-)
-from simulators.grasping.hand.protocol import HAND_REASONS, REASONS, Outcome, TrialConfig
+from simulators.grasping.hand.model import HandGeometry, write_hand_urdf, wxyz_to_xyzw
+from simulators.grasping.hand.protocol import HAND_REASONS, REASONS, Hold, Outcome, TrialConfig
 
 __all__ = ["REASONS", "HAND_REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 
@@ -78,7 +74,7 @@ def tcp_pose_matrix(position, quaternion) -> np.ndarray:
     return T
 
 
-class GraspTrial:
+class GraspTrial(KinematicChecks):
     """Runs trials of one hand against one table and one object in a pybullet client.
 
     The hand is loaded once; ``set_world`` attaches a table and an object (a new scene) and
@@ -133,7 +129,9 @@ class GraspTrial:
                 physicsClientId=c,
             )
         self.tcp_offset = self.geometry.tcp_offset
-        self.controller = HandController(c, self.hand, self.config.controller)
+        self.controller = HandController(
+            c, self.hand, self.config.controller, self.config.time_step
+        )
         self._finger_of_link = {
             link: finger
             for finger, joints in self.controller.finger_joints.items()
@@ -156,6 +154,8 @@ class GraspTrial:
         self.table: int | None = None
         self.obj: int | None = None
         self._state: int | None = None
+        #: the ``Hold`` measured at the end of the last trial that lifted the object, else None
+        self.hold: Hold | None = None
         if table is not None and obj is not None:
             self.set_world(table, obj)
 
@@ -216,87 +216,7 @@ class GraspTrial:
             physicsClientId=c,
         )
 
-    def _below_table(self, tcp: np.ndarray, q: np.ndarray) -> bool:
-        """Is the palm centre under the table top? The table is a solid block, so a hand there
-        would have come through it (its thin box alone would not tell)."""
-        return float((tcp - quaternion_to_matrix(q) @ self.tcp_offset)[2]) < self.config.table_top
-
-    def in_collision(self) -> bool:
-        """Does the hand, where it is now, overlap the table or the object? (No stepping.)"""
-        c = self.client
-        for other in (self.table, self.obj):
-            if pb.getClosestPoints(self.hand, other, 0.0, physicsClientId=c):
-                return True
-        return False
-
-    def _closing_may_touch(self) -> bool:
-        """Kinematic closing check (no stepping): may the closing fingers touch the object?
-
-        Teleports all fingers along the sequence the controller follows in free space (joint_1
-        from open to closed, then joint_2, then joint_3) in ``closing_increments`` and queries
-        the object within ``closing_margin``. False only when no phalanx comes near the object
-        and no finger meets the table on the way (which would stall it and change its path):
-        the object, at rest and untouched, then cannot be touched by the physical closing
-        either, and the trial is a "no_contact" without physics. The hand is left open.
-        """
-        cfg = self.config
-        c = self.client
-        ctrl = self.controller
-        if ctrl.config.mode == "scissor":
-            return True
-        joints = ctrl.finger_joints.values()
-        start = ctrl.open_angles()
-        ends = {
-            1: JOINT_LIMITS["joint_1"][1],
-            2: JOINT_LIMITS["joint_2"][1],
-            3: JOINT_LIMITS["joint_3"][0],
-        }
-        try:
-            for k, n in zip((1, 2, 3), cfg.closing_increments, strict=True):
-                lo = start[next(iter(joints))[k - 1]]
-                for angle in np.linspace(lo, ends[k], n + 1)[1:]:
-                    for js in joints:
-                        pb.resetJointState(self.hand, js[k - 1], angle, physicsClientId=c)
-                    if pb.getClosestPoints(
-                        self.hand, self.obj, cfg.closing_margin, physicsClientId=c
-                    ):
-                        return True
-                    if pb.getClosestPoints(
-                        self.hand, self.table, cfg.contact_tolerance, physicsClientId=c
-                    ):
-                        return True
-            return False
-        finally:
-            ctrl.reset_open()
-
-    def _gap(self, limit: float) -> float:
-        """Smallest distance from the hand to the table or the object, capped at ``limit``."""
-        c = self.client
-        gap = limit
-        for other in (self.table, self.obj):
-            for pt in pb.getClosestPoints(self.hand, other, limit, physicsClientId=c):
-                gap = min(gap, pt[8])
-        return gap
-
-    def approach(self, x: np.ndarray, q: np.ndarray) -> bool:
-        """Move the open hand from the pre-grasp pose straight to h; True if it got there
-        without touching the table or the object (module docstring, step 2). The hand is left
-        at the last pose reached."""
-        cfg = self.config
-        a = quaternion_to_matrix(q)[:, 2]
-        travelled = 0.0
-        while True:
-            tcp = x - (cfg.pregrasp_distance - travelled) * a
-            self._place_hand(tcp, q)
-            remaining = cfg.pregrasp_distance - travelled
-            gap = self._gap(remaining + cfg.contact_tolerance)
-            if gap < cfg.contact_tolerance:
-                return False
-            if remaining <= 0.0:
-                return True
-            travelled = min(cfg.pregrasp_distance, travelled + gap - 0.5 * cfg.contact_tolerance)
-
-    def _object_in_hand(self) -> np.ndarray:
+    def object_in_hand(self) -> np.ndarray:
         """The object's position in the TCP frame (3,)."""
         c = self.client
         obj = np.asarray(pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0])
@@ -324,32 +244,40 @@ class GraspTrial:
         c = self.client
         self.controller.start_closing(tau)
         settle = steps = 0
-        for i in range(cfg.close_steps):
+        every, settle_steps = cfg.steps(cfg.check_interval), cfg.steps(cfg.settle_time)
+        for i in range(cfg.steps(cfg.close_time)):
             pb.stepSimulation(physicsClientId=c)
             steps += 1
-            if (i + 1) % cfg.check_every == 0:
+            if (i + 1) % every == 0:
                 _, on_object = self._touching()
-                self.controller.update(on_object, cfg.check_every)
+                self.controller.update(on_object, every)
                 if self.controller.missed:
                     break
                 if self.controller.done:
-                    settle += cfg.check_every
-                    if settle >= cfg.settle_steps:
+                    settle += every
+                    if settle >= settle_steps:
                         break
         return steps
 
     def _lift_and_hold(self, x: np.ndarray, orn) -> tuple[int, bool]:
         """Lift by ``lift_height`` and hold for ``hold_time``; (steps, held by the success
-        criteria of the module docstring)."""
+        rule, ``TrialConfig.held``). The hold ends early once the object has left the fingers
+        or slipped by ``max_slip``: no later state can make it a success."""
         cfg = self.config
         c = self.client
-        z0 = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0][2]
-        in_hand = None
-        n_lift = max(1, int(np.ceil(cfg.lift_height / (cfg.lift_speed * cfg.time_step))))
-        steps = 0
-        for i in range(1, n_lift + cfg.hold_steps + 1):
+        self._z0 = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0][2]
+        n_lift, n_hold = cfg.lift_steps, cfg.hold_steps
+        window_start = n_lift + n_hold - min(n_hold, cfg.steps(cfg.rest_window))
+        drop_every = cfg.steps(cfg.drop_interval)
+        up = np.array([0.0, 0.0, 1.0])
+        torque = cfg.grip == "torque"
+        if torque:
+            self.controller.grip()
+        for i in range(1, n_lift + n_hold + 1):
+            if torque:
+                self.controller.apply_grip()
             if i <= n_lift:
-                target = x + (i / n_lift) * cfg.lift_height * np.array([0.0, 0.0, 1.0])
+                target = x + cfg.lift_fraction(i) * cfg.lift_height * up
                 pb.changeConstraint(
                     self.constraint,
                     tuple(target),
@@ -358,20 +286,70 @@ class GraspTrial:
                     physicsClientId=c,
                 )
             pb.stepSimulation(physicsClientId=c)
-            steps += 1
             if i == n_lift:
-                in_hand = self._object_in_hand()  # the hold starts: the grasp has settled
-            if i % 24 == 0 and not self._touching()[1]:
-                return steps, False  # dropped: nothing more to wait for
-        z1 = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0][2]
-        slip = float(np.linalg.norm(self._object_in_hand() - in_hand))
-        pressing = [f for f, n in self.finger_forces().items() if n >= cfg.min_normal_force]
-        held = (
-            z1 - z0 >= cfg.lift_height - cfg.max_slip
-            and slip < cfg.max_slip
-            and len(pressing) >= cfg.min_fingers
+                self._hold_start = self.object_in_hand()  # the grasp has settled
+                self._window_start = (self._hold_start, i)
+            if i == window_start:
+                self._window_start = (self.object_in_hand(), i)
+            if i > n_lift and (i - n_lift) % drop_every == 0:
+                slip = np.linalg.norm(self.object_in_hand() - self._hold_start)
+                if slip >= cfg.max_slip or not self._touching()[1]:
+                    self.hold = self.measure_hold(i - self._window_start[1])
+                    return i, False
+        self.hold = self.measure_hold(n_lift + n_hold - self._window_start[1])
+        return n_lift + n_hold, cfg.held(self.hold)
+
+    def measure_hold(self, window_steps: int) -> Hold:
+        """The ``Hold`` of the current state against the start of the last hold: rise since
+        before the lift, slip in the hand since the hold began, and the mean speed in the hand
+        over the last ``window_steps`` steps (since the window's mark)."""
+        c = self.client
+        now = self.object_in_hand()
+        start = self._window_start[0]
+        speed = float(np.linalg.norm(now - start)) / (max(window_steps, 1) * self.config.time_step)
+        z = pb.getBasePositionAndOrientation(self.obj, physicsClientId=c)[0][2]
+        return Hold(
+            rise=float(z - self._z0),
+            slip=float(np.linalg.norm(now - self._hold_start)),
+            speed=speed,
+            forces=self.finger_forces(),
         )
-        return steps, held
+
+    def hold_on(self, seconds: float, gravity=(0.0, 0.0, -9.81)) -> Hold:
+        """Keep holding after a trial that ended held (``run(..., park=False)``) for
+        ``seconds`` under ``gravity`` (m/s^2, S frame), then measure the ``Hold`` (its speed
+        over the last ``rest_window`` of that time). For stress tests of successes."""
+        cfg = self.config
+        c = self.client
+        n = cfg.steps(seconds)
+        pb.setGravity(*gravity, physicsClientId=c)
+        try:
+            for i in range(1, n + 1):
+                if i == n - min(n, cfg.steps(cfg.rest_window)) + 1 or i == 1:
+                    self._window_start = (self.object_in_hand(), i)
+                if cfg.grip == "torque":
+                    self.controller.apply_grip()
+                pb.stepSimulation(physicsClientId=c)
+        finally:
+            pb.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
+        return self.measure_hold(n + 1 - self._window_start[1])
+
+    def stress_holds(self, more: float = 2.0, pull: float = 0.5) -> list[Hold]:
+        """After a trial that ended held (``run(..., park=False)``): hold ``more`` s longer,
+        then pull with 1 g sideways (gravity (+-g, 0, -g), then (0, +-g, -g)) for ``pull`` s
+        in each of the 4 directions, then ``rest_window`` upright. The ``Hold`` after each
+        of these 6 stages (``TrialConfig.survives`` judges them)."""
+        g = 9.81
+        holds = [self.hold_on(more)]
+        for gx, gy in ((g, 0.0), (-g, 0.0), (0.0, g), (0.0, -g)):
+            holds.append(self.hold_on(pull, (gx, gy, -g)))
+        holds.append(self.hold_on(self.config.rest_window))
+        return holds
+
+    def stress(self) -> bool:
+        """Does the grasp just held still meet the success rule after 2 s more and 1 g
+        sideways in 4 directions (``stress_holds``, ``TrialConfig.survives``)?"""
+        return self.config.survives(self.stress_holds())
 
     # -------------------------------------------------------------------- trial
     def run(
@@ -402,6 +380,7 @@ class GraspTrial:
         a = quaternion_to_matrix(q)[:, 2]
         orn = wxyz_to_xyzw(q)
         self.reset()
+        self.hold = None
         outcome = None
         start = x - cfg.pregrasp_distance * a
         self._place_hand(start, q)

@@ -1,0 +1,324 @@
+"""Convergence of the grasp trial: do its labels stay the same when the solver is refined?
+
+On the (h, z) pairs of ``trial_pairs.py`` (test scenes; half prior draws, half grasps planned
+by the shipped model), every candidate trial runs every pair. A candidate is a model of the
+hand (how the fingers press once closed, how the hand lifts, the success rule) at some
+numerics (time step, solver iterations). Each model has a **reference**: the same model at
+1/960 s and 150 iterations, checked against its **refinement** at 1/1920 s (the reference has
+converged when that halving changes at most 3% of its labels). Per candidate:
+
+- agreement: the share of pairs whose label (success or not) equals the reference's, on
+  prior draws and on planned grasps separately;
+- CPU ms per trial (``time.process_time`` of the worker) and its ratio to the yardstick
+  (``yardstick.py``: 2,000 steps of 12 boxes settling on a plane, measured in the same run);
+- creep: the median over successes of the object's displacement in the hand during the hold,
+  divided by the hold time (mm/s);
+- stress (where run): the share of successes that still meet the trial's own success rule
+  after 2 s more of holding and after 0.5 s of 1 g sideways in each of 4 directions.
+
+Success rules are applied to the measured ``Hold`` (``TrialConfig.held``), so one run of a
+model gives its labels under every rule in ``RULES``. Results are cached per candidate and
+pair in runs/trial_convergence/ (the study is long: a killed run resumes where it stopped).
+Writes benchmarks/results/trial_convergence.{json,md,png}. Run:
+
+    .venv/bin/python benchmarks/trial_convergence.py [--pairs 520] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing as mp
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+from trial_pairs import load_pairs
+from yardstick import yardstick_seconds
+
+from simulators.grasping.hand.model import HandGeometry
+from simulators.grasping.hand.protocol import Hold, TrialConfig
+from simulators.grasping.simulator import GraspSimulator, SimulatorConfig
+from simulators.grasping.world.scene import sample_latent
+
+RESULTS = Path(__file__).parent / "results"
+CACHE = Path(__file__).parent.parent / "runs" / "trial_convergence"
+
+#: Models of the hand: (TrialConfig fields, HandGeometry fields), numerics excluded.
+#: "motor": the former trial (velocity motors saturated at the finger torques hold the grasp,
+#: a lift at constant speed, no drive inertia); "torque": the same torques as joint forces
+#: during the lift and the hold, a minimum-jerk lift; "drive": "torque" with the reflected
+#: inertia of the finger drives (``HandGeometry.link_inertia``).
+MODELS = {
+    "motor": ({"grip": "motor", "lift_profile": "constant"}, {"link_inertia": 0.0}),
+    "torque": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.0}),
+    "drive": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.005}),
+}
+#: Success rules: TrialConfig fields applied to the measured Hold.
+RULES = {"slip": {"max_speed": float("inf")}, "rest": {"max_speed": 0.002}}
+REFERENCE = (1 / 960, 150)
+REFINEMENT = (1 / 1920, 150)
+#: Numerics tried for each model: (time step, solver iterations).
+NUMERICS = [(1 / 240, 30), (1 / 240, 60), (1 / 240, 150), (1 / 480, 30), (1 / 480, 60)]
+
+
+def candidate_name(model: str, numerics: tuple[float, int]) -> str:
+    """E.g. "torque 1/240 s 30 it"."""
+    return f"{model} 1/{round(1 / numerics[0])} s {numerics[1]} it"
+
+
+def simulator_config(model: str, numerics: tuple[float, int]) -> SimulatorConfig:
+    """The measuring configuration of a candidate (no speed limit: rules apply afterwards)."""
+    dt, iterations = numerics
+    trial, hand = MODELS[model]
+    return SimulatorConfig(
+        trial=TrialConfig(
+            time_step=dt, solver_iterations=iterations, max_speed=float("inf"), **trial
+        ),
+        hand=HandGeometry(**hand),
+    )
+
+
+def _hold_dict(hold: Hold | None) -> dict | None:
+    return None if hold is None else dataclasses.asdict(hold)
+
+
+_SIMS: dict[str, GraspSimulator] = {}
+
+
+def run_task(task: tuple[str, str, tuple[float, int], bool, list[tuple[int, dict]]]):
+    """Run one candidate on a few pairs in this worker: [(pair index, record)]."""
+    name, model, numerics, stress, pairs = task
+    if name not in _SIMS:
+        _SIMS[name] = GraspSimulator("test", simulator_config(model, numerics))
+    sim = _SIMS[name]
+    out = []
+    for index, pair in pairs:
+        latent = sample_latent(pair["seed"], sim.objects, sim.config.scene)
+        sim.world(latent)
+        h = np.asarray(pair["h"], dtype=float)
+        t = time.process_time()
+        outcome = sim.trial.run(h[:3], h[3:], latent.tau, park=False)
+        cpu = time.process_time() - t
+        record = {
+            "reason": outcome.reason,
+            "steps": outcome.steps,
+            "cpu": cpu,
+            "hold": _hold_dict(sim.trial.hold),
+        }
+        if stress and outcome.success:
+            record["stress"] = [dataclasses.asdict(h) for h in sim.trial.stress_holds()]
+        sim.trial.park()
+        out.append((index, record))
+    return name, out
+
+
+def _cache_path(name: str) -> Path:
+    return CACHE / (name.replace(" ", "_").replace("/", "-") + ".jsonl")
+
+
+def load_cache(name: str) -> dict[int, dict]:
+    """Cached records of a candidate, by pair index."""
+    path = _cache_path(name)
+    if not path.exists():
+        return {}
+    records = {}
+    for line in path.read_text().splitlines():
+        if line.strip():
+            item = json.loads(line)
+            records[item["index"]] = item["record"]
+    return records
+
+
+def run_candidates(candidates, pairs, workers: int, chunk: int = 4) -> None:
+    """Run every (candidate, pair) not yet cached, ``workers`` processes, appending to the
+    cache as results come back."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    tasks = []
+    for name, model, numerics, stress in candidates:
+        done = load_cache(name)
+        todo = [(i, p) for i, p in enumerate(pairs) if i not in done]
+        for k in range(0, len(todo), chunk):
+            tasks.append((name, model, numerics, stress, todo[k : k + chunk]))
+    if not tasks:
+        return
+    total = sum(len(t[-1]) for t in tasks)
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(workers) as pool, tqdm(total=total, desc="trials") as bar:
+        for name, records in pool.imap_unordered(run_task, tasks):
+            with _cache_path(name).open("a") as f:
+                for index, record in records:
+                    f.write(json.dumps({"index": index, "record": record}) + "\n")
+            bar.update(len(records))
+
+
+def label(record: dict, rule: str) -> bool:
+    """The record's label under ``rule`` (the trial's ``held`` on its measured Hold)."""
+    if record["reason"] != "success":
+        return False
+    config = TrialConfig(**RULES[rule])
+    return config.held(Hold(**record["hold"]))
+
+
+def stress_ok(record: dict, rule: str) -> bool:
+    """Does a success survive the stress test under ``rule`` (``TrialConfig.survives``)?"""
+    return TrialConfig(**RULES[rule]).survives([Hold(**h) for h in record["stress"]])
+
+
+def summarise(records: dict[int, dict], reference: dict[int, dict], pairs, rule: str) -> dict:
+    """Agreement with the reference (by kind), CPU, creep and stress of one candidate."""
+    common = sorted(set(records) & set(reference))
+    out: dict = {"pairs": len(common)}
+    for kind in ("prior", "planned"):
+        idx = [i for i in common if pairs[i]["kind"] == kind]
+        same = [label(records[i], rule) == label(reference[i], rule) for i in idx]
+        out[f"agreement_{kind}"] = float(np.mean(same)) if same else float("nan")
+        out[f"success_{kind}"] = float(np.mean([label(records[i], rule) for i in idx]))
+    out["cpu_ms"] = 1e3 * float(np.mean([records[i]["cpu"] for i in common]))
+    wins = [records[i] for i in common if label(records[i], rule)]
+    hold_time = TrialConfig().hold_time
+    out["successes"] = len(wins)
+    out["creep_mm_s"] = (
+        1e3 * float(np.median([r["hold"]["slip"] for r in wins])) / hold_time
+        if wins
+        else float("nan")
+    )
+    stressed = [r for r in wins if "stress" in r]
+    out["stress_survival"] = (
+        float(np.mean([stress_ok(r, rule) for r in stressed])) if stressed else None
+    )
+    out["stressed"] = len(stressed)
+    return out
+
+
+def candidates_for(args) -> list[tuple[str, str, tuple[float, int], bool, int]]:
+    """(name, model, numerics, stress, pairs) of every candidate of the study: every model's
+    reference (all pairs) and refinement (``--refinement-pairs``); the numerics of
+    ``NUMERICS`` for the models in ``--full-models`` (all pairs), the others' at 1/240 s with
+    30 and 150 iterations; ``torque`` (an ablation) on ``--ablation-pairs`` only."""
+    out = []
+    for model in MODELS:
+        n_pairs = args.ablation_pairs if model == "torque" else args.pairs
+        numerics = NUMERICS if model in args.full_models else [(1 / 240, 30), (1 / 240, 150)]
+        for n in numerics:
+            out.append((candidate_name(model, n), model, n, True, n_pairs))
+        out.append((candidate_name(model, REFERENCE), model, REFERENCE, False, n_pairs))
+        refine = min(args.refinement_pairs, n_pairs)
+        out.append((candidate_name(model, REFINEMENT), model, REFINEMENT, False, refine))
+    return out
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--pairs", type=int, default=520)
+    p.add_argument("--refinement-pairs", type=int, default=200)
+    p.add_argument("--ablation-pairs", type=int, default=120)
+    p.add_argument("--full-models", nargs="*", default=["torque", "drive"])
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--only", default=None, help="run only candidates whose name contains this")
+    p.add_argument("--no-run", action="store_true", help="summarise the cache only")
+    args = p.parse_args(argv)
+    pairs = load_pairs()
+    candidates = candidates_for(args)
+    yard_before = yardstick_seconds()
+    if not args.no_run:
+        for n_pairs in sorted({c[-1] for c in candidates}, reverse=True):
+            chosen = [c[:4] for c in candidates if c[-1] == n_pairs]
+            if args.only:
+                chosen = [c for c in chosen if args.only in c[0]]
+            run_candidates(chosen, pairs[:n_pairs], args.workers)
+    yard = 0.5 * (yard_before + yardstick_seconds())
+    result = {
+        "machine": platform.processor() or platform.machine(),
+        "yardstick_s": yard,
+        "pairs": len(pairs),
+        "reference": list(REFERENCE),
+        "refinement": list(REFINEMENT),
+        "rules": {k: {f: str(v) for f, v in r.items()} for k, r in RULES.items()},
+        "candidates": {},
+    }
+    for model in MODELS:
+        ref = load_cache(candidate_name(model, REFERENCE))
+        for name, m, numerics, _, _ in candidates:
+            if m != model:
+                continue
+            records = load_cache(name)
+            if not records or not ref:
+                continue
+            for rule in RULES:
+                s = summarise(records, ref, pairs, rule)
+                s.update(model=model, rule=rule, time_step=numerics[0], iterations=numerics[1])
+                s["cost_ratio"] = s["cpu_ms"] / (1e3 * yard)
+                result["candidates"][f"{name}, {rule} rule"] = s
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "trial_convergence.json").write_text(json.dumps(result, indent=2))
+    write_table(result)
+    plot(result)
+    print((RESULTS / "trial_convergence.md").read_text())
+    return result
+
+
+def _pct(v) -> str:
+    return "-" if v is None or v != v else f"{v:.1%}"
+
+
+def write_table(result: dict) -> None:
+    """benchmarks/results/trial_convergence.md: one row per candidate and rule."""
+    lines = [
+        "# Trial convergence (benchmarks/trial_convergence.py)",
+        "",
+        f"Reference of each model: 1/{round(1 / REFERENCE[0])} s, {REFERENCE[1]} iterations; its "
+        f"row at 1/{round(1 / REFINEMENT[0])} s is its refinement (its own agreement). "
+        f"Yardstick (2,000 steps of 12 boxes on a plane): {result['yardstick_s']:.3f} s CPU in "
+        f"this run. Rules: slip (2 cm in the 1 s hold), rest (slip, and below "
+        f"{1e3 * RULES['rest']['max_speed']:.0f} mm/s in the hand over the last 0.25 s). "
+        "Stress: successes still held after 2 s more and 1 g sideways x 4.",
+        "",
+        "| candidate | rule | pairs | agreement, prior | agreement, planned | successes "
+        "| CPU ms / trial | cost / yardstick | creep of successes (mm/s) | stress survival |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, s in result["candidates"].items():
+        lines.append(
+            f"| {name.rsplit(',', 1)[0]} | {s['rule']} | {s['pairs']} | "
+            f"{_pct(s['agreement_prior'])} | {_pct(s['agreement_planned'])} | {s['successes']} "
+            f"| {s['cpu_ms']:.0f} | {s['cost_ratio']:.2f} | {s['creep_mm_s']:.2f} | "
+            f"{_pct(s['stress_survival'])} |"
+        )
+    (RESULTS / "trial_convergence.md").write_text("\n".join(lines) + "\n")
+
+
+def plot(result: dict) -> None:
+    """benchmarks/results/trial_convergence.png: agreement against cost per trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, kind in zip(axes, ("prior", "planned"), strict=True):
+        for name, s in result["candidates"].items():
+            marker = "o" if s["model"] == "torque" else "s"
+            colour = "tab:blue" if s["rule"] == "rest" else "tab:orange"
+            ax.scatter(s["cost_ratio"], s[f"agreement_{kind}"], marker=marker, color=colour)
+            ax.annotate(
+                name.split(",")[0].replace(" it", ""), (s["cost_ratio"], s[f"agreement_{kind}"]),
+                fontsize=6, xytext=(3, 2), textcoords="offset points",
+            )  # fmt: skip
+        ax.set_xscale("log")
+        ax.set_xlabel("CPU per trial / yardstick")
+        ax.set_title(f"{kind} grasps")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("label agreement with the model's reference")
+    fig.suptitle("Trial convergence: squares motor grip, circles torque grip; "
+                 "orange slip rule, blue rest rule", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(RESULTS / "trial_convergence.png", dpi=130)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
