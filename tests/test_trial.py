@@ -87,8 +87,9 @@ def test_the_hand_goes_to_h_deeper_collides_and_farther_misses(client, trial):
 
 
 def test_a_grasp_that_falls_during_the_hold_is_not_a_success():
-    """A slippery, heavy box held for 0.17 s (the former test) counts as held; after the 1 s
-    hold of the default trial it has slid out of the hand."""
+    """A slippery, heavy box held for 0.17 s counts as held; after the 1 s hold of the default
+    trial it has slid out of the hand. (With a converged solver most grasps hold or fall at
+    once; friction near the limit gives the few that fall late.)"""
     clients = [pb.connect(pb.DIRECT) for _ in range(2)]  # one hand per client
     try:
         trials = [
@@ -96,21 +97,24 @@ def test_a_grasp_that_falls_during_the_hold_is_not_a_success():
             GraspTrial(clients[1]),
         ]
         found = False
-        for seed in range(12):
-            latent = sample_latent(seed, BOXES)
-            spec = BOXES[latent.object_index]
-            latent = dataclasses.replace(
-                latent, lateral_friction=0.35, density=1500.0, mass=spec.mass(1500.0)
-            )
-            x, q = _centred_grasp(latent, 0.7)
-            outcomes = []
-            for c, trial in zip(clients, trials, strict=True):
-                world = World(c, latent, BOXES)
-                trial.set_world(world.table_id, world.object_id)
-                outcomes.append(trial.run(x, q, latent.tau))
-                world.remove()
-            if outcomes[0].success and outcomes[1].reason == "slipped":
-                found = True
+        for mu, density in [(0.3, 1500.0), (0.4, 3000.0), (0.5, 3000.0)]:
+            for seed in range(6):
+                latent = sample_latent(seed, BOXES)
+                spec = BOXES[latent.object_index]
+                latent = dataclasses.replace(
+                    latent, lateral_friction=mu, density=density, mass=spec.mass(density)
+                )
+                x, q = _centred_grasp(latent, 0.7)
+                outcomes = []
+                for c, trial in zip(clients, trials, strict=True):
+                    world = World(c, latent, BOXES)
+                    trial.set_world(world.table_id, world.object_id)
+                    outcomes.append(trial.run(x, q, latent.tau))
+                    world.remove()
+                if outcomes[0].success and outcomes[1].reason == "slipped":
+                    found = True
+                    break
+            if found:
                 break
         assert found
     finally:

@@ -131,7 +131,7 @@ class TrialConfig:
     settle_time: float = 10.0 / 240.0
     lift_height: float = 0.10
     lift_speed: float = 0.2
-    lift_profile: str = "constant"
+    lift_profile: str = "minimum_jerk"
     hold_time: float = 1.0
     max_slip: float = 0.02
     max_speed: float = float("inf")
@@ -141,7 +141,7 @@ class TrialConfig:
     check_interval: float = 2.0 / 240.0
     drop_interval: float = 0.1
     constraint_force: float = 500.0
-    grip: str = "motor"
+    grip: str = "torque"
     controller: ControllerConfig = field(default_factory=ControllerConfig)
 
     def __post_init__(self) -> None:
@@ -209,8 +209,9 @@ def trial_version(config: TrialConfig | None = None, geometry: HandGeometry | No
     """The identity of the trial that labels grasps: "robotiq_3f/<TRIAL_PROTOCOL>-<digest>".
 
     The digest is the first 8 hex digits of the SHA-256 of every ``TrialConfig`` field (the
-    physics settings, the controller, the timing and the success rule) and of the hand's URDF
-    (``model.hand_urdf``: its dimensions, masses and inertias). Two trials with the same
+    physics settings, the controller, the timing and the success rule), of every
+    ``HandGeometry`` field (friction included, which is set at run time) and of the hand's URDF
+    (``model.hand_urdf``: links, masses, inertias, joints). Two trials with the same
     version give the same labels; any change of a field changes it. Datasets and models
     record it, so that labels of different trials are never mixed.
 
@@ -218,8 +219,11 @@ def trial_version(config: TrialConfig | None = None, geometry: HandGeometry | No
         config: the trial (default ``TrialConfig()``).
         geometry: the hand (default ``HandGeometry()``).
     """
-    config = config or TrialConfig()
-    settings = json.dumps(asdict(config), sort_keys=True, default=repr)
-    urdf = hand_urdf(geometry or HandGeometry())
-    digest = hashlib.sha256(f"{settings}\n{urdf}".encode()).hexdigest()[:8]
+    config, geometry = config or TrialConfig(), geometry or HandGeometry()
+    settings = json.dumps(
+        {"trial": asdict(config), "hand": asdict(geometry), "urdf": hand_urdf(geometry)},
+        sort_keys=True,
+        default=repr,
+    )
+    digest = hashlib.sha256(settings.encode()).hexdigest()[:8]
     return f"robotiq_3f/{TRIAL_PROTOCOL}-{digest}"

@@ -21,18 +21,33 @@ approach axis a = R(q) e_z (``model.APPROACH_AXIS``):
    with each other. If no phalanx touches the object afterwards: ``"no_contact"``. When a
    kinematic replay of the closing brings no phalanx within ``closing_margin`` of the object and
    no finger onto the table, the trial is a ``"no_contact"`` without stepping.
-4. **Lift and hold.** The hand rises by ``lift_height`` (0.10 m) along +z of S and holds for
+4. **Lift and hold.** Once closed, the fingers press with the same torques T_k as constant
+   joint forces (``TrialConfig.grip`` = "torque", ``controller.HandController.grip``). The hand
+   rises by ``lift_height`` (0.10 m) along +z of S in ``lift_height / lift_speed`` (0.5 s) on
+   a minimum-jerk profile (it starts and stops at rest, as an arm does; a constant-speed lift
+   stopped within one step decelerates the object at about 5 g), then holds for
    ``hold_time`` (1 s). The grasp is a ``"success"`` when, at the end of the hold, the object
    (i) has risen by at least ``lift_height - max_slip``, (ii) has moved by less than
-   ``max_slip`` (2 cm) relative to the hand during the hold, and (iii) is pressed by at
-   least ``min_fingers`` fingers (2) with a normal force of at least ``min_normal_force`` each.
-   Otherwise it is ``"slipped"``: a grasp that holds for a fraction of a second and then falls,
-   slides or rests on a single finger is not a success.
+   ``max_slip`` (2 cm) relative to the hand during the hold, (iii) moves in the hand at less
+   than ``max_speed`` over the last ``rest_window`` of the hold, and (iv) is pressed by at
+   least ``min_fingers`` fingers (2) with a normal force of at least ``min_normal_force`` each
+   (``TrialConfig.held`` on the measured ``Hold``). Otherwise it is ``"slipped"``: a grasp that
+   holds for a fraction of a second and then falls, slides or rests on a single finger is not
+   a success. The hold ends early once the object has left the fingers or slid by
+   ``max_slip``: nothing later can make it a success.
 
-At 240 Hz a successful trial takes about 600 steps (close 100-300, lift 120, hold 240), a
-"collision" or a kinematic "no_contact" none. Between trials the state saved right after the
-world was built (hand parked) is restored with ``pybullet.restoreState``, so the world is
-never rebuilt.
+Convergence. Every duration of the protocol is a time (``TrialConfig.steps`` converts it), so
+a finer time step refines the numerics and nothing else. Bullet's iterative solver leaves a
+held object creeping in the fingers when it is not converged; two properties of the model make
+it converge at few iterations: the grip as joint forces (a velocity motor saturated at its
+torque is one more constraint row per joint, coupled to the contacts it pushes against) and
+the reflected inertia of the finger drives (``HandGeometry.link_inertia``: without it a 50 g
+phalanx pushed by 2 N m against a heavier object is a badly conditioned system).
+``benchmarks/trial_convergence.py`` measures the labels against a refined reference.
+
+A "collision" or a kinematic "no_contact" takes no step. Between trials the state saved right
+after the world was built (hand parked) is restored with ``pybullet.restoreState``, so the
+world is never rebuilt.
 
 Independence of trials. ``restoreState`` restores poses, velocities and joint states, but not
 Bullet's collision caches: the per-part contact manifolds of a non-convex object (a compound
@@ -59,6 +74,7 @@ from simulators.grasping.hand.approach import KinematicChecks
 from simulators.grasping.hand.controller import HandController
 from simulators.grasping.hand.model import HandGeometry, write_hand_urdf, wxyz_to_xyzw
 from simulators.grasping.hand.protocol import HAND_REASONS, REASONS, Hold, Outcome, TrialConfig
+from simulators.grasping.hand.stress import StressTest
 
 __all__ = ["REASONS", "HAND_REASONS", "Outcome", "TrialConfig", "GraspTrial", "tcp_pose_matrix"]
 
@@ -74,7 +90,7 @@ def tcp_pose_matrix(position, quaternion) -> np.ndarray:
     return T
 
 
-class GraspTrial(KinematicChecks):
+class GraspTrial(KinematicChecks, StressTest):
     """Runs trials of one hand against one table and one object in a pybullet client.
 
     The hand is loaded once; ``set_world`` attaches a table and an object (a new scene) and
@@ -314,42 +330,6 @@ class GraspTrial(KinematicChecks):
             speed=speed,
             forces=self.finger_forces(),
         )
-
-    def hold_on(self, seconds: float, gravity=(0.0, 0.0, -9.81)) -> Hold:
-        """Keep holding after a trial that ended held (``run(..., park=False)``) for
-        ``seconds`` under ``gravity`` (m/s^2, S frame), then measure the ``Hold`` (its speed
-        over the last ``rest_window`` of that time). For stress tests of successes."""
-        cfg = self.config
-        c = self.client
-        n = cfg.steps(seconds)
-        pb.setGravity(*gravity, physicsClientId=c)
-        try:
-            for i in range(1, n + 1):
-                if i == n - min(n, cfg.steps(cfg.rest_window)) + 1 or i == 1:
-                    self._window_start = (self.object_in_hand(), i)
-                if cfg.grip == "torque":
-                    self.controller.apply_grip()
-                pb.stepSimulation(physicsClientId=c)
-        finally:
-            pb.setGravity(0.0, 0.0, -9.81, physicsClientId=c)
-        return self.measure_hold(n + 1 - self._window_start[1])
-
-    def stress_holds(self, more: float = 2.0, pull: float = 0.5) -> list[Hold]:
-        """After a trial that ended held (``run(..., park=False)``): hold ``more`` s longer,
-        then pull with 1 g sideways (gravity (+-g, 0, -g), then (0, +-g, -g)) for ``pull`` s
-        in each of the 4 directions, then ``rest_window`` upright. The ``Hold`` after each
-        of these 6 stages (``TrialConfig.survives`` judges them)."""
-        g = 9.81
-        holds = [self.hold_on(more)]
-        for gx, gy in ((g, 0.0), (-g, 0.0), (0.0, g), (0.0, -g)):
-            holds.append(self.hold_on(pull, (gx, gy, -g)))
-        holds.append(self.hold_on(self.config.rest_window))
-        return holds
-
-    def stress(self) -> bool:
-        """Does the grasp just held still meet the success rule after 2 s more and 1 g
-        sideways in 4 directions (``stress_holds``, ``TrialConfig.survives``)?"""
-        return self.config.survives(self.stress_holds())
 
     # -------------------------------------------------------------------- trial
     def run(
