@@ -20,9 +20,10 @@ All times are CPU time of this process (the machine is shared, so wall clock ove
 - the cost of a trial as a ratio to the yardstick (``yardstick.py``: 2,000 steps of 12 boxes
   settling on a plane), measured in the same run.
 
-Writes benchmarks/results/sim_throughput.json and .md.
+Writes benchmarks/results/sim_throughput.json and .md (``--former-trial``:
+sim_throughput_former.*, the trial before the converged one, for the same figures side by side).
 
-Run: .venv/bin/python benchmarks/sim_throughput.py [--scenes 10] [--grasps 30]
+Run: .venv/bin/python benchmarks/sim_throughput.py [--scenes 10] [--grasps 30] [--former-trial]
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import json
 import platform
 import time
 from collections import Counter, defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,7 @@ from yardstick import yardstick_seconds
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
 from simulators.grasping.hand.protocol import trial_version
+from simulators.grasping.simulator import SimulatorConfig
 
 RESULTS = Path(__file__).parent / "results"
 
@@ -110,10 +113,23 @@ def main(argv=None) -> dict:
     p.add_argument("--grasps", type=int, default=30)
     p.add_argument("--noise-grasps", type=int, default=60)
     p.add_argument("--stress", type=int, default=40, help="successes put to the stress test")
+    p.add_argument(
+        "--former-trial",
+        action="store_true",
+        help="the trial before the converged one (velocity motors hold the grip, a lift at "
+        "constant speed, no drive inertia), to compare; writes sim_throughput_former.*",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     yard = [yardstick_seconds()]
-    sim = GraspSimulator("train")
+    config = SimulatorConfig()
+    if args.former_trial:
+        config = SimulatorConfig(
+            trial=replace(config.trial, grip="motor", lift_profile="constant"),
+            hand=replace(config.hand, link_inertia=0.0),
+        )
+    name = "sim_throughput_former" if args.former_trial else "sim_throughput"
+    sim = GraspSimulator("train", config)
     scenes, scene_s = [], []
     seed = 0
     while len(scenes) < args.scenes:
@@ -192,7 +208,7 @@ def main(argv=None) -> dict:
         "trial_version": trial_version(sim.config.trial, sim.config.hand),
     }
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "sim_throughput.json").write_text(json.dumps(result, indent=2))
+    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=2))
     f, pp = result["feasible_prior"], result["paper_prior"]
 
     def mix(s):
@@ -235,7 +251,7 @@ def main(argv=None) -> dict:
         f"CPU ms per outcome, paper prior: {cost(pp)}.",
         "",
     ]
-    (RESULTS / "sim_throughput.md").write_text("\n".join(lines))
+    (RESULTS / f"{name}.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return result
 

@@ -21,7 +21,8 @@ model gives its labels under every rule in ``RULES``. Results are cached per can
 pair in runs/trial_convergence/ (the study is long: a killed run resumes where it stopped).
 Writes benchmarks/results/trial_convergence.{json,md,png}. Run:
 
-    .venv/bin/python benchmarks/trial_convergence.py [--pairs 520] [--workers 2]
+    .venv/bin/python benchmarks/trial_convergence.py [--pairs 520] [--motor-pairs 200]
+        [--refinement-pairs 120] [--workers 2]
 """
 
 from __future__ import annotations
@@ -59,10 +60,21 @@ MODELS = {
 }
 #: Success rules: TrialConfig fields applied to the measured Hold.
 RULES = {"slip": {"max_speed": float("inf")}, "rest": {"max_speed": 0.002}}
+#: The trial before this study and the default it chose: (model, numerics).
+FORMER = ("motor", (1 / 240, 30))
+DEFAULT = ("torque", (1 / 480, 60))
 REFERENCE = (1 / 960, 150)
 REFINEMENT = (1 / 1920, 150)
 #: Numerics tried for each model: (time step, solver iterations).
-NUMERICS = [(1 / 240, 30), (1 / 240, 60), (1 / 240, 150), (1 / 480, 30), (1 / 480, 60)]
+NUMERICS = [
+    (1 / 240, 30),
+    (1 / 240, 60),
+    (1 / 240, 150),
+    (1 / 480, 30),
+    (1 / 480, 60),
+    (1 / 480, 150),
+    (1 / 960, 60),
+]
 
 
 def candidate_name(model: str, numerics: tuple[float, int]) -> str:
@@ -195,42 +207,89 @@ def summarise(records: dict[int, dict], reference: dict[int, dict], pairs, rule:
 
 
 def candidates_for(args) -> list[tuple[str, str, tuple[float, int], bool, int]]:
-    """(name, model, numerics, stress, pairs) of every candidate of the study: every model's
-    reference (all pairs) and refinement (``--refinement-pairs``); the numerics of
-    ``NUMERICS`` for the models in ``--full-models`` (all pairs), the others' at 1/240 s with
-    30 and 150 iterations; ``torque`` (an ablation) on ``--ablation-pairs`` only."""
+    """(name, model, numerics, stress, pairs) of every candidate of the study: for each model
+    its reference, the numerics of ``NUMERICS`` (the models in ``--full-models``; the others
+    at 1/240 s with 30 and 150 iterations) and, for the models in ``--refine-models``, the
+    refinement on ``--refinement-pairs``. "drive" runs on ``--pairs``, "motor" on
+    ``--motor-pairs`` and "torque" (an ablation) on ``--ablation-pairs``."""
+    sizes = {"drive": args.pairs, "motor": args.motor_pairs, "torque": args.ablation_pairs}
     out = []
     for model in MODELS:
-        n_pairs = args.ablation_pairs if model == "torque" else args.pairs
+        n_pairs = sizes[model]
         numerics = NUMERICS if model in args.full_models else [(1 / 240, 30), (1 / 240, 150)]
         for n in numerics:
             out.append((candidate_name(model, n), model, n, True, n_pairs))
         out.append((candidate_name(model, REFERENCE), model, REFERENCE, False, n_pairs))
-        refine = min(args.refinement_pairs, n_pairs)
-        out.append((candidate_name(model, REFINEMENT), model, REFINEMENT, False, refine))
+        if model in args.refine_models:
+            refine = min(args.refinement_pairs, n_pairs)
+            out.append((candidate_name(model, REFINEMENT), model, REFINEMENT, False, refine))
+    return out
+
+
+def record_yardstick() -> float:
+    """Measure the yardstick, add it to those of earlier runs of the study (the cache holds
+    trials of several runs) and return the median of all: the unit of the cost ratios."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    path = CACHE / "yardstick.jsonl"
+    with path.open("a") as f:
+        f.write(json.dumps({"seconds": yardstick_seconds(), "time": time.time()}) + "\n")
+    values = [json.loads(line)["seconds"] for line in path.read_text().splitlines() if line]
+    return float(np.median(values))
+
+
+def side_by_side(a: tuple[str, tuple], b: tuple[str, tuple], pairs, n: int) -> dict:
+    """CPU ms per trial of two candidates (model, numerics) on the same first ``n`` pairs, the
+    trials interleaved in one process with the yardstick measured before and after, so that
+    the load of the machine weighs on both alike."""
+    sims = [GraspSimulator("test", simulator_config(*c)) for c in (a, b)]
+    cpu = [0.0, 0.0]
+    yard = [yardstick_seconds()]
+    for pair in tqdm(pairs[:n], desc="side by side"):
+        h = np.asarray(pair["h"], dtype=float)
+        for k, sim in enumerate(sims):
+            latent = sample_latent(pair["seed"], sim.objects, sim.config.scene)
+            sim.world(latent)
+            t = time.process_time()
+            sim.trial.run(h[:3], h[3:], latent.tau)
+            cpu[k] += time.process_time() - t
+    yard.append(yardstick_seconds())
+    for sim in sims:
+        sim.close()
+    y = float(np.mean(yard))
+    out = {"pairs": n, "yardstick_s": y}
+    for (model, numerics), total in zip((a, b), cpu, strict=True):
+        ms = 1e3 * total / n
+        out[candidate_name(model, numerics)] = {"cpu_ms": ms, "cost_ratio": ms / (1e3 * y)}
     return out
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--pairs", type=int, default=520)
-    p.add_argument("--refinement-pairs", type=int, default=200)
+    p.add_argument("--refinement-pairs", type=int, default=120)
+    p.add_argument("--motor-pairs", type=int, default=200)
     p.add_argument("--ablation-pairs", type=int, default=120)
     p.add_argument("--full-models", nargs="*", default=["torque", "drive"])
+    p.add_argument("--refine-models", nargs="*", default=["torque", "drive"])
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--only", default=None, help="run only candidates whose name contains this")
+    p.add_argument(
+        "--only", nargs="*", default=None, help="run only candidates named with one of these"
+    )
     p.add_argument("--no-run", action="store_true", help="summarise the cache only")
+    p.add_argument(
+        "--side-by-side", type=int, default=100, help="pairs timed for the former and the default"
+    )
     args = p.parse_args(argv)
     pairs = load_pairs()
     candidates = candidates_for(args)
-    yard_before = yardstick_seconds()
+    record_yardstick()
     if not args.no_run:
         for n_pairs in sorted({c[-1] for c in candidates}, reverse=True):
             chosen = [c[:4] for c in candidates if c[-1] == n_pairs]
             if args.only:
-                chosen = [c for c in chosen if args.only in c[0]]
+                chosen = [c for c in chosen if any(o in c[0] for o in args.only)]
             run_candidates(chosen, pairs[:n_pairs], args.workers)
-    yard = 0.5 * (yard_before + yardstick_seconds())
+    yard = record_yardstick()
     result = {
         "machine": platform.processor() or platform.machine(),
         "yardstick_s": yard,
@@ -253,6 +312,8 @@ def main(argv=None) -> dict:
                 s.update(model=model, rule=rule, time_step=numerics[0], iterations=numerics[1])
                 s["cost_ratio"] = s["cpu_ms"] / (1e3 * yard)
                 result["candidates"][f"{name}, {rule} rule"] = s
+    if args.side_by_side:
+        result["side_by_side"] = side_by_side(FORMER, DEFAULT, pairs, args.side_by_side)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "trial_convergence.json").write_text(json.dumps(result, indent=2))
     write_table(result)
@@ -272,8 +333,9 @@ def write_table(result: dict) -> None:
         "",
         f"Reference of each model: 1/{round(1 / REFERENCE[0])} s, {REFERENCE[1]} iterations; its "
         f"row at 1/{round(1 / REFINEMENT[0])} s is its refinement (its own agreement). "
-        f"Yardstick (2,000 steps of 12 boxes on a plane): {result['yardstick_s']:.3f} s CPU in "
-        f"this run. Rules: slip (2 cm in the 1 s hold), rest (slip, and below "
+        f"Yardstick (2,000 steps of 12 boxes on a plane): {result['yardstick_s']:.3f} s CPU, the "
+        "median of its measurements at the start and end of every run of the study. "
+        "Rules: slip (2 cm in the 1 s hold), rest (slip, and below "
         f"{1e3 * RULES['rest']['max_speed']:.0f} mm/s in the hand over the last 0.25 s). "
         "Stress: successes still held after 2 s more and 1 g sideways x 4.",
         "",
@@ -288,6 +350,13 @@ def write_table(result: dict) -> None:
             f"| {s['cpu_ms']:.0f} | {s['cost_ratio']:.2f} | {s['creep_mm_s']:.2f} | "
             f"{_pct(s['stress_survival'])} |"
         )
+    sbs = result.get("side_by_side")
+    if sbs:
+        lines += ["", f"Side by side on {sbs['pairs']} pairs in one process (yardstick "
+                  f"{sbs['yardstick_s']:.3f} s): "
+                  + "; ".join(f"{k}: {v['cpu_ms']:.0f} ms, {v['cost_ratio']:.2f} x yardstick"
+                              for k, v in sbs.items() if isinstance(v, dict))
+                  + "."]  # fmt: skip
     (RESULTS / "trial_convergence.md").write_text("\n".join(lines) + "\n")
 
 

@@ -97,7 +97,7 @@ def test_a_grasp_that_falls_during_the_hold_is_not_a_success():
             GraspTrial(clients[1]),
         ]
         found = False
-        for mu, density in [(0.3, 1500.0), (0.4, 3000.0), (0.5, 3000.0)]:
+        for mu, density in [(0.5, 1500.0), (0.6, 3000.0), (0.3, 1500.0)]:
             for seed in range(6):
                 latent = sample_latent(seed, BOXES)
                 spec = BOXES[latent.object_index]

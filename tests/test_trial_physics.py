@@ -127,8 +127,9 @@ def test_durations_are_times_not_steps(client):
     on a box still closes, lifts and holds (with step counts the fingers would stop after a
     quarter of the closing time)."""
     config = TrialConfig(time_step=1 / 960, solver_iterations=30)
-    assert config.steps(config.close_time) == 4 * TrialConfig().steps(TrialConfig().close_time)
-    assert config.hold_steps == 960 and config.lift_steps == 4 * TrialConfig().lift_steps
+    coarse = TrialConfig(time_step=1 / 240)
+    assert config.steps(config.close_time) == 4 * coarse.steps(coarse.close_time)
+    assert config.hold_steps == 960 and config.lift_steps == 4 * coarse.lift_steps
     trial = GraspTrial(client, config=config)
     latent = sample_latent(0, BOXES)
     world = World(client, latent, BOXES)
@@ -153,8 +154,8 @@ def test_trial_version_changes_with_every_physics_field():
     assert re.fullmatch(r"robotiq_3f/\d+-[0-9a-f]{8}", base)
     assert trial_version(TrialConfig()) == base == trial_version(None, HandGeometry())
     changed = [
-        TrialConfig(time_step=1 / 480),
-        TrialConfig(solver_iterations=31),
+        TrialConfig(time_step=TrialConfig().time_step / 2),
+        TrialConfig(solver_iterations=TrialConfig().solver_iterations + 1),
         TrialConfig(max_slip=0.01),
         TrialConfig(max_speed=0.01),
         TrialConfig(grip="motor" if TrialConfig().grip == "torque" else "torque"),
@@ -169,21 +170,32 @@ def test_trial_version_changes_with_every_physics_field():
 
 def test_a_slipping_grasp_ends_the_hold_early(client):
     """Once the object has left the fingers or slid by max_slip the hold stops: the outcome
-    cannot become a success, so the remaining steps are not paid for."""
-    trial = GraspTrial(client)
+    cannot become a success, so the remaining steps are not paid for. A slipping grasp takes
+    as many steps with a 3 s hold as with the 1 s one."""
+    other = pb.connect(pb.DIRECT)  # one hand per client
+    try:
+        _slipping_takes_the_same_steps(
+            [GraspTrial(client), GraspTrial(other, config=TrialConfig(hold_time=3.0))]
+        )
+    finally:
+        pb.disconnect(physicsClientId=other)
+
+
+def _slipping_takes_the_same_steps(trials):
     for seed in range(12):
         latent = sample_latent(seed, BOXES)
         spec = BOXES[latent.object_index]
         latent = dataclasses.replace(
             latent, lateral_friction=0.2, density=3000.0, mass=spec.mass(3000.0)
         )
-        world = World(client, latent, BOXES)
-        trial.set_world(world.table_id, world.object_id)
         x, q = _centred_grasp(latent, 0.7)
-        out = trial.run(x, q, latent.tau)
-        world.remove()
-        if out.reason == "slipped":
-            config = trial.config
-            assert out.steps < 2 * 480 + config.lift_steps + config.hold_steps - 10
+        outs = []
+        for trial in trials:
+            world = World(trial.client, latent, BOXES)
+            trial.set_world(world.table_id, world.object_id)
+            outs.append(trial.run(x, q, latent.tau))
+            world.remove()
+        if outs[0].reason == "slipped" and outs[0].steps > 0:
+            assert outs[1].reason == "slipped" and outs[1].steps == outs[0].steps
             return
     pytest.fail("no slipping grasp found")

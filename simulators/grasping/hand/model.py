@@ -120,7 +120,7 @@ class HandGeometry:
     open_tilt: float = 0.35
     masses: tuple[float, float, float, float, float] = (1.3, 0.05, 0.15, 0.15, 0.05)
     finger_friction: float = 1.0
-    link_inertia: float = 0.005
+    link_inertia: float = 0.0
 
     @property
     def palm_face(self) -> float:

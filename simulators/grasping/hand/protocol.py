@@ -86,6 +86,9 @@ class TrialConfig:
     Args:
         time_step: physics time step (s).
         solver_iterations: Bullet's constraint solver iterations per step.
+        hold_iterations: the solver iterations during the lift and the hold (None: as
+            ``solver_iterations``): the grip of a held object is what needs a converged
+            solver, the closing less so.
         pregrasp_distance: pre-grasp offset d back along the approach axis (m).
         contact_tolerance: a gap below this during the approach counts as contact (m).
         table_top: height of the table top in S (m); a pre-grasp with the palm centre below
@@ -119,8 +122,9 @@ class TrialConfig:
         controller: finger controller parameters.
     """
 
-    time_step: float = 1.0 / 240.0
-    solver_iterations: int = 30
+    time_step: float = 1.0 / 480.0
+    solver_iterations: int = 60
+    hold_iterations: int | None = None
     pregrasp_distance: float = 0.20
     contact_tolerance: float = 0.001
     table_top: float = 0.0

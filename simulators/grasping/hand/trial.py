@@ -38,12 +38,12 @@ approach axis a = R(q) e_z (``model.APPROACH_AXIS``):
 
 Convergence. Every duration of the protocol is a time (``TrialConfig.steps`` converts it), so
 a finer time step refines the numerics and nothing else. Bullet's iterative solver leaves a
-held object creeping in the fingers when it is not converged; two properties of the model make
-it converge at few iterations: the grip as joint forces (a velocity motor saturated at its
-torque is one more constraint row per joint, coupled to the contacts it pushes against) and
-the reflected inertia of the finger drives (``HandGeometry.link_inertia``: without it a 50 g
-phalanx pushed by 2 N m against a heavier object is a badly conditioned system).
-``benchmarks/trial_convergence.py`` measures the labels against a refined reference.
+held object creeping in the fingers when it is not converged; holding the grip by joint
+forces instead of saturated velocity motors (a saturated motor is one more constraint row per
+joint, coupled to the contacts it pushes against) lets it converge: at the default 1/480 s and
+60 iterations the labels agree with those of 1/960 s and 150 iterations about as well as
+those agree with 1/1920 s (``benchmarks/trial_convergence.py``, whose table also gives the
+cost of each setting).
 
 A "collision" or a kinematic "no_contact" takes no step. Between trials the state saved right
 after the world was built (hand parked) is restored with ``pybullet.restoreState``, so the
@@ -197,6 +197,10 @@ class GraspTrial(KinematicChecks, StressTest):
             raise RuntimeError("GraspTrial: call set_world(table, obj) before running trials")
         self._clear_contacts()
         pb.restoreState(self._state, physicsClientId=self.client)
+        self._iterations(self.config.solver_iterations)
+
+    def _iterations(self, n: int) -> None:
+        pb.setPhysicsEngineParameter(numSolverIterations=n, physicsClientId=self.client)
 
     def _clear_contacts(self) -> None:
         """Free Bullet's contact manifolds of the hand, table and object (module docstring).
@@ -289,6 +293,7 @@ class GraspTrial(KinematicChecks, StressTest):
         torque = cfg.grip == "torque"
         if torque:
             self.controller.grip()
+        self._iterations(cfg.hold_iterations or cfg.solver_iterations)
         for i in range(1, n_lift + n_hold + 1):
             if torque:
                 self.controller.apply_grip()
