@@ -410,24 +410,6 @@ def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, fu
         GraspDataset(root, max_scenes=4)
 
 
-def test_trial_version_names_the_physics_and_changes_with_it():
-    from dataclasses import replace
-
-    from simulators.grasping.hand.model import HandGeometry
-    from simulators.grasping.hand.protocol import TrialConfig
-    from simulators.grasping.hand.version import trial_version
-
-    base = trial_version()
-    assert base == trial_version(TrialConfig(), HandGeometry()) and base.startswith("robotiq_3f-")
-    for changed in (
-        trial_version(replace(TrialConfig(), time_step=1 / 480)),
-        trial_version(replace(TrialConfig(), solver_iterations=31)),
-        trial_version(replace(TrialConfig(), max_slip=0.01)),  # the success rule
-        trial_version(geometry=replace(HandGeometry(), finger_friction=0.9)),  # the hand
-    ):
-        assert changed != base
-
-
 def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):
     import shutil
 

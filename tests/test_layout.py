@@ -109,3 +109,12 @@ def test_every_name_in_all_exists():
         module = importlib.import_module(name)
         missing += [f"{name}.{n}" for n in getattr(module, "__all__", ()) if not hasattr(module, n)]
     assert missing == []
+
+
+def test_every_module_of_the_grasping_package_is_under_400_lines():
+    long = {
+        str(path.relative_to(ROOT)): n
+        for path in (ROOT / "simulators" / "grasping").rglob("*.py")
+        if (n := len(path.read_text().splitlines())) > 400
+    }
+    assert long == {}
