@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 import pytest
+import torch
 
 from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.protocol import Hold, TrialConfig, trial_version
@@ -109,17 +110,24 @@ def test_sim_throughput_stress_check_uses_the_trial_rule(monkeypatch):
     sim = GraspSimulator("test")
     try:
         scene = sim.sample_scene(0)
-        wins = [h for h in sim.prior(scene).sample((40,)).double().numpy()
-                if sim.simulate(h, scene).success]  # fmt: skip
-        assert wins
-        held = [sim_throughput._stress(sim, scene, h) for h in wins[:3]]
+        torch.manual_seed(0)
+        win = next(h for h in sim.prior(scene).sample((20,)).double().numpy()
+                   if sim.simulate(h, scene).success)  # fmt: skip
+        held = sim_throughput._stress(sim, scene, win)
+        assert held == sim.trial.config.survives(_replay_stress(sim, scene, win))
         slid = [_hold(slip=0.03)] * 6  # fingers still on it, but 3 cm out of place
         monkeypatch.setattr(type(sim.trial), "stress_holds", lambda self: slid)
-        assert not any(sim_throughput._stress(sim, scene, h) for h in wins[:3])
-        monkeypatch.undo()
-        assert held == [sim_throughput._stress(sim, scene, h) for h in wins[:3]]
+        assert not sim_throughput._stress(sim, scene, win)
     finally:
         sim.close()
+
+
+def _replay_stress(sim, scene, h) -> list[Hold]:
+    sim.world(scene.latent)
+    assert sim.trial.run(h[:3], h[3:], scene.latent.tau, park=False).success
+    holds = sim.trial.stress_holds()
+    sim.trial.park()
+    return holds
 
 
 def test_durations_are_times_not_steps(client):
