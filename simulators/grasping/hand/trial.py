@@ -40,10 +40,9 @@ Convergence. Every duration of the protocol is a time (``TrialConfig.steps`` con
 a finer time step refines the numerics and nothing else. Bullet's iterative solver leaves a
 held object creeping in the fingers when it is not converged; holding the grip by joint
 forces instead of saturated velocity motors (a saturated motor is one more constraint row per
-joint, coupled to the contacts it pushes against) lets it converge: at the default 1/480 s and
-60 iterations the labels agree with those of 1/960 s and 150 iterations about as well as
-those agree with 1/1920 s (``benchmarks/trial_convergence.py``, whose table also gives the
-cost of each setting).
+joint, coupled to the contacts it pushes against) stops that creep. The labels still depend
+somewhat on the numerics (mostly through the closing): ``benchmarks/trial_convergence.py``
+measures each setting's agreement with a refined reference and its cost.
 
 A "collision" or a kinematic "no_contact" takes no step. Between trials the state saved right
 after the world was built (hand parked) is restored with ``pybullet.restoreState``, so the
