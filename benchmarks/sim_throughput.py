@@ -116,8 +116,8 @@ def main(argv=None) -> dict:
     p.add_argument(
         "--former-trial",
         action="store_true",
-        help="the trial before the converged one (velocity motors hold the grip, a lift at "
-        "constant speed, no drive inertia), to compare; writes sim_throughput_former.*",
+        help="the trial before the converged one (1/240 s, 30 iterations, velocity motors hold "
+        "the grip, a lift at constant speed), to compare; writes sim_throughput_former.*",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -125,7 +125,13 @@ def main(argv=None) -> dict:
     config = SimulatorConfig()
     if args.former_trial:
         config = SimulatorConfig(
-            trial=replace(config.trial, grip="motor", lift_profile="constant"),
+            trial=replace(
+                config.trial,
+                time_step=1 / 240,
+                solver_iterations=30,
+                grip="motor",
+                lift_profile="constant",
+            ),
             hand=replace(config.hand, link_inertia=0.0),
         )
     name = "sim_throughput_former" if args.former_trial else "sim_throughput"
