@@ -497,3 +497,21 @@ def test_two_machines_write_disjoint_shard_ranges(full, tmp_path, sim):
                    "--shard-size", "1", "--shards", "2-3", "--quiet"]  # fmt: skip
     with pytest.raises(SystemExit):
         main(capsys_args)
+
+
+def test_the_committed_datasets_are_whole_and_of_one_trial():
+    """Every dataset in the repository's datasets/ reads: its label shards are uncorrupted,
+    labelled by its trial and hold a digest per scene (the volumes are not read here)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "datasets"
+    for folder in sorted(p for p in root.glob("*") if (p / "dataset.json").is_file()):
+        config = data_module.read_config(folder)
+        shards = sorted(folder.glob("shard-*.npz"))
+        assert shards, folder
+        for path in shards:
+            labels = data_module.read_shard(path)
+            assert data_module.read_shard_trial(path) == config.trial_version, path
+            assert labels["grasps"].shape[1:] == (config.grasps_per_scene, 7), path
+            assert all(len(d) == 64 for d in labels["digests"]), path
+            assert set(labels["seeds"] // 1_000_000) <= {config.seed}, path
