@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from simulators.grasping.data.shards import write_bytes_atomic
+
 __all__ = ["dataset_card", "write_dataset_card"]
 
 
@@ -66,7 +68,5 @@ def dataset_card(root: str | os.PathLike, summary: dict) -> str:
 def write_dataset_card(root: str | os.PathLike, summary: dict) -> Path:
     """Write ``DATASET.md`` into the dataset folder ``root``."""
     path = Path(root) / "DATASET.md"
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(dataset_card(root, summary))
-    os.replace(tmp, path)
+    write_bytes_atomic(path, dataset_card(root, summary).encode())
     return path

@@ -54,6 +54,7 @@ __all__ = [
     "run_shards",
     "open_objects",
     "simulator_for",
+    "init_worker",
 ]
 
 EXECUTORS = ("local", "ray")
@@ -188,7 +189,8 @@ def available_cores() -> int:
     return os.cpu_count() or 1
 
 
-def _init_worker() -> None:
+def init_worker() -> None:
+    """A worker process's set-up: one thread for OpenMP and torch."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
 
@@ -206,7 +208,7 @@ def _shard_task(task: tuple[DatasetConfig, int]) -> tuple[int, tuple[bytes, byte
 def _process_pool(config, shards, workers) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
     import multiprocessing as mp
 
-    pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker)
+    pool = mp.get_context("spawn").Pool(workers, initializer=init_worker)
     finished = False
     try:
         yield from pool.imap_unordered(_shard_task, [(config, k) for k in shards])

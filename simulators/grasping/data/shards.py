@@ -41,7 +41,6 @@ version that labelled them.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import os
@@ -52,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.grasping.data.volumes import environment, volume_digest
+from simulators.grasping.data.volumes import encode_npz, environment, volume_digest
 from simulators.grasping.hand.version import UNVERSIONED, trial_version
 
 __all__ = [
@@ -86,7 +85,6 @@ SHARD_KEYS = (
 )
 #: The layout of a dataset folder: 2, label shards with the volumes in a cache beside them.
 FORMAT = 2
-_ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # the earliest time a zip entry can hold
 _DEFLATE_LEVEL = 6
 
 
@@ -243,17 +241,7 @@ def encode_shard(
     keys = SHARD_KEYS
     if trial != UNVERSIONED:
         arrays["trial"], keys = np.array([trial], dtype=str), (*SHARD_KEYS, "trial")
-    out = io.BytesIO()
-    with zipfile.ZipFile(out, "w") as archive:
-        for key in keys:
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.ascontiguousarray(arrays[key]), allow_pickle=False)
-            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_TIME)
-            info.external_attr = 0o644 << 16
-            archive.writestr(
-                info, member.getvalue(), zipfile.ZIP_DEFLATED, compresslevel=_DEFLATE_LEVEL
-            )
-    return out.getvalue()
+    return encode_npz({key: arrays[key] for key in keys}, compresslevel=_DEFLATE_LEVEL)
 
 
 def write_shard(

@@ -16,9 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from simulators.grasping.data.executors import simulator_for
+from simulators.grasping.data.executors import init_worker, simulator_for
 from simulators.grasping.data.shards import (
     DatasetConfig,
     read_json,
@@ -65,11 +64,6 @@ def _rebuild_shard(task: tuple[DatasetConfig, str, int]) -> tuple[int, bytes]:
     return k, encode_volumes([int(s) for s in labels["seeds"]], grids, sim.config.resolution)
 
 
-def _init_worker() -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    torch.set_num_threads(1)
-
-
 def rebuild_volumes(
     root: str | os.PathLike,
     config: DatasetConfig,
@@ -101,7 +95,7 @@ def rebuild_volumes(
             return
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(min(workers, len(shards)), _init_worker) as pool:
+        with mp.get_context("spawn").Pool(min(workers, len(shards)), init_worker) as pool:
             for k, data in pool.imap_unordered(_rebuild_shard, tasks):
                 write_bytes_atomic(volume_path(root, k), data)
                 bar.update()

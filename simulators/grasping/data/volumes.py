@@ -30,6 +30,7 @@ __all__ = [
     "volume_digest",
     "volume_path",
     "encode_volumes",
+    "encode_npz",
     "read_volumes",
     "environment",
     "environment_differences",
@@ -62,6 +63,14 @@ def encode_volumes(seeds: list[int], grids: list[np.ndarray], resolution: int) -
     n = resolution
     tsdf = np.stack(grids).astype(np.float32) if grids else np.zeros((0, n, n, n), np.float32)
     arrays = {"seeds": np.array(seeds, dtype=np.int64).reshape(len(seeds)), "tsdf": tsdf}
+    return encode_npz(arrays, compresslevel=1)
+
+
+def encode_npz(arrays: dict[str, np.ndarray], compresslevel: int) -> bytes:
+    """``arrays`` as the bytes of an ``.npz`` that ``np.load`` reads: one ``.npy`` member per
+    key, in the dict's order, with a fixed timestamp (1980-01-01) and deflate at
+    ``compresslevel``, so the same arrays give the same bytes on every machine
+    (``np.savez_compressed`` stamps the current time into every member)."""
     out = io.BytesIO()
     with zipfile.ZipFile(out, "w") as archive:
         for key, value in arrays.items():
@@ -69,7 +78,9 @@ def encode_volumes(seeds: list[int], grids: list[np.ndarray], resolution: int) -
             np.lib.format.write_array(member, np.ascontiguousarray(value), allow_pickle=False)
             info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_TIME)
             info.external_attr = 0o644 << 16
-            archive.writestr(info, member.getvalue(), zipfile.ZIP_DEFLATED, compresslevel=1)
+            archive.writestr(
+                info, member.getvalue(), zipfile.ZIP_DEFLATED, compresslevel=compresslevel
+            )
     return out.getvalue()
 
 
