@@ -23,6 +23,27 @@ Writes benchmarks/results/trial_convergence.{json,md,png}. Run:
 
     .venv/bin/python benchmarks/trial_convergence.py [--pairs 520] [--motor-pairs 200]
         [--refinement-pairs 120] [--workers 2]
+
+Where the default's disagreements come from (520 pairs, "torque 1/480 s 60 it" against its
+reference): 60 labels differ, and in 34 of them the default's closing ran to the 2 s cut.
+Those are grasps where one finger swings past the object: at 1/960 s and 150 iterations its
+velocity motor reaches the closed limit after 1.92 s and the closing ends at 1.96 s, at
+1/480 s and 60 iterations the same swing takes 2.1 to 2.4 s, while the other fingers hold
+the object with saturated velocity motors, which creep. The rest flip between every pair of
+numerics (a grasp on the edge of holding). Tried, and not made the default (agreement on
+prior / planned grasps against each model's own reference, 520 pairs unless stated):
+
+- 3 s to close ("torque 3 s"): 86.9% / 88.5% (the default: 86.2% / 90.8%); the slow swing,
+  not the cut, decides.
+- A blocked finger joint presses with its constant torque during the closing too, instead of
+  its saturated velocity motor: 87.7% / 93.5%, but a torque without a speed limit flicks away
+  an object that gives way (a capsule rolls 25 cm), which a real drive does not: 146 of 520
+  trials end with no contact, against 28.
+- That torque with a speed term (a DC drive's torque-speed line, the speed term as Bullet's
+  joint damping, with 0.005 kg m^2 of drive inertia): converged at 1/960 s, unstable at
+  1/480 s and 1/240 s (the explicit damping throws the hand off its constraint; no success).
+- A finger that the kinematic closing check finds cannot touch the object starts where its
+  free swing ends: 12% fewer steps, the same agreement as the default on the first 264 pairs.
 """
 
 from __future__ import annotations
@@ -40,6 +61,7 @@ from tqdm import tqdm
 from trial_pairs import load_pairs
 from yardstick import yardstick_seconds
 
+from simulators.grasping.hand.controller import ControllerConfig
 from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.protocol import Hold, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, SimulatorConfig
@@ -48,15 +70,19 @@ from simulators.grasping.world.scene import sample_latent
 RESULTS = Path(__file__).parent / "results"
 CACHE = Path(__file__).parent.parent / "runs" / "trial_convergence"
 
-#: Models of the hand: (TrialConfig fields, HandGeometry fields), numerics excluded.
-#: "motor": the former trial (velocity motors saturated at the finger torques hold the grasp,
-#: a lift at constant speed, no drive inertia); "torque": the same torques as joint forces
-#: during the lift and the hold, a minimum-jerk lift; "drive": "torque" with the reflected
-#: inertia of the finger drives (``HandGeometry.link_inertia``).
+#: Models of the hand: (TrialConfig fields, HandGeometry fields), numerics excluded; a
+#: "controller" entry holds ControllerConfig fields. "motor": the first trial (velocity motors
+#: saturated at the finger torques hold the grasp, a lift at constant speed, no drive
+#: inertia); "torque": the same torques as joint forces during the lift and the hold, a
+#: minimum-jerk lift; "drive": "torque" with the reflected inertia of the finger drives
+#: (``HandGeometry.link_inertia``); "torque 3 s": "torque" with 3 s to close instead of 2 (a
+#: finger that swings past the object takes 1.9 s to reach its limit, so the 2 s cut can land
+#: just before the swing is seen to miss).
 MODELS = {
     "motor": ({"grip": "motor", "lift_profile": "constant"}, {"link_inertia": 0.0}),
     "torque": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.0}),
     "drive": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.005}),
+    "torque 3 s": ({"grip": "torque", "close_time": 3.0}, {"link_inertia": 0.0}),
 }
 #: Success rules: TrialConfig fields applied to the measured Hold.
 RULES = {"slip": {"max_speed": float("inf")}, "rest": {"max_speed": 0.002}}
@@ -86,9 +112,15 @@ def simulator_config(model: str, numerics: tuple[float, int]) -> SimulatorConfig
     """The measuring configuration of a candidate (no speed limit: rules apply afterwards)."""
     dt, iterations = numerics
     trial, hand = MODELS[model]
+    trial = dict(trial)
+    controller = ControllerConfig(**trial.pop("controller", {}))
     return SimulatorConfig(
         trial=TrialConfig(
-            time_step=dt, solver_iterations=iterations, max_speed=float("inf"), **trial
+            time_step=dt,
+            solver_iterations=iterations,
+            max_speed=float("inf"),
+            controller=controller,
+            **trial,
         ),
         hand=HandGeometry(**hand),
     )
@@ -213,6 +245,7 @@ def candidates_for(args) -> list[tuple[str, str, tuple[float, int], bool, int]]:
     refinement on ``--refinement-pairs``. "drive" runs on ``--pairs``, "motor" on
     ``--motor-pairs`` and "torque" (an ablation) on ``--ablation-pairs``."""
     sizes = {"drive": args.pairs, "motor": args.motor_pairs, "torque": args.ablation_pairs}
+    sizes["torque 3 s"] = args.pairs
     out = []
     for model in MODELS:
         n_pairs = sizes[model]
