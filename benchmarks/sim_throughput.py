@@ -41,7 +41,7 @@ import torch
 from yardstick import yardstick_seconds
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
-from simulators.grasping.hand.protocol import trial_version
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.simulator import SimulatorConfig
 
 RESULTS = Path(__file__).parent / "results"

@@ -6,7 +6,7 @@ import torch
 
 from simulators.grasping import GraspSimulator
 from simulators.grasping.context import pack_context
-from simulators.grasping.hand.model import top_down_quaternion
+from simulators.grasping.hand.frames import top_down_quaternion
 from simulators.grasping.perception.tsdf import TSDFVolume
 from simulators.grasping.prior import ContextGraspPrior, PriorConfig, grasp_prior, scene_prior
 from simulators.grasping.prior.feasible import (

@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.hand.frames import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.prior import (
     PriorConfig,
     grasp_prior,

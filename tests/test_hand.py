@@ -14,14 +14,9 @@ from simulators.grasping.hand.controller import (
     HandController,
     joint_torque_limits,
 )
-from simulators.grasping.hand.model import (
-    APPROACH_AXIS,
-    FINGERS,
-    HandGeometry,
-    hand_urdf,
-    top_down_quaternion,
-    write_hand_urdf,
-)
+from simulators.grasping.hand.frames import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.hand.model import FINGERS, HandGeometry, hand_urdf, write_hand_urdf
+from simulators.grasping.hand.robotiq import Robotiq3F
 
 LIMITS = {"joint_1": (0.0495, 1.2218), "joint_2": (0.0, 1.5708), "joint_3": (-1.2217, -0.0523)}
 
@@ -86,7 +81,7 @@ def test_finger_layout_in_the_tcp_frame():
     tcp = g.tcp_offset
     assert tcp[:2] == pytest.approx([0, 0]) and tcp[2] - b1[2] == pytest.approx(0.160)
     # the TCP sits at the open fingertips: they reach less than a centimetre beyond it
-    reach = open_hand_boxes(g).corners()[:, 2].max()
+    reach = open_hand_boxes(Robotiq3F(g)).corners()[:, 2].max()
     assert 0.0 < reach < 0.01
     with pytest.raises(ValueError, match="finger"):
         g.finger_base("thumb")

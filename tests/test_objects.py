@@ -332,6 +332,7 @@ def test_a_users_objects_load_unless_no_grasp_can_hold_them(tmp_path):
     import shutil
     import warnings
 
+    from simulators.grasping.hand.robotiq import Robotiq3F
     from simulators.grasping.hand.sizes import TRAINED_OBJECT_SIZES, open_width
 
     data = meshes.pybullet_data_path()
@@ -346,11 +347,13 @@ def test_a_users_objects_load_unless_no_grasp_can_hold_them(tmp_path):
     assert len(objects) == 6
     extents = [np.sort(objects[i].extents)[::-1] for i in range(len(objects))]
     flat = [e for e in extents if e[0] > TRAINED_OBJECT_SIZES.longest[1]]
-    assert flat and all(e[2] < open_width() for e in extents)  # the 12 cm object is loaded
+    assert flat and all(
+        e[2] < open_width(Robotiq3F()) for e in extents
+    )  # the 12 cm object is loaded
     mine = [w for w in caught if "trained on" in str(w.message)]
     assert len(mine) == 1 and "longest side 3 to 12 cm" in str(mine[0].message)
     assert str(len(flat)) in str(mine[0].message)
-    np.testing.assert_allclose(open_width(), 0.1687, atol=5e-4)
+    np.testing.assert_allclose(open_width(Robotiq3F()), 0.1687, atol=5e-4)
 
     def refused(name, sides):
         with pytest.raises(ObjectFileError, match=r"box\.obj") as err:

@@ -4,7 +4,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from simulators.grasping.hand.model import HandGeometry, top_down_quaternion, xyzw_to_wxyz
+from simulators.grasping.hand.frames import top_down_quaternion, xyzw_to_wxyz
+from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.robot.kinematics import IKConfig, UR5Arm, rotation_angle
 from simulators.grasping.robot.ur5 import (
     UR5Config,

@@ -4,7 +4,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from simulators.grasping.hand.model import top_down_quaternion
+from simulators.grasping.hand.frames import top_down_quaternion
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.robot.joint_paths import time_parameterise
 from simulators.grasping.simulator import GraspSimulator, check_grasps

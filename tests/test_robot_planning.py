@@ -4,7 +4,8 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from simulators.grasping.hand.model import HandGeometry, top_down_quaternion
+from simulators.grasping.hand.frames import top_down_quaternion
+from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.robot.collision import ArmCollisionChecker, VoxelObstacles
 from simulators.grasping.robot.joint_paths import PathPlannerConfig, plan_path, time_parameterise
 from simulators.grasping.robot.kinematics import UR5Arm

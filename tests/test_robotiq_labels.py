@@ -25,9 +25,10 @@ import pytest
 import torch
 
 from simulators.grasping.hand.controller import ControllerConfig
-from simulators.grasping.hand.model import top_down_quaternion
-from simulators.grasping.hand.protocol import TrialConfig, trial_version
+from simulators.grasping.hand.frames import top_down_quaternion
+from simulators.grasping.hand.protocol import TrialConfig
 from simulators.grasping.hand.trial import GraspTrial
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.world.objects import object_set
 from simulators.grasping.world.scene import World, sample_latent
 

@@ -7,7 +7,7 @@ import pybullet as pb
 import pytest
 import torch
 
-from simulators.grasping.hand.model import top_down_quaternion
+from simulators.grasping.hand.frames import top_down_quaternion
 from simulators.grasping.hand.trial import REASONS, GraspTrial, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, check_grasps
 from simulators.grasping.world.meshes import hull_mesh

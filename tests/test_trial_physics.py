@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from simulators.grasping.hand.model import HandGeometry
-from simulators.grasping.hand.protocol import Hold, TrialConfig, trial_version
+from simulators.grasping.hand.protocol import Hold, TrialConfig
 from simulators.grasping.hand.trial import GraspTrial
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.world.scene import World, sample_latent
 from tests.test_trial import BOXES, _centred_grasp
 
@@ -172,8 +173,8 @@ def test_trial_version_changes_with_every_physics_field():
     versions = {trial_version(c) for c in changed}
     assert base not in versions and len(versions) == len(changed)
     heavier = HandGeometry(masses=(1.3, 0.1, 0.15, 0.15, 0.05))
-    assert trial_version(geometry=heavier) != base
-    assert trial_version(geometry=HandGeometry(finger_friction=0.9)) != base
+    assert trial_version(hand=heavier) != base
+    assert trial_version(hand=HandGeometry(finger_friction=0.9)) != base
 
 
 def test_a_slipping_grasp_ends_the_hold_early(client):

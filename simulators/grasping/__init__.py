@@ -1,5 +1,6 @@
-"""The grasping forward model: a floating Robotiq 3-finger hand, a randomised table scene,
-depth images fused into a TSDF, the grasp prior p(h | V), and fast grasp trials.
+"""The grasping forward model: a floating hand (the Robotiq 3F or a parallel jaw, behind one
+interface, ``hand.base.Hand``), a randomised table scene, depth images fused into a TSDF, the
+grasp prior p(h | V), and fast grasp trials.
 
 ``GraspSimulator`` is the entry point; see ``simulator.py``. The package reads by stage:
 ``world/`` (what is on the table), ``hand/`` (the hand and one trial), ``robot/`` (the UR5
@@ -18,7 +19,7 @@ import os
 # OpenMP runtime; a value the user set is kept.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from simulators.grasping.hand.model import APPROACH_AXIS, top_down_quaternion
+from simulators.grasping.hand.frames import APPROACH_AXIS, top_down_quaternion
 from simulators.grasping.hand.trial import REASONS, Outcome, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, Scene, SimulatorConfig, check_grasps
 

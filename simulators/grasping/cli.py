@@ -8,7 +8,10 @@ Subcommands::
     sbi-grasp grasp    --model runs/model --seed 7 --out grasp.png
     sbi-grasp grasp    --depth DIR [--depth-unit mm] --out grasp.png   (a real camera's views)
 
-Without ``--model``, ``evaluate`` and ``grasp`` use the shipped ensemble.
+Without ``--model``, ``evaluate`` and ``grasp`` use the shipped ensemble. ``--hand`` picks the
+hand (``hand.hands``: "robotiq_3f", the default, or "parallel_jaw"): ``generate`` labels with
+its trial, ``train`` builds its network (and refuses another hand's data), ``evaluate`` and
+``grasp`` take its shipped ensemble, or check that ``--model`` is that hand's.
 
 This module only parses arguments; the stages are :mod:`simulators.grasping.data.generate`,
 :mod:`simulators.grasping.model.training`, :mod:`simulators.grasping.planning` and
@@ -26,10 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from simulators.grasping.cli_types import hand_name, shard_range
 from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.evaluate import RECOMPUTE_ON, EvalConfig, evaluate_planner
+from simulators.grasping.hand.hands import DEFAULT_HAND
+from simulators.grasping.hand.version import trial_version
 from simulators.grasping.model.card import ship_model, write_model_card
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.scores import SCORES
@@ -55,27 +61,18 @@ def _cmd_generate(args) -> None:
         seed=args.seed,
         object_scale=args.object_scale,
         fit_objects=args.fit_objects,
+        trial_version=trial_version(hand=args.hand or DEFAULT_HAND),
     )
     summary = generate_dataset(
         args.out,
         config,
-        shards=_shard_range(args.shards),
+        shards=shard_range(args.shards),
         show_progress=not args.quiet,
         executor=args.executor,
         workers=args.workers,
         address=args.address,
     )
     print(json.dumps({k: v for k, v in summary.items() if k != "skipped_seeds"}, indent=2))
-
-
-def _shard_range(text: str | None) -> range | None:
-    """``"START:STOP"`` as a range of shard indices (None: all)."""
-    if text is None:
-        return None
-    start, sep, stop = text.partition(":")
-    if not sep or not start.isdigit() or not stop.isdigit() or int(stop) <= int(start):
-        raise ValueError(f"--shards must be START:STOP with 0 <= START < STOP, got {text!r}")
-    return range(int(start), int(stop))
 
 
 def _cmd_train(args) -> None:
@@ -104,7 +101,9 @@ def _cmd_train(args) -> None:
         allow_incomplete=args.allow_incomplete,
         members=args.members,
         max_scenes=args.scenes,
-        config=GraspNetworkConfig(outcome_input=args.outcome_input),
+        config=GraspNetworkConfig.for_hand(
+            args.hand or DEFAULT_HAND, outcome_input=args.outcome_input
+        ),
         trial=args.trial_version,
     )
     if done is not None:
@@ -125,8 +124,14 @@ def _planner(args) -> GraspPlanner:
         smoothing=tuple(args.smoothing),
     )
     if args.model is None:
-        return GraspPlanner.pretrained(config)
-    return GraspPlanner.load(args.model, config)
+        return GraspPlanner.pretrained(config, hand=args.hand or DEFAULT_HAND)
+    planner = GraspPlanner.load(args.model, config)
+    if args.hand is not None and planner.network_config.hand != args.hand:
+        raise ValueError(
+            f"the model {args.model!r} plans for the hand {planner.network_config.hand!r}, "
+            f"not {args.hand!r}"
+        )
+    return planner
 
 
 def _cmd_evaluate(args) -> None:
@@ -172,7 +177,7 @@ def _cmd_grasp(args) -> None:
               f"wrote {out}")  # fmt: skip
         return
     out.parent.mkdir(parents=True, exist_ok=True)
-    with GraspSimulator(args.object_set) as sim:
+    with GraspSimulator(args.object_set, hand=planner.network_config.hand) as sim:
         scene = sim.sample_scene(args.seed)
         for attempt in range(args.recomputes + 1):  # recompute on a foreseeable failure
             planned = planner.plan(scene, args.method, seed=args.seed * 10 + attempt)
@@ -283,17 +288,13 @@ def _parser() -> argparse.ArgumentParser:
         e.add_argument("--starts", type=int, default=1, help="best draws optimised")
         e.add_argument("--iters", type=int, default=PlanConfig().num_iter, help="Riemannian steps")
         e.add_argument(
-            "--optimizer",
-            choices=("sgd", "adam"),
-            default="sgd",
+            "--optimizer", choices=("sgd", "adam"), default="sgd",
             help="sgd: the paper's plain gradient steps; adam: Riemannian Adam",
-        )
+        )  # fmt: skip
         e.add_argument(
-            "--score",
-            choices=SCORES,
-            default="ensemble",
+            "--score", choices=SCORES, default="ensemble",
             help="members' log r combined by log-mean-exp (paper), mean or min",
-        )
+        )  # fmt: skip
         e.add_argument(
             "--keep-best-draw",
             action=argparse.BooleanOptionalAction,
@@ -302,21 +303,17 @@ def _parser() -> argparse.ArgumentParser:
             "(--no-keep-best-draw: the paper's, always return it)",
         )
         e.add_argument(
-            "--start",
-            choices=("posterior", "ratio"),
-            default=PlanConfig().start,
+            "--start", choices=("posterior", "ratio"), default=PlanConfig().start,
             help="ascent from the best draws by r x prior (the paper's) or by r",
-        )
+        )  # fmt: skip
         e.add_argument(
             "--smoothing", type=float, nargs=2, default=PlanConfig().smoothing,
             metavar=("M", "RAD"), help="hand-pose noise the MAP / MLE average their score over",
         )  # fmt: skip
         e.add_argument(
-            "--recomputes",
-            type=int,
-            default=3,
+            "--recomputes", type=int, default=3,
             help="replans after a failure the planner could foresee (collision)",
-        )
+        )  # fmt: skip
         if name == "evaluate":
             e.add_argument("--object-set", nargs="+", default=["test"])
             e.add_argument("--out", default="runs/eval", help="per-scene records (resumed)")
@@ -355,13 +352,17 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--notes", default="")
     c.add_argument("--ship", action="store_true", help="copy it into the package's model folder")
     c.set_defaults(run=_cmd_card)
-    for p in sub.choices.values():
+    for name, p in sub.choices.items():
+        if name != "card":
+            p.add_argument(
+                "--hand", type=hand_name, default=None,
+                help="the hand: robotiq_3f (the default) or parallel_jaw (evaluate, grasp: the "
+                "model's)",
+            )  # fmt: skip
         p.add_argument(
-            "--threads",
-            type=int,
-            default=1,
+            "--threads", type=int, default=1,
             help="torch threads (1 is fastest for these small networks on 2 cores)",
-        )
+        )  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress bars")
         p.add_argument(
             "--debug", action="store_true", help="show the traceback of an error, not one line"

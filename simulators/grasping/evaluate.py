@@ -97,7 +97,7 @@ def _attempt(
 ) -> dict:
     start, cpu = time.perf_counter(), time.process_time()
     if method == "geometric":
-        h = geometric_grasp(scene.volume)
+        h = geometric_grasp(scene.volume, hand=sim.hand)
     else:
         feasible = None
         if reach_aware and sim.cell is not None:
@@ -168,7 +168,9 @@ def evaluate_planner(
 
     config = config or EvalConfig()
     planner.config = config.plan
-    trial = trial_version()  # the simulator's default trial runs every attempt
+    network = getattr(planner, "network_config", None)
+    hand = network.hand if network is not None else None  # the hand the model plans for
+    trial = trial_version(hand=hand)  # that hand's default trial runs every attempt
     cache = None
     if out is not None:
         cache = Path(out) / "scenes"
@@ -185,7 +187,7 @@ def evaluate_planner(
             )
         write_json_atomic(meta, wanted)
     records = []
-    with GraspSimulator(config.object_set, arm=config.arm) as sim:
+    with GraspSimulator(config.object_set, arm=config.arm, hand=hand) as sim:
         for j in tqdm(range(config.num_scenes), desc=f"evaluating {config.object_set}",
                       unit="scene", disable=not show_progress):  # fmt: skip
             seed = scene_seed(config.seed, j)

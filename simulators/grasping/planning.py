@@ -48,6 +48,7 @@ from torch import Tensor
 from sbi_manifold.inference import ManifoldPosterior, RatioEstimator
 from sbi_manifold.inference.map import riemannian_map
 from simulators.grasping.context import grasp_manifold, scene_context, tsdf_context
+from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.model.files import load_model, model_base_rate, pretrained_model_path
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.scores import ScoredEnsemble
@@ -126,7 +127,9 @@ class GraspPlanner:
         self.network_config = network_config
         self.config = config or PlanConfig()
         self.base_rate = None if base_rate is None else float(base_rate)
-        self.prior = ContextGraspPrior(network_config.prior, network_config.resolution)
+        self.prior = ContextGraspPrior(
+            network_config.prior, network_config.resolution, hand=network_config.hand
+        )
         self._posteriors: dict[str, ManifoldPosterior] = {}
         self._cache = DrawCache()
 
@@ -143,17 +146,19 @@ class GraspPlanner:
         return cls(estimator, network_config, config, model_base_rate(folder))
 
     @classmethod
-    def pretrained(cls, config: PlanConfig | None = None) -> GraspPlanner:
-        """A planner on the ensemble shipped with the package (see ``models/grasp/MODEL.md``).
+    def pretrained(cls, config: PlanConfig | None = None, hand: str = DEFAULT_HAND) -> GraspPlanner:
+        """A planner on the ensemble shipped with the package for ``hand`` (see
+        ``models/grasp/MODEL.md`` for the Robotiq 3F's).
 
         Raises:
-            FileNotFoundError: this installation ships no trained model.
+            ValueError: an unknown hand (the message lists the known ones).
+            FileNotFoundError: this installation ships no trained model for that hand.
         """
-        folder = pretrained_model_path()
+        folder = pretrained_model_path(hand)
         if not (folder / "model.json").is_file():
             raise FileNotFoundError(
-                f"no shipped grasp model in {str(folder)!r}: train one with `sbi-grasp train` "
-                "and use GraspPlanner.load(folder)"
+                f"no shipped grasp model for the hand {hand!r} in {str(folder)!r}: train one "
+                f"with `sbi-grasp train --hand {hand}` and use GraspPlanner.load(folder)"
             )
         return cls.load(folder, config)
 

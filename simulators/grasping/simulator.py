@@ -39,7 +39,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pybullet as pb
@@ -48,7 +48,8 @@ import torch
 from sbi_manifold.manifolds import Product
 from simulators.grasping.context import check_grasps, grasp_manifold, pack_context
 from simulators.grasping.data.shards import scene_seed
-from simulators.grasping.hand.model import HandGeometry
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.hands import DEFAULT_HAND, as_hand
 from simulators.grasping.hand.trial import GraspTrial, Outcome, TrialConfig
 from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
 from simulators.grasping.perception.depth import add_dex_noise, render_depths
@@ -70,8 +71,9 @@ class SimulatorConfig:
 
     Args:
         scene: the latent prior p(z) and the world.
-        trial: the grasp trial (timing, pre-grasp, lift) and the finger controller.
-        hand: the hand's dimensions.
+        trial: the grasp trial (timing, pre-grasp, lift) and the Robotiq's controller.
+        hand: the hand (``hand.base.Hand``), or its registered name, or the Robotiq 3F's
+            ``HandGeometry`` (that hand with those dimensions); default the Robotiq 3F.
         prior: the grasp prior's parameters.
         intrinsics: the depth camera.
         num_views: cameras on the trajectory around the workspace.
@@ -83,7 +85,7 @@ class SimulatorConfig:
 
     scene: SceneConfig = field(default_factory=SceneConfig)
     trial: TrialConfig = field(default_factory=TrialConfig)
-    hand: HandGeometry = field(default_factory=HandGeometry)
+    hand: Hand = field(default_factory=as_hand)
     prior: PriorConfig = field(default_factory=PriorConfig)
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
     num_views: int = 6
@@ -93,6 +95,7 @@ class SimulatorConfig:
     renderer: str | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "hand", as_hand(self.hand))
         d_prior = self.prior.clearance.pregrasp_distance
         if d_prior != self.trial.pregrasp_distance:
             raise ValueError(
@@ -116,6 +119,8 @@ class GraspSimulator:
         arm: None, the floating hand (the default: cheap, for data generation), or "ur5":
             every grasp is executed by the UR5 arm through IK, a planned path and the lift
             (``robot.cell``), adding the reasons "unreachable", "no_path", "arm_collision".
+        hand: the hand's registered name (``hand.hands``): "robotiq_3f" (the default) or
+            "parallel_jaw"; None: the config's hand. Unknown names raise ValueError.
     """
 
     def __init__(
@@ -123,16 +128,25 @@ class GraspSimulator:
         object_set: str | os.PathLike | ObjectSet = "train",
         config: SimulatorConfig | None = None,
         arm: str | None = None,
+        hand: str | Hand | None = None,
     ) -> None:
         if arm not in (None, "ur5"):
             raise ValueError(f"arm must be None (the floating hand) or 'ur5', got {arm!r}")
-        self.objects = get_object_set(object_set)
-        self.config = config or SimulatorConfig()
+        config = config or SimulatorConfig()
+        if hand is not None:
+            hand = as_hand(hand)
+            if config.hand != hand and config.hand != as_hand(DEFAULT_HAND):
+                raise ValueError(
+                    f"hand={hand.name!r} and a config of the hand {config.hand.name!r}: pass one"
+                )
+            config = replace(config, hand=hand)
+        self.objects = get_object_set(object_set, hand=config.hand)
+        self.config = config
         self.extrinsics = np.stack(
             camera_extrinsics(self.config.num_views, self.config.scene.workspace_size)
         )
         self.client = pb.connect(pb.DIRECT)
-        self._trial = GraspTrial(self.client, config=self.config.trial, geometry=self.config.hand)
+        self._trial = GraspTrial(self.client, config=self.config.trial, hand=self.config.hand)
         self._world: World | None = None
         self._context_seeds: dict[bytes, int] = {}  # sample_contexts: context digest -> seed
         self._last_scene: Scene | None = None
@@ -226,7 +240,7 @@ class GraspSimulator:
 
     def prior(self, scene: Scene | torch.Tensor) -> torch.distributions.Distribution:
         """p(h | V), event_shape (7,): uniform over the scene's object bounding box x the
-        20-mode orientation mixture, truncated to the grasps that V does not rule out
+        orientation mixture over the hand's modes, truncated to the grasps that V does not rule out
         (``config.prior.kind == "feasible"``, the default) or not (``"paper"``).
 
         Args:
@@ -343,6 +357,11 @@ class GraspSimulator:
         if self._last_scene is None or self._last_scene.seed != seed:
             self._last_scene = self.sample_scene(seed)
         return self._last_scene
+
+    @property
+    def hand(self) -> Hand:
+        """The hand of every trial (``hand.base.Hand``)."""
+        return self.config.hand
 
     @property
     def trial(self) -> GraspTrial:

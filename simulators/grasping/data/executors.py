@@ -72,11 +72,12 @@ def open_objects(config: DatasetConfig):
 
 
 def simulator_for(config: DatasetConfig) -> GraspSimulator:
-    """This process's simulator on the config's object set (one per set, kept)."""
-    key = (config.object_set, config.object_scale, config.fit_objects)
+    """This process's simulator on the config's object set with its hand (one per set and
+    hand, kept)."""
+    key = (config.object_set, config.object_scale, config.fit_objects, config.hand)
     if key not in _SIMULATORS:
         torch.set_num_threads(1)
-        _SIMULATORS[key] = GraspSimulator(open_objects(config))
+        _SIMULATORS[key] = GraspSimulator(open_objects(config), hand=config.hand)
     return _SIMULATORS[key]
 
 

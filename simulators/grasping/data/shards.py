@@ -52,7 +52,8 @@ from pathlib import Path
 import numpy as np
 
 from simulators.grasping.data.volumes import encode_npz, environment, volume_digest
-from simulators.grasping.hand.version import UNVERSIONED, trial_version
+from simulators.grasping.hand.hands import DEFAULT_HAND
+from simulators.grasping.hand.version import UNVERSIONED, hand_of_version, trial_version
 
 __all__ = [
     "DatasetConfig",
@@ -137,6 +138,12 @@ class DatasetConfig:
             raise ValueError(
                 f"trial_version must be a non-empty string, got {self.trial_version!r}"
             )
+
+    @property
+    def hand(self) -> str:
+        """The name of the hand whose trials label the dataset (its trial version's prefix;
+        the default hand for unversioned data)."""
+        return hand_of_version(self.trial_version) or DEFAULT_HAND
 
     @property
     def num_shards(self) -> int:

@@ -13,7 +13,6 @@ import numpy as np
 import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
-from simulators.grasping.hand.model import JOINT_LIMITS
 
 __all__ = ["KinematicChecks"]
 
@@ -41,39 +40,30 @@ class KinematicChecks:
     def _closing_may_touch(self) -> bool:
         """Kinematic closing check (no stepping): may the closing fingers touch the object?
 
-        Teleports all fingers along the sequence the controller follows in free space (joint_1
-        from open to closed, then joint_2, then joint_3) in ``closing_increments`` and queries
-        the object within ``closing_margin``. False only when no phalanx comes near the object
-        and no finger meets the table on the way (which would stall it and change its path):
-        the object, at rest and untouched, then cannot be touched by the physical closing
-        either, and the trial is a "no_contact" without physics. The hand is left open.
+        Teleports the fingers along the poses of the closing in free space
+        (``controller.closing_poses(closing_increments)``, e.g. the Robotiq's joint_1 from
+        open to closed, then joint_2, then joint_3) and queries the object within
+        ``closing_margin``. False only when no finger link comes near the object and no finger
+        meets the table on the way (which would stall it and change its path): the object, at
+        rest and untouched, then cannot be touched by the physical closing either, and the
+        trial is a "no_contact" without physics. The hand is left open.
         """
         cfg = self.config
         c = self.client
         ctrl = self.controller
-        if ctrl.config.mode == "scissor":
+        poses = ctrl.closing_poses(cfg.closing_increments)
+        if poses is None:
             return True
-        joints = ctrl.finger_joints.values()
-        start = ctrl.open_angles()
-        ends = {
-            1: JOINT_LIMITS["joint_1"][1],
-            2: JOINT_LIMITS["joint_2"][1],
-            3: JOINT_LIMITS["joint_3"][0],
-        }
         try:
-            for k, n in zip((1, 2, 3), cfg.closing_increments, strict=True):
-                lo = start[next(iter(joints))[k - 1]]
-                for angle in np.linspace(lo, ends[k], n + 1)[1:]:
-                    for js in joints:
-                        pb.resetJointState(self.hand, js[k - 1], angle, physicsClientId=c)
-                    if pb.getClosestPoints(
-                        self.hand, self.obj, cfg.closing_margin, physicsClientId=c
-                    ):
-                        return True
-                    if pb.getClosestPoints(
-                        self.hand, self.table, cfg.contact_tolerance, physicsClientId=c
-                    ):
-                        return True
+            for pose in poses:
+                for joint, value in pose:
+                    pb.resetJointState(self.hand, joint, value, physicsClientId=c)
+                if pb.getClosestPoints(self.hand, self.obj, cfg.closing_margin, physicsClientId=c):
+                    return True
+                if pb.getClosestPoints(
+                    self.hand, self.table, cfg.contact_tolerance, physicsClientId=c
+                ):
+                    return True
             return False
         finally:
             ctrl.reset_open()

@@ -1,7 +1,7 @@
 r"""Does the open hand clear what V shows? A swept-box test, batched over grasps.
 
-The open hand is a union of K oriented boxes (its collision shapes: the palm and the 4 links of
-each finger, read from the URDF in the open pose), fixed in the TCP frame E. A grasp
+The open hand is a union of K oriented boxes (its collision shapes, read from the hand's URDF in
+its open pose, ``Hand.open_joint_angles``), fixed in the TCP frame E. A grasp
 h = (x, q) with rotation R = R(q) and approach axis a = R e_z is *clear* when the open hand,
 moved from the pre-grasp pose (x - d a, q) straight to h, never meets
 
@@ -33,7 +33,7 @@ import torch
 from torch import Tensor
 
 from sbi_manifold.rotations import quaternion_to_matrix
-from simulators.grasping.hand.model import JOINT_LIMITS, HandGeometry, write_hand_urdf
+from simulators.grasping.hand.base import Hand
 
 __all__ = ["HandBoxes", "open_hand_boxes", "clear_of_table", "clear_of_points", "is_clear"]
 
@@ -55,37 +55,32 @@ class HandBoxes:
 
 
 @functools.lru_cache(maxsize=8)
-def open_hand_boxes(geometry: HandGeometry | None = None, scissor: float = 0.0) -> HandBoxes:
+def open_hand_boxes(hand: Hand) -> HandBoxes:
     """The collision boxes of the open hand in the TCP frame, read from its URDF in pybullet.
 
     Args:
-        geometry: hand dimensions.
-        scissor: scissor angle of fingers 1 and 2 (0 in the basic mode).
+        hand: the hand; its joints are set to ``hand.open_joint_angles()``.
     """
-    g = geometry or HandGeometry()
     client = pb.connect(pb.DIRECT)
     try:
-        hand = pb.loadURDF(write_hand_urdf(g), physicsClientId=client)
-        open_angle = {"1": JOINT_LIMITS["joint_1"][0], "2": JOINT_LIMITS["joint_2"][0]}
-        open_angle["3"] = JOINT_LIMITS["joint_3"][1]
-        for j in range(pb.getNumJoints(hand, physicsClientId=client)):
-            name = pb.getJointInfo(hand, j, physicsClientId=client)[1].decode()
-            if name.startswith("palm_finger_") and name != "palm_finger_middle_joint":
-                pb.resetJointState(hand, j, scissor, physicsClientId=client)
-            elif "_joint_" in name:
-                pb.resetJointState(hand, j, open_angle[name[-1]], physicsClientId=client)
-        tcp = g.tcp_offset
+        body = pb.loadURDF(hand.urdf_path(), physicsClientId=client)
+        opened = hand.open_joint_angles()
+        for j in range(pb.getNumJoints(body, physicsClientId=client)):
+            name = pb.getJointInfo(body, j, physicsClientId=client)[1].decode()
+            if name in opened:
+                pb.resetJointState(body, j, opened[name], physicsClientId=client)
+        tcp = hand.tcp_offset
         centres, axes, half = [], [], []
-        for link in range(-1, pb.getNumJoints(hand, physicsClientId=client)):
+        for link in range(-1, pb.getNumJoints(body, physicsClientId=client)):
             # Collision shape frames are given relative to the link's inertial frame.
             if link == -1:
-                pos, orn = pb.getBasePositionAndOrientation(hand, physicsClientId=client)
+                pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=client)
             else:
                 state = pb.getLinkState(
-                    hand, link, computeForwardKinematics=1, physicsClientId=client
+                    body, link, computeForwardKinematics=1, physicsClientId=client
                 )
                 pos, orn = state[0], state[1]
-            for shape in pb.getCollisionShapeData(hand, link, physicsClientId=client):
+            for shape in pb.getCollisionShapeData(body, link, physicsClientId=client):
                 if shape[2] != pb.GEOM_BOX:
                     raise ValueError(f"hand link {link} has a collision shape that is not a box")
                 wpos, worn = pb.multiplyTransforms(pos, orn, shape[5], shape[6])

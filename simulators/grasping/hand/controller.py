@@ -126,6 +126,10 @@ class HandController:
         self._links_beyond = {
             f: [set(js[k:]) for k in range(3)] for f, js in self.finger_joints.items()
         }
+        #: link index -> finger, for the finger forces: link_0 (before joint_1), link_1..link_3
+        self.finger_of_link = {
+            link: f for f, js in self.finger_joints.items() for link in (js[0] - 1, *js)
+        }
         self.revolute = sorted(
             v
             for v in names.values()
@@ -304,7 +308,25 @@ class HandController:
         between the fingers, so an object of the sets' sizes (3 cm and more) is out of reach."""
         return all(self._missed.values())
 
-    def finger_angles(self) -> np.ndarray:
+    def closing_poses(self, increments: tuple[int, ...]) -> list[list[tuple[int, float]]] | None:
+        """The closing in free space as the controller follows it, for the kinematic check of
+        the trial: joint_1 of every finger from open to closed in ``increments[0]`` steps,
+        then joint_2 in ``increments[1]``, then joint_3 in ``increments[2]``; each pose a list
+        of (joint, angle). None in the scissor mode, whose closing has no such replay."""
+        if self.config.mode == "scissor":
+            return None
+        joints = list(self.finger_joints.values())
+        start = self.open_angles()
+        ends = (JOINT_LIMITS["joint_1"][1], JOINT_LIMITS["joint_2"][1], JOINT_LIMITS["joint_3"][0])
+        poses = []
+        for k, n in enumerate(increments[:3]):
+            for angle in np.linspace(start[joints[0][k]], ends[k], n + 1)[1:]:
+                poses.append([(js[k], float(angle)) for js in joints])
+        return poses
+
+    def joint_angles(self) -> np.ndarray:
         """Current angles of the 11 revolute joints, shape (11,), in joint-index order."""
         states = pb.getJointStates(self.body, self.revolute, physicsClientId=self.client)
         return np.array([s[0] for s in states])
+
+    finger_angles = joint_angles

@@ -48,30 +48,13 @@ Collision shapes are boxes (fast in Bullet); masses follow the real hand (palm 1
 
 from __future__ import annotations
 
-import hashlib
-import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 
-from sbi_manifold.utils.io import atomic_write_text
+from simulators.grasping.hand.urdf import box_link, cached_urdf, joint
 
-__all__ = [
-    "APPROACH_AXIS",
-    "FINGERS",
-    "HandGeometry",
-    "JOINT_LIMITS",
-    "hand_urdf",
-    "write_hand_urdf",
-    "cached_urdf",
-    "top_down_quaternion",
-    "wxyz_to_xyzw",
-    "xyzw_to_wxyz",
-]
-
-#: The approach axis in the TCP frame: +z, from the palm into the object.
-APPROACH_AXIS = np.array([0.0, 0.0, 1.0])
+__all__ = ["FINGERS", "HandGeometry", "JOINT_LIMITS", "hand_urdf", "write_hand_urdf"]
 
 #: Finger names, in the order the controller and the joint tables use.
 FINGERS = ("finger_1", "finger_2", "finger_middle")
@@ -147,68 +130,6 @@ class HandGeometry:
         raise ValueError(f"finger must be one of {FINGERS}, got {finger!r}")
 
 
-def _box_inertia(
-    mass: float, size: tuple[float, float, float], extra: float = 0.0
-) -> tuple[float, float, float]:
-    a, b, c = size
-    return (
-        mass * (b * b + c * c) / 12 + extra,
-        mass * (a * a + c * c) / 12 + extra,
-        mass * (a * a + b * b) / 12 + extra,
-    )
-
-
-def _link(
-    name: str,
-    mass: float,
-    size: tuple[float, float, float],
-    centre: tuple[float, float, float],
-    rgba: str = "0.2 0.2 0.22 1",
-    extra_inertia: float = 0.0,
-) -> str:
-    ixx, iyy, izz = _box_inertia(mass, size, extra_inertia)
-    xyz = " ".join(f"{v:.6f}" for v in centre)
-    box = " ".join(f"{v:.6f}" for v in size)
-    return (
-        f'  <link name="{name}">\n'
-        f'    <inertial><origin xyz="{xyz}"/><mass value="{mass}"/>'
-        f'<inertia ixx="{ixx:.3e}" ixy="0" ixz="0" iyy="{iyy:.3e}" iyz="0" izz="{izz:.3e}"/>'
-        f"</inertial>\n"
-        f'    <visual><origin xyz="{xyz}"/><geometry><box size="{box}"/></geometry>'
-        f'<material name="{name}_colour"><color rgba="{rgba}"/></material></visual>\n'
-        f'    <collision><origin xyz="{xyz}"/><geometry><box size="{box}"/></geometry>'
-        f"</collision>\n"
-        f"  </link>\n"
-    )
-
-
-def _joint(
-    name: str,
-    kind: str,
-    parent: str,
-    child: str,
-    xyz,
-    rpy=(0.0, 0.0, 0.0),
-    axis=None,
-    limits: tuple[float, float] | None = None,
-    effort: float = 100.0,
-) -> str:
-    s = f'  <joint name="{name}" type="{kind}">\n'
-    s += f'    <parent link="{parent}"/><child link="{child}"/>\n'
-    s += '    <origin xyz="{}" rpy="{}"/>\n'.format(
-        " ".join(f"{v:.6f}" for v in xyz), " ".join(f"{v:.6f}" for v in rpy)
-    )
-    if axis is not None:
-        s += '    <axis xyz="{}"/>\n'.format(" ".join(f"{v:g}" for v in axis))
-    if limits is not None:
-        s += (
-            f'    <limit lower="{limits[0]}" upper="{limits[1]}" effort="{effort}" '
-            f'velocity="3.0"/>\n'
-        )
-    s += "  </joint>\n"
-    return s
-
-
 def hand_urdf(geometry: HandGeometry | None = None) -> str:
     """URDF text of the hand (palm + 3 fingers x 4 links, 11 revolute joints).
 
@@ -222,21 +143,22 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
     m_palm, m0, m1, m2, m3 = g.masses
     w, t = g.finger_width, g.finger_thickness
     parts = ['<?xml version="1.0"?>\n<robot name="robotiq_3f">\n']
-    parts.append(_link("palm", m_palm, g.palm_size, (0.0, 0.0, 0.0), "0.35 0.35 0.38 1"))
+    parts.append(box_link("palm", m_palm, g.palm_size, (0.0, 0.0, 0.0), "0.35 0.35 0.38 1"))
     for finger in FINGERS:
         base, yaw = g.finger_base(finger)
         link0 = f"{finger}_link_0"
-        parts.append(_link(link0, m0, (t, w, g.knuckle_height), (0.0, 0.0, g.knuckle_height / 2)))
+        knuckle = (t, w, g.knuckle_height)
+        parts.append(box_link(link0, m0, knuckle, (0.0, 0.0, g.knuckle_height / 2)))
         if finger == "finger_middle":
             parts.append(
-                _joint("palm_finger_middle_joint", "fixed", "palm", link0, base, (0.0, 0.0, yaw))
+                joint("palm_finger_middle_joint", "fixed", "palm", link0, base, (0.0, 0.0, yaw))
             )
         else:
             # Positive scissor angle turns the finger's closing direction towards the other
             # finger of the pair (local +z for finger 1, -z for finger 2).
             axis = (0, 0, 1) if finger == "finger_1" else (0, 0, -1)
             parts.append(
-                _joint(
+                joint(
                     f"palm_{finger}_joint",
                     "revolute",
                     "palm",
@@ -266,7 +188,7 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
             child = f"{finger}_link_{k + 1}"
             length = g.link_lengths[k]
             parts.append(
-                _link(
+                box_link(
                     child,
                     (m1, m2, m3)[k],
                     (t, w, length),
@@ -276,7 +198,7 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
                 )
             )
             parts.append(
-                _joint(
+                joint(
                     f"{finger}_joint_{k + 1}",
                     "revolute",
                     parent,
@@ -292,47 +214,6 @@ def hand_urdf(geometry: HandGeometry | None = None) -> str:
     return "".join(parts)
 
 
-def cached_urdf(text: str, name: str, directory: str | None = None) -> str:
-    """Write URDF ``text`` once to ``directory/<name>_<hash>.urdf`` and return the path.
-
-    The file name carries a hash of the text, so different models never overwrite each other
-    and the same model is written once (atomically: a reader never sees a partial file).
-
-    Args:
-        text: the URDF.
-        name: the file name's prefix (e.g. ``"robotiq_3f"``).
-        directory: the folder (default: a per-user temporary folder).
-    """
-    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
-    directory = directory or os.path.join(tempfile.gettempdir(), "sbi_manifold_urdf")
-    os.makedirs(directory, exist_ok=True)
-    path = os.path.join(directory, f"{name}_{digest}.urdf")
-    if not os.path.exists(path):
-        atomic_write_text(path, text)
-    return path
-
-
 def write_hand_urdf(geometry: HandGeometry | None = None, directory: str | None = None) -> str:
     """Write the hand's URDF (:func:`cached_urdf`) and return its path."""
     return cached_urdf(hand_urdf(geometry), "robotiq_3f", directory)
-
-
-def top_down_quaternion(yaw: float = 0.0) -> np.ndarray:
-    """TCP orientation (w, x, y, z) of a top-down grasp: approach axis along -z of S.
-
-    R = R_z(yaw) R_x(pi): the TCP x axis (the closing direction) is (cos yaw, sin yaw, 0) in S.
-
-    Returns:
-        unit quaternion, shape (4,), float64.
-    """
-    return np.array([0.0, np.cos(yaw / 2), np.sin(yaw / 2), 0.0])
-
-
-def wxyz_to_xyzw(q) -> tuple[float, float, float, float]:
-    """(w, x, y, z) -> (x, y, z, w), the order pybullet uses."""
-    return (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
-
-
-def xyzw_to_wxyz(q) -> np.ndarray:
-    """(x, y, z, w) from pybullet -> (w, x, y, z), shape (4,)."""
-    return np.array([q[3], q[0], q[1], q[2]], dtype=float)

@@ -6,12 +6,9 @@ those of the floating hand, then those the arm adds (``robot``).
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 
 from simulators.grasping.hand.controller import ControllerConfig
-from simulators.grasping.hand.model import HandGeometry, hand_urdf
 
 __all__ = [
     "GRIPS",
@@ -22,11 +19,11 @@ __all__ = [
     "Hold",
     "Outcome",
     "TrialConfig",
-    "trial_version",
 ]
 
-#: Revision of the trial's code (``trial``, ``approach``, ``controller``): raised whenever a
-#: change of that code changes labels; the settings are covered by ``trial_version``'s digest.
+#: Revision of the Robotiq 3F's trial code (``trial``, ``approach``, ``controller``): raised
+#: whenever a change of that code changes labels; the settings are covered by the digest of
+#: ``version.trial_version``. Each hand has its own (``Hand.protocol``).
 TRIAL_PROTOCOL = 2
 
 #: How the fingers press once closed (``TrialConfig.grip``).
@@ -207,27 +204,3 @@ class TrialConfig:
         if self.lift_profile == "minimum_jerk":
             return u**3 * (10.0 - 15.0 * u + 6.0 * u * u)
         return u
-
-
-def trial_version(config: TrialConfig | None = None, geometry: HandGeometry | None = None) -> str:
-    """The identity of the trial that labels grasps: "robotiq_3f/<TRIAL_PROTOCOL>-<digest>".
-
-    The digest is the first 8 hex digits of the SHA-256 of every ``TrialConfig`` field (the
-    physics settings, the controller, the timing and the success rule), of every
-    ``HandGeometry`` field (friction included, which is set at run time) and of the hand's URDF
-    (``model.hand_urdf``: links, masses, inertias, joints). Two trials with the same
-    version give the same labels; any change of a field changes it. Datasets and models
-    record it, so that labels of different trials are never mixed.
-
-    Args:
-        config: the trial (default ``TrialConfig()``).
-        geometry: the hand (default ``HandGeometry()``).
-    """
-    config, geometry = config or TrialConfig(), geometry or HandGeometry()
-    settings = json.dumps(
-        {"trial": asdict(config), "hand": asdict(geometry), "urdf": hand_urdf(geometry)},
-        sort_keys=True,
-        default=repr,
-    )
-    digest = hashlib.sha256(settings.encode()).hexdigest()[:8]
-    return f"robotiq_3f/{TRIAL_PROTOCOL}-{digest}"

@@ -13,38 +13,13 @@ Two numbers decide what to do with a user's object (:mod:`simulators.grasping.wo
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import numpy as np
 
+from simulators.grasping.hand.base import Hand, ObjectSizes
 from simulators.grasping.hand.clearance import open_hand_boxes
-from simulators.grasping.hand.model import HandGeometry
 
 __all__ = ["ObjectSizes", "TRAINED_OBJECT_SIZES", "open_width"]
-
-
-@dataclass(frozen=True)
-class ObjectSizes:
-    """A range of object sizes, by the sides of the object's bounding box (m).
-
-    Args:
-        longest: smallest and largest longest side.
-        shortest_max: largest shortest side.
-    """
-
-    longest: tuple[float, float] = (0.03, 0.12)
-    shortest_max: float = 0.09
-
-    def contains(self, extents) -> bool:
-        """Whether a box of sides ``extents`` (3,) lies in the range."""
-        ext = np.asarray(extents, dtype=float)
-        lo, hi = self.longest
-        return bool(lo <= ext.max() <= hi and ext.min() <= self.shortest_max)
-
-    def describe(self) -> str:
-        """The range in words, in centimetres."""
-        lo, hi = (100 * v for v in self.longest)
-        return f"longest side {lo:g} to {hi:g} cm, shortest at most {100 * self.shortest_max:g} cm"
 
 
 #: The sizes the procedural object sets are fitted to (``world.bodies.fit_to_hand``), and so
@@ -53,14 +28,15 @@ TRAINED_OBJECT_SIZES = ObjectSizes()
 
 
 @functools.lru_cache(maxsize=8)
-def open_width(geometry: HandGeometry | None = None, tip: float = 0.01) -> float:
+def open_width(hand: Hand, tip: float = 0.01) -> float:
     """The gap (m) between the inner faces of the open fingertips along the closing axis x.
 
     The fingertip boxes are those of the open hand (``clearance.open_hand_boxes``) whose far
     end lies within ``tip`` of the TCP plane (the TCP is at the open fingertips); each side's
-    inner face is the corner of its tip end nearest the axis: 0.168 m for the Robotiq 3F.
+    inner face is the corner of its tip end nearest the axis: 0.168 m for the Robotiq 3F, 0.08 m
+    for the parallel jaw.
     """
-    boxes = open_hand_boxes(geometry)
+    boxes = open_hand_boxes(hand)
     corners = boxes.corners().reshape(len(boxes.centres), 8, 3)
     inner = {1: [], -1: []}
     for box in corners:

@@ -70,8 +70,9 @@ import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.approach import KinematicChecks
-from simulators.grasping.hand.controller import HandController
-from simulators.grasping.hand.model import HandGeometry, write_hand_urdf, wxyz_to_xyzw
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.frames import wxyz_to_xyzw
+from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.hand.protocol import HAND_REASONS, REASONS, Hold, Outcome, TrialConfig
 from simulators.grasping.hand.stress import StressTest
 
@@ -102,7 +103,8 @@ class GraspTrial(KinematicChecks, StressTest):
         table: body id of the table, or None to attach a world later.
         obj: body id of the object (its current pose is its resting pose), or None.
         config: trial parameters.
-        geometry: hand dimensions.
+        hand: the hand (``base.Hand``, a registered name, or the Robotiq's ``HandGeometry``;
+            default the Robotiq 3F).
     """
 
     def __init__(
@@ -111,11 +113,12 @@ class GraspTrial(KinematicChecks, StressTest):
         table: int | None = None,
         obj: int | None = None,
         config: TrialConfig | None = None,
-        geometry: HandGeometry | None = None,
+        hand: Hand | str | None = None,
     ) -> None:
         self.client = client
         self.config = config or TrialConfig()
-        self.geometry = geometry or HandGeometry()
+        #: the hand (``base.Hand``) whose body ``self.hand`` is
+        self.model = as_hand(hand)
         c = client
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.config.time_step,
@@ -124,7 +127,7 @@ class GraspTrial(KinematicChecks, StressTest):
             physicsClientId=c,
         )
         self.hand = pb.loadURDF(
-            write_hand_urdf(self.geometry),
+            self.model.urdf_path(),
             _PARK,
             # Finger-palm and finger-finger contacts are real: a finger that closes on nothing
             # stops at the palm or at another finger (parent-child pairs touch by design).
@@ -139,19 +142,13 @@ class GraspTrial(KinematicChecks, StressTest):
             pb.changeDynamics(
                 self.hand,
                 link,
-                lateralFriction=self.geometry.finger_friction,
+                lateralFriction=self.model.friction,
                 frictionAnchor=1,
                 physicsClientId=c,
             )
-        self.tcp_offset = self.geometry.tcp_offset
-        self.controller = HandController(
-            c, self.hand, self.config.controller, self.config.time_step
-        )
-        self._finger_of_link = {
-            link: finger
-            for finger, joints in self.controller.finger_joints.items()
-            for link in (joints[0] - 1, *joints)  # link_0 (before joint_1), link_1..link_3
-        }
+        self.tcp_offset = self.model.tcp_offset
+        self.controller = self.model.controller(c, self.hand, self.config)
+        self._finger_of_link = self.controller.finger_of_link
         self.constraint = pb.createConstraint(
             self.hand,
             -1,

@@ -13,6 +13,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED
 from simulators.grasping.model.files import pretrained_model_path
 from simulators.grasping.model.network import GraspNetworkConfig
@@ -61,8 +62,11 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         if network is None or network.outcome_input  # (older models: network.py)
         else "S selecting one of two logits of hidden layers on (h, V) alone"
     )
+    hand = DEFAULT_HAND if network is None else network.hand
     lines = [
         "# Grasp model card",
+        "",
+        f"Hand: `{hand}` (`simulators.grasping.hand.hands`).",
         "",
         "Ratio-estimator ensemble log r(S | h, V) of the paper's d_phi (3D CNN on the 40^3 TSDF,"
         f" 2 x 256 head{view_text}; {head_text}), trained by NRE with negatives from the same "

@@ -30,14 +30,22 @@ from sbi_manifold.inference import (
 )
 from sbi_manifold.inference.checkpoint import estimator_spec, state_digest
 from simulators.grasping.data.shards import read_json, write_json_atomic
+from simulators.grasping.hand.hands import DEFAULT_HAND, get_hand
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
 
 __all__ = ["save_model", "load_model", "model_base_rate", "pretrained_model_path"]
 
 
-def pretrained_model_path() -> Path:
-    """The folder of the shipped ensemble (package data ``simulators/grasping/models/grasp``)."""
-    return Path(str(resources.files("simulators.grasping") / "models" / "grasp"))
+def pretrained_model_path(hand: str = DEFAULT_HAND) -> Path:
+    """The folder of the ensemble shipped for ``hand`` (package data
+    ``simulators/grasping/models/grasp`` for the Robotiq 3F, ``models/<hand>`` for another).
+
+    Raises:
+        ValueError: an unknown hand (the message lists the known ones).
+    """
+    get_hand(hand)
+    folder = "grasp" if hand == DEFAULT_HAND else hand
+    return Path(str(resources.files("simulators.grasping") / "models" / folder))
 
 
 def _weights_digest(estimator: RatioEstimator) -> str:

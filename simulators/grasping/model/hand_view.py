@@ -2,9 +2,9 @@ r"""The TSDF seen from the hand: the values of V at a lattice of points fixed in
 
 A classifier that sees V only through one global embedding has to learn where the object's
 surface lies relative to every grasp from a vector of 128 numbers; a grasp's outcome depends
-on the few centimetres between the fingers. The hand view gives the head that geometry
+on the few centimetres the hand closes on. The hand view gives the head that geometry
 directly: for a grasp :math:`h = (x, q)` and the :math:`Q` points :math:`p_k` of a lattice in
-the TCP frame (``hand.model``: z the approach, x the fingers' closing axis), V is read at the
+the TCP frame (``hand.frames``: z the approach, x the closing axis), V is read at the
 world points
 
 .. math:: w_k = x + R(q)\, p_k, \qquad f_k(h) = \tilde V(w_k), \quad k = 1 \dots Q,
@@ -16,10 +16,9 @@ unobserved space) outside the cube. :math:`f` is differentiable in :math:`h` alm
 everywhere: its gradient is the interpolated TSDF's slope (a surface normal near the surface)
 carried through :math:`R(q)`, which is what the MAP's ascent follows.
 
-The default lattice spans the hand's grasp region: 6 x 4 x 6 = 144 points, 2.5 cm apart across
-the closing axis (x in [-6.25, 6.25] cm: the open fingers stand at about +-5 cm), 3 cm apart
-between fingers 1 and 2 (y in [-4.5, 4.5] cm), and from 11 cm behind the fingertips to 1.5 cm
-beyond them along the approach (z in [-11, 1.5] cm, 2.5 cm apart).
+The lattice spans the hand's grasp region, and each hand has its own (``Hand.lattice``: points
+per axis and the box they span in E); the network reads the lattice of the hand it was trained
+for (``GraspNetworkConfig.hand``).
 """
 
 from __future__ import annotations
@@ -33,7 +32,6 @@ from sbi_manifold.rotations import quadratic_form, quaternion_to_matrix
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, WORKSPACE_SIZE
 
 __all__ = [
-    "DEFAULT_LATTICE",
     "lattice_points",
     "sample_volumes",
     "read_unit",
@@ -41,9 +39,6 @@ __all__ = [
     "lattice_unit",
     "hand_view",
 ]
-
-#: (points per axis, low corner, high corner) of the default lattice, in the TCP frame (m).
-DEFAULT_LATTICE = ((6, 4, 6), (-0.0625, -0.045, -0.11), (0.0625, 0.045, 0.015))
 
 
 def lattice_points(shape: Sequence[int], low: Sequence[float], high: Sequence[float]) -> Tensor:

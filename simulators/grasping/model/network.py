@@ -59,8 +59,9 @@ from sbi_manifold.inference import (
 )
 from sbi_manifold.nn import quaternion_outer_features
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
+from simulators.grasping.hand.hands import DEFAULT_HAND, get_hand
+from simulators.grasping.hand.robotiq import Robotiq3F
 from simulators.grasping.model.hand_view import (
-    DEFAULT_LATTICE,
     lattice_map,
     lattice_points,
     lattice_unit,
@@ -92,11 +93,14 @@ class GraspNetworkConfig:
         quaternion_features: ``"outer"`` (10 sign-invariant numbers) or ``"raw"`` (q itself).
         hand_view: points per axis of the lattice in the grasp frame at which the head also
             reads the TSDF (:mod:`simulators.grasping.model.hand_view`; its extent is that of
-            ``DEFAULT_LATTICE``), or None for no hand view (a model saved without the field).
+            the hand's ``Hand.lattice``), or None for no hand view (a model saved without the
+            field).
         outcome_input: whether S is also an input of the head's first layer (the module
             docstring); True for a model saved without the field.
         workspace_size: side l of the TSDF cube (m), to scale positions.
         prior: the prior whose position box rescales h.
+        hand: the name of the hand the network scores grasps of (its lattice, its prior;
+            ``hand.hands``); "robotiq_3f" for a model saved without the field.
     """
 
     resolution: int = 40
@@ -106,12 +110,20 @@ class GraspNetworkConfig:
     hidden_features: int = 256
     num_hidden: int = 2
     quaternion_features: str = "outer"
-    hand_view: tuple[int, int, int] | None = DEFAULT_LATTICE[0]
+    hand_view: tuple[int, int, int] | None = Robotiq3F.lattice[0]
     outcome_input: bool = False
     workspace_size: float = 0.30
     prior: PriorConfig = field(default_factory=PriorConfig)
+    hand: str = DEFAULT_HAND
+
+    @classmethod
+    def for_hand(cls, hand: str, **values) -> GraspNetworkConfig:
+        """The architecture for ``hand``: its name and its lattice's points per axis."""
+        values.setdefault("hand_view", get_hand(hand).lattice[0])
+        return cls(hand=hand, **values)
 
     def __post_init__(self) -> None:
+        get_hand(self.hand)  # an unknown hand is an error here, not at the first hand view
         if self.quaternion_features not in ("outer", "raw"):
             raise ValueError(
                 f"quaternion_features must be 'outer' or 'raw', got {self.quaternion_features!r}"
@@ -192,7 +204,7 @@ class GraspRatioNetwork(RatioEstimator):
         self._scene_size = config.embedding_features + 5
         self._q_size = q_size
         lattice = (
-            lattice_points(config.hand_view, *DEFAULT_LATTICE[1:])
+            lattice_points(config.hand_view, *get_hand(config.hand).lattice[1:])
             if config.hand_view
             else torch.zeros(0, 3)
         )

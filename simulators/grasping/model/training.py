@@ -60,7 +60,7 @@ from torch import Tensor, nn
 from sbi_manifold.inference import BNRELoss, EnsembleRatioEstimator, NRELoss
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import read_json, write_json_atomic
-from simulators.grasping.hand.version import trial_version
+from simulators.grasping.hand.version import hand_of_version, trial_version
 from simulators.grasping.model.batches import SceneTensors, scene_negatives
 from simulators.grasping.model.files import load_model, save_model
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
@@ -258,21 +258,30 @@ def train_model(
         max_scenes: train on the dataset's first ``max_scenes`` scenes alone
             (``GraspDataset``): the same data whatever a running generation has written
             beyond them.
-        trial: the trial version the data must have been labelled by (default: the
-            simulator's default trial, :func:`~simulators.grasping.hand.version.trial_version`);
-            a dataset of another trial is refused.
+        trial: the trial version the data must have been labelled by (default: the default
+            trial of the network's hand ``config.hand``,
+            :func:`~simulators.grasping.hand.version.trial_version`); a dataset of another
+            trial is refused, and a dataset of another hand always is.
         members: train only these members (e.g. one per process or machine, all writing to
             the same ``out``) and return None; a later call without it loads the finished
             members and writes the ensemble, the same as training them in one call, since
             member ``i`` depends only on its seed ``seed + i`` and the data.
 
     Raises:
-        ValueError: ``out`` holds a training run with other options, network or data.
+        ValueError: ``out`` holds a training run with other options, network or data; the
+            dataset was labelled by another trial or with another hand.
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
     dataset = GraspDataset(data, allow_incomplete=allow_incomplete, max_scenes=max_scenes)
-    trial = trial or trial_version()
+    labelled = dataset.config.trial_version
+    if hand_of_version(labelled) not in (None, config.hand):
+        raise ValueError(
+            f"the dataset {str(data)!r} holds trials of the hand {hand_of_version(labelled)!r} "
+            f"({labelled}); the network is for the hand {config.hand!r}: train with "
+            f"--hand {hand_of_version(labelled)} or on that hand's data"
+        )
+    trial = trial or trial_version(hand=config.hand)
     if dataset.config.trial_version != trial:
         raise ValueError(
             f"the dataset {str(data)!r} was labelled by trial {dataset.config.trial_version}, "

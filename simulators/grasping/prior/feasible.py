@@ -29,8 +29,9 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution
 
+from simulators.grasping.hand.base import Hand
 from simulators.grasping.hand.clearance import HandBoxes, is_clear, open_hand_boxes
-from simulators.grasping.hand.model import HandGeometry
+from simulators.grasping.hand.hands import as_hand
 
 __all__ = ["ClearanceConfig", "FeasibleGraspPrior", "NoFeasibleGraspError"]
 
@@ -71,7 +72,7 @@ class FeasibleGraspPrior(Distribution):
         points: the object's surface points of each V: a (P, 3) tensor for batch_shape (), or
             a sequence of B such tensors (metres, workspace frame).
         config: clearance parameters.
-        geometry: the hand.
+        hand: the hand whose open shape is swept (default the Robotiq 3F).
     """
 
     arg_constraints: dict = {}
@@ -82,7 +83,7 @@ class FeasibleGraspPrior(Distribution):
         base: Distribution,
         points: Tensor | Sequence[Tensor],
         config: ClearanceConfig | None = None,
-        geometry: HandGeometry | None = None,
+        hand: Hand | str | None = None,
         validate_args: bool | None = None,
     ) -> None:
         if base.event_shape != torch.Size((7,)) or len(base.batch_shape) > 1:
@@ -92,7 +93,8 @@ class FeasibleGraspPrior(Distribution):
             )
         self.base = base
         self.config = config or ClearanceConfig()
-        self.boxes: HandBoxes = open_hand_boxes(geometry or HandGeometry())
+        self.hand = as_hand(hand)
+        self.boxes: HandBoxes = open_hand_boxes(self.hand)
         batched = len(base.batch_shape) == 1
         point_sets = list(points) if batched else [points]
         if len(point_sets) != (base.batch_shape[0] if batched else 1):
@@ -115,7 +117,7 @@ class FeasibleGraspPrior(Distribution):
         (larger margin) or looser feasible set on the same base and object points."""
         config = replace(self.config, margin=float(margin))
         points = self.points if self.batch_shape else self.points[0]
-        return FeasibleGraspPrior(self.base, points, config, validate_args=False)
+        return FeasibleGraspPrior(self.base, points, config, self.hand, validate_args=False)
 
     def _clear(self, h: Tensor, i: int) -> Tensor:
         """Whether grasps h (N, 7) clear what V number i shows, (N,) bool."""

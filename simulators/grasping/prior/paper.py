@@ -8,13 +8,14 @@ Orientation: a mixture of 20 antipodal power-spherical components (De Cao & Aziz
 
     p(q) = (1/20) sum_i [ PS(q; nu_i, kappa) / 2 + PS(q; -nu_i, kappa) / 2 ],   kappa = 8,
 
-so p(q) = p(-q) (q and -q are the same rotation). The modes nu_i are TCP orientations in S.
-Hand frame (``simulators.grasping.hand.model``): the TCP's +z (``APPROACH_AXIS``) points from
-the palm into the object, and the fingers close along the TCP's x axis. The five main modes are one
-top-down approach (approach along -z of S, ``top_down_quaternion()``) and four side approaches
+so p(q) = p(-q) (q and -q are the same rotation). The modes nu_i are TCP orientations in S, and
+the hand's (``Hand.prior_modes``): the TCP's +z (``hand.frames.APPROACH_AXIS``) points from the
+hand into the object, and the hand closes along the TCP's x axis. The paper's 20 modes (the
+Robotiq 3F's) are one top-down approach (approach along -z of S) and four side approaches
 (approach horizontal, along +x, +y, -x, -y of S: the top-down mode tilted by R_z(phi) R_y(-pi/2),
 phi = k pi/2); each is taken at four rotations by j pi/2 about its own approach axis,
-nu = nu_main (x) (cos(j pi/4), sin(j pi/4) a), a = APPROACH_AXIS: 5 x 4 = 20 modes.
+nu = nu_main (x) (cos(j pi/4), sin(j pi/4) a), a = APPROACH_AXIS: 5 x 4 = 20 modes
+(``hand.frames.approach_modes``); a hand with other approaches has other modes.
 
 Quaternions are (w, x, y, z); h is the flat tensor (x, y, z, qw, qx, qy, qz), event_shape (7,).
 """
@@ -23,18 +24,17 @@ from __future__ import annotations
 
 import collections
 import hashlib
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 from torch import Tensor
 
 from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
 from simulators.grasping.context import unpack_context
-from simulators.grasping.hand.model import APPROACH_AXIS, HandGeometry, top_down_quaternion
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.perception.tsdf import TSDFVolume
 from simulators.grasping.prior.feasible import ClearanceConfig, FeasibleGraspPrior
 
@@ -54,30 +54,12 @@ __all__ = [
 ]
 
 
-def _to_scipy(q: np.ndarray) -> Rotation:
-    return Rotation.from_quat(np.asarray(q)[..., [1, 2, 3, 0]])
-
-
-def _from_scipy(rot: Rotation) -> np.ndarray:
-    return rot.as_quat()[..., [3, 0, 1, 2]]
-
-
-def prior_modes() -> np.ndarray:
-    """The 20 modes nu_i as unit quaternions (w, x, y, z), shape (20, 4), float64.
-
-    Rows 0-3: top-down (approach along -z of S); rows 4 + 4 k + j: side approach along
-    (cos k pi/2, sin k pi/2, 0); j counts the rotations by j pi/2 about the approach axis.
-    Signs are fixed so that w >= 0 (the prior is antipodal anyway).
-    """
-    top = _to_scipy(top_down_quaternion())
-    mains = [top] + [
-        Rotation.from_euler("z", k * math.pi / 2) * Rotation.from_euler("y", -math.pi / 2) * top
-        for k in range(4)
-    ]
-    spins = [Rotation.from_rotvec(APPROACH_AXIS * j * math.pi / 2) for j in range(4)]
-    modes = np.stack([_from_scipy(main * spin) for main in mains for spin in spins])
-    modes[modes[:, 0] < 0] *= -1.0
-    return modes
+def prior_modes(hand: Hand | str | None = None) -> np.ndarray:
+    """The hand's modes nu_i as unit quaternions (w, x, y, z), shape (M, 4), float64
+    (``Hand.prior_modes``). The Robotiq 3F's 20: rows 0-3 top-down (approach along -z of S),
+    rows 4 + 4 k + j the side approach along (cos k pi/2, sin k pi/2, 0); j counts the
+    rotations by j pi/2 about the approach axis. Signs are fixed so that w >= 0."""
+    return as_hand(hand).prior_modes()
 
 
 @dataclass(frozen=True)
@@ -119,7 +101,7 @@ def scene_prior(
     bbox_high,
     points,
     config: PriorConfig | None = None,
-    geometry: HandGeometry | None = None,
+    hand: Hand | str | None = None,
 ) -> torch.distributions.Distribution:
     """p(h | V) of one scene or a batch: the paper's prior on the object's box, truncated to
     feasible grasps unless ``config.kind == "paper"``.
@@ -128,13 +110,14 @@ def scene_prior(
         bbox_low, bbox_high: the object's box, (3,) or (B, 3).
         points: the object's surface points in V, (P, 3), or a list of B of them.
         config: the prior's parameters.
-        geometry: the hand (its open shape decides feasibility).
+        hand: the hand (its modes shape p(q), its open shape decides feasibility; default the
+            Robotiq 3F).
     """
-    config = config or PriorConfig()
-    paper = grasp_prior(bbox_low, bbox_high, config)
+    config, hand = config or PriorConfig(), as_hand(hand)
+    paper = grasp_prior(bbox_low, bbox_high, config, hand=hand)
     if config.kind == "paper":
         return paper
-    return FeasibleGraspPrior(paper, points, config.clearance, geometry)
+    return FeasibleGraspPrior(paper, points, config.clearance, hand)
 
 
 _POINTS_CACHE: collections.OrderedDict[tuple[bytes, float], Tensor] = collections.OrderedDict()
@@ -159,10 +142,13 @@ def object_points_of(grid: Tensor | np.ndarray, size: float = 0.30) -> Tensor:
 
 
 def orientation_prior(
-    concentration: float = 8.0, validate_args: bool | None = None
+    concentration: float = 8.0,
+    validate_args: bool | None = None,
+    hand: Hand | str | None = None,
 ) -> PowerSphericalMixture:
-    """p(q): the antipodal 20-mode power-spherical mixture on S^3 (event_shape (4,))."""
-    locs = torch.as_tensor(prior_modes(), dtype=torch.get_default_dtype())
+    """p(q): the antipodal power-spherical mixture on S^3 over the hand's modes (20 for the
+    Robotiq 3F), event_shape (4,)."""
+    locs = torch.as_tensor(prior_modes(hand), dtype=torch.get_default_dtype())
     return PowerSphericalMixture(locs, concentration, antipodal=True, validate_args=validate_args)
 
 
@@ -188,12 +174,14 @@ def grasp_prior(
     bbox_high: Sequence[float] | np.ndarray | Tensor,
     config: PriorConfig | None = None,
     validate_args: bool | None = None,
+    hand: Hand | str | None = None,
 ) -> ProductDistribution:
     """p(h | V) for an object's bounding box.
 
     Args:
         bbox_low, bbox_high: box corners, shape (3,) or batched (B, 3), world frame, metres.
         config: kappa, padding and minimum box side.
+        hand: the hand whose modes p(q) mixes (default the Robotiq 3F).
         validate_args: torch's argument checks (its default when None); with checks,
             ``log_prob`` of a point outside the support raises, without it returns -inf.
 
@@ -217,7 +205,7 @@ def grasp_prior(
             f"bbox_high must be >= bbox_low, got low {low.tolist()} high {high.tolist()}"
         )
     box = _position_prior(low, high, config, validate_args)
-    orientation = orientation_prior(config.concentration, validate_args)
+    orientation = orientation_prior(config.concentration, validate_args, hand)
     if box.batch_shape:
         orientation = orientation.expand(box.batch_shape)
     return ProductDistribution([box, orientation], validate_args=validate_args)
@@ -233,7 +221,7 @@ class ContextGraspPrior:
         config: the prior's parameters.
         resolution: N of the packed TSDF.
         size: side of the workspace cube the TSDF covers (m).
-        geometry: the hand.
+        hand: the hand (default the Robotiq 3F).
     """
 
     def __init__(
@@ -241,12 +229,12 @@ class ContextGraspPrior:
         config: PriorConfig | None = None,
         resolution: int = 40,
         size: float = 0.30,
-        geometry: HandGeometry | None = None,
+        hand: Hand | str | None = None,
     ) -> None:
         self.config = config or PriorConfig()
         self.resolution = int(resolution)
         self.size = float(size)
-        self.geometry = geometry
+        self.hand = as_hand(hand)
 
     def __call__(self, context: Tensor) -> torch.distributions.Distribution:
         context = torch.as_tensor(context)
@@ -261,8 +249,8 @@ class ContextGraspPrior:
             high.double().cpu().numpy(),
             points,
             self.config,
-            self.geometry,
+            self.hand,
         )
 
     def __repr__(self) -> str:
-        return f"ContextGraspPrior({self.config})"
+        return f"ContextGraspPrior({self.config}, hand={self.hand.name!r})"

@@ -1,7 +1,7 @@
 r"""The UR5 cell: a grasp h executed by the arm, from the home configuration to the lift.
 
 ``ArmCell`` owns a second pybullet client holding the arm (with the hand on its flange, its
-fingers open) and a copy of the scene's table and object; the grasp itself runs in the
+hand open) and a copy of the scene's table and object; the grasp itself runs in the
 simulator's client with the floating hand (``hand.trial.GraspTrial``), whose pose the arm's
 flange would hold. One grasp h = (x, q), approach axis a, pre-grasp distance d:
 
@@ -44,7 +44,8 @@ import numpy as np
 import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
-from simulators.grasping.hand.model import HandGeometry
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.hand.trial import GraspTrial, Outcome
 from simulators.grasping.robot.collision import (
     ArmCollisionChecker,
@@ -158,7 +159,7 @@ class ArmCell:
         objects: the object set (to rebuild a scene's object in the arm's client).
         trial: the floating-hand trial runner of the simulator (its world is the scene's).
         scene_config: the world's configuration.
-        hand: the hand's geometry.
+        hand: the hand (default: the trial's).
         config: the cell's parameters.
     """
 
@@ -167,13 +168,13 @@ class ArmCell:
         objects,
         trial: GraspTrial,
         scene_config: SceneConfig | None = None,
-        hand: HandGeometry | None = None,
+        hand: Hand | str | None = None,
         config: ArmConfig | None = None,
     ) -> None:
         self.objects = objects
         self.trial = trial
         self.scene_config = scene_config or SceneConfig()
-        self.hand = hand or HandGeometry()
+        self.hand = as_hand(hand) if hand is not None else trial.model
         self.config = config or ArmConfig()
         self.client = pb.connect(pb.DIRECT)
         pb.setPhysicsEngineParameter(
@@ -184,8 +185,7 @@ class ArmCell:
         )
         self.arm = UR5Arm(self.client, self.config.robot, self.hand, self.config.ik)
         self.checker = ArmCollisionChecker(self.arm, self.config.collision)
-        names = self.arm.link_index
-        hand_links = {names[n] for n in names if n.startswith(("palm", "finger", "tcp"))}
+        hand_links = self.arm.hand_links
         n_links = pb.getNumJoints(self.arm.body, physicsClientId=self.client)
         self.arm_links = {-1, *range(n_links)} - hand_links
         self.world: World | None = None
@@ -347,7 +347,7 @@ class ArmCell:
         return True, float(np.linalg.norm(reached - target))
 
     def run(self, h, tau: float, park: bool = True, observe=None) -> Outcome:
-        """Execute grasp h (7,) with finger torque ``tau`` through the whole chain; the
+        """Execute grasp h (7,) with the latent torque ``tau`` through the whole chain; the
         scene must have been set (``set_scene``). ``observe`` is passed to the trial."""
         if self.world is None:
             raise RuntimeError("ArmCell: call set_scene(latent, fine_volume) first")
@@ -376,7 +376,7 @@ class ArmCell:
             return Outcome(False, "arm_collision", 0)
         self.reset()
         for qw in reach.waypoints:
-            self.arm.set_joints(qw, fingers=False)
+            self.arm.set_joints(qw, open_hand=False)
             if self._touches(self.arm_links):
                 return Outcome(False, "arm_collision", 0)
         self.reset()

@@ -208,8 +208,8 @@ class ArmCollisionChecker:
         self._self_b = np.flatnonzero(
             np.isin(links, [names["ur5_link_5"], names["ur5_link_6"]]) | (self.spheres.frames == 7)
         )
-        hand = {i for n, i in names.items() if n.startswith(("palm", "finger", "tcp"))}
-        self._arm_table = np.setdiff1d(self._table, np.flatnonzero(np.isin(links, list(hand))))
+        hand = np.isin(links, list(arm.hand_links))
+        self._arm_table = np.setdiff1d(self._table, np.flatnonzero(hand))
         self.obstacles: VoxelObstacles | None = None
         self.checks = 0
 

@@ -17,7 +17,7 @@ another elbow or wrist posture often clears what the nearest one hits) come firs
 them the one nearest the home configuration (Euclidean norm in joint space) is returned. No
 accepted candidate: the pose is unreachable (``IKResult.success`` False); nothing raises.
 
-The hand's finger joints are not ancestors of the TCP link, so their Jacobian columns are zero
+The hand's joints are not ancestors of the TCP link, so their Jacobian columns are zero
 and DLS leaves them where they are (open).
 """
 
@@ -29,8 +29,9 @@ import numpy as np
 import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
-from simulators.grasping.hand.controller import HandController
-from simulators.grasping.hand.model import HandGeometry, wxyz_to_xyzw
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.frames import wxyz_to_xyzw
+from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.robot.ur5 import ARM_JOINTS, UR5Config, write_ur5_urdf
 
 __all__ = ["IKConfig", "IKResult", "UR5Arm", "rotation_angle"]
@@ -92,7 +93,7 @@ class UR5Arm:
     Args:
         client: pybullet client id.
         config: the arm.
-        hand: the hand's geometry; None loads the arm without the hand.
+        hand: the hand (``hand.base.Hand`` or its name); None loads the arm without it.
         ik: inverse kinematics parameters.
     """
 
@@ -100,17 +101,17 @@ class UR5Arm:
         self,
         client: int,
         config: UR5Config | None = None,
-        hand: HandGeometry | None = None,
+        hand: Hand | str | None = None,
         ik: IKConfig | None = None,
     ) -> None:
         self.client = client
         self.config = config or UR5Config()
-        self.hand = hand
+        self.hand = None if hand is None else as_hand(hand)
         self.ik_config = ik or IKConfig()
         base = self.config.base_matrix()
         yaw = self.config.base_yaw
         self.body = pb.loadURDF(
-            write_ur5_urdf(self.config, hand),
+            write_ur5_urdf(self.config, self.hand),
             tuple(base[:3, 3]),
             (0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)),
             useFixedBase=True,
@@ -135,17 +136,22 @@ class UR5Arm:
         self.lower = np.array([lo for lo, _ in self.config.joint_limits])
         self.upper = np.array([hi for _, hi in self.config.joint_limits])
         self.home = np.array(self.config.home, dtype=float)
-        self.fingers = HandController(client, self.body) if hand is not None else None
+        #: the hand's controller on the arm's body (it holds the hand open), or None
+        self.gripper = self.hand.controller(client, self.body) if self.hand is not None else None
+        #: link indices of the hand (and of the TCP link), which touch the object by design
+        self.hand_links = {self.tcp_link} | (
+            {names[n] for n in self.hand.link_names()} if self.hand is not None else set()
+        )
         self.set_joints(self.home)
 
     # ------------------------------------------------------------------ state
-    def set_joints(self, q, fingers: bool = True) -> None:
-        """Teleport the arm to q (6,) at rest (no stepping); ``fingers``: open the fingers too
-        (collision checks skip it: nothing else moves them)."""
+    def set_joints(self, q, open_hand: bool = True) -> None:
+        """Teleport the arm to q (6,) at rest (no stepping); ``open_hand``: open the hand too
+        (collision checks skip it: nothing else moves it)."""
         for j, v in zip(self.joints, np.asarray(q, dtype=float), strict=True):
             pb.resetJointState(self.body, j, float(v), 0.0, physicsClientId=self.client)
-        if fingers and self.fingers is not None:
-            self.fingers.reset_open()
+        if open_hand and self.gripper is not None:
+            self.gripper.reset_open()
 
     def joint_positions(self) -> np.ndarray:
         """(6,) current arm joint angles."""

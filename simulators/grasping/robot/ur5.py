@@ -25,13 +25,14 @@ shoulder axis as on the real arm (upper arm 0.13585 m, forearm 0.13585 - 0.1197 
 these offsets into d_4).
 
 **Tool.** A coupling of length ``coupling_length`` (0.03 m, a cylinder of radius 0.0375 m)
-joins the flange to the back face of the palm; the hand's axes are the flange's (approach =
-flange z), so the palm frame P = F T_z(coupling_length + palm_depth / 2) and the TCP frame
-E = P T_z(tcp_offset_z), i.e. E = F T_z(L_tool) with L_tool = 0.03 + 0.0525 + 0.1186 =
-0.2011 m. The hand's 11 joints are kept (the arm body's fingers are set open). The camera
+joins the flange to the hand's mounting face; the hand's axes are the flange's (approach =
+flange z), so the hand's base frame P = F T_z(coupling_length + ``Hand.mount_depth``) and the
+TCP frame E = P T_z(tcp_offset_z), i.e. E = F T_z(L_tool) (``UR5Config.tool_length``; for the
+Robotiq 3F L_tool = 0.03 + 0.0525 + 0.2125 = 0.295 m). Either hand rides on the same coupling;
+its joints are kept (the arm body's hand is set open). The camera
 (a D435-sized box, 90 x 25 x 25 mm) is bolted to the coupling on the flange's -y side: camera
 frame C (OpenCV: z forward) = F T(camera_offset) with the axes of F, camera_offset = (0,
--0.095, 0.05) m, so the camera looks along the approach axis beside the palm.
+-0.095, 0.05) m, so the camera looks along the approach axis beside the hand.
 
 **Base.** The robot stands on a pedestal beside the table: its base (DH frame 0, z up) is at
 ``base_position`` = (-0.40, 0, 0.15) m in S, 0.10 m beyond the table's edge (x = -0.30 m) and
@@ -49,7 +50,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulators.grasping.hand.model import HandGeometry, cached_urdf, hand_urdf
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.hands import as_hand
+from simulators.grasping.hand.urdf import cached_urdf
 
 __all__ = [
     "DH_A",
@@ -92,7 +95,7 @@ class UR5Config:
             tool pointing down.
         joint_limits: (lower, upper) per joint (rad).
         velocity_limits: maximum joint speeds (rad/s).
-        coupling_length: flange to the palm's back face (m).
+        coupling_length: flange to the hand's mounting face (m).
         camera_offset: camera centre in the flange frame (m).
         camera_size: the camera box (m).
         max_joint_force: force of the position controllers (N m).
@@ -132,16 +135,16 @@ class UR5Config:
         T[:3, 3] = self.base_position
         return T
 
-    def tool_length(self, hand: HandGeometry | None = None) -> float:
+    def tool_length(self, hand: Hand | str | None = None) -> float:
         """Distance from the flange to the TCP along the approach axis (m)."""
-        hand = hand or HandGeometry()
-        return self.coupling_length + hand.palm_face + float(hand.tcp_offset[2])
+        hand = as_hand(hand)
+        return self.coupling_length + hand.mount_depth + float(hand.tcp_offset[2])
 
-    def flange_to_palm(self, hand: HandGeometry | None = None) -> np.ndarray:
-        """(4, 4) pose of the palm (the hand's base link) in the flange frame."""
-        hand = hand or HandGeometry()
+    def flange_to_hand(self, hand: Hand | str | None = None) -> np.ndarray:
+        """(4, 4) pose of the hand's base link in the flange frame."""
+        hand = as_hand(hand)
         T = np.eye(4)
-        T[2, 3] = self.coupling_length + hand.palm_face
+        T[2, 3] = self.coupling_length + hand.mount_depth
         return T
 
     def flange_to_camera(self) -> np.ndarray:
@@ -275,22 +278,23 @@ def link_shapes() -> list[list]:
     ]
 
 
-def _hand_body(hand: HandGeometry) -> str:
+def _hand_body(hand: Hand) -> str:
     """The links and joints of the hand's URDF, without the enclosing <robot> element."""
-    text = hand_urdf(hand)
+    text = hand.urdf()
     start = text.index("<link")
     end = text.rindex("</robot>")
     return text[start:end]
 
 
-def ur5_urdf(config: UR5Config | None = None, hand: HandGeometry | None = None) -> str:
+def ur5_urdf(config: UR5Config | None = None, hand: Hand | str | None = None) -> str:
     """URDF text of the arm with the coupling, the camera, the hand and a ``tcp`` link.
 
     Args:
         config: the arm (only its coupling and camera matter here; the base pose is applied
             when the body is loaded).
-        hand: the hand's dimensions; None leaves the hand off (links ``flange``, ``coupling``,
-            ``camera`` and ``tcp`` remain).
+        hand: the hand (``hand.base.Hand`` or its name); None leaves the hand off (links
+            ``flange``, ``coupling``, ``camera`` and ``tcp`` remain; the TCP is then where the
+            default hand's would be).
 
     Returns:
         the URDF as a string; the base link is ``ur5_base``.
@@ -328,15 +332,15 @@ def ur5_urdf(config: UR5Config | None = None, hand: HandGeometry | None = None) 
         _shapes_link("camera", 0.07, [(("box", cfg.camera_size), (0.0, 0.0, 0.0), _Z)], grey)
     )
     parts.append(_fixed("camera_joint", "flange", "camera", cfg.camera_offset))
-    g = hand or HandGeometry()
+    g = as_hand(hand)
     parts.append(
         '  <link name="tcp"><inertial><mass value="0.001"/><inertia ixx="1e-8" ixy="0" '
         'ixz="0" iyy="1e-8" iyz="0" izz="1e-8"/></inertial></link>\n'
     )
     if hand is not None:
-        parts.append(_hand_body(hand))
-        parts.append(_fixed("palm_joint", "flange", "palm", (0.0, 0.0, L + g.palm_face)))
-        parts.append(_fixed("tcp_joint", "palm", "tcp", g.tcp_offset))
+        parts.append(_hand_body(g))
+        parts.append(_fixed("hand_joint", "flange", g.base_link, (0.0, 0.0, L + g.mount_depth)))
+        parts.append(_fixed("tcp_joint", g.base_link, "tcp", g.tcp_offset))
     else:
         parts.append(_fixed("tcp_joint", "flange", "tcp", (0.0, 0.0, cfg.tool_length(g))))
     parts.append("</robot>\n")
@@ -344,7 +348,7 @@ def ur5_urdf(config: UR5Config | None = None, hand: HandGeometry | None = None) 
 
 
 def write_ur5_urdf(
-    config: UR5Config | None = None, hand: HandGeometry | None = None, directory: str | None = None
+    config: UR5Config | None = None, hand: Hand | str | None = None, directory: str | None = None
 ) -> str:
     """Write ``ur5_urdf(config, hand)`` (``hand.model.cached_urdf``) and return the path."""
     return cached_urdf(ur5_urdf(config, hand), "ur5", directory)

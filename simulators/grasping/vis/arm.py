@@ -2,9 +2,9 @@
 
 ``arm_frames`` runs grasp h through ``GraspSimulator(arm="ur5")``'s cell and renders the arm's
 client (arm, hand, table and object; pybullet's TinyRenderer, CPU) at chosen instants: home,
-along the planned path, at the pre-grasp, with the fingers closed at h, and at the end of the
+along the planned path, at the pre-grasp, with the hand closed at h, and at the end of the
 lift. The grasp itself runs in the simulator's client with the floating hand; for the last two
-pictures its state (the hand's TCP pose, its finger angles and the object's pose) is copied
+pictures its state (the hand's TCP pose, its joints and the object's pose) is copied
 onto the arm, whose joints follow by IK from the approach and lift configurations.
 ``render_arm_strip`` lays the frames out in a PNG (two rows), ``render_arm_gif`` writes them as a
 GIF.
@@ -22,7 +22,7 @@ import os
 import numpy as np
 import pybullet as pb
 
-from simulators.grasping.hand.model import xyzw_to_wxyz
+from simulators.grasping.hand.frames import xyzw_to_wxyz
 from simulators.grasping.hand.trial import Outcome
 from simulators.grasping.robot.joint_paths import time_parameterise
 from simulators.grasping.simulator import GraspSimulator, Scene, check_grasps
@@ -35,17 +35,18 @@ _TARGET = np.array([-0.12, 0.0, 0.3])
 
 
 def _mirror(sim: GraspSimulator, q_seed: np.ndarray) -> None:
-    """Copy the floating hand's TCP pose, finger angles and the object's pose onto the arm."""
+    """Copy the floating hand's TCP pose, joints and the object's pose onto the arm."""
     cell, trial = sim.cell, sim.trial
     c = sim.client
     pos, orn = pb.getBasePositionAndOrientation(trial.hand, physicsClientId=c)
     R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
     tcp = np.asarray(pos) + R @ trial.tcp_offset
     q = cell.arm.ik_near(tcp, xyzw_to_wxyz(orn), q_seed)
-    cell.arm.set_joints(q, fingers=False)
+    cell.arm.set_joints(q, open_hand=False)
+    moving = set(trial.model.joint_names())
     for j in range(pb.getNumJoints(trial.hand, physicsClientId=c)):
         name = pb.getJointInfo(trial.hand, j, physicsClientId=c)[1].decode()
-        if name in cell.arm.link_index and name.startswith(("finger", "palm_finger")):
+        if name in cell.arm.link_index and name in moving:
             angle = pb.getJointState(trial.hand, j, physicsClientId=c)[0]
             pb.resetJointState(
                 cell.arm.body, cell.arm.link_index[name], angle, physicsClientId=cell.client

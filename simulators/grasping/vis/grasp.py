@@ -1,8 +1,8 @@
-"""Pictures of a grasp: the scene with the hand when its fingers have closed and where the
+"""Pictures of a grasp: the scene with the hand when it has closed and where the
 trial left it, as a PNG.
 
 ``render_grasp`` runs one trial of the grasp h in the scene's world and renders RGB images with
-pybullet's TinyRenderer (CPU, no display): once the fingers have closed, before the lift (when
+pybullet's TinyRenderer (CPU, no display): once the hand has closed, before the lift (when
 the trial gets that far), and at the end of the trial, after the hold for a success, from two
 virtual cameras looking at the object (across the approach axis, and from the object's side of
 the hand); a collision shows the hand where the approach stopped. matplotlib (Agg backend)
@@ -30,7 +30,7 @@ __all__ = ["render_grasp", "main"]
 
 def _view_directions(q: np.ndarray) -> list[np.ndarray]:
     """Two horizontal unit directions (2,) to look from: across the approach axis, and from
-    the object's side of the hand (so that the palm does not hide the fingers)."""
+    the object's side of the hand (so that the hand does not hide its grip)."""
     R = quaternion_to_matrix(q)
     a = R[:2, 2]
     if np.linalg.norm(a) > 0.3:  # a side or tilted approach
@@ -88,7 +88,7 @@ def render_grasp(
     final = [render_rgb(sim.client, e + lifted, target + lifted, width, height) for e in eyes]
     sim.trial.park()
     images = closed + final
-    titles = (["fingers closed, before the lift"] if closed else []) + [
+    titles = (["hand closed, before the lift"] if closed else []) + [
         "end of the trial" + (" (after the hold)" if outcome.success else ""),
         "end of the trial, second view",
     ]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from sbi_manifold.rotations import quaternion_to_matrix
-from simulators.grasping.hand.model import APPROACH_AXIS
+from simulators.grasping.hand.frames import APPROACH_AXIS
 from simulators.grasping.prior.paper import prior_modes
 
 __all__ = ["plot_prior_modes"]
@@ -41,11 +41,11 @@ def plot_prior_modes(path: str = "docs/img/prior_modes.png", length: float = 0.1
         for j in range(4):
             rot = quaternion_to_matrix(modes[4 * panel + j])
             approach, closing = rot @ APPROACH_AXIS, rot[:, 0]
-            palm = -(length + 0.012 * j) * approach  # staggered so that the four bars show
-            ax.quiver(*palm, *(0.8 * length * approach), color="k", arrow_length_ratio=0.15)
-            bar = np.stack([palm - 0.05 * closing, palm + 0.05 * closing])
+            back = -(length + 0.012 * j) * approach  # staggered so that the four bars show
+            ax.quiver(*back, *(0.8 * length * approach), color="k", arrow_length_ratio=0.15)
+            bar = np.stack([back - 0.05 * closing, back + 0.05 * closing])
             ax.plot(*bar.T, color=colours[j], lw=3, label=f"{j} x pi/2")
-            ax.scatter(*(palm + 0.05 * closing), color=colours[j], s=25)
+            ax.scatter(*(back + 0.05 * closing), color=colours[j], s=25)
         ax.set_title(titles[panel])
         ax.set_xlim(-0.15, 0.15)
         ax.set_ylim(-0.15, 0.15)

@@ -152,7 +152,7 @@ def plot_grasp_on_tsdf(volume: TSDFVolume, h: np.ndarray, path, title: str = "")
         ax.annotate("", xy=(h[i], h[j]), xytext=tail, arrowprops={"arrowstyle": "->", "color": "r"})
         ax.plot([h[i] - 0.04 * closing[i], h[i] + 0.04 * closing[i]],
                 [h[j] - 0.04 * closing[j], h[j] + 0.04 * closing[j]], color="blue",
-                label="fingers close along")  # fmt: skip
+                label="the hand closes along")  # fmt: skip
         ax.set_aspect("equal")
         ax.set_title(name, fontsize=9)
     axes[0].legend(fontsize=8)

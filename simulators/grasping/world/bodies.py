@@ -129,10 +129,12 @@ def make_spec(
     parts: Sequence[np.ndarray] = (),
     is_convex: bool | None = None,
     fit: bool = False,
+    sizes: ObjectSizes = TRAINED_OBJECT_SIZES,
 ) -> ObjectSpec:
     """Build an :class:`ObjectSpec`: put the mesh on a stable face and into the object frame.
 
-    With ``fit``, the result is then scaled uniformly to the hand's sizes (:func:`fit_to_hand`).
+    With ``fit``, the result is then scaled uniformly into ``sizes`` (:func:`fit_to_hand`; a
+    hand's ``Hand.object_sizes``, by default the range of the procedural sets).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -152,7 +154,7 @@ def make_spec(
     parts = [p @ rot.T for p in parts]
     low, high = vertices.min(axis=0), vertices.max(axis=0)
     shift = np.array([-(low[0] + high[0]) / 2, -(low[1] + high[1]) / 2, -low[2]])
-    factor = fit_to_hand(vertices) if fit else 1.0
+    factor = fit_to_hand(vertices, sizes) if fit else 1.0
     return ObjectSpec(
         name=name,
         vertices=(vertices + shift) * factor,

@@ -6,7 +6,7 @@ Object sets (:func:`object_set`):
 
 - ``"train"``, ``"val"``, ``"test"``: procedural objects of the project's own (boxes, cylinders,
   spheres, capsules, random convex hulls, and concave composites: L- and T-shapes and hollow mugs
-  with a handle), sized for a Robotiq 3-finger hand (longest side 3 to 12 cm, shortest side at most
+  with a handle), sized for the Robotiq 3F hand (longest side 3 to 12 cm, shortest side at most
   9 cm). Object ``i`` of split ``s`` is generated from the seed sequence ``(SALT, s, i)``, so the
   splits never share an object. These are the only sets to train on.
 - ``"pybullet:random_urdfs"`` and ``"pybullet:objects"``: third-party objects shipped with
@@ -24,15 +24,16 @@ after ``scale`` unless no grasp can hold it, which raises an :class:`ObjectFileE
 file, its size and why:
 
 - its shortest side exceeds the open hand's width
-  (:func:`~simulators.grasping.hand.sizes.open_width`, 16.9 cm for the Robotiq 3F): it fits
-  between the fingers in no orientation;
+  (:func:`~simulators.grasping.hand.sizes.open_width`, 16.8 cm for the Robotiq 3F, 8 cm for
+  the parallel jaw): it fits in the open hand in no orientation;
 - its longest side is over 1 m or under 5 mm: the size of a wrong unit (a mesh in millimetres
   read as metres is 1000 times too large), refused with the scale that reads it right.
 
-An object the hand can hold but outside the sizes the procedural sets are fitted to (and so a
-model trained on them has seen, :data:`~simulators.grasping.hand.sizes.TRAINED_OBJECT_SIZES`:
-longest side 3 to 12 cm, shortest at most 9 cm) is loaded as it is, with one warning per set
-that names those objects and that range. ``fit=True`` instead scales every object into the
+An object the hand can hold but outside the hand's sizes (``Hand.object_sizes``; for the
+Robotiq 3F those the procedural sets are fitted to, and so a model trained on them has seen,
+:data:`~simulators.grasping.hand.sizes.TRAINED_OBJECT_SIZES`: longest side 3 to 12 cm,
+shortest at most 9 cm) is loaded as it is, with one warning per set that names those objects
+and that range. ``fit=True`` instead scales every object into the
 range, the way the third-party sets, whose units are known to be arbitrary, always are.
 
 Every object rests on a statically stable face (``bodies.make_spec``).
@@ -49,7 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.grasping.hand.sizes import TRAINED_OBJECT_SIZES, open_width
+from simulators.grasping.hand.base import Hand, ObjectSizes
+from simulators.grasping.hand.hands import as_hand
+from simulators.grasping.hand.sizes import open_width
 from simulators.grasping.world import meshes
 from simulators.grasping.world.bodies import (
     ObjectSpec,
@@ -157,6 +160,7 @@ def object_set(
     size: int | None = None,
     scale: float = 1.0,
     fit: bool = False,
+    hand: Hand | str | None = None,
 ) -> ObjectSet:
     """An object set by name.
 
@@ -170,6 +174,9 @@ def object_set(
             third-party sets are fitted to the hand (:func:`fit_to_hand`).
         fit: fit a folder's objects to the hand like the third-party sets, instead of refusing
             those of the wrong size (module docstring).
+        hand: the hand whose sizes (``Hand.object_sizes``) and open width the third-party
+            and folder sets are fitted to and checked against (default the Robotiq 3F); the
+            procedural sets are the same for every hand.
 
     Raises:
         ObjectFileError: a folder's object that cannot be read, or of the wrong size.
@@ -179,6 +186,7 @@ def object_set(
     if size is not None and size <= 0:
         raise ValueError(f"size must be positive, got {size}")
     key = str(name)
+    hand = as_hand(hand)
     if key in SPLIT_SIZES:
         code = SPLIT_CODES[key]
         return ObjectSet(
@@ -192,13 +200,13 @@ def object_set(
             for i in range(1000)
             if b"nan" not in (root / f"{i:03d}" / f"{i:03d}.obj").read_bytes().lower()
         ]
-        return _pybullet_set(key, files, size)
+        return _pybullet_set(key, files, size, hand.object_sizes)
     if key == "pybullet:objects":
         files = [meshes.pybullet_data_path() / f for f in PYBULLET_OBJECTS]
-        return _pybullet_set(key, [f for f in files if f.exists()], size)
+        return _pybullet_set(key, [f for f in files if f.exists()], size, hand.object_sizes)
     path = Path(key).expanduser()
     if path.is_dir():
-        return _folder_set(path, size, float(scale), fit)
+        return _folder_set(path, size, float(scale), fit, hand)
     if os.sep in key or path.suffix:
         raise FileNotFoundError(f"object set folder {path} does not exist")
     raise ValueError(f"unknown object set {key!r}; valid: {object_set_names()} or a folder path")
@@ -219,13 +227,14 @@ def _procedural_object(split: str, code: int, index: int) -> ObjectSpec:
     )
 
 
-def _pybullet_set(name: str, files: list[Path], size: int | None) -> ObjectSet:
-    """A third-party set, built lazily and fitted to the hand."""
+def _pybullet_set(name: str, files: list[Path], size: int | None, sizes: ObjectSizes) -> ObjectSet:
+    """A third-party set, built lazily and fitted to the hand's ``sizes``."""
     files = files[: size or len(files)]
 
     def build(i: int) -> ObjectSpec:
         vertices, faces, parts = meshes.read_object_file(files[i])
-        return make_spec(f"{name}/{files[i].stem}", vertices, faces, str(files[i]), parts, fit=True)
+        label = f"{name}/{files[i].stem}"
+        return make_spec(label, vertices, faces, str(files[i]), parts, fit=True, sizes=sizes)
 
     return ObjectSet(name, len(files), build)
 
@@ -272,20 +281,19 @@ def folder_files(folder: str | os.PathLike) -> list[Path]:
     return files
 
 
-def _folder_set(folder: Path, size: int | None, scale: float, fit: bool) -> ObjectSet:
+def _folder_set(folder: Path, size: int | None, scale: float, fit: bool, hand: Hand) -> ObjectSet:
     """A user's folder as a set, every object built (and so checked) now."""
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be positive and finite, got {scale}")
     name = f"folder:{folder}"
     files = folder_files(folder)[: size or None]
-    specs = [_folder_object(name, folder, f, scale, fit) for f in files]
-    outside = [
-        s.name.rsplit("/", 1)[-1] for s in specs if not TRAINED_OBJECT_SIZES.contains(s.extents)
-    ]
+    specs = [_folder_object(name, folder, f, scale, fit, hand) for f in files]
+    sizes = hand.object_sizes
+    outside = [s.name.rsplit("/", 1)[-1] for s in specs if not sizes.contains(s.extents)]
     if outside:
         warnings.warn(
             f"{len(outside)} of the {len(specs)} objects of {folder} lie outside the sizes the "
-            f"shipped model was trained on ({TRAINED_OBJECT_SIZES.describe()}): "
+            f"hand {hand.name} holds and its model was trained on ({sizes.describe()}): "
             f"{', '.join(outside[:8])}{' ...' if len(outside) > 8 else ''}; they are loaded at "
             "their size (fit=True scales them into that range)",
             stacklevel=3,
@@ -293,14 +301,17 @@ def _folder_set(folder: Path, size: int | None, scale: float, fit: bool) -> Obje
     return ObjectSet(name, len(specs), specs.__getitem__)
 
 
-def _folder_object(name: str, folder: Path, path: Path, scale: float, fit: bool) -> ObjectSpec:
+def _folder_object(
+    name: str, folder: Path, path: Path, scale: float, fit: bool, hand: Hand
+) -> ObjectSpec:
     label = path.relative_to(folder).with_suffix("").as_posix()
     try:
         vertices, faces, parts = meshes.read_object_file(path, scale)
-        spec = make_spec(f"{name}/{label}", vertices, faces, str(path), parts, fit=fit)
+        sizes = hand.object_sizes
+        spec = make_spec(f"{name}/{label}", vertices, faces, str(path), parts, fit=fit, sizes=sizes)
     except (OSError, ValueError, IndexError, UnicodeDecodeError) as err:
         raise ObjectFileError(path, f"{type(err).__name__}: {err}") from err
-    problem = _unholdable(spec.extents, scale)
+    problem = _unholdable(spec.extents, scale, open_width(hand))
     if problem:
         size_cm = " x ".join(f"{x:.4g}" for x in np.sort(spec.extents)[::-1] * 100)
         raise ObjectFileError(path, f"its size {size_cm} cm (after scale {scale:g}) {problem}")
@@ -311,7 +322,7 @@ def _folder_object(name: str, folder: Path, path: Path, scale: float, fit: bool)
 UNIT_SIZES = (0.005, 1.0)
 
 
-def _unholdable(extents: np.ndarray, scale: float) -> str | None:
+def _unholdable(extents: np.ndarray, scale: float, width: float) -> str | None:
     """Why no grasp can hold an object of sides ``extents`` (m), or None (module docstring)."""
     longest, shortest = float(np.max(extents)), float(np.min(extents))
     if longest > UNIT_SIZES[1]:
@@ -324,10 +335,9 @@ def _unholdable(extents: np.ndarray, scale: float) -> str | None:
             "is under 5 mm: too small for any grasp, or metres read as millimetres; "
             f"open the folder with scale={scale * 1000:g}"
         )
-    width = open_width()
     if shortest > width:
         return (
             f"is wider than the open hand in every direction (shortest side {100 * shortest:.3g} "
-            f"cm, the fingers open to {100 * width:.3g} cm): no grasp can hold it"
+            f"cm, the open hand spans {100 * width:.3g} cm): no grasp can hold it"
         )
     return None

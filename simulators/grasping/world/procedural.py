@@ -3,7 +3,7 @@
 Every generator takes a ``numpy.random.Generator`` and returns ``(vertices, faces, parts,
 is_convex)``: a closed outward-wound mesh and, for composites, its convex pieces (each a point
 array whose convex hull is one collision piece; the mesh is the union of the pieces' hull
-meshes). Sizes suit a Robotiq 3-finger hand: the longest side lies in [3, 12] cm and the shortest
+meshes). Sizes suit the Robotiq 3F hand: the longest side lies in [3, 12] cm and the shortest
 side is at most 9 cm.
 """
 

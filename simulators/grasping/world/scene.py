@@ -7,7 +7,7 @@ top at z = 0, workspace cube [-l/2, l/2]^2 x [0, l], l = 0.30 m):
 - table pose T in S: (x, y) ~ N(0, sigma^2 I), sigma = 0.008 m; yaw ~ U(-5, 5) degrees; the table
   top stays at z = 0;
 - object pose O in T: (x, y) ~ U(-l/2, l/2)^2, yaw ~ U(0, 2 pi), resting on the table top;
-- final finger torque tau ~ U(35, 40) (the hand's controller maps it onto its actuators);
+- final grip torque tau ~ U(35, 40) (the hand's controller maps it onto its actuators);
 - lateral friction mu ~ U(1, 2); spinning friction gamma = eta mu, eta ~ N(0.002, 0.0001^2);
 - mass m = rho vol(mesh) with the density rho ~ U(rho_low, rho_high) (500 kg/m^3 fixed by
   default; the paper does not randomise the mass).
@@ -57,7 +57,7 @@ class SceneConfig:
         keep_inside_workspace: condition the object's position on its footprint lying inside
             the workspace (see the module docstring); False gives the literal U(-l/2, l/2).
         workspace_margin: clearance between the footprint and the workspace's side walls.
-        tau: range of the final finger torque tau.
+        tau: range of the final grip torque tau.
         lateral_friction: range of mu.
         eta_mean, eta_std: eta ~ N(eta_mean, eta_std^2), spinning friction eta * mu.
         density: range of the density in kg/m^3 (equal ends: a fixed density).
@@ -111,7 +111,7 @@ class Latent:
         table_yaw: the table's yaw about z in S.
         object_xy: the object's position (x, y) relative to the table frame T.
         object_yaw: the object's yaw relative to T.
-        tau: final finger torque (N m, the paper's tau).
+        tau: final grip torque (N m, the paper's tau).
         lateral_friction: mu.
         eta: the ratio of spinning to lateral friction.
         spinning_friction: eta * mu.
