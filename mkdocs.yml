@@ -53,6 +53,7 @@ nav:
       - The grasp prior: tutorials/grasp_prior.md
       - Planning grasps, training, evaluation: tutorials/grasp_planning.md
       - Your own simulator on your own manifold: tutorials/own_problem.md
+      - Writing a hand: tutorials/own_hand.md
   - API reference:
       - Manifolds: api/manifolds.md
       - Distributions: api/distributions.md

@@ -32,6 +32,7 @@ OTHERS = [
     "tutorials/grasp_prior.md",
     "tutorials/grasp_simulator.md",
     "tutorials/grasp_planning.md",
+    "tutorials/own_hand.md",
 ]
 
 _BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
@@ -44,7 +45,9 @@ def python_blocks(page: str) -> list[str]:
 
 
 def run_blocks(page: str, blocks: list[str] | None = None) -> dict:
-    """Run a page's python blocks (or the given ones) in one namespace; returns the namespace."""
+    """Run a page's python blocks (or the given ones) in one namespace; returns the namespace.
+    The blocks are compiled without this module's ``from __future__`` imports, as a reader's
+    interpreter runs them (a dataclass defined on a page needs its annotations evaluated)."""
     namespace: dict = {"__name__": "__docs__"}
     threads = torch.get_num_threads()
     try:
@@ -52,7 +55,7 @@ def run_blocks(page: str, blocks: list[str] | None = None) -> dict:
             with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
                 warnings.simplefilter("ignore")
                 try:
-                    exec(compile(block, f"{page}[block {i}]", "exec"), namespace)
+                    exec(compile(block, f"{page}[block {i}]", "exec", dont_inherit=True), namespace)
                 except Exception as error:  # noqa: BLE001 - re-raised with the block named
                     raise AssertionError(
                         f"{page}: code block {i} raised {type(error).__name__}: {error}\n"

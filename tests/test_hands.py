@@ -37,9 +37,9 @@ def test_no_module_outside_hand_names_a_finger_a_palm_or_the_robotiqs_joints():
 
 
 def test_the_registry_knows_both_hands_and_names_them_in_its_errors():
-    assert "robotiq_3f" in hand_names()
+    assert {"robotiq_3f", "parallel_jaw"} <= set(hand_names())
     assert isinstance(get_hand(), Robotiq3F)
-    with pytest.raises(ValueError, match="unknown hand 'thumb'.*robotiq_3f"):
+    with pytest.raises(ValueError, match="unknown hand 'thumb'.*parallel_jaw.*robotiq_3f"):
         get_hand("thumb")
     with pytest.raises(TypeError, match="subclass of Hand"):
         register_hand(dict)
@@ -59,7 +59,7 @@ def test_a_second_hand_of_a_taken_name_is_refused():
     register_hand(Robotiq3F)  # the same class again is a no-op
 
 
-@pytest.mark.parametrize("name", ["robotiq_3f"])
+@pytest.mark.parametrize("name", ["robotiq_3f", "parallel_jaw"])
 def test_every_hand_answers_the_interface(name):
     hand = get_hand(name)
     assert isinstance(hand, Hand) and hand.name == name
@@ -78,8 +78,14 @@ def test_every_hand_answers_the_interface(name):
     assert hash(hand) == hash(get_hand(name))  # hashable: the clearance caches key on it
 
 
+def test_the_trial_versions_of_the_two_hands_differ_and_name_their_hand():
+    robotiq, jaw = trial_version(), trial_version(hand="parallel_jaw")
+    assert robotiq.startswith("robotiq_3f/") and jaw.startswith("parallel_jaw/1-")
+    assert hand_of_version("unversioned") is None
+
+
 def test_an_unknown_hand_is_a_clear_error_of_the_simulator():
     from simulators.grasping.simulator import GraspSimulator
 
-    with pytest.raises(ValueError, match="known hands are robotiq_3f"):
+    with pytest.raises(ValueError, match="known hands are parallel_jaw, robotiq_3f"):
         GraspSimulator(object_set="test", hand="thumb")

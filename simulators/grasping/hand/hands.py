@@ -1,13 +1,16 @@
 """The hands by name: a registry a user extends with one call.
 
-``get_hand("robotiq_3f")`` returns the default hand (``robotiq.Robotiq3F``). A new hand is one
-module with a ``base.Hand`` subclass and one ``register_hand(MyHand)`` (docs: "Writing a hand").
+``get_hand("robotiq_3f")`` returns the default hand (``robotiq.Robotiq3F``), ``"parallel_jaw"``
+the two-jaw gripper of the Franka Hand's dimensions (``parallel_jaw.ParallelJaw``). A new hand
+is one module with a ``base.Hand`` subclass and one ``register_hand(MyHand)`` (docs: "Writing
+a hand").
 """
 
 from __future__ import annotations
 
 from simulators.grasping.hand.base import Hand
 from simulators.grasping.hand.model import HandGeometry
+from simulators.grasping.hand.parallel_jaw import ParallelJaw
 from simulators.grasping.hand.robotiq import Robotiq3F
 
 __all__ = ["DEFAULT_HAND", "as_hand", "get_hand", "hand_names", "register_hand"]
@@ -67,3 +70,4 @@ def as_hand(hand: Hand | str | HandGeometry | None = None) -> Hand:
 
 
 register_hand(Robotiq3F)
+register_hand(ParallelJaw)

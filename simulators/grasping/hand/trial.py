@@ -15,14 +15,17 @@ approach axis a = R(q) e_z (``model.APPROACH_AXIS``):
    below the tolerance. So the TCP reaches x with orientation q, or the trial is a collision:
    pushing a grasp deeper along a runs its palm or fingers into the object, pulling it back
    leaves the fingers closing on air.
-3. **Close.** The fingers close at h (``controller.HandController``) with the final torque tau
-   of the latent variables, at ``controller.close_speed`` (0.6 rad/s on joint_1: about 90 mm/s
-   at the fingertips, inside the real hand's 22-110 mm/s). Fingers collide with the palm and
+3. **Close.** The fingers close at h with the final torque tau of the latent variables, by the
+   hand's own controller (``Hand.controller``, the ``base.HandControl`` vocabulary; the
+   Robotiq's ``controller.HandController`` at ``close_speed`` 0.6 rad/s on joint_1, about
+   90 mm/s at the fingertips, inside the real hand's 22-110 mm/s; the parallel jaw's
+   ``parallel_jaw.ParallelJawController`` at 50 mm/s per jaw). Fingers collide with the palm and
    with each other. If no phalanx touches the object afterwards: ``"no_contact"``. When a
    kinematic replay of the closing brings no phalanx within ``closing_margin`` of the object and
    no finger onto the table, the trial is a ``"no_contact"`` without stepping.
-4. **Lift and hold.** Once closed, the fingers press with the same torques T_k as constant
-   joint forces (``TrialConfig.grip`` = "torque", ``controller.HandController.grip``). The hand
+4. **Lift and hold.** Once closed, the fingers press with the same torques (the jaws with the
+   same force) as constant joint forces (``TrialConfig.grip`` = "torque",
+   ``HandControl.grip``). The hand
    rises by ``lift_height`` (0.10 m) along +z of S in ``lift_height / lift_speed`` (0.5 s) on
    a minimum-jerk profile (it starts and stops at rest, as an arm does; a constant-speed lift
    stopped within one step decelerates the object at about 5 g), then holds for
