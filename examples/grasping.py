@@ -16,7 +16,9 @@
 3. Save pictures of MAP grasps before and after the lift under ``runs/demo/``.
 
 Every stage is seeded and resumes from ``runs/demo/`` (delete it to start afresh). Run it with
-``make demo`` or ``python examples/grasping.py [--scenes 30] [--train]``.
+``make demo`` or ``python examples/grasping.py [--scenes 30] [--train] [--hand parallel_jaw]``
+(``--hand``: the hand, "robotiq_3f" or "parallel_jaw"; a hand without a shipped model needs
+``--train``).
 """
 
 # ruff: noqa: E402
@@ -34,6 +36,9 @@ from simulators.grasping import GraspPlanner, GraspSimulator
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.evaluate import EvalConfig, evaluate_planner
+from simulators.grasping.hand.hands import get_hand
+from simulators.grasping.hand.version import trial_version
+from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.training import TrainOptions, train_model
 from simulators.grasping.planning import PlanConfig
 from simulators.grasping.results import format_results
@@ -56,6 +61,7 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--epochs", type=int, default=15, help="with --train")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest here)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--hand", default="robotiq_3f", help="robotiq_3f or parallel_jaw")
     return p.parse_args()
 
 
@@ -67,7 +73,12 @@ def _stage(title: str) -> float:
 def _small_model(args, out: Path) -> GraspPlanner:
     """Generate ``--train-scenes`` scenes x 64 grasps and train ``--ensemble`` members."""
     t = _stage(f"training data: {args.train_scenes} scenes x 64 prior grasps -> {out / 'data'}")
-    config = DatasetConfig(num_scenes=args.train_scenes, grasps_per_scene=64, seed=args.seed)
+    config = DatasetConfig(
+        num_scenes=args.train_scenes,
+        grasps_per_scene=64,
+        seed=args.seed,
+        trial_version=trial_version(hand=args.hand),
+    )
     summary = generate_dataset(out / "data", config)
     print(f"{summary['grasps']} grasps, {summary['success_rate']:.1%} successful "
           f"({time.perf_counter() - t:.0f} s)")  # fmt: skip
@@ -75,7 +86,8 @@ def _small_model(args, out: Path) -> GraspPlanner:
         f"training {args.ensemble} members (at most {args.epochs} epochs) -> {out / 'model'}"
     )
     options = TrainOptions(ensemble=args.ensemble, epochs=args.epochs, seed=args.seed)
-    train_model(out / "data", out / "model", options)
+    network = GraspNetworkConfig.for_hand(args.hand)
+    train_model(out / "data", out / "model", options, config=network)
     print(f"({time.perf_counter() - t:.0f} s)")
     return GraspPlanner.load(out / "model")
 
@@ -83,16 +95,20 @@ def _small_model(args, out: Path) -> GraspPlanner:
 def main() -> None:
     args = _parse()
     torch.set_num_threads(min(2, max(1, args.threads)))
-    out = Path(args.out) / ("trained" if args.train else "pretrained")
+    get_hand(args.hand)  # an unknown hand: the error lists the known ones
+    folder = ("trained" if args.train else "pretrained") + (
+        "" if args.hand == "robotiq_3f" else f"_{args.hand}"
+    )
+    out = Path(args.out) / folder
     start = time.perf_counter()
     if args.train:
         planner = _small_model(args, out)
     else:
         try:
-            planner = GraspPlanner.pretrained()
+            planner = GraspPlanner.pretrained(hand=args.hand)
         except FileNotFoundError as err:
             raise SystemExit(f"{err}\nor run this demo with --train") from None
-        print("shipped model: simulators/grasping/models/grasp (see its MODEL.md)")
+        print(f"shipped model of the hand {args.hand} (see its MODEL.md)")
 
     t = _stage(f"planning and executing grasps on {args.scenes} unseen 'test' scenes")
     config = EvalConfig(
@@ -108,7 +124,7 @@ def main() -> None:
     print(f"({time.perf_counter() - t:.0f} s)")
 
     t = _stage(f"pictures of MAP grasps before and after the lift -> {out}")
-    _pictures(results, config, out, args.pictures)
+    _pictures(results, config, out, args.pictures, planner.network_config.hand)
     print(f"({time.perf_counter() - t:.0f} s)")
     print(_interpretation(results["summary"]))
     print(f"total time {time.perf_counter() - start:.0f} s")
@@ -134,12 +150,12 @@ def _interpretation(s: dict) -> str:
     ])  # fmt: skip
 
 
-def _pictures(results: dict, config: EvalConfig, out: Path, count: int) -> None:
+def _pictures(results: dict, config: EvalConfig, out: Path, count: int, hand: str) -> None:
     """Before/after-the-lift pictures of the MAP grasps of the first ``count`` scenes."""
     from simulators.grasping.vis import render_grasp
 
     records = [r for r in results["scenes"] if r["status"] == "ok"][:count]
-    with GraspSimulator(config.object_set) as sim:
+    with GraspSimulator(config.object_set, hand=hand) as sim:
         for record in records:
             scene = sim.sample_scene(record["seed"])
             path = out / f"map_grasp_{record['seed']}.png"

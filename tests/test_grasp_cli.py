@@ -162,6 +162,28 @@ def test_bad_options_fail_before_any_file_is_written(trained, tmp_path, capsys):
     assert not (tmp_path / "g").exists()
 
 
+def test_the_hand_is_chosen_by_name_and_checked_against_data_and_model(trained, tmp_path, capsys):
+    _, data, model, _ = trained
+    plan = ["--out", str(tmp_path / "g.png"), *SMALL_PLAN]
+    unknown = _fails(["grasp", "--hand", "thumb", *plan], capsys)
+    assert "unknown hand 'thumb'" in unknown and "parallel_jaw, robotiq_3f" in unknown
+    other = _fails(["grasp", "--model", str(model), "--hand", "parallel_jaw", *plan], capsys)
+    assert "plans for the hand 'robotiq_3f', not 'parallel_jaw'" in other
+    assert "no shipped grasp model for the hand 'parallel_jaw'" in _fails(
+        ["evaluate", "--hand", "parallel_jaw", "--out", str(tmp_path / "ev"), *SMALL_PLAN],
+        capsys,
+    )
+    refused = _fails(["train", "--data", str(data), "--out", str(tmp_path / "m"),
+                      "--hand", "parallel_jaw", "--quiet"], capsys)  # fmt: skip
+    assert "holds trials of the hand 'robotiq_3f'" in refused
+    assert not (tmp_path / "m").exists() and not (tmp_path / "g.png").exists()
+    jaw = tmp_path / "jaw"
+    main(["generate", "--out", str(jaw), "--scenes", "1", "--grasps", "4", "--hand",
+          "parallel_jaw", "--quiet", "--workers", "1"])  # fmt: skip
+    config = json.loads((jaw / "dataset.json").read_text())["config"]
+    assert config["trial_version"].startswith("parallel_jaw/1-")
+
+
 def test_summary_and_intervals_of_records():
     def attempt(reason):
         return {"h": [0.0] * 7, "reason": reason, "seconds": 0.5, "p_success": 0.4}

@@ -224,3 +224,16 @@ def test_its_data_records_the_hand_and_training_refuses_it_for_another_hand(tmp_
         train_model(tmp_path / "jaw", tmp_path / "m", options, show_progress=False)
     with GraspSimulator("train") as robotiq, pytest.raises(ValueError, match="mix two trials"):
         generate_dataset(tmp_path / "mixed", config, show_progress=False, simulator=robotiq)
+
+
+@pytest.mark.slow
+def test_the_ur5_cell_executes_a_parallel_jaw_grasp_end_to_end():
+    from simulators.grasping.baselines import geometric_grasp
+    from simulators.grasping.simulator import GraspSimulator
+
+    with GraspSimulator("test", arm="ur5", hand="parallel_jaw") as sim:
+        scene = sim.sample_scene(0)
+        outcome = sim.simulate(geometric_grasp(scene.volume, hand=sim.hand), scene)
+        assert outcome.reason == "success"  # reached, planned, executed, lifted and held
+        report = sim.cell.last
+        assert report.plan.success and report.tracking_error < 0.01

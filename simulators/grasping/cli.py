@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from simulators.grasping.cli_types import hand_name, shard_range
+from simulators.grasping.cli_types import shard_range
 from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.evaluate import RECOMPUTE_ON, EvalConfig, evaluate_planner
-from simulators.grasping.hand.hands import DEFAULT_HAND
+from simulators.grasping.hand.hands import DEFAULT_HAND, get_hand
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.model.card import ship_model, write_model_card
 from simulators.grasping.model.network import GraspNetworkConfig
@@ -123,6 +123,8 @@ def _planner(args) -> GraspPlanner:
         start=args.start,
         smoothing=tuple(args.smoothing),
     )
+    if args.hand is not None:
+        get_hand(args.hand)  # an unknown hand: the error lists the known ones
     if args.model is None:
         return GraspPlanner.pretrained(config, hand=args.hand or DEFAULT_HAND)
     planner = GraspPlanner.load(args.model, config)
@@ -355,7 +357,7 @@ def _parser() -> argparse.ArgumentParser:
     for name, p in sub.choices.items():
         if name != "card":
             p.add_argument(
-                "--hand", type=hand_name, default=None,
+                "--hand", default=None,
                 help="the hand: robotiq_3f (the default) or parallel_jaw (evaluate, grasp: the "
                 "model's)",
             )  # fmt: skip

@@ -3,11 +3,7 @@ they are parsed, with a message that says what is allowed."""
 
 from __future__ import annotations
 
-import argparse
-
-from simulators.grasping.hand.hands import get_hand
-
-__all__ = ["hand_name", "shard_range"]
+__all__ = ["shard_range"]
 
 
 def shard_range(text: str | None) -> range | None:
@@ -18,11 +14,3 @@ def shard_range(text: str | None) -> range | None:
     if not sep or not start.isdigit() or not stop.isdigit() or int(stop) <= int(start):
         raise ValueError(f"--shards must be START:STOP with 0 <= START < STOP, got {text!r}")
     return range(int(start), int(stop))
-
-
-def hand_name(text: str) -> str:
-    """A registered hand's name (argparse type): an unknown one lists the known ones."""
-    try:
-        return get_hand(text).name
-    except ValueError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
