@@ -11,7 +11,10 @@ with the hand's default trial. Reports, per hand:
   boxes settling on a plane), measured in the same run before and after the trials;
 - the outcome mix and the success rate on prior draws;
 - the creep of the successes: the median (and 90th percentile) of the object's displacement in
-  the hand during the 1 s hold (``Hold.slip``), i.e. mm/s over that second.
+  the hand during the 1 s hold (``Hold.slip``), i.e. mm/s over that second;
+- for the hands of ``--reference`` (default: the parallel jaw; the Robotiq's is measured by
+  ``trial_convergence.py``): the agreement of the labels with those of a refined trial of the
+  same draws (time step 1/960 s, 150 solver iterations), and that trial's cost.
 
 Writes benchmarks/results/hand_trial_cost.json and .md.
 
@@ -25,6 +28,7 @@ import json
 import platform
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,17 +37,25 @@ from yardstick import yardstick_seconds
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
 from simulators.grasping.hand.hands import get_hand
+from simulators.grasping.hand.protocol import TrialConfig
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.prior.feasible import NoFeasibleGraspError
+from simulators.grasping.simulator import SimulatorConfig
 
 RESULTS = Path(__file__).parent / "results"
 
 
-def measure_hand(hand: str, scenes: int, grasps: int) -> dict:
-    """Trials of ``grasps`` prior draws on each of ``scenes`` test scenes with ``hand``."""
+#: The refined trial labels are compared with (``--reference``).
+REFINED = {"time_step": 1.0 / 960.0, "solver_iterations": 150}
+
+
+def measure_hand(hand: str, scenes: int, grasps: int, refined: bool = False) -> dict:
+    """Trials of ``grasps`` prior draws on each of ``scenes`` test scenes with ``hand`` (with
+    ``refined``: under the refined trial ``REFINED``)."""
     times, reasons, steps, slips = [], [], [], []
     skipped = 0
-    with GraspSimulator("test", hand=hand) as sim:
+    trial = replace(TrialConfig(), **REFINED) if refined else TrialConfig()
+    with GraspSimulator("test", SimulatorConfig(trial=trial), hand=hand) as sim:
         for seed in range(scenes):
             scene = sim.sample_scene(seed)
             torch.manual_seed(seed)
@@ -67,7 +79,8 @@ def measure_hand(hand: str, scenes: int, grasps: int) -> dict:
     hold = get_hand(hand)
     return {
         "hand": hand,
-        "trial_version": trial_version(hand=hold),
+        "trial_version": trial_version(trial, hold),
+        "labels": [r == "success" for r in reasons],
         "trials": int(len(times)),
         "scenes_without_feasible_grasps": skipped,
         "ms_per_trial": 1e3 * float(times.mean()),
@@ -101,6 +114,14 @@ def markdown(result: dict) -> str:
             f"{r['ms_per_trial'] / 1e3 / yard:.3f} | {r['success_rate']:.1%} | {mix} | {creep} |"
         )
     ratio = result["hands"][-1]["ms_per_trial"] / result["hands"][0]["ms_per_trial"]
+    refs = [
+        f"- {r['hand']}: {r['reference']['agreement']:.1%} of the labels agree with the refined "
+        f"trial's (1/960 s, 150 iterations: {r['reference']['ms_per_trial']:.0f} ms per trial, "
+        f"{r['reference']['success_rate']:.1%} successes, creep "
+        f"{r['reference']['creep_median_mm_per_s']:.3f} mm/s)"
+        for r in result["hands"]
+        if "reference" in r
+    ]
     return (
         "# Trial cost per hand\n\n"
         f"Prior draws of each hand's own p(h | V) on {result['scenes']} test scenes, "
@@ -109,7 +130,13 @@ def markdown(result: dict) -> str:
         "after). The creep is the object's displacement in the hand over the 1 s hold.\n\n"
         + "\n".join(rows)
         + f"\n\n{result['hands'][-1]['hand']} / {result['hands'][0]['hand']}: "
-        f"{ratio:.2f} x the CPU time per trial.\n\nRun: `{result['command']}`\n"
+        f"{ratio:.2f} x the CPU time per trial.\n\n"
+        + (
+            "Against a refined trial of the same draws:\n\n" + "\n".join(refs) + "\n\n"
+            if refs
+            else ""
+        )
+        + f"Run: `{result['command']}`\n"
     )
 
 
@@ -118,10 +145,23 @@ def main() -> None:
     parser.add_argument("--hands", nargs="+", default=["robotiq_3f", "parallel_jaw"])
     parser.add_argument("--scenes", type=int, default=4)
     parser.add_argument("--grasps", type=int, default=25)
+    parser.add_argument("--reference", nargs="*", default=["parallel_jaw"])
     args = parser.parse_args()
     torch.set_num_threads(1)
     before = yardstick_seconds()
     hands = [measure_hand(h, args.scenes, args.grasps) for h in args.hands]
+    for entry in hands:
+        if entry["hand"] in args.reference:
+            ref = measure_hand(entry["hand"], args.scenes, args.grasps, refined=True)
+            same = np.equal(entry["labels"], ref["labels"])
+            entry["reference"] = {
+                **REFINED,
+                "trial_version": ref["trial_version"],
+                "agreement": float(same.mean()),
+                "success_rate": ref["success_rate"],
+                "ms_per_trial": ref["ms_per_trial"],
+                "creep_median_mm_per_s": ref["creep_median_mm_per_s"],
+            }
     after = yardstick_seconds()
     result = {
         "scenes": args.scenes,
@@ -131,7 +171,8 @@ def main() -> None:
         "hands": hands,
         "machine": f"{platform.machine()}, {platform.python_version()}",
         "command": "python benchmarks/hand_trial_cost.py "
-        f"--scenes {args.scenes} --grasps {args.grasps} --hands {' '.join(args.hands)}",
+        f"--scenes {args.scenes} --grasps {args.grasps} --hands {' '.join(args.hands)} "
+        f"--reference {' '.join(args.reference)}",
     }
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "hand_trial_cost.json").write_text(json.dumps(result, indent=2) + "\n")
