@@ -182,6 +182,7 @@ def test_the_hand_is_chosen_by_name_and_checked_against_data_and_model(trained, 
           "parallel_jaw", "--quiet", "--workers", "1"])  # fmt: skip
     config = json.loads((jaw / "dataset.json").read_text())["config"]
     assert config["trial_version"].startswith("parallel_jaw/1-")
+    assert "--hand parallel_jaw" in (jaw / "DATASET.md").read_text()  # the command extending it
 
 
 def test_summary_and_intervals_of_records():

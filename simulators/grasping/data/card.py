@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 
 from simulators.grasping.data.shards import write_bytes_atomic
+from simulators.grasping.hand.hands import DEFAULT_HAND
+from simulators.grasping.hand.version import UNVERSIONED, hand_of_version
 
 __all__ = ["dataset_card", "write_dataset_card"]
 
@@ -26,6 +28,9 @@ def generate_command(root: str | os.PathLike, config: dict) -> str:
         parts.append(f"--object-scale {config['object_scale']}")
     if config.get("fit_objects"):
         parts.append("--fit-objects")
+    hand = hand_of_version(config.get("trial_version", UNVERSIONED))
+    if hand not in (None, DEFAULT_HAND):
+        parts.append(f"--hand {hand}")  # the trial's hand labels the shards that extend it
     return " ".join(parts)
 
 

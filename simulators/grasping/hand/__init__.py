@@ -1,1 +1,3 @@
-"""The floating Robotiq 3-finger hand: its model (URDF), its controller, and one grasp trial."""
+"""The floating hand: one interface (``base.Hand``), the hands behind it by name (``hands``:
+the Robotiq 3F of ``robotiq``, ``model`` and ``controller``; the parallel jaw of
+``parallel_jaw``), and one grasp trial for any of them (``trial``, ``protocol``, ``version``)."""
