@@ -12,6 +12,8 @@ with the hand's default trial. Reports, per hand:
 - the outcome mix and the success rate on prior draws;
 - the creep of the successes: the median (and 90th percentile) of the object's displacement in
   the hand during the 1 s hold (``Hold.slip``), i.e. mm/s over that second;
+- the stress survival of the successes: the share still held by the trial's success rule after
+  2 s more and 1 g sideways in four directions (``GraspTrial.stress``, run after the timing);
 - for the hands of ``--reference`` (default: the parallel jaw; the Robotiq's is measured by
   ``trial_convergence.py``): the agreement of the labels with those of a refined trial of the
   same draws (time step 1/960 s, 150 solver iterations), and that trial's cost.
@@ -52,7 +54,7 @@ REFINED = {"time_step": 1.0 / 960.0, "solver_iterations": 150}
 def measure_hand(hand: str, scenes: int, grasps: int, refined: bool = False) -> dict:
     """Trials of ``grasps`` prior draws on each of ``scenes`` test scenes with ``hand`` (with
     ``refined``: under the refined trial ``REFINED``)."""
-    times, reasons, steps, slips = [], [], [], []
+    times, reasons, steps, slips, survived = [], [], [], [], []
     skipped = 0
     trial = replace(TrialConfig(), **REFINED) if refined else TrialConfig()
     with GraspSimulator("test", SimulatorConfig(trial=trial), hand=hand) as sim:
@@ -73,6 +75,9 @@ def measure_hand(hand: str, scenes: int, grasps: int, refined: bool = False) -> 
                 steps.append(outcome.steps)
                 if outcome.success:
                     slips.append(sim.trial.hold.slip)
+                    sim.trial.run(h[:3], h[3:], scene.latent.tau, park=False)
+                    survived.append(sim.trial.stress())
+                    sim.trial.park()
     times, steps = np.asarray(times), np.asarray(steps)
     stepped = steps > 0
     counts = Counter(reasons)
@@ -90,6 +95,7 @@ def measure_hand(hand: str, scenes: int, grasps: int, refined: bool = False) -> 
         "success_rate": counts.get("success", 0) / max(len(reasons), 1),
         "creep_median_mm_per_s": 1e3 * float(np.median(slips)) if slips else None,
         "creep_p90_mm_per_s": 1e3 * float(np.quantile(slips, 0.9)) if slips else None,
+        "stress_survival": float(np.mean(survived)) if survived else None,
     }
 
 
@@ -97,8 +103,8 @@ def markdown(result: dict) -> str:
     """The table of ``result`` (module docstring)."""
     rows = [
         "| hand | trials | CPU ms / trial | CPU ms / stepped trial | x yardstick | successes "
-        "| outcomes | creep of successes, median (p90), mm/s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| outcomes | creep of successes, median (p90), mm/s | stress survival |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     yard = result["yardstick_seconds"]
     for r in result["hands"]:
@@ -111,7 +117,8 @@ def markdown(result: dict) -> str:
         rows.append(
             f"| {r['hand']} (`{r['trial_version']}`) | {r['trials']} | {r['ms_per_trial']:.1f} | "
             f"{'-' if stepped is None else f'{stepped:.1f}'} | "
-            f"{r['ms_per_trial'] / 1e3 / yard:.3f} | {r['success_rate']:.1%} | {mix} | {creep} |"
+            f"{r['ms_per_trial'] / 1e3 / yard:.3f} | {r['success_rate']:.1%} | {mix} | {creep} | "
+            f"{'-' if r['stress_survival'] is None else format(r['stress_survival'], '.1%')} |"
         )
     ratio = result["hands"][-1]["ms_per_trial"] / result["hands"][0]["ms_per_trial"]
     refs = [

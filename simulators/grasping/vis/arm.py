@@ -13,6 +13,8 @@ From the shell::
 
     python -m simulators.grasping.vis.arm --seed 1 --out docs/img/arm_grasp.png \
         --gif docs/img/arm_grasp.gif --views docs/img/arm_views.png
+    python -m simulators.grasping.vis.arm --hand parallel_jaw --object-set test --seed 0 \
+        --out docs/img/arm_grasp_parallel_jaw.png
 """
 
 from __future__ import annotations
@@ -216,9 +218,10 @@ def main(argv: list[str] | None = None) -> Outcome:
     parser.add_argument("--out", default="arm_grasp.png")
     parser.add_argument("--gif", default=None)
     parser.add_argument("--views", default=None, help="PNG of the camera trajectory")
+    parser.add_argument("--hand", default="robotiq_3f", help="the hand on the flange")
     args = parser.parse_args(argv)
     torch.manual_seed(args.seed)
-    with GraspSimulator(args.object_set, arm="ur5") as sim:
+    with GraspSimulator(args.object_set, arm="ur5", hand=args.hand) as sim:
         scene = sim.sample_scene(args.seed)
         hs = check_grasps(sim.prior(scene).sample((args.grasps,)))
         h = hs[-1]
