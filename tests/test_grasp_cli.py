@@ -107,6 +107,7 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     card = (model / "MODEL.md").read_text()
     assert "sbi-grasp train --ensemble 2" in card and "| 1 | 1 |" in card
     assert "outcome mix" in card and "geometric baseline" in card
+    assert "Hand: `robotiq_3f`" in card
     assert card.count("### test, floating hand") == 1
     report = str(ev / "grasp_evaluation.json")  # several reports (the hand's, the arm's): each
     main(["card", "--model", str(model), "--evaluation", report, report])

@@ -132,8 +132,8 @@ def write_model_card(model: str | os.PathLike, evaluation: EvaluationFiles = Non
 
 
 def ship_model(model: str | os.PathLike, dest: str | os.PathLike | None = None) -> Path:
-    """Copy a trained model's :data:`SHIPPED_FILES` into the package's model folder
-    (``GraspPlanner.pretrained()`` loads it).
+    """Copy a trained model's :data:`SHIPPED_FILES` into the package's model folder of its
+    hand (``GraspPlanner.pretrained(hand=...)`` loads it; ``models/grasp`` for the Robotiq 3F).
 
     Raises:
         FileNotFoundError: a file is missing (write the card first); ValueError: more than
@@ -142,13 +142,16 @@ def ship_model(model: str | os.PathLike, dest: str | os.PathLike | None = None) 
     import shutil
 
     model = Path(model)
-    dest = Path(dest) if dest is not None else pretrained_model_path()
     missing = [f for f in SHIPPED_FILES if not (model / f).is_file()]
     if missing:
         raise FileNotFoundError(f"{str(model)!r} lacks {missing} (train, then write the card)")
     size = sum((model / f).stat().st_size for f in SHIPPED_FILES)
     if size > MAX_SHIPPED_BYTES:
         raise ValueError(f"the model takes {size / 2**20:.1f} MB, more than the 20 MB shipped")
+    if dest is None:
+        hand = json.loads((model / "model.json").read_text())["config"].get("hand", DEFAULT_HAND)
+        dest = pretrained_model_path(hand)
+    dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     for f in SHIPPED_FILES:
         shutil.copyfile(model / f, dest / f)
