@@ -32,9 +32,12 @@ contacts alone. Two jaws pressed with equal constant forces leave the pair, and 
 between them, free to drift along the closing axis (nothing restores their common position);
 the real hand's jaws are geared to move symmetrically. The hold restores that coupling as
 joint forces: the jaw that stands further out is pushed in by
-k (d_left - d_right) + c (v_left - v_right) more, the other by as much less (k = 10^4 N/m,
-c = 20 N s/m: 1 mm of asymmetry costs 10 N; stable at the trial's time steps for the pair's
-mass of 0.12 kg and more).
+k (d_left - d_right) + c (v_left - v_right) more, the other by as much less (k = 1500 N/m,
+c = 5 N s/m: 1 mm of asymmetry costs 1.5 N). The forces are explicit, so they are stable only
+while a step resolves them: a common shift s of the jaws and the object (mass m >= 0.12 kg,
+the jaws alone) meets the stiffness 4 k, omega = sqrt(4 k / m) <= 224 rad/s, and the damping
+4 c; omega dt <= 0.93 and 4 c dt / m <= 0.69 up to dt = 1/240 s (10^4 N/m, which holds as well
+at 1/480 s, loses every grasp at 1/240 s).
 
 **What the pipeline asks of it** (``base.Hand``): the open hand of the clearance check has
 both fingers at d = 0.04; the prior's modes are the paper's five approaches at four spins
@@ -125,8 +128,8 @@ class JawControl:
     stall_speed: float = 0.002
     min_phase_time: float = 8.0 / 240.0
     closed_margin: float = 0.001
-    coupling_stiffness: float = 1.0e4
-    coupling_damping: float = 20.0
+    coupling_stiffness: float = 1500.0
+    coupling_damping: float = 5.0
 
     def __post_init__(self) -> None:
         if self.force_scale <= 0 or self.close_speed <= 0:
