@@ -15,14 +15,17 @@ approach axis a = R(q) e_z (``model.APPROACH_AXIS``):
    below the tolerance. So the TCP reaches x with orientation q, or the trial is a collision:
    pushing a grasp deeper along a runs its palm or fingers into the object, pulling it back
    leaves the fingers closing on air.
-3. **Close.** The fingers close at h (``controller.HandController``) with the final torque tau
-   of the latent variables, at ``controller.close_speed`` (0.6 rad/s on joint_1: about 90 mm/s
-   at the fingertips, inside the real hand's 22-110 mm/s). Fingers collide with the palm and
+3. **Close.** The fingers close at h with the final torque tau of the latent variables, by the
+   hand's own controller (``Hand.controller``, the ``base.HandControl`` vocabulary; the
+   Robotiq's ``controller.HandController`` at ``close_speed`` 0.6 rad/s on joint_1, about
+   90 mm/s at the fingertips, inside the real hand's 22-110 mm/s; the parallel jaw's
+   ``parallel_jaw.ParallelJawController`` at 50 mm/s per jaw). Fingers collide with the palm and
    with each other. If no phalanx touches the object afterwards: ``"no_contact"``. When a
    kinematic replay of the closing brings no phalanx within ``closing_margin`` of the object and
    no finger onto the table, the trial is a ``"no_contact"`` without stepping.
-4. **Lift and hold.** Once closed, the fingers press with the same torques T_k as constant
-   joint forces (``TrialConfig.grip`` = "torque", ``controller.HandController.grip``). The hand
+4. **Lift and hold.** Once closed, the fingers press with the same torques (the jaws with the
+   same force) as constant joint forces (``TrialConfig.grip`` = "torque",
+   ``HandControl.grip``). The hand
    rises by ``lift_height`` (0.10 m) along +z of S in ``lift_height / lift_speed`` (0.5 s) on
    a minimum-jerk profile (it starts and stops at rest, as an arm does; a constant-speed lift
    stopped within one step decelerates the object at about 5 g), then holds for
@@ -70,8 +73,9 @@ import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.approach import KinematicChecks
-from simulators.grasping.hand.controller import HandController
-from simulators.grasping.hand.model import HandGeometry, write_hand_urdf, wxyz_to_xyzw
+from simulators.grasping.hand.base import Hand
+from simulators.grasping.hand.frames import wxyz_to_xyzw
+from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.hand.protocol import HAND_REASONS, REASONS, Hold, Outcome, TrialConfig
 from simulators.grasping.hand.stress import StressTest
 
@@ -102,7 +106,8 @@ class GraspTrial(KinematicChecks, StressTest):
         table: body id of the table, or None to attach a world later.
         obj: body id of the object (its current pose is its resting pose), or None.
         config: trial parameters.
-        geometry: hand dimensions.
+        hand: the hand (``base.Hand``, a registered name, or the Robotiq's ``HandGeometry``;
+            default the Robotiq 3F).
     """
 
     def __init__(
@@ -111,11 +116,12 @@ class GraspTrial(KinematicChecks, StressTest):
         table: int | None = None,
         obj: int | None = None,
         config: TrialConfig | None = None,
-        geometry: HandGeometry | None = None,
+        hand: Hand | str | None = None,
     ) -> None:
         self.client = client
         self.config = config or TrialConfig()
-        self.geometry = geometry or HandGeometry()
+        #: the hand (``base.Hand``) whose body ``self.hand`` is
+        self.model = as_hand(hand)
         c = client
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.config.time_step,
@@ -124,7 +130,7 @@ class GraspTrial(KinematicChecks, StressTest):
             physicsClientId=c,
         )
         self.hand = pb.loadURDF(
-            write_hand_urdf(self.geometry),
+            self.model.urdf_path(),
             _PARK,
             # Finger-palm and finger-finger contacts are real: a finger that closes on nothing
             # stops at the palm or at another finger (parent-child pairs touch by design).
@@ -139,19 +145,13 @@ class GraspTrial(KinematicChecks, StressTest):
             pb.changeDynamics(
                 self.hand,
                 link,
-                lateralFriction=self.geometry.finger_friction,
+                lateralFriction=self.model.friction,
                 frictionAnchor=1,
                 physicsClientId=c,
             )
-        self.tcp_offset = self.geometry.tcp_offset
-        self.controller = HandController(
-            c, self.hand, self.config.controller, self.config.time_step
-        )
-        self._finger_of_link = {
-            link: finger
-            for finger, joints in self.controller.finger_joints.items()
-            for link in (joints[0] - 1, *joints)  # link_0 (before joint_1), link_1..link_3
-        }
+        self.tcp_offset = self.model.tcp_offset
+        self.controller = self.model.controller(c, self.hand, self.config)
+        self._finger_of_link = self.controller.finger_of_link
         self.constraint = pb.createConstraint(
             self.hand,
             -1,
