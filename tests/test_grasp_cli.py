@@ -114,6 +114,58 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     assert (model / "MODEL.md").read_text().count("### test, floating hand") == 2
 
 
+def test_calibrate_fits_on_held_out_scenes_and_the_planner_applies_it(trained, tmp_path, capsys):
+    import shutil
+
+    import torch
+
+    from simulators.grasping.context import scene_context
+    from simulators.grasping.model.files import load_model, model_calibration
+    from simulators.grasping.planning import GraspPlanner
+
+    _, _, trained_model, _ = trained
+    model = tmp_path / "model"
+    shutil.copytree(trained_model, model)
+    out = tmp_path / "calibrate"
+    args = ["calibrate", "--model", str(model), "--out", str(out), "--scenes", "3", *SMALL_PLAN]
+    for wrong, says in (
+        (args[:1] + args[3:], "required: --model"),
+        ([*args, "--method", "prior"], "invalid choice: 'prior'"),  # a baseline has no logit
+    ):
+        with pytest.raises(SystemExit):
+            main(wrong)
+        assert says in capsys.readouterr().err
+    main(args)
+    printed = capsys.readouterr().out
+    assert "map grasps on" in printed and "val scenes" in printed
+    calibration = model_calibration(model)
+    assert calibration is not None and calibration.object_set == "val"
+    assert calibration.method == "map" and calibration.slope > 0
+    fit = json.loads((out / "calibration.json").read_text())
+    assert fit["grasps"] == calibration.grasps == len(list((out / "scenes").glob("*.json")))
+    load_model(model)  # model.json's digest was renewed with the calibration in it
+    main(["card", "--model", str(model)])
+    assert f"p = sigmoid({calibration.slope:.3f} l" in (model / "MODEL.md").read_text()
+    planner = GraspPlanner.load(model)
+    assert planner.calibration == calibration
+    with GraspSimulator("test") as sim:
+        scene = sim.sample_scene(0)
+        h = sim.prior(scene).sample((5,)).float()
+        context = scene_context(scene)
+    logit = planner.success_logit(h, context)
+    raw = planner.success_probability(h, context, calibrated=False)
+    torch.testing.assert_close(raw, torch.sigmoid(logit))
+    torch.testing.assert_close(
+        planner.success_probability(h, context),
+        torch.sigmoid(calibration.slope * logit + calibration.intercept),
+    )
+    meta = json.loads((model / "model.json").read_text())  # an edited calibration is refused
+    meta["calibration"]["slope"] = 1.0
+    (model / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="edited after it was saved"):
+        GraspPlanner.load(model)
+
+
 def test_grasp_in_a_scene_and_from_depth_images(trained, tmp_path, capsys):
     _, _, model, _ = trained
     png = tmp_path / "grasp.png"

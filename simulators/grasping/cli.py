@@ -5,6 +5,7 @@ Subcommands::
     sbi-grasp generate --out runs/data --scenes 80 --grasps 64
     sbi-grasp train    --data runs/data --out runs/model --ensemble 4 --epochs 30 [--device cuda]
     sbi-grasp evaluate --model runs/model --object-set test pybullet:objects --scenes 200
+    sbi-grasp calibrate --model runs/model --object-set val --scenes 300
     sbi-grasp grasp    --model runs/model --seed 7 --out grasp.png
     sbi-grasp grasp    --depth DIR [--depth-unit mm] --out grasp.png   (a real camera's views)
 
@@ -29,20 +30,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from simulators.grasping.calibrate import calibrate_planner, describe
+from simulators.grasping.cli_plan import add_plan_options, planner_from_args
 from simulators.grasping.cli_types import shard_range
 from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.evaluate import RECOMPUTE_ON, EvalConfig, evaluate_planner
-from simulators.grasping.hand.hands import DEFAULT_HAND, get_hand
+from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.model.card import ship_model, write_model_card
+from simulators.grasping.model.files import write_calibration
 from simulators.grasping.model.network import GraspNetworkConfig
-from simulators.grasping.model.scores import SCORES
 from simulators.grasping.model.training import TrainOptions, train_model
 from simulators.grasping.perception.folder import tsdf_from_folder
-from simulators.grasping.plan_config import METHODS, PlanConfig
-from simulators.grasping.planning import GraspPlanner
+from simulators.grasping.plan_config import METHODS
 from simulators.grasping.results import EVAL_METHODS, format_results, write_report
 from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.vis import plot_grasp_on_tsdf, plot_tsdf_slices, render_grasp
@@ -112,34 +114,10 @@ def _cmd_train(args) -> None:
         print("stopped; run again to resume")
 
 
-def _planner(args) -> GraspPlanner:
-    config = PlanConfig(
-        num_init_samples=args.num_init,
-        num_to_optimize=args.starts,
-        num_iter=args.iters,
-        optimizer=args.optimizer,
-        score=args.score,
-        keep_best_draw=args.keep_best_draw,
-        start=args.start,
-        smoothing=tuple(args.smoothing),
-    )
-    if args.hand is not None:
-        get_hand(args.hand)  # an unknown hand: the error lists the known ones
-    if args.model is None:
-        return GraspPlanner.pretrained(config, hand=args.hand or DEFAULT_HAND)
-    planner = GraspPlanner.load(args.model, config)
-    if args.hand is not None and planner.network_config.hand != args.hand:
-        raise ValueError(
-            f"the model {args.model!r} plans for the hand {planner.network_config.hand!r}, "
-            f"not {args.hand!r}"
-        )
-    return planner
-
-
 def _cmd_evaluate(args) -> None:
     for name in args.object_set:  # every set is checked before the first is evaluated
         check_object_set(name)
-    planner = _planner(args)
+    planner = planner_from_args(args)
     results = {}
     for object_set in args.object_set:
         config = EvalConfig(
@@ -163,10 +141,36 @@ def _cmd_evaluate(args) -> None:
     print(f"wrote {paths['md']}, {paths['json']} and {paths['plot']}")
 
 
+def _cmd_calibrate(args) -> None:
+    check_object_set(args.object_set)
+    planner = planner_from_args(args)
+    config = EvalConfig(
+        object_set=args.object_set,
+        num_scenes=args.scenes,
+        seed=args.seed,
+        methods=(args.method,),
+        max_recomputes=args.recomputes,
+        calibration_grasps=0,
+        arm=args.arm,
+        plan=planner.config,
+        reach_aware=args.reach_aware,
+    )
+    model_id = str(Path(args.model).resolve())
+    calibration, report = calibrate_planner(
+        planner, config, out=args.out, model_id=model_id, show_progress=not args.quiet
+    )
+    (Path(args.out) / "calibration.json").write_text(
+        json.dumps({"calibration": calibration.to_dict(), **report}, indent=2)
+    )
+    write_calibration(args.model, calibration)
+    print(describe(calibration, report))
+    print(f"stored in {Path(args.model) / 'model.json'}; the fit is in {args.out}")
+
+
 def _cmd_grasp(args) -> None:
     if args.depth is None:
         check_object_set(args.object_set)
-    planner = _planner(args)
+    planner = planner_from_args(args)
     out = Path(args.out)
     if args.depth is not None:  # a real camera: depth images -> TSDF -> grasp, no simulator
         volume = tsdf_from_folder(args.depth, args.depth_unit, planner.network_config.resolution)
@@ -282,40 +286,11 @@ def _parser() -> argparse.ArgumentParser:
 
     for name, helptext in (
         ("evaluate", "plan and execute grasps on unseen scenes: success rates, calibration"),
+        ("calibrate", "fit the predicted success of planned grasps on held-out scenes"),
         ("grasp", "plan one grasp (simulated scene, or --depth images) and draw it"),
     ):
         e = sub.add_parser(name, help=helptext)
-        e.add_argument("--model", default=None, help="model folder (default: the shipped one)")
-        e.add_argument("--num-init", type=int, default=1000, help="prior draws scored")
-        e.add_argument("--starts", type=int, default=1, help="best draws optimised")
-        e.add_argument("--iters", type=int, default=PlanConfig().num_iter, help="Riemannian steps")
-        e.add_argument(
-            "--optimizer", choices=("sgd", "adam"), default="sgd",
-            help="sgd: the paper's plain gradient steps; adam: Riemannian Adam",
-        )  # fmt: skip
-        e.add_argument(
-            "--score", choices=SCORES, default="ensemble",
-            help="members' log r combined by log-mean-exp (paper), mean or min",
-        )  # fmt: skip
-        e.add_argument(
-            "--keep-best-draw",
-            action=argparse.BooleanOptionalAction,
-            default=PlanConfig().keep_best_draw,
-            help="never return an optimised grasp whose log r is below the best draw's "
-            "(--no-keep-best-draw: the paper's, always return it)",
-        )
-        e.add_argument(
-            "--start", choices=("posterior", "ratio"), default=PlanConfig().start,
-            help="ascent from the best draws by r x prior (the paper's) or by r",
-        )  # fmt: skip
-        e.add_argument(
-            "--smoothing", type=float, nargs=2, default=PlanConfig().smoothing,
-            metavar=("M", "RAD"), help="hand-pose noise the MAP / MLE average their score over",
-        )  # fmt: skip
-        e.add_argument(
-            "--recomputes", type=int, default=3,
-            help="replans after a failure the planner could foresee (collision)",
-        )  # fmt: skip
+        add_plan_options(e, model_required=name == "calibrate")
         if name == "evaluate":
             e.add_argument("--object-set", nargs="+", default=["test"])
             e.add_argument("--out", default="runs/eval", help="per-scene records (resumed)")
@@ -332,6 +307,15 @@ def _parser() -> argparse.ArgumentParser:
                 "ranked draws and the ascended grasp)",
             )  # fmt: skip
             e.set_defaults(run=_cmd_evaluate)
+        elif name == "calibrate":
+            e.add_argument("--object-set", default="val", help="held-out scenes' objects")
+            e.add_argument("--out", default="runs/calibrate", help="per-scene records (resumed)")
+            e.add_argument("--scenes", type=int, default=300)
+            e.add_argument("--seed", type=int, default=3000)
+            e.add_argument("--method", choices=("map", "mle", "best_of_prior"), default="map")
+            e.add_argument("--arm", choices=("ur5",), default=None)
+            e.add_argument("--reach-aware", action="store_true", help="as for evaluate")
+            e.set_defaults(run=_cmd_calibrate)
         else:
             e.add_argument("--object-set", default="test")
             e.add_argument("--out", default="grasp.png")

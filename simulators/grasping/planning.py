@@ -49,7 +49,13 @@ from sbi_manifold.inference import ManifoldPosterior, RatioEstimator
 from sbi_manifold.inference.map import riemannian_map
 from simulators.grasping.context import grasp_manifold, scene_context, tsdf_context
 from simulators.grasping.hand.hands import DEFAULT_HAND
-from simulators.grasping.model.files import load_model, model_base_rate, pretrained_model_path
+from simulators.grasping.model.calibration import SuccessCalibration
+from simulators.grasping.model.files import (
+    load_model,
+    model_base_rate,
+    model_calibration,
+    pretrained_model_path,
+)
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.scores import ScoredEnsemble
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN, TSDFVolume
@@ -109,6 +115,9 @@ class GraspPlanner:
         config: the planning protocol.
         base_rate: p(S = 1) of the training data, for :meth:`success_probability` (None: the
             planner plans, and refuses to turn log ratios into probabilities).
+        calibration: the map of predicted successes fitted on executed planned grasps of
+            held-out scenes (``model.calibration``), applied by :meth:`success_probability`;
+            None: the uncalibrated prediction.
 
     Example::
 
@@ -122,8 +131,10 @@ class GraspPlanner:
         network_config: GraspNetworkConfig,
         config: PlanConfig | None = None,
         base_rate: float | None = None,
+        calibration: SuccessCalibration | None = None,
     ) -> None:
         self.estimator = estimator.eval()
+        self.calibration = calibration
         self.network_config = network_config
         self.config = config or PlanConfig()
         self.base_rate = None if base_rate is None else float(base_rate)
@@ -143,7 +154,9 @@ class GraspPlanner:
                 :func:`~simulators.grasping.model.files.model_base_rate`); the message names it.
         """
         estimator, network_config = load_model(folder)
-        return cls(estimator, network_config, config, model_base_rate(folder))
+        return cls(
+            estimator, network_config, config, model_base_rate(folder), model_calibration(folder)
+        )
 
     @classmethod
     def pretrained(cls, config: PlanConfig | None = None, hand: str = DEFAULT_HAND) -> GraspPlanner:
@@ -325,8 +338,9 @@ class GraspPlanner:
             outcomes = torch.full((1,), float(outcome))
             return self.posterior("ensemble").log_ratio(h, outcomes, context)
 
-    def success_probability(self, h, context: Tensor) -> Tensor:
-        """Predicted p(S = 1 | h, V) for grasps h (*, 7) (see the module docstring).
+    def success_logit(self, h, context: Tensor) -> Tensor:
+        """The logit of the uncalibrated predicted p(S = 1 | h, V) for grasps h (*, 7):
+        log r(S=1 | h, V) - log r(S=0 | h, V) + log(a / (1 - a)), a the base rate.
 
         Raises:
             ValueError: the planner was made without the base rate of its training data.
@@ -338,4 +352,17 @@ class GraspPlanner:
                 "ratios give no probability: pass base_rate= (GraspPlanner.load reads it)"
             )
         l1, l0 = self.log_ratio(h, context, 1), self.log_ratio(h, context, 0)
-        return torch.sigmoid(l1 - l0 + math.log(a / (1 - a)))
+        return l1 - l0 + math.log(a / (1 - a))
+
+    def success_probability(self, h, context: Tensor, calibrated: bool = True) -> Tensor:
+        """Predicted p(S = 1 | h, V) for grasps h (*, 7) (see the module docstring): the
+        sigmoid of :meth:`success_logit`, through the planner's ``calibration`` where it has
+        one and ``calibrated`` is True.
+
+        Raises:
+            ValueError: the planner was made without the base rate of its training data.
+        """
+        logit = self.success_logit(h, context)
+        if calibrated and self.calibration is not None:
+            return self.calibration(logit)
+        return torch.sigmoid(logit)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from simulators.grasping.data.shards import write_json_atomic
+from simulators.grasping.model.calibration import reliability_table
 
 __all__ = [
     "EVAL_METHODS",
@@ -137,17 +138,7 @@ def reliability(records: Sequence[dict], methods: Sequence[str], bins: int = 10)
     (planned: the first attempts of the model's methods)."""
 
     def table(pairs: list[tuple[float, bool]]) -> list[dict]:
-        out = []
-        edges = np.linspace(0, 1, bins + 1)
-        p = np.array([a for a, _ in pairs], dtype=float)
-        s = np.array([b for _, b in pairs], dtype=float)
-        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-            sel = (p >= lo) & ((p < hi) | (hi == 1.0))
-            k = int(sel.sum())
-            out.append({"low": float(lo), "high": float(hi), "n": k,
-                        "mean_p": float(p[sel].mean()) if k else None,
-                        "rate": float(s[sel].mean()) if k else None})  # fmt: skip
-        return out
+        return reliability_table([a for a, _ in pairs], [b for _, b in pairs], bins)
 
     draws = [
         (p, s)

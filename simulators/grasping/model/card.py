@@ -15,7 +15,7 @@ from pathlib import Path
 
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED
-from simulators.grasping.model.files import pretrained_model_path
+from simulators.grasping.model.files import model_calibration, pretrained_model_path
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.results import format_results
 
@@ -102,6 +102,17 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
             f"{m['best_validation_loss']:.4f} | {m['num_train']} / {m['num_validation']} | "
             f"{m['seconds'] / 60:.1f} |"
         )
+    calibration = model_calibration(model) if (model / "model.json").is_file() else None
+    lines += ["", "## Calibration of the predicted success", ""]
+    lines.append(
+        "Not calibrated: the predicted success of planned grasps is the classifier's, "
+        "optimistic by the winner's curse (`sbi-grasp calibrate`)."
+        if calibration is None
+        else f"p = sigmoid({calibration.slope:.3f} l + {calibration.intercept:+.3f}) of the "
+        f"uncalibrated logit l, fitted on {calibration.grasps} {calibration.method} grasps "
+        f"of {calibration.scenes} {calibration.object_set} scenes, trial "
+        f"{calibration.trial_version} (`sbi-grasp calibrate`)."
+    )
     lines += ["", "## Evaluation", ""]
     if evaluation is None:
         lines += ["Not evaluated yet: run `sbi-grasp evaluate` and write the card again.", ""]

@@ -11,6 +11,10 @@ without a word. ``model.pt`` is read with ``torch.load(..., weights_only=True)``
 
 A folder written before ``model.json`` carried the base rate and the digests still loads; its
 base rate is then read from ``train.json`` (:func:`model_base_rate`), which must be there.
+
+``model.json`` may also hold the calibration of the predicted success of planned grasps, fitted
+on held-out scenes (``calibration``; :func:`write_calibration` adds it to a saved model and
+renews the digest, :func:`model_calibration` reads it).
 """
 
 from __future__ import annotations
@@ -31,9 +35,17 @@ from sbi_manifold.inference import (
 from sbi_manifold.inference.checkpoint import estimator_spec, state_digest
 from simulators.grasping.data.shards import read_json, write_json_atomic
 from simulators.grasping.hand.hands import DEFAULT_HAND, get_hand
+from simulators.grasping.model.calibration import SuccessCalibration
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
 
-__all__ = ["save_model", "load_model", "model_base_rate", "pretrained_model_path"]
+__all__ = [
+    "save_model",
+    "load_model",
+    "model_base_rate",
+    "model_calibration",
+    "write_calibration",
+    "pretrained_model_path",
+]
 
 
 def pretrained_model_path(hand: str = DEFAULT_HAND) -> Path:
@@ -157,3 +169,31 @@ def model_base_rate(path: str | os.PathLike) -> float:
     if isinstance(rate, float) and math.isnan(rate):
         raise ValueError(f"{str(train)!r}: data_success_rate is NaN")
     return _check_base_rate(rate, str(train))
+
+
+def write_calibration(path: str | os.PathLike, calibration: SuccessCalibration) -> Path:
+    """Store ``calibration`` in the ``model.json`` of the saved model ``path`` (replacing one
+    stored before) and renew its digest; the weights are not touched.
+
+    Raises:
+        FileNotFoundError, ValueError: as :func:`load_model` (the folder is checked first).
+    """
+    load_model(path)
+    root = Path(path)
+    meta = {k: v for k, v in read_json(root / "model.json").items() if k != "digest"}
+    meta["calibration"] = calibration.to_dict()
+    write_json_atomic(root / "model.json", {**meta, "digest": _meta_digest(meta)})
+    return root
+
+
+def model_calibration(path: str | os.PathLike) -> SuccessCalibration | None:
+    """The calibration stored in ``model.json`` (None: the model has none).
+
+    Raises:
+        ValueError: the stored calibration is corrupt (the message names the file).
+    """
+    meta_file = Path(path) / "model.json"
+    data = read_json(meta_file).get("calibration")
+    if data is None:
+        return None
+    return SuccessCalibration.from_dict(data, where=f"{str(meta_file)!r}'s calibration")
