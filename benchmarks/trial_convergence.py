@@ -24,6 +24,10 @@ Writes benchmarks/results/trial_convergence.{json,md,png}. Run:
     .venv/bin/python benchmarks/trial_convergence.py [--pairs 520] [--motor-pairs 200]
         [--refinement-pairs 120] [--workers 2]
 
+Another hand (``--hand parallel_jaw``, its pairs made by ``trial_pairs.py --hand``): its
+model at every numerics, its reference and refinement, written to
+trial_convergence_<hand>.{json,md,png}.
+
 Where the default's disagreements come from (520 pairs, "torque 1/480 s 60 it" against its
 reference): 60 labels differ, and in 34 of them the default's closing ran to the 2 s cut.
 Those are grasps where one finger swings past the object: at 1/960 s and 150 iterations its
@@ -62,6 +66,7 @@ from trial_pairs import load_pairs
 from yardstick import yardstick_seconds
 
 from simulators.grasping.hand.controller import ControllerConfig
+from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.protocol import Hold, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, SimulatorConfig
@@ -84,6 +89,9 @@ MODELS = {
     "drive": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.005}),
     "torque 3 s": ({"grip": "torque", "close_time": 3.0}, {"link_inertia": 0.0}),
 }
+#: Models of the other hands (``--hand``): name -> TrialConfig fields (the hand's own model
+#: and dimensions, ``hand.hands``).
+HAND_MODELS = {"parallel_jaw": {"jaw": {}}}
 #: Success rules: TrialConfig fields applied to the measured Hold.
 RULES = {"slip": {"max_speed": float("inf")}, "rest": {"max_speed": 0.002}}
 #: The trial before this study and the default it chose: (model, numerics).
@@ -108,9 +116,22 @@ def candidate_name(model: str, numerics: tuple[float, int]) -> str:
     return f"{model} 1/{round(1 / numerics[0])} s {numerics[1]} it"
 
 
-def simulator_config(model: str, numerics: tuple[float, int]) -> SimulatorConfig:
+def models_of(hand: str) -> list[str]:
+    """The models studied for ``hand``."""
+    return list(MODELS) if hand == DEFAULT_HAND else list(HAND_MODELS[hand])
+
+
+def simulator_config(
+    model: str, numerics: tuple[float, int], hand_name: str = DEFAULT_HAND
+) -> SimulatorConfig:
     """The measuring configuration of a candidate (no speed limit: rules apply afterwards)."""
     dt, iterations = numerics
+    if hand_name != DEFAULT_HAND:
+        fields = HAND_MODELS[hand_name][model]
+        trial = TrialConfig(
+            time_step=dt, solver_iterations=iterations, max_speed=float("inf"), **fields
+        )
+        return SimulatorConfig(trial=trial, hand=hand_name)
     trial, hand = MODELS[model]
     trial = dict(trial)
     controller = ControllerConfig(**trial.pop("controller", {}))
@@ -133,11 +154,11 @@ def _hold_dict(hold: Hold | None) -> dict | None:
 _SIMS: dict[str, GraspSimulator] = {}
 
 
-def run_task(task: tuple[str, str, tuple[float, int], bool, list[tuple[int, dict]]]):
+def run_task(task: tuple[str, str, tuple[float, int], bool, list[tuple[int, dict]], str]):
     """Run one candidate on a few pairs in this worker: [(pair index, record)]."""
-    name, model, numerics, stress, pairs = task
+    name, model, numerics, stress, pairs, hand = task
     if name not in _SIMS:
-        _SIMS[name] = GraspSimulator("test", simulator_config(model, numerics))
+        _SIMS[name] = GraspSimulator("test", simulator_config(model, numerics, hand))
     sim = _SIMS[name]
     out = []
     for index, pair in pairs:
@@ -177,7 +198,9 @@ def load_cache(name: str) -> dict[int, dict]:
     return records
 
 
-def run_candidates(candidates, pairs, workers: int, chunk: int = 4) -> None:
+def run_candidates(
+    candidates, pairs, workers: int, chunk: int = 4, hand: str = DEFAULT_HAND
+) -> None:
     """Run every (candidate, pair) not yet cached, ``workers`` processes, appending to the
     cache as results come back."""
     CACHE.mkdir(parents=True, exist_ok=True)
@@ -186,10 +209,10 @@ def run_candidates(candidates, pairs, workers: int, chunk: int = 4) -> None:
         done = load_cache(name)
         todo = [(i, p) for i, p in enumerate(pairs) if i not in done]
         for k in range(0, len(todo), chunk):
-            tasks.append((name, model, numerics, stress, todo[k : k + chunk]))
+            tasks.append((name, model, numerics, stress, todo[k : k + chunk], hand))
     if not tasks:
         return
-    total = sum(len(t[-1]) for t in tasks)
+    total = sum(len(t[4]) for t in tasks)
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers) as pool, tqdm(total=total, desc="trials") as bar:
         for name, records in pool.imap_unordered(run_task, tasks):
@@ -243,17 +266,20 @@ def candidates_for(args) -> list[tuple[str, str, tuple[float, int], bool, int]]:
     its reference, the numerics of ``NUMERICS`` (the models in ``--full-models``; the others
     at 1/240 s with 30 and 150 iterations) and, for the models in ``--refine-models``, the
     refinement on ``--refinement-pairs``. "drive" runs on ``--pairs``, "motor" on
-    ``--motor-pairs`` and "torque" (an ablation) on ``--ablation-pairs``."""
+    ``--motor-pairs`` and "torque" (an ablation) on ``--ablation-pairs``. Another hand's
+    models run every numerics on ``--pairs``, and their refinement."""
     sizes = {"drive": args.pairs, "motor": args.motor_pairs, "torque": args.ablation_pairs}
     sizes["torque 3 s"] = args.pairs
+    other = args.hand != DEFAULT_HAND
     out = []
-    for model in MODELS:
-        n_pairs = sizes[model]
-        numerics = NUMERICS if model in args.full_models else [(1 / 240, 30), (1 / 240, 150)]
+    for model in models_of(args.hand):
+        n_pairs = args.pairs if other else sizes[model]
+        full = other or model in args.full_models
+        numerics = NUMERICS if full else [(1 / 240, 30), (1 / 240, 150)]
         for n in numerics:
             out.append((candidate_name(model, n), model, n, True, n_pairs))
         out.append((candidate_name(model, REFERENCE), model, REFERENCE, False, n_pairs))
-        if model in args.refine_models:
+        if other or model in args.refine_models:
             refine = min(args.refinement_pairs, n_pairs)
             out.append((candidate_name(model, REFINEMENT), model, REFINEMENT, False, refine))
     return out
@@ -306,6 +332,9 @@ def main(argv=None) -> dict:
     p.add_argument("--refine-models", nargs="*", default=["torque", "drive"])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument(
+        "--hand", default=DEFAULT_HAND, help="the hand (its pairs: trial_pairs.py --hand)"
+    )
+    p.add_argument(
         "--only", nargs="*", default=None, help="run only candidates named with one of these"
     )
     p.add_argument("--no-run", action="store_true", help="summarise the cache only")
@@ -313,7 +342,7 @@ def main(argv=None) -> dict:
         "--side-by-side", type=int, default=100, help="pairs timed for the former and the default"
     )
     args = p.parse_args(argv)
-    pairs = load_pairs()
+    pairs = load_pairs(args.hand)
     candidates = candidates_for(args)
     record_yardstick()
     if not args.no_run:
@@ -321,10 +350,11 @@ def main(argv=None) -> dict:
             chosen = [c[:4] for c in candidates if c[-1] == n_pairs]
             if args.only:
                 chosen = [c for c in chosen if any(o in c[0] for o in args.only)]
-            run_candidates(chosen, pairs[:n_pairs], args.workers)
+            run_candidates(chosen, pairs[:n_pairs], args.workers, hand=args.hand)
     yard = record_yardstick()
     result = {
         "machine": platform.processor() or platform.machine(),
+        "hand": args.hand,
         "yardstick_s": yard,
         "pairs": len(pairs),
         "reference": list(REFERENCE),
@@ -332,7 +362,7 @@ def main(argv=None) -> dict:
         "rules": {k: {f: str(v) for f, v in r.items()} for k, r in RULES.items()},
         "candidates": {},
     }
-    for model in MODELS:
+    for model in models_of(args.hand):
         ref = load_cache(candidate_name(model, REFERENCE))
         for name, m, numerics, _, _ in candidates:
             if m != model:
@@ -345,14 +375,20 @@ def main(argv=None) -> dict:
                 s.update(model=model, rule=rule, time_step=numerics[0], iterations=numerics[1])
                 s["cost_ratio"] = s["cpu_ms"] / (1e3 * yard)
                 result["candidates"][f"{name}, {rule} rule"] = s
-    if args.side_by_side:
+    if args.side_by_side and args.hand == DEFAULT_HAND:
         result["side_by_side"] = side_by_side(FORMER, DEFAULT, pairs, args.side_by_side)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "trial_convergence.json").write_text(json.dumps(result, indent=2))
+    stem = _stem(args.hand)
+    (RESULTS / f"{stem}.json").write_text(json.dumps(result, indent=2))
     write_table(result)
     plot(result)
-    print((RESULTS / "trial_convergence.md").read_text())
+    print((RESULTS / f"{stem}.md").read_text())
     return result
+
+
+def _stem(hand: str) -> str:
+    """Name of the result files of ``hand``'s study."""
+    return "trial_convergence" if hand == DEFAULT_HAND else f"trial_convergence_{hand}"
 
 
 def _pct(v) -> str:
@@ -361,8 +397,11 @@ def _pct(v) -> str:
 
 def write_table(result: dict) -> None:
     """benchmarks/results/trial_convergence.md: one row per candidate and rule."""
+    hand = result.get("hand", DEFAULT_HAND)
     lines = [
-        "# Trial convergence (benchmarks/trial_convergence.py)",
+        "# Trial convergence (benchmarks/trial_convergence.py"
+        + ("" if hand == DEFAULT_HAND else f" --hand {hand}")
+        + ")",
         "",
         f"Reference of each model: 1/{round(1 / REFERENCE[0])} s, {REFERENCE[1]} iterations; its "
         f"row at 1/{round(1 / REFINEMENT[0])} s is its refinement (its own agreement). "
@@ -390,7 +429,7 @@ def write_table(result: dict) -> None:
                   + "; ".join(f"{k}: {v['cpu_ms']:.0f} ms, {v['cost_ratio']:.2f} x yardstick"
                               for k, v in sbs.items() if isinstance(v, dict))
                   + "."]  # fmt: skip
-    (RESULTS / "trial_convergence.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{_stem(hand)}.md").write_text("\n".join(lines) + "\n")
 
 
 def plot(result: dict) -> None:
@@ -418,7 +457,7 @@ def plot(result: dict) -> None:
     fig.suptitle("Trial convergence: squares motor grip, circles torque grip; "
                  "orange slip rule, blue rest rule", fontsize=9)  # fmt: skip
     fig.tight_layout()
-    fig.savefig(RESULTS / "trial_convergence.png", dpi=130)
+    fig.savefig(RESULTS / f"{_stem(result.get('hand', DEFAULT_HAND))}.png", dpi=130)
     plt.close(fig)
 
 
