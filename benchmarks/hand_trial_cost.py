@@ -38,8 +38,7 @@ import torch
 from yardstick import yardstick_seconds
 
 from simulators.grasping import REASONS, GraspSimulator, check_grasps
-from simulators.grasping.hand.hands import get_hand
-from simulators.grasping.hand.protocol import TrialConfig
+from simulators.grasping.hand.hands import as_hand, get_hand
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.prior.feasible import NoFeasibleGraspError
 from simulators.grasping.simulator import SimulatorConfig
@@ -56,8 +55,9 @@ def measure_hand(hand: str, scenes: int, grasps: int, refined: bool = False) -> 
     ``refined``: under the refined trial ``REFINED``)."""
     times, reasons, steps, slips, survived = [], [], [], [], []
     skipped = 0
-    trial = replace(TrialConfig(), **REFINED) if refined else TrialConfig()
-    with GraspSimulator("test", SimulatorConfig(trial=trial), hand=hand) as sim:
+    default = as_hand(hand).default_trial()
+    trial = replace(default, **REFINED) if refined else default
+    with GraspSimulator("test", SimulatorConfig(trial=trial, hand=hand)) as sim:
         for seed in range(scenes):
             scene = sim.sample_scene(seed)
             torch.manual_seed(seed)

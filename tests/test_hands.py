@@ -89,3 +89,40 @@ def test_an_unknown_hand_is_a_clear_error_of_the_simulator():
 
     with pytest.raises(ValueError, match="known hands are parallel_jaw, robotiq_3f"):
         GraspSimulator(object_set="test", hand="thumb")
+
+
+def test_a_hand_labels_with_its_own_default_trial_unless_given_another():
+    """A hand's ``trial_numerics`` set the trial of its simulator, its ``GraspTrial`` and its
+    trial version; a trial passed explicitly is kept."""
+    import pybullet as pb
+
+    from simulators.grasping.hand.parallel_jaw import ParallelJaw
+    from simulators.grasping.hand.trial import GraspTrial
+    from simulators.grasping.simulator import GraspSimulator, SimulatorConfig
+
+    @dataclass(frozen=True)
+    class FineJaw(ParallelJaw):
+        trial_numerics = (1.0 / 960.0, 150)
+
+    fine = FineJaw()
+    expected = TrialConfig(time_step=1.0 / 960.0, solver_iterations=150)
+    assert fine.default_trial() == expected and get_hand("robotiq_3f").default_trial() == (
+        TrialConfig()
+    )
+    assert SimulatorConfig(hand=fine).trial == expected
+    assert (
+        trial_version(hand=fine)
+        == trial_version(expected, fine)
+        != trial_version(hand=ParallelJaw())
+    )
+    own = TrialConfig(time_step=1.0 / 480.0, solver_iterations=30)
+    assert SimulatorConfig(trial=own, hand=fine).trial == own
+    with GraspSimulator("test", hand=fine) as sim:
+        assert sim.config.trial == expected
+    with GraspSimulator("test", SimulatorConfig(trial=own), hand=fine) as sim:
+        assert sim.config.trial == own
+    client = pb.connect(pb.DIRECT)
+    try:
+        assert GraspTrial(client, hand=fine).config == expected
+    finally:
+        pb.disconnect(physicsClientId=client)

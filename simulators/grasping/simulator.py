@@ -71,7 +71,8 @@ class SimulatorConfig:
 
     Args:
         scene: the latent prior p(z) and the world.
-        trial: the grasp trial (timing, pre-grasp, lift) and the Robotiq's controller.
+        trial: the grasp trial (timing, pre-grasp, lift) and the Robotiq's controller (None:
+            the hand's default trial, ``Hand.default_trial``).
         hand: the hand (``hand.base.Hand``), or its registered name, or the Robotiq 3F's
             ``HandGeometry`` (that hand with those dimensions); default the Robotiq 3F.
         prior: the grasp prior's parameters.
@@ -84,7 +85,7 @@ class SimulatorConfig:
     """
 
     scene: SceneConfig = field(default_factory=SceneConfig)
-    trial: TrialConfig = field(default_factory=TrialConfig)
+    trial: TrialConfig | None = None
     hand: Hand = field(default_factory=as_hand)
     prior: PriorConfig = field(default_factory=PriorConfig)
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
@@ -96,6 +97,8 @@ class SimulatorConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hand", as_hand(self.hand))
+        if self.trial is None:
+            object.__setattr__(self, "trial", self.hand.default_trial())
         d_prior = self.prior.clearance.pregrasp_distance
         if d_prior != self.trial.pregrasp_distance:
             raise ValueError(
@@ -132,14 +135,17 @@ class GraspSimulator:
     ) -> None:
         if arm not in (None, "ur5"):
             raise ValueError(f"arm must be None (the floating hand) or 'ur5', got {arm!r}")
-        config = config or SimulatorConfig()
+        if config is None:
+            config = SimulatorConfig(hand=DEFAULT_HAND if hand is None else hand)
         if hand is not None:
             hand = as_hand(hand)
             if config.hand != hand and config.hand != as_hand(DEFAULT_HAND):
                 raise ValueError(
                     f"hand={hand.name!r} and a config of the hand {config.hand.name!r}: pass one"
                 )
-            config = replace(config, hand=hand)
+            # a config at its hand's default trial takes this hand's default trial
+            own = config.trial != config.hand.default_trial()
+            config = replace(config, hand=hand, trial=config.trial if own else None)
         self.objects = get_object_set(object_set, hand=config.hand)
         self.config = config
         self.extrinsics = np.stack(

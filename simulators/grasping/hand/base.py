@@ -130,6 +130,10 @@ class Hand(ABC):
     object_sizes: ClassVar[ObjectSizes]
     #: how far the fingertips reach beyond the TCP along the approach (m)
     tip_reach: ClassVar[float] = 0.0
+    #: the numerics of the hand's default trial: (time step (s), solver iterations), chosen
+    #: by its convergence study (``benchmarks/trial_convergence.py --hand``); None: those of
+    #: ``protocol.TrialConfig()``
+    trial_numerics: ClassVar[tuple[float, int] | None] = None
 
     geometry: Any
 
@@ -179,6 +183,16 @@ class Hand(ABC):
     @abstractmethod
     def prior_modes(self) -> np.ndarray:
         """The modes nu_i of the orientation prior, unit quaternions (w, x, y, z), (M, 4)."""
+
+    def default_trial(self):
+        """The trial that labels this hand's grasps unless another is given:
+        ``protocol.TrialConfig()`` at the hand's ``trial_numerics``."""
+        from simulators.grasping.hand.protocol import TrialConfig
+
+        if self.trial_numerics is None:
+            return TrialConfig()
+        time_step, iterations = self.trial_numerics
+        return TrialConfig(time_step=time_step, solver_iterations=iterations)
 
     # ----------------------------------------------------------------- identity
     def trial_settings(self, config) -> dict:

@@ -105,7 +105,7 @@ class GraspTrial(KinematicChecks, StressTest):
         client: pybullet client id (DIRECT).
         table: body id of the table, or None to attach a world later.
         obj: body id of the object (its current pose is its resting pose), or None.
-        config: trial parameters.
+        config: trial parameters (default: the hand's, ``base.Hand.default_trial``).
         hand: the hand (``base.Hand``, a registered name, or the Robotiq's ``HandGeometry``;
             default the Robotiq 3F).
     """
@@ -119,9 +119,9 @@ class GraspTrial(KinematicChecks, StressTest):
         hand: Hand | str | None = None,
     ) -> None:
         self.client = client
-        self.config = config or TrialConfig()
         #: the hand (``base.Hand``) whose body ``self.hand`` is
         self.model = as_hand(hand)
+        self.config = config or self.model.default_trial()
         c = client
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.config.time_step,

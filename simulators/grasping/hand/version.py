@@ -36,10 +36,11 @@ def trial_version(config: TrialConfig | None = None, hand: Hand | str | None = N
     the trial of its committed datasets.
 
     Args:
-        config: the trial (default ``TrialConfig()``).
+        config: the trial (default: the hand's, ``Hand.default_trial``).
         hand: the hand, or its name (``hands.as_hand``; default the Robotiq 3F).
     """
-    config, hand = config or TrialConfig(), as_hand(hand)
+    hand = as_hand(hand)
+    config = config or hand.default_trial()
     settings = json.dumps(
         {"trial": hand.trial_settings(config), **hand.digest_content()},
         sort_keys=True,
