@@ -10,6 +10,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 import torch
+from box_objects import BOXES
 
 from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping.hand.clearance import open_hand_boxes
@@ -18,21 +19,9 @@ from simulators.grasping.hand.parallel_jaw import JawControl, ParallelJaw
 from simulators.grasping.hand.sizes import open_width
 from simulators.grasping.hand.trial import GraspTrial
 from simulators.grasping.hand.version import trial_version
-from simulators.grasping.world.meshes import hull_mesh
-from simulators.grasping.world.objects import ObjectSet, make_spec
-from simulators.grasping.world.primitives import box_points
 from simulators.grasping.world.scene import World, sample_latent
 
-BOX_SIZES = [(0.05, 0.06, 0.07), (0.04, 0.08, 0.05), (0.07, 0.05, 0.06), (0.06, 0.06, 0.09)]
 JAW = ParallelJaw()
-
-
-def _box(i: int):
-    vertices, faces = hull_mesh(box_points(*BOX_SIZES[i]))
-    return make_spec(f"boxes/{i}", vertices, faces, "test:box", is_convex=True)
-
-
-BOXES = ObjectSet("boxes", len(BOX_SIZES), _box)
 
 
 @pytest.fixture(scope="module")

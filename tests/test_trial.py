@@ -6,24 +6,13 @@ import numpy as np
 import pybullet as pb
 import pytest
 import torch
+from box_objects import BOXES
 
 from simulators.grasping.hand.frames import top_down_quaternion
 from simulators.grasping.hand.trial import REASONS, GraspTrial, TrialConfig
 from simulators.grasping.simulator import GraspSimulator, check_grasps
-from simulators.grasping.world.meshes import hull_mesh
-from simulators.grasping.world.objects import ObjectSet, make_spec, object_set
-from simulators.grasping.world.primitives import box_points
+from simulators.grasping.world.objects import object_set
 from simulators.grasping.world.scene import World, sample_latent
-
-BOX_SIZES = [(0.05, 0.06, 0.07), (0.04, 0.08, 0.05), (0.07, 0.05, 0.06), (0.06, 0.06, 0.09)]
-
-
-def _box(i: int):
-    vertices, faces = hull_mesh(box_points(*BOX_SIZES[i]))
-    return make_spec(f"boxes/{i}", vertices, faces, "test:box", is_convex=True)
-
-
-BOXES = ObjectSet("boxes", len(BOX_SIZES), _box)
 
 
 @pytest.fixture(scope="module")
