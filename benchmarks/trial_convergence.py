@@ -439,8 +439,14 @@ def plot(result: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for ax, kind in zip(axes, ("prior", "planned"), strict=True):
+    kinds = [
+        k
+        for k in ("prior", "planned")
+        if any(s[f"agreement_{k}"] == s[f"agreement_{k}"] for s in result["candidates"].values())
+    ]  # the kinds of grasps the pairs have (a hand without a model: prior draws only)
+    fig, axes = plt.subplots(1, len(kinds), figsize=(5 * len(kinds), 4), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, kind in zip(axes, kinds, strict=True):
         for name, s in result["candidates"].items():
             marker = "o" if s["model"] == "torque" else "s"
             colour = "tab:blue" if s["rule"] == "rest" else "tab:orange"
