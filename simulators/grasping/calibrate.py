@@ -83,13 +83,14 @@ def calibrate_planner(
         method=method,
         trial_version=trial_version(hand=planner.network_config.hand),
     )
+    calibrated = calibration(logits)
     before = reliability_table(p, success)
-    after = reliability_table(calibration(logits), success)
+    after = reliability_table(calibrated, success)
     report = {
         "grasps": len(first),
         "success_rate": float(success.mean()),
         "mean_predicted_before": float(p.mean()),
-        "mean_predicted_after": float(np.mean(calibration(logits))),
+        "mean_predicted_after": float(calibrated.mean()),
         "largest_gap_before": largest_gap(before),
         "largest_gap_after": largest_gap(after),
         "reliability_before": before,
