@@ -13,6 +13,7 @@ from simulators.grasping import GraspSimulator
 from simulators.grasping.context import context_dim
 from simulators.grasping.data import shards as data_module
 from simulators.grasping.data.dataset import GraspDataset
+from simulators.grasping.data.executors import open_objects
 from simulators.grasping.data.generate import GenerationError, generate_dataset
 from simulators.grasping.data.lock import DatasetLockedError
 from simulators.grasping.data.shards import DatasetConfig
@@ -381,6 +382,26 @@ def test_generate_command_on_a_folder_in_millimetres(tmp_path, capsys):
     assert summary["complete"] and summary["scenes"] == 1
     assert summary["config"]["object_scale"] == 0.001
     assert GraspDataset(out).objects[0].endswith("/box_mm")
+
+
+def test_generate_checks_a_folder_against_the_datasets_hand(tmp_path, capsys):
+    """An 8.5 cm cube fits the open Robotiq 3F (16.8 cm) but not the 8 cm parallel jaw."""
+    from simulators.grasping.cli import main
+
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    v, f = hull_mesh(box_points(0.085, 0.085, 0.085))
+    meshes.write_obj(objects / "cube.obj", v, f)
+    args = ["generate", "--object-set", str(objects), "--scenes", "1", "--grasps", "2"]
+    args += ["--workers", "1", "--quiet", "--debug"]
+    out = tmp_path / "jaw"
+    with pytest.raises(
+        ObjectFileError, match=r"cube\.obj.*8\.5 x 8\.5 x 8\.5 cm.*open hand spans 8 cm"
+    ):
+        main([*args, "--out", str(out), "--hand", "parallel_jaw"])
+    assert not out.exists()
+    (cube,) = open_objects(dataclasses.replace(CONFIG, object_set=str(objects)))
+    np.testing.assert_allclose(cube.extents, 0.085, atol=1e-9)
 
 
 def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, full):

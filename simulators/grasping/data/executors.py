@@ -67,8 +67,11 @@ class GenerationError(RuntimeError):
 
 
 def open_objects(config: DatasetConfig):
-    """The config's object set (a folder's objects are all read and checked now)."""
-    return object_set(config.object_set, scale=config.object_scale, fit=config.fit_objects)
+    """The config's object set (a folder's objects are all read, and checked against the
+    config's hand, now)."""
+    return object_set(
+        config.object_set, scale=config.object_scale, fit=config.fit_objects, hand=config.hand
+    )
 
 
 def simulator_for(config: DatasetConfig) -> GraspSimulator:
