@@ -14,17 +14,22 @@ the best of the 1000 prior draws ranked by the ensemble's r. Variants (``PlanCon
   grasp) instead of the draw with the highest r x prior; ``+keep``: and the optimised grasp is
   kept only where its log r is at least the start's; ``+mean``: with the members' mean log r;
 - ``default``: ``PlanConfig()``, the package's default (the ascent from the ranked draw, kept
-  only where r rates it at least as high, 100 steps); ``smooth``: the default with the score
-  averaged over hand-pose noise of 3 mm and 0.05 rad (``PlanConfig.smoothing``);
+  only where r rates it at least as high, at most 100 steps, stopped once 20 gained <= 1e-4);
+  ``all-steps``: the default with every one of the 100 steps; ``smooth``: the default with the
+  score averaged over hand-pose noise of 3 mm and 0.05 rad (``PlanConfig.smoothing``);
 - with ``--noise-model``: a model trained with noise on h (``--position-noise``,
   ``--orientation-noise`` of ``sbi-grasp train``), paper protocol.
 
-Every row is also compared with the reference on the same scenes, pair by pair
-(``results.paired_difference``: the scenes where only one of the two succeeds).
+The first variant also plans the reference. Every row is compared with the reference on the
+same scenes, pair by pair (``results.paired_difference``: the scenes where only one of the two
+succeeds), and with the first variant.
 
-Writes ``benchmarks/results/grasp_pipeline.{json,md}``; every scene resumes from ``--out``.
+Writes ``benchmarks/results/<--results>.{json,md}`` (default ``grasp_pipeline``); every scene
+resumes from ``--out``.
 
     python benchmarks/grasp_pipeline.py --model runs/model --scenes 60
+    python benchmarks/grasp_pipeline.py --model simulators/grasping/models/grasp --scenes 250 \
+        --variants default all-steps --results grasp_pipeline_stopping
 """
 
 # ruff: noqa: E402
@@ -61,6 +66,7 @@ VARIANTS = {
         PAPER_PROTOCOL, start="ratio", keep_best_draw=True, score="mean"
     ),
     "default": PlanConfig(),
+    "all-steps": PlanConfig(stop_tolerance=None),
     "smooth": PlanConfig(smoothing=(0.003, 0.05)),
 }
 
@@ -79,14 +85,16 @@ def main() -> None:
     p.add_argument("--scenes", type=int, default=60)
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--out", default="runs/grasp_pipeline")
+    p.add_argument("--results", default="grasp_pipeline", help="file stem in results/")
     args = p.parse_args()
     torch.set_num_threads(1)
     rows, records = {}, {}
     runs = [(name, args.model, VARIANTS[name]) for name in args.variants]
     if args.noise_model:
         runs.append(("noise-trained", args.noise_model, PAPER_PROTOCOL))
+    first = runs[0][0]
     for name, model, plan in runs:
-        methods = ("map", "best_of_prior") if name in ("paper", "noise-trained") else ("map",)
+        methods = ("map", "best_of_prior") if name in (first, "noise-trained") else ("map",)
         config = EvalConfig(
             num_scenes=args.scenes, methods=methods, calibration_grasps=0, plan=plan
         )
@@ -99,13 +107,15 @@ def main() -> None:
     RESULTS.mkdir(exist_ok=True)
     payload = {"model": args.model, "noise_model": args.noise_model, "scenes": args.scenes,
                "variants": {k: str(v) for k, v in VARIANTS.items()}, "rows": rows}  # fmt: skip
-    ref = rows.get("paper", {}).get("best_of_prior")
-    reference = {seed: r["best_of_prior"] for seed, r in records.get("paper", {}).items()}
+    ref = rows[first]["best_of_prior"]
+    reference = {seed: r["best_of_prior"] for seed, r in records[first].items()}
     for name, by_seed in records.items():
-        pairs = [{"map": r["map"], "best_of_prior": reference[seed]}
+        pairs = [{"map": r["map"], "best_of_prior": reference[seed],
+                  "lead": records[first][seed]["map"]}
                  for seed, r in by_seed.items() if seed in reference]  # fmt: skip
         rows[name]["paired"] = paired_difference(pairs, "map", "best_of_prior")
-    (RESULTS / "grasp_pipeline.json").write_text(json.dumps(payload, indent=2))
+        rows[name]["paired_first"] = paired_difference(pairs, "map", "lead")
+    (RESULTS / f"{args.results}.json").write_text(json.dumps(payload, indent=2))
     lines = [
         "# A MAP that pays off (benchmarks/grasp_pipeline.py)",
         "",
@@ -114,21 +124,24 @@ def main() -> None:
         "95% Wilson intervals. CPU, 1 thread, 2 shared cores.",
         "",
         "| variant | MAP success (1st try) | 95% CI | plan s (median) | MAP wins / losses "
-        "against the reference, same scenes | paired difference (95% CI) |",
-        "|---|---|---|---|---|---|",
+        "against the reference, same scenes | paired difference (95% CI) | against "
+        f"{first}: wins / losses, difference (95% CI) |",
+        "|---|---|---|---|---|---|---|",
+        f"| best of 1000 prior draws by r (reference) | {ref['rate']:.1%} "
+        f"({ref['first_rate']:.1%}) | {ref['ci'][0]:.0%}-{ref['ci'][1]:.0%} | "
+        f"{ref['plan_s_median']:.2f} | | | |",
     ]
-    if ref:
-        lines.append(f"| best of 1000 prior draws by r (reference) | {ref['rate']:.1%} "
-                     f"({ref['first_rate']:.1%}) | {ref['ci'][0]:.0%}-{ref['ci'][1]:.0%} | "
-                     f"{ref['plan_s_median']:.2f} | | |")  # fmt: skip
     for name, row in rows.items():
-        c, d = row["map"], row["paired"]
-        paired = (f"{d['wins']} / {d['losses']} | {d['difference']:+.1%} ({d['ci'][0]:+.1%} to "
-                  f"{d['ci'][1]:+.1%})" if d["n"] else " | ")  # fmt: skip
+        c = row["map"]
+        cells = []
+        for d in (row["paired"], row["paired_first"]):
+            cells.append(f"{d['wins']} / {d['losses']} | {d['difference']:+.1%} ({d['ci'][0]:+.1%} "
+                         f"to {d['ci'][1]:+.1%})" if d["n"] else " | ")  # fmt: skip
+        versus = cells[1].replace(" | ", ", ", 1) if name != first else ""
         lines.append(f"| {name} | {c['rate']:.1%} ({c['first_rate']:.1%}) | "
                      f"{c['ci'][0]:.0%}-{c['ci'][1]:.0%} | {c['plan_s_median']:.2f} | "
-                     f"{paired} |")  # fmt: skip
-    (RESULTS / "grasp_pipeline.md").write_text("\n".join(lines) + "\n")
+                     f"{cells[0]} | {versus} |")  # fmt: skip
+    (RESULTS / f"{args.results}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

@@ -1,7 +1,8 @@
 """Planning time per grasp on one core: wall and CPU seconds of ``GraspPlanner.plan``.
 
 For the shipped model (or ``--model``) on ``--scenes`` unseen test scenes: every method, the
-MAP and MLE with the paper's 300 Riemannian steps and with 100, and the MAP planning with the
+MAP and MLE with the paper's 300 Riemannian steps, with 100, and with the default's stopped
+steps (at most 100, ended once 20 steps gained <= 1e-4), and the MAP planning with the
 UR5's reach (``plan(..., feasible=)`` with the arm cell's IK and path check, as
 ``sbi-grasp evaluate --arm ur5 --reach-aware``; its checks are part of the time). CPU time
 (``time.process_time``) is reported beside wall time because the 2 cores here are shared with
@@ -17,6 +18,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -37,8 +39,20 @@ def main() -> None:
     p.add_argument("--scenes", type=int, default=10)
     args = p.parse_args()
     torch.set_num_threads(1)
-    cases = [("map", 300), ("map", 100), ("mle", 300), ("mle", 100), ("best_of_prior", 0),
-             ("prior", 0), ("map, with the UR5's reach", 100)]  # fmt: skip
+    default = PlanConfig()
+    every = dict(stop_tolerance=None)  # all the steps
+    cases = [
+        ("map (300 steps)", "map", dict(num_iter=300, **every), False),
+        ("map (100 steps)", "map", every, False),
+        ("map (default: <= 100 steps, stopped)", "map", {}, False),
+        ("mle (300 steps)", "mle", dict(num_iter=300, **every), False),
+        ("mle (100 steps)", "mle", every, False),
+        ("mle (default)", "mle", {}, False),
+        ("best_of_prior", "best_of_prior", {}, False),
+        ("prior", "prior", {}, False),
+        ("map, with the UR5's reach (100 steps)", "map", every, True),
+        ("map, with the UR5's reach (default)", "map", {}, True),
+    ]
     times: dict[str, dict[str, list[float]]] = {}
     sim = GraspSimulator("test", arm="ur5")
     scenes = []
@@ -49,26 +63,30 @@ def main() -> None:
             continue
         if len(scenes) == args.scenes:
             break
-    for method, iters in cases:
-        plan = PlanConfig(num_iter=max(iters, 1))
+    for key, method, changes, reach in cases:
+        plan = dataclasses.replace(default, **changes)
         planner = (GraspPlanner.pretrained(plan) if args.model is None
                    else GraspPlanner.load(args.model, plan))  # fmt: skip
-        key = f"{method}" + (f" ({iters} steps)" if iters else "")
-        times[key] = {"wall": [], "cpu": []}
-        reach = method.endswith("reach")
+        histories = _record_ascents(planner)
+        times[key] = {"wall": [], "cpu": [], "steps": [], "objective": []}
         for scene in scenes:
             feasible = None
             if reach:
                 sim.cell.set_scene(scene.latent, scene.fine_volume)  # the scene's robot cell
                 feasible = lambda h: sim.cell.feasibility(h) == "ok"  # noqa: E731
+            histories.clear()
             wall, cpu = time.perf_counter(), time.process_time()
             try:
-                planner.plan(scene, "map" if reach else method, feasible=feasible)
+                planner.plan(scene, method, feasible=feasible)
             except ValueError:
                 continue
             times[key]["wall"].append(time.perf_counter() - wall)
             times[key]["cpu"].append(time.process_time() - cpu)
-        print(key, {k: round(float(np.median(v)), 3) for k, v in times[key].items()}, flush=True)
+            if histories:
+                times[key]["steps"].append(len(histories[0]) - 1)
+                times[key]["objective"].append(float(histories[0][-1]))
+        print(key, {k: round(float(np.median(v)), 3) for k, v in times[key].items() if v},
+              flush=True)  # fmt: skip
     sim.close()
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "plan_time.json").write_text(json.dumps(times, indent=2))
@@ -78,15 +96,49 @@ def main() -> None:
         f"Shipped model (4 members), {len(scenes)} test scenes, 1000 prior draws, 1 torch thread; "
         "2 cores shared with other work (wall time stretched by it, CPU time not). Target: <= 1 s.",
         "",
-        "| method | CPU s median | CPU s p90 | wall s median | wall s p90 |",
-        "|---|---|---|---|---|",
+        "Steps: mean Riemannian steps of the ascent; objective forgone: the largest amount by "
+        "which a case's final objective falls below that of the same method with all 100 steps "
+        "on the same scene (the default stops the steps once 20 of them gained <= 1e-4).",
+        "",
+        "| method | CPU s median | CPU s p90 | wall s median | wall s p90 | steps | "
+        "objective forgone |",
+        "|---|---|---|---|---|---|---|",
     ]
     for key, t in times.items():
         c, w = np.array(t["cpu"]), np.array(t["wall"])
+        steps = f"{np.mean(t['steps']):.0f}" if t["steps"] else "-"
         lines.append(f"| {key} | {np.median(c):.2f} | {np.percentile(c, 90):.2f} | "
-                     f"{np.median(w):.2f} | {np.percentile(w, 90):.2f} |")  # fmt: skip
+                     f"{np.median(w):.2f} | {np.percentile(w, 90):.2f} | {steps} | "
+                     f"{_forgone(times, key)} |")  # fmt: skip
     (RESULTS / "plan_time.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def _record_ascents(planner: GraspPlanner) -> list:
+    """A list that receives the objective's history of each ascent ``planner`` runs."""
+    histories: list = []
+    ascend = planner._ascend
+
+    def recorded(*args, **kwargs):
+        result = ascend(*args, **kwargs)
+        histories.append(result.history.detach().reshape(-1).numpy())
+        return result
+
+    planner._ascend = recorded
+    return histories
+
+
+def _forgone(times: dict, key: str) -> str:
+    """Largest drop of ``key``'s final objective below the all-100-steps case of its method."""
+    base = {
+        "map (default: <= 100 steps, stopped)": "map (100 steps)",
+        "mle (default)": "mle (100 steps)",
+        "map, with the UR5's reach (default)": "map, with the UR5's reach (100 steps)",
+    }
+    if key not in base or len(times[key]["objective"]) != len(times[base[key]]["objective"]):
+        return "-"
+    gap = np.array(times[base[key]]["objective"]) - np.array(times[key]["objective"])
+    return f"{gap.max():.1e}"
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from simulators.grasping.perception.folder import (
     tsdf_from_folder,
     write_depth_folder,
 )
+from simulators.grasping.plan_config import PlanConfig
 from simulators.grasping.results import (
     format_results,
     paired_difference,
@@ -98,6 +99,11 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     meta.write_text(json.dumps(stored))
     main(args)
     assert json.loads((ev / "test" / "results.json").read_text())["summary"] == results["summary"]
+    del stored["config"]["plan"]["stop_tolerance"], stored["config"]["plan"]["stop_patience"]
+    meta.write_text(json.dumps(stored))  # before the steps could stop: it ran all of them
+    assert "another config" in _fails(args, capsys)
+    stored["config"]["plan"]["stop_tolerance"] = PlanConfig().stop_tolerance
+    meta.write_text(json.dumps(stored))
     main([*args[:6], "1", *args[7:]])  # fewer scenes: the first record, reused
     assert json.loads((ev / "test" / "results.json").read_text())["scenes"] == results["scenes"][:1]
     assert "another config" in _fails([*args, "--iters", "4"], capsys)

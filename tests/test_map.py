@@ -12,6 +12,7 @@ from sbi_manifold.distributions import (
     UniformBox,
 )
 from sbi_manifold.inference.map import (
+    Stopping,
     factor_step_sizes,
     riemannian_map,
     support_box,
@@ -318,3 +319,38 @@ def test_geoopt_backend_reaches_the_closed_form_modes(optimizer):
     assert (est - torch.tensor([1.0, 0.3])).abs().max() < BOX_TOL
     with pytest.raises(ValueError, match="backend"):
         post.map(x, backend="jax")
+
+
+@pytest.mark.parametrize("backend", ["block", "geoopt"])
+@pytest.mark.parametrize("optimizer", ["sgd", "adam"])
+def test_stopping_ends_the_steps_once_they_gain_less_than_the_tolerance(backend, optimizer):
+    # A concave bowl on R^2 x S^2 with its mode at (0.3, -0.2) and the pole: the steps reach it
+    # long before 400, and then gain nothing; the stop must end them there (SGD: at the mode;
+    # Adam's values oscillate, so its running best may stall a little short of it).
+    pole = torch.tensor([0.0, 0.0, 1.0])
+
+    def objective(theta):
+        return -((theta[:, :2] - torch.tensor([0.3, -0.2])) ** 2).sum(-1) + theta[:, 2:] @ pole
+
+    manifold = Product([Euclidean(2), Sphere(2)])
+    init = torch.cat([torch.zeros(50, 2), torch.nn.functional.normalize(torch.ones(50, 3))], -1)
+    kw = dict(num_iter=400, learning_rate=0.05, optimizer=optimizer, backend=backend)
+    full = riemannian_map(objective, manifold, init, **kw)
+    stop = Stopping(tolerance=1e-6, patience=10)
+    early = riemannian_map(objective, manifold, init, stop=stop, **kw)
+    assert full.history.shape == (401,)
+    steps = len(early.history) - 1
+    assert 10 <= steps < 400
+    assert float(early.history[-1] - early.history[-11]) <= 1e-6  # the rule, at the last step
+    assert float(early.history[-2] - early.history[-12]) > 1e-6  # and not one step before
+    torch.testing.assert_close(early.history, full.history[: steps + 1])
+    if optimizer == "sgd":
+        assert float(full.value - early.value) < 1e-4
+        torch.testing.assert_close(early.point[:2], torch.tensor([0.3, -0.2]), atol=0.01, rtol=0)
+
+
+def test_stopping_rejects_a_rule_that_cannot_stop_or_always_would():
+    init = torch.zeros(3, 1)
+    for stop in (Stopping(1e-3, 0), Stopping(-1.0, 5)):
+        with pytest.raises(ValueError, match="patience >= 1 and tolerance >= 0"):
+            riemannian_map(lambda t: -(t**2).sum(-1), Euclidean(1), init, stop=stop)

@@ -212,3 +212,23 @@ def test_a_feasibility_check_picks_the_best_passing_draw_and_vetoes_the_ascent(p
     h, _ = planner.plan(scene, "best_of_prior", feasible=lambda g: checked.append(g) or False)
     assert len(checked) == 20
     np.testing.assert_allclose(h[:3], draws[order[0], :3], atol=1e-6)
+
+
+def test_the_stopped_ascent_is_a_prefix_of_the_full_one(planner, scene):
+    """The default's stopping rule only cuts the steps short: where it ends, the full ascent
+    was at the same point, and the paper's protocol runs every step."""
+    histories = {}
+    for name, tolerance in (("full", None), ("stopped", 1e-3)):
+        config = PlanConfig(num_init_samples=64, num_iter=60, stop_tolerance=tolerance,
+                            stop_patience=5)  # fmt: skip
+        run = GraspPlanner(planner.estimator, planner.network_config, config)
+        ascend = run._ascend
+        run._ascend = lambda *a, _f=ascend, _n=name: histories.setdefault(_n, _f(*a))
+        run.plan(scene, "map")
+    full, stopped = histories["full"].history, histories["stopped"].history
+    assert len(full) == 61 and len(stopped) < 61
+    torch.testing.assert_close(stopped, full[: len(stopped)])
+    assert float(stopped[-1] - stopped[-6]) <= 1e-3
+    assert PAPER_PROTOCOL.stop is None and PlanConfig().stop.tolerance == 1e-4
+    with pytest.raises(ValueError, match="stop_tolerance"):
+        PlanConfig(stop_tolerance=-1.0)

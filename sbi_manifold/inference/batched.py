@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from sbi_manifold.distributions.support import support_box
-from sbi_manifold.inference.map import MAPResult, evaluate_in_chunks, riemannian_map
+from sbi_manifold.inference.map import MAPResult, Stopping, evaluate_in_chunks, riemannian_map
 from sbi_manifold.utils.random import seeded
 
 __all__ = ["BatchedPosterior", "sample_shape_of"]
@@ -209,6 +209,7 @@ class BatchedPosterior:
         seed: int | None = None,
         return_result: bool = False,
         backend: str = "block",
+        stop: Stopping | None = None,
     ) -> Tensor | MAPResult:
         """MAP (or MLE) estimates for a batch of observations, optimised in the same steps.
 
@@ -241,6 +242,7 @@ class BatchedPosterior:
             optimizer=optimizer,
             bounds=self._prior_box_many(cb, b),
             backend=backend,
+            stop=stop,
         )
         return result if return_result else result.point
 

@@ -84,6 +84,7 @@ from sbi_manifold.distributions.support import (
     support_box,
 )
 from sbi_manifold.inference.map_steps import (
+    Stopping,
     block_steps,
     finite_or,
     geoopt_factors,
@@ -97,6 +98,7 @@ from sbi_manifold.manifolds import (
 
 __all__ = [
     "MAPResult",
+    "Stopping",
     "riemannian_map",
     "factor_step_sizes",
     "evaluate_in_chunks",
@@ -117,8 +119,9 @@ class MAPResult:
         points: the best iterate of every optimised start, shape (K, D) (or (B, K, D)), best
             first.
         values: their objective values, shape (K,) (or (B, K)), descending.
-        history: the best objective value over all starts after each step, shape
-            (num_iter + 1,) (or (B, num_iter + 1)).
+        history: the best objective value over all starts after each step taken, shape
+            (steps + 1,) (or (B, steps + 1)); ``steps`` is ``num_iter`` unless ``stop`` ended
+            the steps sooner.
     """
 
     point: Tensor
@@ -195,6 +198,7 @@ def riemannian_map(
     eps: float = 1e-8,
     bounds: Bounds | None = None,
     backend: str = "block",
+    stop: Stopping | None = None,
 ) -> MAPResult:
     r"""Maximise ``objective`` on ``manifold`` from the best of ``init`` by Riemannian ascent.
 
@@ -220,6 +224,9 @@ def riemannian_map(
         backend: ``"geoopt"`` (geoopt's optimisers, one parameter group per factor) or
             ``"block"`` (the same steps on whole tensors with the product's block geometry; see
             the module docstring for the speed of each).
+        stop: end the steps before ``num_iter`` once no start gains more than
+            ``stop.tolerance`` in ``stop.patience`` steps (:class:`Stopping`; all the problems
+            of a batch are checked together); None: all ``num_iter`` steps.
 
     Returns:
         A :class:`MAPResult`; ``point`` lies on the manifold to 1e-6 and in ``bounds``.
@@ -245,6 +252,8 @@ def riemannian_map(
         raise ValueError(
             f"num_to_optimize must be >= 1 and num_iter >= 0, got {num_to_optimize}, {num_iter}"
         )
+    if stop is not None and not (stop.patience >= 1 and stop.tolerance >= 0):
+        raise ValueError(f"stop needs patience >= 1 and tolerance >= 0, got {stop}")
     batched = init.dim() == 3
     fn = objective if batched else (lambda t: objective(t[0])[None])
     init = init if batched else init[None]
@@ -264,14 +273,16 @@ def riemannian_map(
         box = tuple(_gather_rows(b.expand(init.shape[0], -1, -1), kept) for b in box)
 
     if backend == "geoopt":
-        best_x, history = geoopt_steps(fn, manifold, x, box, rates, optimizer, betas, eps, num_iter)
+        best_x, history = geoopt_steps(
+            fn, manifold, x, box, rates, optimizer, betas, eps, num_iter, stop
+        )
     else:
         # The block steps run on the (B K, D) matrix of all starts; one problem's objective
         # takes it as it is, without reshaping nodes in its graph.
         b, k, d = x.shape
         flat_fn = objective if not batched else (lambda t: objective(t.view(b, k, d)).reshape(-1))
         best_x, history = block_steps(
-            flat_fn, manifold, x, box, rates, optimizer, betas, eps, num_iter
+            flat_fn, manifold, x, box, rates, optimizer, betas, eps, num_iter, stop
         )
     points = project_box(manifold.projx(best_x), box)
     values = finite_or(evaluate_in_chunks(fn, points, dim=1), float("-inf"))

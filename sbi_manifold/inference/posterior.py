@@ -31,6 +31,7 @@ from sbi_manifold.distributions.support import without_validation
 from sbi_manifold.inference.batched import BatchedPosterior, sample_shape_of
 from sbi_manifold.inference.map import (
     MAPResult,
+    Stopping,
     evaluate_in_chunks,
     riemannian_map,
     support_box,
@@ -297,6 +298,7 @@ class ManifoldPosterior(BatchedPosterior):
         seed: int | None = None,
         return_result: bool = False,
         backend: str = "block",
+        stop: Stopping | None = None,
     ) -> Tensor | MAPResult:
         """MAP (or, with ``prior=False``, maximum-likelihood) estimate on the manifold.
 
@@ -323,6 +325,9 @@ class ManifoldPosterior(BatchedPosterior):
             return_result: return the full :class:`~sbi_manifold.inference.map.MAPResult`.
             backend: ``"block"`` or ``"geoopt"`` (geoopt's optimisers; see
                 :mod:`~sbi_manifold.inference.map` for the measured speed of each).
+            stop: end the steps early once no start gains more than ``stop.tolerance`` in
+                ``stop.patience`` steps (:class:`~sbi_manifold.inference.map.Stopping`);
+                None: all ``num_iter`` steps.
 
         Returns:
             The estimate, shape (D,), on the manifold to 1e-6 and in the prior's box (or the
@@ -346,6 +351,7 @@ class ManifoldPosterior(BatchedPosterior):
             optimizer=optimizer,
             bounds=bounds,
             backend=backend,
+            stop=stop,
         )
         return result if return_result else result.point
 

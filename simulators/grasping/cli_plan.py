@@ -13,6 +13,16 @@ from simulators.grasping.planning import GraspPlanner
 __all__ = ["add_plan_options", "planner_from_args"]
 
 
+def _tolerance(text: str) -> float | None:
+    """``--stop-tolerance``: a number >= 0, or ``none``."""
+    if text.lower() == "none":
+        return None
+    value = float(text)
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 or 'none', got {text!r}")
+    return value
+
+
 def add_plan_options(parser: argparse.ArgumentParser, model_required: bool = False) -> None:
     """The model and the planning protocol (``PlanConfig``) as options of ``parser``."""
     if model_required:
@@ -21,7 +31,13 @@ def add_plan_options(parser: argparse.ArgumentParser, model_required: bool = Fal
         parser.add_argument("--model", default=None, help="model folder (default: the shipped one)")
     parser.add_argument("--num-init", type=int, default=1000, help="prior draws scored")
     parser.add_argument("--starts", type=int, default=1, help="best draws optimised")
-    parser.add_argument("--iters", type=int, default=PlanConfig().num_iter, help="Riemannian steps")
+    parser.add_argument(
+        "--iters", type=int, default=PlanConfig().num_iter, help="Riemannian steps (at most)"
+    )
+    parser.add_argument(
+        "--stop-tolerance", type=_tolerance, default=PlanConfig().stop_tolerance,
+        help="end the steps once 20 have gained no more than this ('none': all --iters)",
+    )  # fmt: skip
     parser.add_argument(
         "--optimizer", choices=("sgd", "adam"), default="sgd",
         help="sgd: the paper's plain gradient steps; adam: Riemannian Adam",
@@ -58,6 +74,7 @@ def planner_from_args(args) -> GraspPlanner:
         num_init_samples=args.num_init,
         num_to_optimize=args.starts,
         num_iter=args.iters,
+        stop_tolerance=args.stop_tolerance,
         optimizer=args.optimizer,
         score=args.score,
         keep_best_draw=args.keep_best_draw,

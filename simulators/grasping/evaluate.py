@@ -83,12 +83,17 @@ class EvalConfig:
             raise ValueError("reach_aware needs an arm (arm='ur5')")
 
 
+#: Plan fields whose default differs from what a config that predates them was run with: the
+#: ascent ran all its steps before ``stop_tolerance`` was added.
+PREDATED_PLAN = {"stop_tolerance": None}
+
+
 def _with_defaults(stored: dict) -> dict:
     """A stored ``eval_config.json`` with the fields it predates (added to ``EvalConfig`` or
-    ``PlanConfig`` since) at their defaults, which is what it was run with."""
+    ``PlanConfig`` since) at what it was run with: their defaults, or ``PREDATED_PLAN``."""
     defaults = json.loads(json.dumps(asdict(EvalConfig())))
     config = {**{k: v for k, v in defaults.items() if k != "num_scenes"}, **stored["config"]}
-    config["plan"] = {**defaults["plan"], **stored["config"].get("plan", {})}
+    config["plan"] = {**defaults["plan"], **PREDATED_PLAN, **stored["config"].get("plan", {})}
     return {**stored, "config": config}
 
 

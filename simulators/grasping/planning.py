@@ -257,7 +257,7 @@ class GraspPlanner:
                     success, context, num_init_samples=len(draws),
                     num_to_optimize=cfg.num_to_optimize, num_iter=cfg.num_iter,
                     learning_rate=cfg.learning_rate, prior=True,
-                    optimizer=cfg.optimizer, seed=seed, return_result=True,
+                    optimizer=cfg.optimizer, seed=seed, return_result=True, stop=cfg.stop,
                 )  # fmt: skip
                 h = self._accept(result, h, context, method)
             elif method != "best_of_prior":
@@ -305,6 +305,7 @@ class GraspPlanner:
         return riemannian_map(
             objective, grasp_manifold(), init, num_to_optimize=len(init), num_iter=cfg.num_iter,
             learning_rate=cfg.learning_rate, optimizer=cfg.optimizer, bounds=bounds,
+            stop=cfg.stop,
         )  # fmt: skip
 
     def _accept(self, result, draw: Tensor, context: Tensor, method: str) -> Tensor:
