@@ -5,9 +5,10 @@
    ``simulators/grasping/models/grasp/MODEL.md``). With ``--train``, instead generate a small
    dataset and train a small ensemble from scratch (minutes, and a much weaker model).
 2. On ``--scenes`` unseen scenes of the "test" objects, plan grasps from
-   p(h | S = 1, V) ~ r p: the MAP (1000 prior draws; the ascent, 100 Riemannian steps of
-   0.008 / 0.005, starts from the draw ranked highest by r and its result is kept only if r
-   rates it at least as high: ``PlanConfig``'s defaults; the paper's protocol is
+   p(h | S = 1, V) ~ r p: the MAP (1000 prior draws; the ascent, at most 100 Riemannian steps
+   of 0.008 / 0.005, ended once 20 gain no more than 1e-4, starts from the draw ranked highest
+   by r and its result is kept only if r rates it at least as high: ``PlanConfig``'s
+   defaults; the paper's protocol is
    ``planning.PAPER_PROTOCOL``), the MLE (without
    the prior), the best of the 1000 draws ranked by r, a random prior draw, and the geometric
    baseline (top-down at the centroid, across the principal axis); execute each in the
