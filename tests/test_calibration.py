@@ -71,3 +71,11 @@ def test_reliability_bins_and_their_largest_gap():
     assert table[9]["rate"] == pytest.approx(0.75) and table[1]["rate"] == 0.0
     assert largest_gap(table) == pytest.approx(0.2)  # |0.95 - 0.75|; the 5-grasp bin is left out
     assert largest_gap(table, min_count=50) is None
+
+
+def test_the_formula_names_the_sign_of_the_intercept_once():
+    up = SuccessCalibration(0.482, 0.981, 10, 10, "val", "map", "t")
+    down = SuccessCalibration(0.5, -0.25, 10, 10, "val", "map", "t")
+    assert up.formula == "sigmoid(0.482 l + 0.981)"
+    assert down.formula == "sigmoid(0.500 l - 0.250)"
+    assert float(down(np.array(0.5))) == pytest.approx(0.5)

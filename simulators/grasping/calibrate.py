@@ -106,7 +106,7 @@ def describe(calibration: SuccessCalibration, report: dict) -> str:
         return "no bin with 30 grasps" if v is None else f"{v:.3f}"
 
     return (
-        f"calibration p = sigmoid({calibration.slope:.3f} l + {calibration.intercept:+.3f}) "
+        f"calibration p = {calibration.formula} "
         f"from {calibration.grasps} {calibration.method} grasps on {calibration.scenes} "
         f"{calibration.object_set} scenes (trial {calibration.trial_version}): realised "
         f"success {report['success_rate']:.1%}, mean prediction "

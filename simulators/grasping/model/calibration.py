@@ -62,6 +62,12 @@ class SuccessCalibration:
         if self.grasps < 1 or self.scenes < 1:
             raise ValueError(f"a calibration fitted on {self.grasps} grasps is no calibration")
 
+    @property
+    def formula(self) -> str:
+        """The map in words, e.g. ``"sigmoid(0.482 l + 0.981)"`` (l: the uncalibrated logit)."""
+        sign = "+" if self.intercept >= 0 else "-"
+        return f"sigmoid({self.slope:.3f} l {sign} {abs(self.intercept):.3f})"
+
     def __call__(self, logit):
         """Calibrated p(S = 1) for logits of any shape (a numpy array or a torch tensor)."""
         z = self.slope * logit + self.intercept

@@ -108,7 +108,7 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         "Not calibrated: the predicted success of planned grasps is the classifier's, "
         "optimistic by the winner's curse (`sbi-grasp calibrate`)."
         if calibration is None
-        else f"p = sigmoid({calibration.slope:.3f} l + {calibration.intercept:+.3f}) of the "
+        else f"p = {calibration.formula} of the "
         f"uncalibrated logit l, fitted on {calibration.grasps} {calibration.method} grasps "
         f"of {calibration.scenes} {calibration.object_set} scenes, trial "
         f"{calibration.trial_version} (`sbi-grasp calibrate`)."
