@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from simulators.grasping import GraspPlanner, planning
 from simulators.grasping.cli import main
 from simulators.grasping.perception.folder import (
     read_depth_folder,
@@ -221,13 +222,18 @@ def test_bad_options_fail_before_any_file_is_written(trained, tmp_path, capsys):
     assert not (tmp_path / "g").exists()
 
 
-def test_the_hand_is_chosen_by_name_and_checked_against_data_and_model(trained, tmp_path, capsys):
+def test_the_hand_is_chosen_by_name_and_checked_against_data_and_model(
+    trained, tmp_path, capsys, monkeypatch
+):
     _, data, model, _ = trained
     plan = ["--out", str(tmp_path / "g.png"), *SMALL_PLAN]
     unknown = _fails(["grasp", "--hand", "thumb", *plan], capsys)
     assert "unknown hand 'thumb'" in unknown and "parallel_jaw, robotiq_3f" in unknown
     other = _fails(["grasp", "--model", str(model), "--hand", "parallel_jaw", *plan], capsys)
     assert "plans for the hand 'robotiq_3f', not 'parallel_jaw'" in other
+    shipped = GraspPlanner.pretrained(hand="parallel_jaw")  # each hand ships its own model
+    assert shipped.network_config.hand == "parallel_jaw" and len(shipped.estimator) == 4
+    monkeypatch.setattr(planning, "pretrained_model_path", lambda hand: tmp_path / "none" / hand)
     assert "no shipped grasp model for the hand 'parallel_jaw'" in _fails(
         ["evaluate", "--hand", "parallel_jaw", "--out", str(tmp_path / "ev"), *SMALL_PLAN],
         capsys,
