@@ -8,6 +8,7 @@ import pytest
 
 from simulators.grasping import GraspPlanner, planning
 from simulators.grasping.cli import main
+from simulators.grasping.data.provenance import code_version
 from simulators.grasping.perception.folder import (
     read_depth_folder,
     tsdf_from_folder,
@@ -115,6 +116,8 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     assert "sbi-grasp train --ensemble 2" in card and "| 1 | 1 |" in card
     assert "outcome mix" in card and "geometric baseline" in card
     assert "Hand: `robotiq_3f`" in card
+    scenes = json.loads((model / "train.json").read_text())["data_scenes"]
+    assert f"labelled by code: {code_version()} ({scenes} scenes)" in card
     assert card.count("### test, floating hand") == 1
     report = str(ev / "grasp_evaluation.json")  # several reports (the hand's, the arm's): each
     main(["card", "--model", str(model), "--evaluation", report, report])

@@ -124,7 +124,8 @@ def test_shard_bytes_depend_on_the_data_alone(full):
     root, _ = full
     scenes, skipped = _scenes(root, 0)
     trial = data_module.read_shard_trial(root / "shard-00000.npz")
-    data = data_module.encode_shard(scenes, skipped, 6, trial)
+    code = data_module.read_shard_code(root / "shard-00000.npz")
+    data = data_module.encode_shard(scenes, skipped, 6, trial, code)
     assert data == (root / "shard-00000.npz").read_bytes()  # no timestamp, no process id
     volumes = encode_volumes([s["seed"] for s in scenes], [s["tsdf"] for s in scenes], 40)
     assert volumes == (root / "volumes" / "shard-00000.npz").read_bytes()
@@ -429,6 +430,34 @@ def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, fu
         GraspDataset(part, max_scenes=1, allow_incomplete=True)
     with pytest.raises(ValueError, match="max_scenes must lie in 1..3"):
         GraspDataset(root, max_scenes=4)
+
+
+def test_shards_name_the_code_that_labelled_them(full, tmp_path):
+    """Each shard carries the commit of the labelling code; the summary, the dataset card and
+    the dataset read count scenes by it, and a shard from before the stamps reads as such."""
+    from simulators.grasping.data.generate import summarize_dataset
+    from simulators.grasping.data.provenance import UNRECORDED, code_version
+
+    root, summary = full
+    code = code_version()
+    assert re.fullmatch(r"[0-9a-f]{12}(-dirty)?|sbi-manifold \S+", code), code
+    paths = sorted(root.glob("shard-*.npz"))
+    assert [data_module.read_shard_code(p) for p in paths] == [code] * 3
+    assert summary["codes"] == {code: summary["scenes"]}
+    assert (
+        f"labelled by code: {code} ({summary['scenes']} scenes)"
+        in (root / "DATASET.md").read_text()
+    )
+    old = tmp_path / "old"
+    shutil.copytree(root, old)
+    scenes, skipped = _scenes(old, 0)
+    trial = data_module.read_shard_trial(paths[0])
+    data_module.write_shard(old / "shard-00000.npz", scenes, skipped, 6, trial)  # no stamp
+    assert data_module.read_shard_code(old / "shard-00000.npz") == UNRECORDED
+    counts = summarize_dataset(old)["codes"]
+    assert counts == {c: n for c, n in [(UNRECORDED, len(scenes)),
+                                        (code, summary["scenes"] - len(scenes))] if n}  # fmt: skip
+    assert GraspDataset(old, show_progress=False).codes == counts
 
 
 def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):

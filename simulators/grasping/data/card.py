@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from simulators.grasping.data.provenance import describe_codes
 from simulators.grasping.data.shards import write_bytes_atomic
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED, hand_of_version
@@ -54,6 +55,8 @@ def dataset_card(root: str | os.PathLike, summary: dict) -> str:
         "",
         f"- outcome mix: {mix or 'none yet'}",
         f"- success rate: {summary['success_rate']:.2%}",
+        f"- labelled by code: {describe_codes(summary.get('codes', {}))} "
+        "(`provenance.code_version`: the commit of the labelling code)",
         f"- config: {config}",
         f"- started on: {', '.join(f'{k} {v}' for k, v in env.items())}",
         "",

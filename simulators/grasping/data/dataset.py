@@ -27,6 +27,7 @@ from simulators.grasping.data.shards import (
     SHARD_KEYS,
     read_config,
     read_shard,
+    read_shard_code,
     read_shard_trial,
     shard_path,
 )
@@ -117,6 +118,8 @@ class GraspDataset(torch.utils.data.Dataset):
         seeds: (S,) scene seeds; the other arrays are the shards' concatenated in scene order:
             ``tsdf (S, N, N, N)``, ``pose (S, 4)``, ``bbox (S, 2, 3)``, ``grasps (S, M, 7)``,
             ``success (S, M)``, ``reason (S, M)``, ``objects (S,)``.
+        codes: {code version: scenes} of the scenes read: the code that labelled them
+            (:func:`~simulators.grasping.data.provenance.code_version`).
 
     ``dataset[j]`` is a :class:`SceneBatch` of scene j alone; :meth:`batches` groups scenes.
 
@@ -186,7 +189,10 @@ class GraspDataset(torch.utils.data.Dataset):
         volumes = VolumeSource(self.root, SimulatorConfig().resolution)
         tsdf = np.empty((sum(counts), volumes.resolution, *(volumes.resolution,) * 2), np.float32)
         small, offset = {key: [] for key in SHARD_KEYS}, 0
+        self.codes: dict[str, int] = {}
         for k, path, count in zip(shards, paths, counts, strict=True):
+            code = read_shard_code(path)
+            self.codes[code] = self.codes.get(code, 0) + count
             shard = read_shard(path)
             if len(shard["seeds"]) < count:
                 raise ValueError(f"shard {str(path)!r} changed while it was read")

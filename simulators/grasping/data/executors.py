@@ -36,6 +36,7 @@ from collections.abc import Iterable, Iterator
 import numpy as np
 import torch
 
+from simulators.grasping.data.provenance import code_version
 from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
 from simulators.grasping.data.volumes import encode_volumes
 from simulators.grasping.hand.trial import REASONS
@@ -180,7 +181,9 @@ def simulate_shard(
             skipped.append(seed)
         else:
             scenes.append(scene)
-    labels = encode_shard(scenes, skipped, config.grasps_per_scene, config.trial_version)
+    labels = encode_shard(
+        scenes, skipped, config.grasps_per_scene, config.trial_version, code_version()
+    )
     volumes = encode_volumes([s["seed"] for s in scenes], [s["tsdf"] for s in scenes],
                              sim.config.resolution)  # fmt: skip
     return labels, volumes
@@ -194,9 +197,11 @@ def available_cores() -> int:
 
 
 def init_worker() -> None:
-    """A worker process's set-up: one thread for OpenMP and torch."""
+    """A worker process's set-up: one thread for OpenMP and torch, and the version of the code
+    it imported, read now (a commit made while it runs does not rename its shards' code)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
+    code_version()
 
 
 def _in_process(config, shards, simulator) -> Iterator[tuple[int, tuple[bytes, bytes]]]:

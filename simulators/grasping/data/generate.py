@@ -39,12 +39,14 @@ from simulators.grasping.data.executors import (
     run_shards,
 )
 from simulators.grasping.data.lock import DatasetLock
+from simulators.grasping.data.provenance import code_version
 from simulators.grasping.data.shards import (
     DatasetConfig,
     dataset_header,
     read_config,
     read_json,
     read_shard,
+    read_shard_code,
     shard_path,
     write_bytes_atomic,
     write_json_atomic,
@@ -111,6 +113,7 @@ def generate_dataset(
         )
     if simulator is None:
         open_objects(config)  # a folder's objects are checked here, before anything is written
+    code_version()  # the code this process imported: read before a later commit can move HEAD
     root = Path(root)
     if root.exists() and not root.is_dir():
         raise ValueError(f"{str(root)!r} exists and is not a folder")
@@ -194,11 +197,13 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
     config = read_config(root)
     present = [k for k in range(config.num_shards) if shard_path(root, k).is_file()]
     counts: Counter = Counter()
+    codes: Counter = Counter()
     scenes = grasps = 0
     skipped: list[int] = []
     for k in present:
         shard = read_shard(shard_path(root, k), keys=("seeds", "reason", "skipped"))
         scenes += len(shard["seeds"])
+        codes[read_shard_code(shard_path(root, k))] += len(shard["seeds"])
         grasps += shard["reason"].size
         counts.update(REASONS[int(r)] for r in shard["reason"].ravel())
         skipped += [int(s) for s in shard["skipped"]]
@@ -214,6 +219,7 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
         "skipped_seeds": skipped,
         "success_rate": counts["success"] / grasps if grasps else 0.0,
         "reasons": {r: counts[r] for r in REASONS},
+        "codes": dict(sorted(codes.items())),
     }
     if summary["complete"] and scenes == 0:
         summary["complete"] = False

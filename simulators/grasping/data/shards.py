@@ -35,8 +35,10 @@ Label shard arrays (``S`` scenes, ``M`` grasps):
 ``seeds (S,) int64``, ``pose (S, 4) float32``, ``bbox (S, 2, 3) float64``,
 ``grasps (S, M, 7) float32``, ``success (S, M) bool``, ``reason (S, M) int8`` (index into
 ``trial.REASONS``), ``objects (S,) str``, ``digests (S,) str`` (of each scene's V),
-``skipped (K,) int64`` (seeds whose TSDF showed no object), and ``trial (1,) str``, the trial
-version that labelled them.
+``skipped (K,) int64`` (seeds whose TSDF showed no object), ``trial (1,) str``, the trial
+version that labelled them, and ``code (1,) str``, the version of the code that ran it
+(:func:`~simulators.grasping.data.provenance.code_version`; shards written before it was
+stamped have none).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simulators.grasping.data.provenance import UNRECORDED
 from simulators.grasping.data.volumes import encode_npz, environment, volume_digest
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED, hand_of_version, trial_version
@@ -65,6 +68,7 @@ __all__ = [
     "write_json_atomic",
     "read_shard",
     "read_shard_trial",
+    "read_shard_code",
     "read_json",
     "iter_shards",
     "read_config",
@@ -210,7 +214,11 @@ def write_json_atomic(path: Path, payload: dict) -> None:
 
 
 def encode_shard(
-    scenes: list[dict], skipped: list[int], num_grasps: int, trial: str = UNVERSIONED
+    scenes: list[dict],
+    skipped: list[int],
+    num_grasps: int,
+    trial: str = UNVERSIONED,
+    code: str | None = None,
 ) -> bytes:
     """The label shard of ``scenes`` as bytes: a deterministic ``.npz`` (module docstring).
 
@@ -224,6 +232,8 @@ def encode_shard(
             ``trial.npy`` (one string; none for
             :data:`~simulators.grasping.hand.version.UNVERSIONED`, the layout of shards
             written before versions).
+        code: the version of the code that labelled them, stored as the member ``code.npy``
+            (None: no member, the layout of shards written before code versions).
     """
 
     def stack(key: str, shape: tuple, dtype) -> np.ndarray:
@@ -248,14 +258,30 @@ def encode_shard(
     keys = SHARD_KEYS
     if trial != UNVERSIONED:
         arrays["trial"], keys = np.array([trial], dtype=str), (*SHARD_KEYS, "trial")
+    if code is not None:
+        arrays["code"], keys = np.array([code], dtype=str), (*keys, "code")
     return encode_npz({key: arrays[key] for key in keys}, compresslevel=_DEFLATE_LEVEL)
 
 
 def write_shard(
-    path: Path, scenes: list[dict], skipped: list[int], num_grasps: int, trial: str = UNVERSIONED
+    path: Path,
+    scenes: list[dict],
+    skipped: list[int],
+    num_grasps: int,
+    trial: str = UNVERSIONED,
+    code: str | None = None,
 ) -> None:
     """:func:`encode_shard`, written atomically to ``path``."""
-    write_bytes_atomic(path, encode_shard(scenes, skipped, num_grasps, trial))
+    write_bytes_atomic(path, encode_shard(scenes, skipped, num_grasps, trial, code))
+
+
+def _read_stamp(path: Path, key: str, missing: str) -> str:
+    """The one string of a shard's member ``key`` (``missing`` where it has none)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return str(data[key][0]) if key in data.files else missing
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise ValueError(f"shard {str(path)!r} is corrupt ({type(err).__name__}: {err})") from err
 
 
 def read_shard_trial(path: Path) -> str:
@@ -265,11 +291,18 @@ def read_shard_trial(path: Path) -> str:
     Raises:
         ValueError: naming the file, if it cannot be read.
     """
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return str(data["trial"][0]) if "trial" in data.files else UNVERSIONED
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        raise ValueError(f"shard {str(path)!r} is corrupt ({type(err).__name__}: {err})") from err
+    return _read_stamp(path, "trial", UNVERSIONED)
+
+
+def read_shard_code(path: Path) -> str:
+    """The version of the code that labelled a shard
+    (:data:`~simulators.grasping.data.provenance.UNRECORDED` for a shard written before code
+    versions were stamped).
+
+    Raises:
+        ValueError: naming the file, if it cannot be read.
+    """
+    return _read_stamp(path, "code", UNRECORDED)
 
 
 def read_shard(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.ndarray]:

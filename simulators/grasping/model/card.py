@@ -13,6 +13,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
+from simulators.grasping.data.provenance import describe_codes
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED
 from simulators.grasping.model.files import model_calibration, pretrained_model_path
@@ -63,6 +64,11 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         else "S selecting one of two logits of hidden layers on (h, V) alone"
     )
     hand = DEFAULT_HAND if network is None else network.hand
+    codes = (
+        describe_codes(run["data_codes"])
+        if run.get("data_codes")
+        else "not recorded (trained before the shards' code versions were kept)"
+    )
     lines = [
         "# Grasp model card",
         "",
@@ -79,6 +85,7 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         f"(dataset config: {json.dumps(run['data'])})",
         f"- trial version: {run['data'].get('trial_version', UNVERSIONED)} (the physics, hand "
         "and success rule that labelled the grasps)",
+        f"- labelled by code: {codes} (the commit of the labelling code, stamped in each shard)",
         f"- outcome mix: {mix}",
         f"- success rate: {run.get('data_success_rate', float('nan')):.2%}",
         "",

@@ -225,7 +225,7 @@ def _run_record(options: TrainOptions, config: GraspNetworkConfig, dataset: Gras
         "options": asdict(options), "network": config.to_dict(), "data": asdict(dataset.config),
         "data_scenes": len(dataset), "data_grasps": int(dataset.success.size),
         "data_success_rate": float(dataset.success.mean()),
-        "data_reasons": dataset.reason_counts(),
+        "data_reasons": dataset.reason_counts(), "data_codes": dataset.codes,
     }))  # fmt: skip
 
 
@@ -294,7 +294,9 @@ def train_model(
     meta = out / "train.json"
     if meta.is_file() and _holds_training(out):
         previous = read_json(meta)
-        if {k: previous.get(k) for k in run} != run:
+        # a run recorded before code versions were kept resumes on the same data
+        compared = [k for k in run if k in previous or k != "data_codes"]
+        if {k: previous.get(k) for k in compared} != {k: run[k] for k in compared}:
             raise ValueError(
                 f"{str(out)!r} holds a model trained with other options, network or "
                 "data; use another --out or delete it"
