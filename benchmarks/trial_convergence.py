@@ -48,6 +48,14 @@ prior / planned grasps against each model's own reference, 520 pairs unless stat
   1/480 s and 1/240 s (the explicit damping throws the hand off its constraint; no success).
 - A finger that the kinematic closing check finds cannot touch the object starts where its
   free swing ends: 12% fewer steps, the same agreement as the default on the first 264 pairs.
+
+The default became 1/480 s with 150 iterations (it was 60): 91.5% / 93.5% against the
+reference, which agrees 93.5% / 95.4% with its refinement. Bullet's solver residual threshold
+(``solverResidualThreshold``: the iterations of a step end once every row's velocity error is
+below it) makes 150 iterations cheaper, 410 ms per trial at 1e-4 and 423 ms at 1e-5 against
+561 ms, but gave 90.4% / 93.1% and 89.6% / 92.7%, below the target line; its labels differ
+from the plain 150 iterations' on 7.3% / 3.5% of the pairs, about the trial's micrometre noise
+floor (``trial_chaos.py``). Not adopted.
 """
 
 from __future__ import annotations
@@ -96,7 +104,7 @@ HAND_MODELS = {"parallel_jaw": {"jaw": {}}}
 RULES = {"slip": {"max_speed": float("inf")}, "rest": {"max_speed": 0.002}}
 #: The trial before this study and the default it chose: (model, numerics).
 FORMER = ("motor", (1 / 240, 30))
-DEFAULT = ("torque", (1 / 480, 60))
+DEFAULT = ("torque", (1 / 480, 150))
 REFERENCE = (1 / 960, 150)
 REFINEMENT = (1 / 1920, 150)
 #: Numerics tried for each model: (time step, solver iterations).

@@ -106,9 +106,8 @@ def test_a_hand_labels_with_its_own_default_trial_unless_given_another():
 
     fine = FineJaw()
     expected = TrialConfig(time_step=1.0 / 960.0, solver_iterations=150)
-    assert fine.default_trial() == expected and get_hand("robotiq_3f").default_trial() == (
-        TrialConfig()
-    )
+    assert fine.default_trial() == expected and ParallelJaw().default_trial() == TrialConfig()
+    assert get_hand("robotiq_3f").default_trial() == TrialConfig(solver_iterations=150)
     assert SimulatorConfig(hand=fine).trial == expected
     assert (
         trial_version(hand=fine)

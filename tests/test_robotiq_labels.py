@@ -27,6 +27,7 @@ import torch
 from simulators.grasping.hand.controller import ControllerConfig
 from simulators.grasping.hand.frames import top_down_quaternion
 from simulators.grasping.hand.protocol import TrialConfig
+from simulators.grasping.hand.robotiq import Robotiq3F
 from simulators.grasping.hand.trial import GraspTrial
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.world.objects import object_set
@@ -36,7 +37,7 @@ FIXTURE = Path(__file__).parent / "data" / "robotiq_labels.json"
 SCENES = (0, 1, 2, 3)
 PRIOR_DRAWS = 10
 #: the version every committed Robotiq dataset carries (``datasets/robotiq_3f-train``)
-DATASET_VERSION = "robotiq_3f/2-28bf6d23"
+DATASET_VERSION = "robotiq_3f/2-cd65e292"
 
 
 def _config(fields: dict) -> TrialConfig:
@@ -105,7 +106,7 @@ def _pairs() -> list[dict]:
 
 def record() -> None:
     """Write the fixture from the current code (module docstring)."""
-    config = TrialConfig(time_step=1.0 / 480.0, solver_iterations=60, controller=ControllerConfig())
+    config = Robotiq3F().default_trial()
     pairs = _pairs()
     results = _run(config, pairs)
     for pair, result in zip(pairs, results, strict=True):
@@ -127,9 +128,11 @@ def test_the_fixture_covers_every_hand_outcome(fixture):
 
 
 def test_the_robotiq_trial_version_is_unchanged(fixture):
-    """Its form and digest for the recorded config, and for the config of the datasets."""
+    """Its form and digest for the recorded config, the hand's default trial, and for the
+    config of the datasets."""
     config = _config(fixture["config"])
-    assert trial_version(config) == fixture["version"] == DATASET_VERSION
+    assert config == Robotiq3F().default_trial()
+    assert trial_version(config) == fixture["version"] == DATASET_VERSION == trial_version()
     assert fixture["version"].startswith("robotiq_3f/2-")
 
 

@@ -15,7 +15,12 @@ state machine of :mod:`~simulators.grasping.hand.controller` (parameters
   the closing axis (the open fingers stand at about +-5 cm), y in [-4.5, 4.5] cm between
   fingers 1 and 2, z from 11 cm behind the fingertips to 1.5 cm beyond them;
 - the sizes it holds: longest side 3 to 12 cm, shortest at most 9 cm (the open fingertips are
-  16.8 cm apart; the procedural object sets are fitted to this range).
+  16.8 cm apart; the procedural object sets are fitted to this range);
+- its trial's numerics: 1/480 s and 150 solver iterations, the cheapest setting of its
+  convergence study (``benchmarks/trial_convergence.py``) whose labels agree with the refined
+  reference (1/960 s, 150 iterations) within 2 points of the reference's own agreement with its
+  refinement, on prior draws and on planned grasps (91.5% / 93.5% on 520 pairs; 60 iterations
+  gave 86.2% / 90.8%).
 
 Its trial version digests the ``TrialConfig``, the ``HandGeometry`` and the URDF, as it did
 before the interface existed: "robotiq_3f/<TRIAL_PROTOCOL>-<digest>".
@@ -52,6 +57,7 @@ class Robotiq3F(Hand):
     base_link = "palm"
     lattice = ((6, 4, 6), (-0.0625, -0.045, -0.11), (0.0625, 0.045, 0.015))
     object_sizes = ObjectSizes((0.03, 0.12), 0.09)
+    trial_numerics = (1.0 / 480.0, 150)
 
     def urdf(self) -> str:
         """The URDF of ``model.hand_urdf``."""
