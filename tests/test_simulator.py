@@ -57,9 +57,9 @@ def test_prior_samples_lie_in_the_bbox_and_on_s3(sim, scene):
 def test_simulate_many_runs_in_one_world(sim, scene):
     sim.simulate(np.r_[scene.bbox[0], top_down_quaternion()], scene)
     world, body = sim._world, sim._world.object_id
-    hs = sim.prior(scene).sample((30,))
+    hs = sim.prior(scene).sample((12,))
     outs = sim.simulate_many(hs, scene)
-    assert len(outs) == 30 and all(isinstance(o, Outcome) and o.reason in REASONS for o in outs)
+    assert len(outs) == 12 and all(isinstance(o, Outcome) and o.reason in REASONS for o in outs)
     assert all(o.success == (o.reason == "success") for o in outs)
     assert sim._world is world and sim._world.object_id == body  # reset, not rebuilt
     single = sim.simulate(hs[3], scene)

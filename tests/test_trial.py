@@ -10,7 +10,7 @@ from box_objects import BOXES
 
 from simulators.grasping.hand.frames import top_down_quaternion
 from simulators.grasping.hand.trial import REASONS, GraspTrial, TrialConfig
-from simulators.grasping.simulator import GraspSimulator, check_grasps
+from simulators.grasping.simulator import GraspSimulator, SimulatorConfig, check_grasps
 from simulators.grasping.world.objects import object_set
 from simulators.grasping.world.scene import World, sample_latent
 
@@ -119,7 +119,7 @@ def test_a_finger_closing_on_nothing_stops_at_the_palm(client, trial):
     trial.reset()
     trial._place_hand(far, top_down_quaternion())
     trial.controller.start_closing(37.5)
-    for _ in range(1500):
+    for _ in range(trial.config.steps(6.0)):  # the phalanges curl on after joint_1 stops
         pb.stepSimulation(physicsClientId=client)
         trial.controller.update(set(), 1)
     contacts = pb.getContactPoints(trial.hand, trial.hand, physicsClientId=client)
@@ -181,7 +181,11 @@ def test_pybullet_data_object_can_be_grasped(client, trial):
     prior = scene_prior(vertices.min(0), vertices.max(0), torch.as_tensor(vertices).float())
     torch.manual_seed(0)
     hs = check_grasps(prior.sample((40,)).double().numpy())
-    reasons = [trial.run(h[:3], h[3:], latent.tau).reason for h in hs]
+    reasons = []
+    for h in hs:  # until the first success
+        reasons.append(trial.run(h[:3], h[3:], latent.tau).reason)
+        if reasons[-1] == "success":
+            break
     assert "success" in reasons, reasons
     world.remove()
 
@@ -234,10 +238,15 @@ class _Worlds:
             self.world = None
 
 
+#: History and repeatability are properties of how a trial saves and restores its state, not
+#: of its numerics: their tests run the 60-iteration trial, 2.3 times cheaper than the default.
+QUICK = TrialConfig(solver_iterations=60)
+
+
 def _fresh_run(latent, h):
     client = pb.connect(pb.DIRECT)
     try:
-        return _Worlds(client, GraspTrial(client)).run(latent, h)
+        return _Worlds(client, GraspTrial(client, config=QUICK)).run(latent, h)
     finally:
         pb.disconnect(physicsClientId=client)
 
@@ -274,7 +283,7 @@ def test_trial_outcome_does_not_depend_on_earlier_trials(own_client):
     client."""
     latents = [sample_latent(s, TRAIN) for s in HISTORY_SEEDS]
     assert sum(not TRAIN[lat.object_index].is_convex for lat in latents) >= 2
-    worlds = _Worlds(own_client, GraspTrial(own_client))
+    worlds = _Worlds(own_client, GraspTrial(own_client, config=QUICK))
     chosen, first = [], []
     for k, latent in enumerate(latents):  # the pass that picks grasps is history too
         picked = {"success": 0, "slipped": 0}
@@ -301,7 +310,7 @@ def test_trial_outcome_does_not_depend_on_earlier_trials(own_client):
 def test_same_grasp_repeated_gives_one_outcome(own_client):
     """Six trials of one grasp on a compound object in a row: one outcome, one final pose."""
     latent = sample_latent(HISTORY_SEEDS[0], TRAIN)
-    worlds = _Worlds(own_client, GraspTrial(own_client))
+    worlds = _Worlds(own_client, GraspTrial(own_client, config=QUICK))
     h = _prior_grasps(latent, 60, 0)
     outs = [worlds.run(latent, g)[0].reason for g in h]
     lifted = [i for i, r in enumerate(outs) if r in ("success", "slipped")]
@@ -327,7 +336,7 @@ def test_check_grasps_leaves_its_input_alone():
 def test_simulator_repeats_a_grasp_exactly():
     """Prior samples that lift the object, simulated again and again in one simulator and once
     in a fresh one, give one outcome each, and the grasps are left as they were."""
-    with GraspSimulator("train") as sim:
+    with GraspSimulator("train", SimulatorConfig(trial=QUICK)) as sim:
         scene = sim.sample_scene(2)
         torch.manual_seed(0)
         hs = sim.prior(scene).sample((60,)).double().numpy()
@@ -337,7 +346,7 @@ def test_simulator_repeats_a_grasp_exactly():
         assert lifted
         repeats = [[sim.simulate(hs[i], scene) for _ in range(4)] for i in lifted]
         assert np.array_equal(hs, given)
-    with GraspSimulator("train") as fresh:
+    with GraspSimulator("train", SimulatorConfig(trial=QUICK)) as fresh:
         once = [fresh.simulate(hs[i], scene) for i in lifted]
     for i, runs, first in zip(lifted, repeats, once, strict=True):
         assert runs == [outs[i]] * 4 and first == outs[i]

@@ -13,6 +13,7 @@ import torch
 
 from simulators.grasping.hand.model import HandGeometry
 from simulators.grasping.hand.protocol import Hold, TrialConfig
+from simulators.grasping.hand.robotiq import Robotiq3F
 from simulators.grasping.hand.trial import GraspTrial
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.world.scene import World, sample_latent
@@ -160,15 +161,18 @@ def test_lift_profiles_rise_by_the_lift_height(profile):
 
 def test_trial_version_changes_with_every_physics_field():
     base = trial_version()
+    default = Robotiq3F().default_trial()
     assert re.fullmatch(r"robotiq_3f/\d+-[0-9a-f]{8}", base)
-    assert trial_version(TrialConfig()) == base == trial_version(None, HandGeometry())
+    assert trial_version(default) == base == trial_version(None, HandGeometry())
     changed = [
-        TrialConfig(time_step=TrialConfig().time_step / 2),
-        TrialConfig(solver_iterations=TrialConfig().solver_iterations + 1),
-        TrialConfig(max_slip=0.01),
-        TrialConfig(max_speed=0.01),
-        TrialConfig(grip="motor" if TrialConfig().grip == "torque" else "torque"),
-        TrialConfig(controller=dataclasses.replace(TrialConfig().controller, torque_scale=0.06)),
+        dataclasses.replace(default, time_step=default.time_step / 2),
+        dataclasses.replace(default, solver_iterations=default.solver_iterations + 1),
+        dataclasses.replace(default, max_slip=0.01),
+        dataclasses.replace(default, max_speed=0.01),
+        dataclasses.replace(default, grip="motor" if default.grip == "torque" else "torque"),
+        dataclasses.replace(
+            default, controller=dataclasses.replace(default.controller, torque_scale=0.06)
+        ),
     ]
     versions = {trial_version(c) for c in changed}
     assert base not in versions and len(versions) == len(changed)
