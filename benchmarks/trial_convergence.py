@@ -24,6 +24,9 @@ Writes benchmarks/results/trial_convergence.{json,md,png}. Run:
     .venv/bin/python benchmarks/trial_convergence.py [--pairs 520] [--motor-pairs 200]
         [--refinement-pairs 120] [--workers 2]
 
+``--cost-only --side-by-side 60`` times the former trial and the default alone, side by side
+(trial_convergence_cost.{json,md}).
+
 Another hand (``--hand parallel_jaw``, its pairs made by ``trial_pairs.py --hand``): its
 model at every numerics, its reference and refinement, written to
 trial_convergence_<hand>.{json,md,png}.
@@ -349,8 +352,15 @@ def main(argv=None) -> dict:
     p.add_argument(
         "--side-by-side", type=int, default=100, help="pairs timed for the former and the default"
     )
+    p.add_argument(
+        "--cost-only",
+        action="store_true",
+        help="only time the former trial and the default side by side (trial_convergence_cost.*)",
+    )
     args = p.parse_args(argv)
     pairs = load_pairs(args.hand)
+    if args.cost_only:
+        return write_cost(side_by_side(FORMER, DEFAULT, pairs, args.side_by_side))
     candidates = candidates_for(args)
     record_yardstick()
     if not args.no_run:
@@ -392,6 +402,32 @@ def main(argv=None) -> dict:
     plot(result)
     print((RESULTS / f"{stem}.md").read_text())
     return result
+
+
+def write_cost(cost: dict) -> dict:
+    """Write the side-by-side timing alone to trial_convergence_cost.{json,md}."""
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "trial_convergence_cost.json").write_text(json.dumps(cost, indent=2))
+    rows = [
+        f"| {name} | {v['cpu_ms']:.0f} | {v['cost_ratio']:.2f} |"
+        for name, v in cost.items()
+        if isinstance(v, dict)
+    ]
+    text = "\n".join([
+        "# Cost of a trial, the former against the default (benchmarks/trial_convergence.py "
+        "--cost-only)",
+        "",
+        f"{cost['pairs']} pairs, the trials interleaved in one process; yardstick "
+        f"{cost['yardstick_s']:.3f} s CPU (2,000 steps of 12 boxes on a plane).",
+        "",
+        "| trial | CPU ms / trial | cost / yardstick |",
+        "| --- | --- | --- |",
+        *rows,
+        "",
+    ])  # fmt: skip
+    (RESULTS / "trial_convergence_cost.md").write_text(text)
+    print(text)
+    return cost
 
 
 def _stem(hand: str) -> str:
