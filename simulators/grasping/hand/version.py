@@ -32,7 +32,7 @@ def trial_version(config: TrialConfig | None = None, hand: Hand | str | None = N
     that the hand's labels depend on (the physics settings, the controller, the timing and the
     success rule), the hand's dimensions (friction included, which is set at run time) and its
     URDF (links, masses, inertias, joints). Two trials with the same version give the same
-    labels; any change of a field changes it. For the Robotiq 3F: "robotiq_3f/2-28bf6d23" for
+    labels; any change of a field changes it. For the Robotiq 3F: "robotiq_3f/2-cd65e292" for
     the trial of its committed datasets.
 
     Args:
