@@ -123,9 +123,10 @@ def _scenes(root, k: int) -> tuple[list[dict], list[int]]:
 def test_shard_bytes_depend_on_the_data_alone(full):
     root, _ = full
     scenes, skipped = _scenes(root, 0)
-    trial = data_module.read_shard_trial(root / "shard-00000.npz")
-    code = data_module.read_shard_code(root / "shard-00000.npz")
-    data = data_module.encode_shard(scenes, skipped, 6, trial, code)
+    arrays, stamps = data_module.read_shard_with_stamps(root / "shard-00000.npz", ("seeds",))
+    assert stamps == data_module.read_shard_stamps(root / "shard-00000.npz")
+    assert arrays["seeds"].tolist() == [s["seed"] for s in scenes]
+    data = data_module.encode_shard(scenes, skipped, 6, stamps.trial, stamps.code)
     assert data == (root / "shard-00000.npz").read_bytes()  # no timestamp, no process id
     volumes = encode_volumes([s["seed"] for s in scenes], [s["tsdf"] for s in scenes], 40)
     assert volumes == (root / "volumes" / "shard-00000.npz").read_bytes()
@@ -169,7 +170,7 @@ def test_label_shards_and_rebuilt_volumes_give_the_one_shot_arrays(full, tmp_pat
     (committed / "volumes" / f"shard-{k:05d}.npz").unlink()
     scenes, skipped = _scenes(root, k)
     scenes[0]["tsdf"] = grids[0]  # a label shard whose digest another V gave
-    trial = data_module.read_shard_trial(root / f"shard-{k:05d}.npz")
+    trial = data_module.read_shard_stamps(root / f"shard-{k:05d}.npz").trial
     data_module.write_shard(committed / f"shard-{k:05d}.npz", scenes, skipped, 6, trial)
     with pytest.raises(VolumeMismatchError, match=rf"scene seed {seeds[0]} .*rebuilt.*differs"):
         GraspDataset(committed, show_progress=False)
@@ -442,7 +443,7 @@ def test_shards_name_the_code_that_labelled_them(full, tmp_path):
     code = code_version()
     assert re.fullmatch(r"[0-9a-f]{12}(-dirty)?|sbi-manifold \S+", code), code
     paths = sorted(root.glob("shard-*.npz"))
-    assert [data_module.read_shard_code(p) for p in paths] == [code] * 3
+    assert [data_module.read_shard_stamps(p).code for p in paths] == [code] * 3
     assert summary["codes"] == {code: summary["scenes"]}
     assert (
         f"labelled by code: {code} ({summary['scenes']} scenes)"
@@ -451,9 +452,9 @@ def test_shards_name_the_code_that_labelled_them(full, tmp_path):
     old = tmp_path / "old"
     shutil.copytree(root, old)
     scenes, skipped = _scenes(old, 0)
-    trial = data_module.read_shard_trial(paths[0])
+    trial = data_module.read_shard_stamps(paths[0]).trial
     data_module.write_shard(old / "shard-00000.npz", scenes, skipped, 6, trial)  # no stamp
-    assert data_module.read_shard_code(old / "shard-00000.npz") == UNRECORDED
+    assert data_module.read_shard_stamps(old / "shard-00000.npz").code == UNRECORDED
     counts = summarize_dataset(old)["codes"]
     assert counts == {c: n for c, n in [(UNRECORDED, len(scenes)),
                                         (code, summary["scenes"] - len(scenes))] if n}  # fmt: skip
@@ -463,13 +464,15 @@ def test_shards_name_the_code_that_labelled_them(full, tmp_path):
 def test_a_dataset_of_another_trial_version_is_refused(full, tmp_path, sim):
     import shutil
 
-    from simulators.grasping.data.shards import read_shard_trial
+    from simulators.grasping.data.shards import read_shard_stamps
     from simulators.grasping.hand.version import UNVERSIONED, trial_version
     from simulators.grasping.model.training import TrainOptions, train_model
 
     root, _ = full
     assert GraspDataset(root).config.trial_version == trial_version()
-    assert all(read_shard_trial(p) == trial_version() for p in sorted(root.glob("shard-*.npz")))
+    assert all(
+        read_shard_stamps(p).trial == trial_version() for p in sorted(root.glob("shard-*.npz"))
+    )
     # a shard labelled by another trial cannot join the dataset
     mixed = tmp_path / "mixed"
     shutil.copytree(root, mixed)
@@ -561,7 +564,7 @@ def test_the_committed_datasets_are_whole_and_of_one_trial():
         assert shards, folder
         for path in shards:
             labels = data_module.read_shard(path)
-            assert data_module.read_shard_trial(path) == config.trial_version, path
+            assert data_module.read_shard_stamps(path).trial == config.trial_version, path
             assert labels["grasps"].shape[1:] == (config.grasps_per_scene, 7), path
             assert all(len(d) == 64 for d in labels["digests"]), path
             assert set(labels["seeds"] // 1_000_000) <= {config.seed}, path

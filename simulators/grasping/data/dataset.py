@@ -27,8 +27,7 @@ from simulators.grasping.data.shards import (
     SHARD_KEYS,
     read_config,
     read_shard,
-    read_shard_code,
-    read_shard_trial,
+    read_shard_with_stamps,
     shard_path,
 )
 from simulators.grasping.data.sources import VolumeSource, rebuild_volumes
@@ -93,11 +92,6 @@ class SceneBatch:
     context_index: Tensor
 
 
-def _scene_count(path: Path) -> int:
-    """Number of scenes of a shard, read from its small ``seeds`` member alone."""
-    return len(read_shard(path, keys=("seeds",))["seeds"])
-
-
 class GraspDataset(torch.utils.data.Dataset):
     """A generated dataset in memory, one item per scene.
 
@@ -144,7 +138,7 @@ class GraspDataset(torch.utils.data.Dataset):
                 f"max_scenes must lie in 1..{self.config.num_scenes} (the dataset's scenes), "
                 f"got {max_scenes}"
             )
-        paths, counts, shards = [], [], []
+        paths, counts, codes, shards = [], [], [], []
         for k in range(self.config.num_shards):
             if max_scenes is not None and sum(counts) >= max_scenes:
                 break
@@ -157,15 +151,16 @@ class GraspDataset(torch.utils.data.Dataset):
                     "the generation again to finish it"
                     + ("" if max_scenes is None else f" (its first {max_scenes} scenes)")
                 )
-            found = read_shard_trial(path)
-            if found != self.config.trial_version:
+            seeds, stamps = read_shard_with_stamps(path, keys=("seeds",))
+            if stamps.trial != self.config.trial_version:
                 raise ValueError(
-                    f"shard {str(path)!r} was labelled by trial {found}, the dataset "
+                    f"shard {str(path)!r} was labelled by trial {stamps.trial}, the dataset "
                     f"{str(self.root)!r} by trial {self.config.trial_version}: one dataset "
                     "holds one trial's labels"
                 )
             paths.append(path)
-            counts.append(_scene_count(path))
+            counts.append(len(seeds["seeds"]))
+            codes.append(stamps.code)
             shards.append(k)
         if max_scenes is not None:
             if sum(counts) < max_scenes:
@@ -190,8 +185,7 @@ class GraspDataset(torch.utils.data.Dataset):
         tsdf = np.empty((sum(counts), volumes.resolution, *(volumes.resolution,) * 2), np.float32)
         small, offset = {key: [] for key in SHARD_KEYS}, 0
         self.codes: dict[str, int] = {}
-        for k, path, count in zip(shards, paths, counts, strict=True):
-            code = read_shard_code(path)
+        for k, path, count, code in zip(shards, paths, counts, codes, strict=True):
             self.codes[code] = self.codes.get(code, 0) + count
             shard = read_shard(path)
             if len(shard["seeds"]) < count:

@@ -45,8 +45,7 @@ from simulators.grasping.data.shards import (
     dataset_header,
     read_config,
     read_json,
-    read_shard,
-    read_shard_code,
+    read_shard_with_stamps,
     shard_path,
     write_bytes_atomic,
     write_json_atomic,
@@ -201,9 +200,11 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
     scenes = grasps = 0
     skipped: list[int] = []
     for k in present:
-        shard = read_shard(shard_path(root, k), keys=("seeds", "reason", "skipped"))
+        shard, stamps = read_shard_with_stamps(
+            shard_path(root, k), keys=("seeds", "reason", "skipped")
+        )
         scenes += len(shard["seeds"])
-        codes[read_shard_code(shard_path(root, k))] += len(shard["seeds"])
+        codes[stamps.code] += len(shard["seeds"])
         grasps += shard["reason"].size
         counts.update(REASONS[int(r)] for r in shard["reason"].ravel())
         skipped += [int(s) for s in shard["skipped"]]

@@ -67,8 +67,9 @@ __all__ = [
     "write_bytes_atomic",
     "write_json_atomic",
     "read_shard",
-    "read_shard_trial",
-    "read_shard_code",
+    "read_shard_with_stamps",
+    "read_shard_stamps",
+    "ShardStamps",
     "read_json",
     "iter_shards",
     "read_config",
@@ -275,38 +276,50 @@ def write_shard(
     write_bytes_atomic(path, encode_shard(scenes, skipped, num_grasps, trial, code))
 
 
-def _read_stamp(path: Path, key: str, missing: str) -> str:
-    """The one string of a shard's member ``key`` (``missing`` where it has none)."""
+@dataclass(frozen=True)
+class ShardStamps:
+    """What labelled a shard: its trial version (or :data:`UNVERSIONED`, written before versions
+    were stored) and the version of the code that ran it (or :data:`UNRECORDED`)."""
+
+    trial: str
+    code: str
+
+
+def _stamps(data) -> ShardStamps:
+    """The stamps of an open shard archive ``data`` (an ``np.load`` result)."""
+
+    def stamp(key: str, missing: str) -> str:
+        return str(data[key][0]) if key in data.files else missing
+
+    return ShardStamps(stamp("trial", UNVERSIONED), stamp("code", UNRECORDED))
+
+
+def read_shard_stamps(path: Path) -> ShardStamps:
+    """The :class:`ShardStamps` of a shard, read without its arrays.
+
+    Raises:
+        ValueError: naming the file, if it cannot be read.
+    """
     try:
         with np.load(path, allow_pickle=False) as data:
-            return str(data[key][0]) if key in data.files else missing
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            return _stamps(data)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(f"shard {str(path)!r} is corrupt ({type(err).__name__}: {err})") from err
-
-
-def read_shard_trial(path: Path) -> str:
-    """The trial version a shard was labelled with (:data:`UNVERSIONED` for a shard written
-    before versions were stored).
-
-    Raises:
-        ValueError: naming the file, if it cannot be read.
-    """
-    return _read_stamp(path, "trial", UNVERSIONED)
-
-
-def read_shard_code(path: Path) -> str:
-    """The version of the code that labelled a shard
-    (:data:`~simulators.grasping.data.provenance.UNRECORDED` for a shard written before code
-    versions were stamped).
-
-    Raises:
-        ValueError: naming the file, if it cannot be read.
-    """
-    return _read_stamp(path, "code", UNRECORDED)
 
 
 def read_shard(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.ndarray]:
     """Load one shard's arrays ``keys`` (all by default; ``("seeds", "reason")`` reads no V).
+
+    Raises:
+        ValueError: naming the file, if it is unreadable, incomplete or inconsistent.
+    """
+    return read_shard_with_stamps(path, keys)[0]
+
+
+def read_shard_with_stamps(
+    path: Path, keys: tuple[str, ...] = SHARD_KEYS
+) -> tuple[dict[str, np.ndarray], ShardStamps]:
+    """:func:`read_shard` and :func:`read_shard_stamps` of one opening of the file.
 
     Raises:
         ValueError: naming the file, if it is unreadable, incomplete or inconsistent.
@@ -317,6 +330,7 @@ def read_shard(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.n
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in keys}
+            stamps = _stamps(data)
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
         raise ValueError(
             f"shard {str(path)!r} is corrupt or incomplete ({type(err).__name__}: "
@@ -329,7 +343,7 @@ def read_shard(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.n
                 f"shard {str(path)!r} is inconsistent: {key} has {len(arrays[key])} "
                 f"scenes, seeds has {s}"
             )
-    return arrays
+    return arrays, stamps
 
 
 def iter_shards(root: Path, missing_ok: bool = False) -> Iterator[dict[str, np.ndarray]]:
