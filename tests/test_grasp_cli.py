@@ -163,12 +163,29 @@ def test_calibrate_fits_on_held_out_scenes_and_the_planner_applies_it(trained, t
         h = sim.prior(scene).sample((5,)).float()
         context = scene_context(scene)
     logit = planner.success_logit(h, context)
-    raw = planner.success_probability(h, context, calibrated=False)
-    torch.testing.assert_close(raw, torch.sigmoid(logit))
+    # prior draws keep the classifier's probability; the map is for the planner's grasps
+    torch.testing.assert_close(planner.success_probability(h, context), torch.sigmoid(logit))
     torch.testing.assert_close(
-        planner.success_probability(h, context),
+        planner.success_probability(h, context, planned=True),
         torch.sigmoid(calibration.slope * logit + calibration.intercept),
     )
+    # an evaluation reports the planned grasps through the map, the prior draws without it
+    from simulators.grasping.evaluate import EvalConfig, evaluate_planner
+
+    config = EvalConfig(num_scenes=1, methods=("best_of_prior", "prior"), max_recomputes=0,
+                        calibration_grasps=3, plan=planner.config)  # fmt: skip
+    record = evaluate_planner(planner, config, show_progress=False)["scenes"][0]
+    with GraspSimulator("test") as sim:
+        scene = sim.sample_scene(record["seed"])
+        torch.manual_seed(scene.seed)  # the draws of the evaluation's reliability
+        draws = sim.prior(scene).sample((3,)).double().numpy()
+        context = scene_context(scene)
+    raw = planner.success_probability(draws, context)
+    assert record["calibration"]["p_success"] == pytest.approx(raw.tolist(), abs=1e-5)
+    for method, planned in (("best_of_prior", True), ("prior", False)):
+        a = record[method]["attempts"][0]
+        expected = planner.success_probability(torch.tensor([a["h"]]), context, planned=planned)
+        assert a["p_success"] == pytest.approx(float(expected), abs=1e-5), method
     meta = json.loads((model / "model.json").read_text())  # an edited calibration is refused
     meta["calibration"]["slope"] = 1.0
     (model / "model.json").write_text(json.dumps(meta))

@@ -176,7 +176,7 @@ def _cmd_grasp(args) -> None:
         volume = tsdf_from_folder(args.depth, args.depth_unit, planner.network_config.resolution)
         out.parent.mkdir(parents=True, exist_ok=True)
         planned = planner.plan_from_tsdf(volume, args.method, seed=args.seed)
-        p = float(planner.success_probability(planned.h, tsdf_context(volume)))
+        p = float(planner.success_probability(planned.h, tsdf_context(volume), planned=True))
         plot_grasp_on_tsdf(volume, planned.h, out, f"{args.method} grasp from {args.depth}")
         print(f"{args.method} grasp h = {np.round(planned.h, 4).tolist()} (x, y, z in m; "
               f"qw, qx, qy, qz); log r = {planned.log_r:.3f}, predicted p(success) = {p:.2f}; "

@@ -15,7 +15,9 @@ Per cell (object set x method): the success rate with its 95% Wilson interval
 (:func:`~simulators.grasping.results.wilson_interval`), the outcome reasons, the planning time
 (median and 90th percentile, first attempts). Calibration: for every planned grasp and for
 ``calibration_grasps`` random prior draws per scene, the predicted :math:`p(S{=}1 \mid h, V)`
-(:meth:`GraspPlanner.success_probability`) against the realised outcome (a reliability plot).
+(:meth:`GraspPlanner.success_probability`: through the model's calibration for the grasps
+of ``map``, ``mle`` and ``best_of_prior``, the classifier's own for prior draws and the
+geometric grasp) against the realised outcome (a reliability plot).
 
 Resuming: each scene's record is written to ``out/scenes/<seed>.json`` when done and read back
 when the evaluation is run again with the same config and model.
@@ -36,7 +38,7 @@ from simulators.grasping.context import scene_context
 from simulators.grasping.data.shards import scene_seed, write_json_atomic
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.plan_config import PlanConfig
-from simulators.grasping.results import EVAL_METHODS, summarize_evaluation
+from simulators.grasping.results import EVAL_METHODS, PLANNING_METHODS, summarize_evaluation
 from simulators.grasping.simulator import GraspSimulator
 
 __all__ = ["EvalConfig", "RECOMPUTE_ON", "evaluate_planner"]
@@ -114,7 +116,9 @@ def _attempt(
     return {
         "h": h.tolist(),
         "log_r": float(planner.log_ratio(h, context)),
-        "p_success": float(planner.success_probability(h, context)),
+        "p_success": float(
+            planner.success_probability(h, context, planned=method in PLANNING_METHODS)
+        ),
         "reason": outcome.reason,
         "seconds": seconds,
         "cpu_seconds": cpu,
@@ -144,7 +148,7 @@ def _evaluate_scene(sim, planner, scene, config: EvalConfig) -> dict:
             hs = sim.prior(scene).sample((config.calibration_grasps,)).double().numpy()
         outcomes = sim.simulate_many(hs, scene)
         record["calibration"] = {
-            "p_success": planner.success_probability(hs, context).tolist(),
+            "p_success": planner.success_probability(hs, context).tolist(),  # prior draws
             "success": [bool(o.success) for o in outcomes],
         }
     return record

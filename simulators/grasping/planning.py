@@ -116,7 +116,8 @@ class GraspPlanner:
         base_rate: p(S = 1) of the training data, for :meth:`success_probability` (None: the
             planner plans, and refuses to turn log ratios into probabilities).
         calibration: the map of predicted successes fitted on executed planned grasps of
-            held-out scenes (``model.calibration``), applied by :meth:`success_probability`;
+            held-out scenes (``model.calibration``), applied by :meth:`success_probability`
+            to planned grasps;
             None: the uncalibrated prediction.
 
     Example::
@@ -355,15 +356,21 @@ class GraspPlanner:
         l1, l0 = self.log_ratio(h, context, 1), self.log_ratio(h, context, 0)
         return l1 - l0 + math.log(a / (1 - a))
 
-    def success_probability(self, h, context: Tensor, calibrated: bool = True) -> Tensor:
-        """Predicted p(S = 1 | h, V) for grasps h (*, 7) (see the module docstring): the
-        sigmoid of :meth:`success_logit`, through the planner's ``calibration`` where it has
-        one and ``calibrated`` is True.
+    def success_probability(self, h, context: Tensor, planned: bool = False) -> Tensor:
+        """Predicted p(S = 1 | h, V) for grasps h (*, 7): the sigmoid of :meth:`success_logit`.
+
+        Args:
+            planned: h are grasps this planner returned (the maxima of the logit over many
+                candidates), not prior draws: their probability goes through the planner's
+                ``calibration``, fitted on such grasps, where it has one. For prior draws the
+                classifier's own probability is the calibrated one (NRE trains it on them),
+                and the map fitted on the upper tail would distort it (see
+                ``model.calibration``).
 
         Raises:
             ValueError: the planner was made without the base rate of its training data.
         """
         logit = self.success_logit(h, context)
-        if calibrated and self.calibration is not None:
+        if planned and self.calibration is not None:
             return self.calibration(logit)
         return torch.sigmoid(logit)

@@ -22,6 +22,7 @@ from simulators.grasping.model.calibration import reliability_table
 
 __all__ = [
     "EVAL_METHODS",
+    "PLANNING_METHODS",
     "summarize_evaluation",
     "wilson_interval",
     "paired_difference",
@@ -34,6 +35,8 @@ __all__ = [
 #: The methods an evaluation compares: the model's (MAP, MLE, the best prior draw by r), a
 #: random prior draw and the geometric baseline.
 EVAL_METHODS = ("map", "mle", "best_of_prior", "prior", "geometric")
+#: The methods whose grasp the planner chose (their predicted success is the calibrated one).
+PLANNING_METHODS = ("map", "mle", "best_of_prior")
 NAMES = {
     "map": "MAP (r x prior)",
     "mle": "MLE (r only)",
@@ -150,7 +153,7 @@ def reliability(records: Sequence[dict], methods: Sequence[str], bins: int = 10)
         (r[m]["attempts"][0]["p_success"], r[m]["attempts"][0]["reason"] == "success")
         for r in records
         for m in methods
-        if m in r and m in ("map", "mle", "best_of_prior")
+        if m in r and m in PLANNING_METHODS
     ]
     return {"prior_draws": table(draws), "planned": table(planned)}
 

@@ -17,7 +17,13 @@ scaling),
 
 which keeps the ranking of grasps (it is increasing in :math:`\ell`) and changes only what
 their probabilities say. It is stored in the model's ``model.json`` with what it was fitted on
-(``files.write_calibration``) and applied by ``GraspPlanner.success_probability``.
+(``files.write_calibration``) and applied by ``GraspPlanner.success_probability`` to the
+planner's grasps alone: fitted on the upper tail of the logits, where the planned grasps lie,
+it is no map for prior draws, whose probability stays the classifier's. (Applied to the prior
+draws of 1,568 held-out floating scenes, a parallel-jaw map of slope 0.33 turned predictions
+of 0.66 into realised rates of 0.22-0.32; the classifier's own were within 0.08, 0.10 and
+0.14 of the realised rate in every bin of >= 30 draws on the test objects, pybullet's objects
+and its random shapes.)
 """
 
 from __future__ import annotations
