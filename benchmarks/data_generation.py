@@ -68,12 +68,13 @@ def run_executor(config: DatasetConfig, executor: str, workers: int) -> dict:
 
 
 def stage_costs(config: DatasetConfig, scenes: int) -> dict:
-    """Seconds per scene of each stage, one process."""
-    times = {"scene_depth_tsdf_s": [], "prior_draws_s": [], "trials_s": [], "trials_cpu_s": []}
+    """Seconds per scene of each stage, one process (wall, and this process's CPU time)."""
+    times = {"scene_depth_tsdf_s": [], "prior_draws_s": [], "trials_s": [], "trials_cpu_s": [],
+             "scene_cpu_s": []}  # fmt: skip
     with GraspSimulator(config.object_set) as sim:
         for j in range(scenes):
             seed = scene_seed(config.seed, j)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 scene = sim.sample_scene(seed)
             except ValueError:
@@ -85,6 +86,7 @@ def stage_costs(config: DatasetConfig, scenes: int) -> dict:
             sim.simulate_many(hs, scene)
             t3, c3 = time.perf_counter(), time.process_time()
             times["trials_cpu_s"].append(c3 - c2)
+            times["scene_cpu_s"].append(c3 - c0)
             times["scene_depth_tsdf_s"].append(t1 - t0)
             times["prior_draws_s"].append(t2 - t1)
             times["trials_s"].append(t3 - t2)
@@ -92,6 +94,7 @@ def stage_costs(config: DatasetConfig, scenes: int) -> dict:
     out["per_trial_s"] = out["trials_s"] / config.grasps_per_scene
     out["per_trial_cpu_s"] = out["trials_cpu_s"] / config.grasps_per_scene
     out["scenes"] = len(times["trials_s"])
+    out["scenes_per_cpu_hour"] = 3600 / out["scene_cpu_s"]
     return out
 
 
@@ -181,7 +184,9 @@ def main() -> None:
         f"{args.grasps} prior draws {stages['prior_draws_s']:.3f} s, {args.grasps} trials "
         f"{stages['trials_s']:.2f} s ({stages['per_trial_s'] * 1e3:.0f} ms / trial wall, "
         f"{stages['per_trial_cpu_s'] * 1e3:.0f} ms CPU: {1 / stages['per_trial_cpu_s']:.1f} "
-        "trials / s / core on an idle core).",
+        "trials / s / core on an idle core). All stages of a scene: "
+        f"{stages['scene_cpu_s']:.1f} s CPU, **{stages['scenes_per_cpu_hour']:.0f} scenes per "
+        "CPU-hour**.",
         "",
         f"Load average (1 min) before / after: {load_before[0]:.1f} / "
         f"{result['load_average_before_after'][1]:.1f} on {os.cpu_count()} cores (the machine "

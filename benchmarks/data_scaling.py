@@ -42,10 +42,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from heldout_scores import model_rows
+from heldout_scores import heldout_scenes, model_rows, save_results
 
-from simulators.grasping.data.dataset import GraspDataset
-from simulators.grasping.model.batches import SceneTensors, scene_negatives
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.options import TrainOptions
 from simulators.grasping.model.training import train_model
@@ -94,10 +92,7 @@ def main() -> None:
         raise SystemExit(f"the held-out scenes start at {args.first}, before N = {max(args.sizes)}")
     trained = parse_trained(args.trained)
     torch.set_num_threads(1)
-    data = GraspDataset(args.data, allow_incomplete=True, max_scenes=args.first + args.scenes)
-    held = SceneTensors.from_dataset(data).take(torch.arange(args.first, len(data)))
-    negatives = scene_negatives(held.success[..., None], k=4,
-                                generator=torch.Generator().manual_seed(0))  # fmt: skip
+    data, held, negatives = heldout_scenes(args.data, args.first, args.scenes)
     options = TrainOptions(ensemble=args.members, epochs=args.epochs, learning_rate=args.lr,
                            stop_after_epochs=args.patience)  # fmt: skip
     rows = []
@@ -128,8 +123,6 @@ def main() -> None:
     payload = {"data": args.data, "hand": args.hand, "first": args.first,
                "scenes": len(held), "base_rate": base, "options": vars(args), "rows": rows,
                "auc_trend": trend}  # fmt: skip
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
     lines = [
         "# Held-out scores against training scenes (benchmarks/data_scaling.py)",
         "",
@@ -155,8 +148,7 @@ def main() -> None:
                   f"{trend['target']:.2f} lies at N = {trend['scenes']:,.0f} scenes "
                   "(an extrapolation, not a measurement)."]  # fmt: skip
     lines += ["", "Run: `python benchmarks/data_scaling.py " + " ".join(sys.argv[1:]) + "`"]
-    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    save_results(args.name, payload, lines)
 
 
 if __name__ == "__main__":

@@ -85,6 +85,23 @@ def model_rows(name: str, folder: Path, scenes: SceneTensors, negatives: torch.T
     return rows
 
 
+def heldout_scenes(data: str, first: int, scenes: int, seed: int = 0):
+    """``(dataset, scenes [first, first + scenes) as SceneTensors, their K = 4 negatives)``."""
+    dataset = GraspDataset(data, allow_incomplete=True, max_scenes=first + scenes)
+    held = SceneTensors.from_dataset(dataset).take(torch.arange(first, len(dataset)))
+    negatives = scene_negatives(held.success[..., None], k=4,
+                                generator=torch.Generator().manual_seed(seed))  # fmt: skip
+    return dataset, held, negatives
+
+
+def save_results(name: str, payload: dict, lines: list[str]) -> None:
+    """``benchmarks/results/<name>.json`` (``payload``) and ``.md`` (``lines``), printed."""
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(payload, indent=2))
+    (RESULTS / f"{name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True, help="dataset folder (sbi-grasp generate)")
@@ -95,10 +112,7 @@ def main() -> None:
     p.add_argument("--name", default="heldout_scores")
     args = p.parse_args()
     torch.set_num_threads(1)
-    data = GraspDataset(args.data, allow_incomplete=True, max_scenes=args.first + args.scenes)
-    scenes = SceneTensors.from_dataset(data).take(torch.arange(args.first, len(data)))
-    negatives = scene_negatives(scenes.success[..., None], k=4,
-                                generator=torch.Generator().manual_seed(args.seed))  # fmt: skip
+    _, scenes, negatives = heldout_scenes(args.data, args.first, args.scenes, args.seed)
     rows = []
     for name in args.models:
         folder = pretrained_model_path() if name == "shipped" else Path(name)
@@ -108,8 +122,6 @@ def main() -> None:
     base = float(scenes.success.mean())
     payload = {"data": args.data, "first": args.first, "scenes": len(scenes), "base_rate": base,
                "negatives_seed": args.seed, "rows": rows}  # fmt: skip
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
     lines = [
         "# Held-out scores (benchmarks/heldout_scores.py)",
         "",
@@ -125,8 +137,7 @@ def main() -> None:
     for r in rows:
         lines.append(f"| {r['model']} | {r['part']} | {r['nre_loss']:.4f} | {r['auc']:.3f} | "
                      f"{r['top1_success']:.1%} |")  # fmt: skip
-    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    save_results(args.name, payload, lines)
 
 
 if __name__ == "__main__":
