@@ -58,7 +58,10 @@ reference, which agrees 93.5% / 95.4% with its refinement. Bullet's solver resid
 below it) makes 150 iterations cheaper, 410 ms per trial at 1e-4 and 423 ms at 1e-5 against
 561 ms, but gave 90.4% / 93.1% and 89.6% / 92.7%, below the target line; its labels differ
 from the plain 150 iterations' on 7.3% / 3.5% of the pairs, about the trial's micrometre noise
-floor (``trial_chaos.py``). Not adopted.
+floor (``trial_chaos.py``). Not adopted. Fewer iterations during the lift and the hold alone
+(``VARIANTS``, ``trial_variants.py``): 60 give 91.5% / 91.2% at 0.78 x the default's CPU, 100
+give 91.2% / 91.9% at 0.87 x; the planned grasps fall below the line, so the hold needs the
+150 iterations as much as the closing does. Not adopted.
 """
 
 from __future__ import annotations
@@ -99,6 +102,12 @@ MODELS = {
     "torque": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.0}),
     "drive": ({"grip": "torque", "lift_profile": "minimum_jerk"}, {"link_inertia": 0.005}),
     "torque 3 s": ({"grip": "torque", "close_time": 3.0}, {"link_inertia": 0.0}),
+}
+#: Variants of the default (its model with these TrialConfig fields at its numerics), each
+#: compared with the default model's reference by ``trial_variants.py``.
+VARIANTS = {
+    "torque hold 60 it": {"hold_iterations": 60},
+    "torque hold 100 it": {"hold_iterations": 100},
 }
 #: Models of the other hands (``--hand``): name -> TrialConfig fields (the hand's own model
 #: and dimensions, ``hand.hands``).
@@ -143,8 +152,12 @@ def simulator_config(
             time_step=dt, solver_iterations=iterations, max_speed=float("inf"), **fields
         )
         return SimulatorConfig(trial=trial, hand=hand_name)
-    trial, hand = MODELS[model]
-    trial = dict(trial)
+    if model in VARIANTS:
+        trial, hand = MODELS[DEFAULT[0]]
+        trial = {**trial, **VARIANTS[model]}
+    else:
+        trial, hand = MODELS[model]
+        trial = dict(trial)
     controller = ControllerConfig(**trial.pop("controller", {}))
     return SimulatorConfig(
         trial=TrialConfig(
