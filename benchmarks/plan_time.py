@@ -54,6 +54,7 @@ def main() -> None:
         ("map, with the UR5's reach (default)", "map", {}, True),
     ]
     times: dict[str, dict[str, list[float]]] = {}
+    load_before = os.getloadavg()[0]
     sim = GraspSimulator("test", arm="ur5")
     scenes = []
     for j in range(args.scenes * 2):
@@ -94,7 +95,9 @@ def main() -> None:
         "# Planning time per grasp (benchmarks/plan_time.py)",
         "",
         f"Shipped model (4 members), {len(scenes)} test scenes, 1000 prior draws, 1 torch thread; "
-        "2 cores shared with other work (wall time stretched by it, CPU time not). Target: <= 1 s.",
+        f"load average (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after, on "
+        f"{os.cpu_count()} cores (other work stretches wall time, and CPU time less). Target: "
+        "<= 1 s.",
         "",
         "Steps: mean Riemannian steps of the ascent; objective forgone: the largest amount by "
         "which a case's final objective falls below that of the same method with all 100 steps "
