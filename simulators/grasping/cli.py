@@ -45,7 +45,7 @@ from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.training import TrainOptions, train_model
 from simulators.grasping.perception.folder import tsdf_from_folder
 from simulators.grasping.plan_config import METHODS
-from simulators.grasping.results import EVAL_METHODS, format_results, write_report
+from simulators.grasping.results import EVAL_METHODS, PLANNING_METHODS, format_results, write_report
 from simulators.grasping.simulator import GraspSimulator
 from simulators.grasping.vis import plot_grasp_on_tsdf, plot_tsdf_slices, render_grasp
 from simulators.grasping.world.objects import object_set as check_object_set
@@ -176,7 +176,8 @@ def _cmd_grasp(args) -> None:
         volume = tsdf_from_folder(args.depth, args.depth_unit, planner.network_config.resolution)
         out.parent.mkdir(parents=True, exist_ok=True)
         planned = planner.plan_from_tsdf(volume, args.method, seed=args.seed)
-        p = float(planner.success_probability(planned.h, tsdf_context(volume), planned=True))
+        chosen = args.method in PLANNING_METHODS  # a random prior draw keeps the raw p
+        p = float(planner.success_probability(planned.h, tsdf_context(volume), planned=chosen))
         plot_grasp_on_tsdf(volume, planned.h, out, f"{args.method} grasp from {args.depth}")
         print(f"{args.method} grasp h = {np.round(planned.h, 4).tolist()} (x, y, z in m; "
               f"qw, qx, qy, qz); log r = {planned.log_r:.3f}, predicted p(success) = {p:.2f}; "
