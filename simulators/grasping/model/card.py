@@ -118,7 +118,9 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         else f"p = {calibration.formula} of the "
         f"uncalibrated logit l, fitted on {calibration.grasps} {calibration.method} grasps "
         f"of {calibration.scenes} {calibration.object_set} scenes, trial "
-        f"{calibration.trial_version} (`sbi-grasp calibrate`)."
+        f"{calibration.trial_version} (`sbi-grasp calibrate`). It applies to the grasps the "
+        "planner returns (MAP, MLE, best of prior); a prior draw's predicted success is the "
+        "classifier's own, sigmoid(l)."
     )
     lines += ["", "## Evaluation", ""]
     if evaluation is None:
