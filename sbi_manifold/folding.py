@@ -41,6 +41,7 @@ import torch
 from torch import Tensor, nn
 
 from sbi_manifold.rotations import quadratic_form
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = ["FoldedRatio", "fold_features"]
 
@@ -148,7 +149,7 @@ class FoldedRatio:
                 f"{tuple(theta.shape)}."
             )
         try:
-            torch.broadcast_shapes(theta.shape[:-1], self.offset.shape[:-1])
+            broadcast_shapes(theta.shape[:-1], self.offset.shape[:-1])
         except RuntimeError:
             raise ValueError(
                 f"theta of batch shape {tuple(theta.shape[:-1])} and the embedding of batch "

@@ -30,6 +30,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from sbi_manifold.utils.shapes import broadcast_shapes
+
 __all__ = [
     "quaternion_to_matrix",
     "matrix_to_quaternion",
@@ -171,7 +173,7 @@ def axis_angle_to_quaternion(axis: ArrayT, angle: ArrayT | float) -> ArrayT:
     if not bool((norm > 0).all()):
         raise ValueError("axis must be non-zero")
     half = 0.5 * torch.as_tensor(angle, dtype=axis.dtype, device=axis.device)
-    lead = torch.broadcast_shapes(half.shape, axis.shape[:-1])
+    lead = broadcast_shapes(half.shape, axis.shape[:-1])
     w = torch.cos(half)[..., None].expand(*lead, 1)
     v = (torch.sin(half)[..., None] * axis / norm).expand(*lead, 3)
     out = torch.cat([w, v], -1)

@@ -4,9 +4,12 @@ import numpy as np
 import pytest
 import torch
 
+from sbi_manifold.rotations import quaternion_to_matrix
 from simulators.grasping import GraspSimulator
 from simulators.grasping.context import pack_context
+from simulators.grasping.hand.clearance import clear_of_points, open_hand_boxes, swept_hand
 from simulators.grasping.hand.frames import top_down_quaternion
+from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.perception.tsdf import TSDFVolume
 from simulators.grasping.prior import ContextGraspPrior, PriorConfig, grasp_prior, scene_prior
 from simulators.grasping.prior.feasible import (
@@ -119,3 +122,29 @@ def _approach(q):
     from sbi_manifold.rotations import quaternion_to_matrix
 
     return quaternion_to_matrix(q)[:, 2]
+
+
+def test_point_check_is_the_swept_hand_grid_read_point_by_point():
+    """``clear_of_points`` against a direct reading of the swept hand's grid, one (grasp,
+    point) pair at a time, with points inside, next to and far outside the grid on every side
+    (where the vectorised index reads the grid's free border)."""
+    boxes = open_hand_boxes(as_hand("robotiq_3f"))
+    distance, margin = 0.05, 0.004
+    grid = swept_hand(boxes, distance, margin)
+    occ = grid.occupied.numpy()
+    g = torch.Generator().manual_seed(3)
+    h = torch.cat([torch.rand(60, 3, generator=g) * 0.1, torch.randn(60, 4, generator=g)], 1)
+    h[:, 3:] /= h[:, 3:].norm(dim=1, keepdim=True)
+    points = torch.rand(40, 3, generator=g) * 0.6 - 0.25  # near the hand and well beyond it
+    expected = np.ones(len(h), dtype=bool)
+    for i, hi in enumerate(h.double().numpy()):
+        R = quaternion_to_matrix(torch.as_tensor(hi[3:])).numpy()
+        for p in points.double().numpy():
+            k = np.floor(((p - hi[:3]) @ R - grid.origin) / grid.cell).astype(int)
+            if np.all(k >= 0) and np.all(k < occ.shape) and occ[tuple(k)]:
+                expected[i] = False
+    got = clear_of_points(h, points, boxes, distance, margin)
+    assert 0 < expected.sum() < len(h)  # both answers occur
+    # float64 reference against float32 arithmetic: only a point within rounding of a cell face
+    # may differ, which these random draws do not give
+    assert np.array_equal(got.numpy(), expected)

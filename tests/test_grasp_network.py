@@ -8,7 +8,8 @@ import torch
 from sbi_manifold.inference import EnsembleRatioEstimator, ManifoldNRE
 from simulators.grasping.context import context_dim, grasp_manifold, pack_context, unpack_context
 from simulators.grasping.model.files import load_model, model_base_rate, save_model
-from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.network import VOLUMES_HELD, GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.scene_memo import SceneFeatureMemo
 from simulators.grasping.prior import ContextGraspPrior, PriorConfig, position_box
 
 RES = 16  # a small grid keeps the tests fast; the default network uses 40
@@ -246,3 +247,38 @@ def test_a_saved_configuration_without_the_field_keeps_the_outcome_input():
     del values["outcome_input"]
     assert GraspNetworkConfig.from_dict(values).outcome_input
     assert not GraspNetworkConfig.from_dict(GraspNetworkConfig().to_dict()).outcome_input
+
+
+def test_remembered_scene_features_equal_fresh_ones_and_follow_v_and_the_weights(net):
+    """Inference embeds of one V read the memo and give the log ratios of a fresh embedding
+    (with gradients on, which never reads it), for S = 0 and 1; another V and weights changed
+    in place are embedded afresh; and a remembered embedding still reads its volumes after the
+    network has embedded more than ``VOLUMES_HELD`` other batches."""
+    contexts = _contexts(VOLUMES_HELD + 2, torch.Generator().manual_seed(4))
+    one, h = contexts[:1], torch.cat([torch.zeros(3, 3), torch.eye(4)[:3]], dim=1)
+
+    def fresh(outcome: float) -> torch.Tensor:
+        with torch.enable_grad():
+            return net(h, torch.full((1,), outcome), one).detach()
+
+    with torch.no_grad():
+        first = net.embed(torch.ones(1), one)
+        # a hit keeps the volume token (a miss takes a new one): equal bytes, another tensor
+        assert torch.equal(net.embed(torch.ones(1), one.clone()), first)
+        for outcome in (0.0, 1.0):
+            assert torch.equal(net(h, torch.full((1,), outcome), one), fresh(outcome))
+        assert not torch.equal(net.embed(torch.ones(1), contexts[1:2])[..., :-2], first[..., :-2])
+        for i in range(VOLUMES_HELD + 1):  # batches of two scenes, never remembered
+            net.embed(torch.ones(2, 1), contexts[i : i + 2])
+        assert torch.equal(net.embed(torch.ones(1), one), first)
+        assert torch.equal(net.log_ratio_from_embedding(h, first), fresh(1.0))  # volumes held
+        weight = net.head[0].weight
+        weight.add_(0.01)
+        changed = net(h, torch.ones(1), one)
+        assert torch.equal(changed, fresh(1.0)) and not torch.equal(
+            changed, net.log_ratio_from_embedding(h, first)
+        )
+        weight.sub_(0.01)
+    assert net.embed(torch.ones(1), one).requires_grad
+    with pytest.raises(ValueError, match="size"):
+        SceneFeatureMemo(size=0)

@@ -142,3 +142,22 @@ def test_ik_puts_preferred_solutions_first(arm):
     flipped = arm.ik(x, q, seed=1, prefer=lambda s: np.sign(s[2]) != np.sign(plain.q[2]))
     assert flipped.success and np.sign(flipped.q[2]) != np.sign(plain.q[2])
     assert flipped.position_error <= 1e-3
+
+
+def test_wrap_takes_the_whole_turn_nearest_the_reference_inside_the_limits(arm):
+    """Against the definition, joint by joint over k in -3..3: the shifted angle nearest the
+    reference among those inside the limits (the smallest k on a tie), the angle itself where
+    none is, clipped to the limits."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        q = rng.uniform(-12.0, 12.0, 6)
+        ref = rng.uniform(arm.lower, arm.upper)
+        expected = q.copy()
+        for i in range(6):
+            shifted = [q[i] + 2 * np.pi * k for k in range(-3, 4)]
+            inside = [v for v in shifted if arm.lower[i] - 1e-9 <= v <= arm.upper[i] + 1e-9]
+            if inside:
+                expected[i] = min(inside, key=lambda v: abs(v - ref[i]))
+        expected = np.clip(expected, arm.lower, arm.upper)
+        assert np.array_equal(arm.wrap(q, ref), expected)
+    assert np.array_equal(arm.wrap(arm.home), arm.home)

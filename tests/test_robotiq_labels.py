@@ -138,12 +138,23 @@ def test_the_robotiq_trial_version_is_unchanged(fixture):
 
 @pytest.mark.slow
 def test_the_robotiq_labels_are_unchanged(fixture):
-    """Every pair gives the recorded reason, steps and final hold (floats exactly)."""
+    """Every pair gives the recorded reason and steps exactly, and the final hold's numbers to
+    1e-12 relative: their last bit follows the CPU's vector instructions (numpy's reductions),
+    which the physics' outcome does not (an AMD EPYC gives a slip 1 ulp below the one
+    recorded), while any change of the physics moves them by far more."""
     config = _config(fixture["config"])
     results = _run(config, fixture["pairs"])
     for pair, result in zip(fixture["pairs"], results, strict=True):
-        want = {k: pair[k] for k in ("reason", "steps", "hold")}
-        assert result == want, (pair["scene"], pair["kind"], pair["h"])
+        where = (pair["scene"], pair["kind"], pair["h"])
+        assert (result["reason"], result["steps"]) == (pair["reason"], pair["steps"]), where
+        want, got = pair["hold"], result["hold"]
+        assert (got is None) == (want is None), where
+        if want is not None:
+            assert got["forces"].keys() == want["forces"].keys(), where
+            numbers = [(got[k], want[k]) for k in ("rise", "slip", "speed")]
+            numbers += [(got["forces"][k], v) for k, v in want["forces"].items()]
+            for a, b in numbers:
+                assert a == pytest.approx(b, rel=1e-12, abs=1e-15), where
 
 
 if __name__ == "__main__":

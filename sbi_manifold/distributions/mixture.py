@@ -47,6 +47,7 @@ from sbi_manifold.distributions.power_spherical import (
     log_half_one_plus_cos,
 )
 from sbi_manifold.manifolds import Quaternion, Sphere
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = ["PowerSphericalMixture"]
 
@@ -116,7 +117,7 @@ class PowerSphericalMixture(Distribution):
         weights = _as_tensor(weights, locs, "weights")
         for name, t in (("concentration", concentration), ("weights", weights)):
             try:
-                torch.broadcast_shapes(t.shape, locs.shape[:-1])
+                broadcast_shapes(t.shape, locs.shape[:-1])
             except RuntimeError as err:
                 raise ValueError(
                     f"{name} of shape {tuple(t.shape)} does not broadcast with (*batch, K) = "
@@ -124,7 +125,7 @@ class PowerSphericalMixture(Distribution):
                 ) from err
         if weights.dim() == 0:
             raise ValueError("weights must have a last axis of length K, got a scalar")
-        batch_shape = torch.broadcast_shapes(
+        batch_shape = broadcast_shapes(
             locs.shape[:-2], concentration.shape[:-1], weights.shape[:-1]
         )
         validate = resolve_validate(validate_args)

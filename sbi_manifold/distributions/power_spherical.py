@@ -39,6 +39,7 @@ from torch.distributions import Distribution, Gamma, constraints
 
 from sbi_manifold.distributions.constraints import resolve_validate, sphere
 from sbi_manifold.manifolds import DEFAULT_ATOL, Sphere
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = [
     "PowerSpherical",
@@ -196,7 +197,7 @@ class PowerSpherical(Distribution):
             loc = loc.to(torch.get_default_dtype())
         concentration = _as_tensor(concentration, loc, "concentration")
         try:
-            batch_shape = torch.broadcast_shapes(loc.shape[:-1], concentration.shape)
+            batch_shape = broadcast_shapes(loc.shape[:-1], concentration.shape)
         except RuntimeError as err:
             raise ValueError(
                 f"concentration of shape {tuple(concentration.shape)} does not broadcast with "

@@ -29,6 +29,7 @@ from sbi_manifold.distributions.constraints import (
 )
 from sbi_manifold.distributions.fused import fusable, fused_log_prob
 from sbi_manifold.manifolds import Euclidean, Manifold, Product, Sphere
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = ["ProductDistribution", "manifold_of"]
 
@@ -85,7 +86,7 @@ class ProductDistribution(Distribution):
                     f"give them batch_shape (1,) as sbi's BoxUniform does)"
                 )
         try:
-            batch_shape = torch.broadcast_shapes(*(d.batch_shape for d in distributions))
+            batch_shape = broadcast_shapes(*(d.batch_shape for d in distributions))
         except RuntimeError as err:
             shapes = [tuple(d.batch_shape) for d in distributions]
             raise ValueError(

@@ -154,7 +154,7 @@ class UniformBox(Distribution):
             if t.dim() < 1:
                 raise ValueError(f"{name} must have shape (..., n), got a scalar")
         try:
-            shape = torch.broadcast_shapes(low_t.shape, high_t.shape)
+            shape = broadcast_shapes(low_t.shape, high_t.shape)
         except RuntimeError as err:
             raise ValueError(
                 f"low {tuple(low_t.shape)} and high {tuple(high_t.shape)} do not broadcast"

@@ -37,6 +37,7 @@ import torch
 from torch import Tensor, nn
 
 from sbi_manifold.estimator import RatioEstimator
+from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = ["EnsembleRatioEstimator"]
 
@@ -100,7 +101,7 @@ class EnsembleRatioEstimator(RatioEstimator):
     def embed(self, x: Tensor, context: Tensor | None = None) -> Tensor:
         """Concatenated member embeddings, shape ``(*B, sum_i E_i)``."""
         embs = [est.embed(x, context) for est in self.estimators]
-        batch = torch.broadcast_shapes(*(e.shape[:-1] for e in embs))
+        batch = broadcast_shapes(*(e.shape[:-1] for e in embs))
         return torch.cat([e.expand(*batch, e.shape[-1]) for e in embs], dim=-1)
 
     def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:

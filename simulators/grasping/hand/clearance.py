@@ -165,7 +165,10 @@ def clear_of_points(
     """Whether no point lies in the open hand swept from the pre-grasp pose to h, (N,) bool.
 
     The points are taken into E, p_E = R^T (p - x), and looked up in the occupancy grid of the
-    swept hand (:func:`swept_hand`, cells of 2.5 mm), which is conservative by ``margin``.
+    swept hand (:func:`swept_hand`, cells of 2.5 mm), which is conservative by ``margin``. The
+    grid is read with a free border of one cell: a cell index k = floor((p_E - o) / cell) is
+    clamped to [-1, n] and shifted by one, so that every point outside the grid reads the
+    border, and the flat index is one small matrix product (exact in float32 below 2^24 cells).
 
     Args:
         h: grasps (N, 7).
@@ -175,27 +178,36 @@ def clear_of_points(
         margin: every box is inflated by this much (m).
         chunk: grasps processed at once.
     """
-    h = h.to(torch.float32)
+    h = h.detach().to(torch.float32)  # (a yes or no: no gradient)
     points = torch.as_tensor(points, dtype=torch.float32)
     if len(points) == 0 or len(h) == 0:
         return torch.ones(len(h), dtype=torch.bool)
     grid = swept_hand(boxes, float(distance), float(margin))
-    occ = grid.occupied
-    shape = torch.tensor(occ.shape)
+    flat, strides, last = _bordered(boxes, float(distance), float(margin))
     origin = torch.as_tensor(grid.origin, dtype=torch.float32)
-    flat = occ.reshape(-1)
-    strides = torch.tensor([occ.shape[1] * occ.shape[2], occ.shape[2], 1])
     out = torch.empty(len(h), dtype=torch.bool)
     for start in range(0, len(h), chunk):
         hc = h[start : start + chunk]
         rot = quaternion_to_matrix(hc[:, 3:])  # (n, 3, 3)
         local = torch.bmm(points[None].expand(len(hc), -1, -1) - hc[:, None, :3], rot)
-        idx = torch.floor((local - origin) / grid.cell).long()  # (n, P, 3)
-        inside = ((idx >= 0) & (idx < shape)).all(dim=-1)
-        cells = (idx.clamp(min=0) * strides).sum(dim=-1).clamp(max=flat.numel() - 1)
-        hit = flat[cells] & inside
+        k = torch.floor_((local - origin) / grid.cell).clamp_(min=-1.0)  # (n, P, 3)
+        k = torch.minimum(k, last, out=k).add_(1.0)
+        hit = flat[(k @ strides).long()]  # (n, P)
         out[start : start + len(hc)] = ~hit.any(dim=1)
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _bordered(boxes: HandBoxes, distance: float, margin: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The swept hand's occupancy with a free border of one cell, flattened; the float32
+    strides of its flat index; the grid's shape (n_x, n_y, n_z) as float32."""
+    grid = swept_hand(boxes, distance, margin)
+    padded = torch.nn.functional.pad(grid.occupied, (1, 1, 1, 1, 1, 1))
+    if padded.numel() >= 2**24:
+        raise ValueError(f"a swept-hand grid of {padded.numel()} cells is too fine to index")
+    n = padded.shape
+    strides = torch.tensor([n[1] * n[2], n[2], 1], dtype=torch.float32)
+    return padded.reshape(-1), strides, torch.tensor(grid.occupied.shape, dtype=torch.float32)
 
 
 def is_clear(

@@ -49,26 +49,26 @@ from __future__ import annotations
 
 import itertools
 from collections import OrderedDict
-from dataclasses import asdict, dataclass, field
 
 import torch
 from torch import Tensor, nn
 
-from sbi_manifold.inference import (
-    RatioEstimator,
-)
+from sbi_manifold.inference import RatioEstimator
 from sbi_manifold.nn import quaternion_outer_features
+from sbi_manifold.utils.shapes import broadcast_shapes
 from simulators.grasping.context import context_dim, grasp_manifold, unpack_context
-from simulators.grasping.hand.hands import DEFAULT_HAND, get_hand
-from simulators.grasping.hand.robotiq import Robotiq3F
+from simulators.grasping.hand.hands import get_hand
+from simulators.grasping.model.encoder import VoxelEncoder
 from simulators.grasping.model.hand_view import (
     lattice_map,
     lattice_points,
     lattice_unit,
     read_unit,
 )
+from simulators.grasping.model.network_config import GraspNetworkConfig
+from simulators.grasping.model.scene_memo import SceneFeatureMemo
 from simulators.grasping.perception.tsdf import WORKSPACE_ORIGIN
-from simulators.grasping.prior.paper import PriorConfig, position_box
+from simulators.grasping.prior.paper import position_box
 
 __all__ = [
     "GraspNetworkConfig",
@@ -79,97 +79,6 @@ __all__ = [
 #: Batches of scene volumes a network holds for the hand view of its embeddings.
 VOLUMES_HELD = 16
 _TOKENS = itertools.count(1)
-
-
-@dataclass(frozen=True)
-class GraspNetworkConfig:
-    """Architecture of :class:`GraspRatioNetwork`.
-
-    Args:
-        resolution: N of the TSDF (40).
-        channels, kernels: the four Conv3d layers (stride 2 each).
-        embedding_features: size of the voxel embedding e(V).
-        hidden_features, num_hidden: the head's fully connected layers (2 x 256).
-        quaternion_features: ``"outer"`` (10 sign-invariant numbers) or ``"raw"`` (q itself).
-        hand_view: points per axis of the lattice in the grasp frame at which the head also
-            reads the TSDF (:mod:`simulators.grasping.model.hand_view`; its extent is that of
-            the hand's ``Hand.lattice``), or None for no hand view (a model saved without the
-            field).
-        outcome_input: whether S is also an input of the head's first layer (the module
-            docstring); True for a model saved without the field.
-        workspace_size: side l of the TSDF cube (m), to scale positions.
-        prior: the prior whose position box rescales h.
-        hand: the name of the hand the network scores grasps of (its lattice, its prior;
-            ``hand.hands``); "robotiq_3f" for a model saved without the field.
-    """
-
-    resolution: int = 40
-    channels: tuple[int, ...] = (16, 32, 64, 64)
-    kernels: tuple[int, ...] = (5, 3, 3, 3)
-    embedding_features: int = 128
-    hidden_features: int = 256
-    num_hidden: int = 2
-    quaternion_features: str = "outer"
-    hand_view: tuple[int, int, int] | None = Robotiq3F.lattice[0]
-    outcome_input: bool = False
-    workspace_size: float = 0.30
-    prior: PriorConfig = field(default_factory=PriorConfig)
-    hand: str = DEFAULT_HAND
-
-    @classmethod
-    def for_hand(cls, hand: str, **values) -> GraspNetworkConfig:
-        """The architecture for ``hand``: its name and its lattice's points per axis."""
-        values.setdefault("hand_view", get_hand(hand).lattice[0])
-        return cls(hand=hand, **values)
-
-    def __post_init__(self) -> None:
-        get_hand(self.hand)  # an unknown hand is an error here, not at the first hand view
-        if self.quaternion_features not in ("outer", "raw"):
-            raise ValueError(
-                f"quaternion_features must be 'outer' or 'raw', got {self.quaternion_features!r}"
-            )
-        if len(self.channels) != len(self.kernels) or not self.channels:
-            raise ValueError("channels and kernels must be non-empty and of equal length")
-
-    def to_dict(self) -> dict:
-        """Plain-type dictionary (JSON)."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict) -> GraspNetworkConfig:
-        """Inverse of :meth:`to_dict`."""
-        values = dict(values)
-        values["channels"] = tuple(values["channels"])
-        values["kernels"] = tuple(values["kernels"])
-        values["prior"] = PriorConfig.from_dict(values.get("prior", {}))
-        view = values.get("hand_view")
-        values["hand_view"] = None if view is None else tuple(int(n) for n in view)
-        values["outcome_input"] = bool(values.get("outcome_input", True))
-        return cls(**values)
-
-
-class VoxelEncoder(nn.Module):
-    """VGN-like 3D CNN: (B, N, N, N) grids -> (B, embedding_features).
-
-    Args:
-        config: the architecture (channels, kernels, resolution, embedding size).
-    """
-
-    def __init__(self, config: GraspNetworkConfig) -> None:
-        super().__init__()
-        layers: list[nn.Module] = []
-        size, in_ch = config.resolution, 1
-        for ch, k in zip(config.channels, config.kernels, strict=True):
-            layers += [nn.Conv3d(in_ch, ch, k, stride=2, padding=k // 2), nn.ReLU()]
-            size = (size + 2 * (k // 2) - k) // 2 + 1
-            in_ch = ch
-        self.conv = nn.Sequential(*layers)
-        self.fc = nn.Linear(in_ch * size**3, config.embedding_features)
-
-    def forward(self, grid: Tensor) -> Tensor:
-        """grid (B, N, N, N) -> (B, E)."""
-        out = self.conv(grid.unsqueeze(1))
-        return torch.relu(self.fc(out.flatten(1)))
 
 
 class GraspRatioNetwork(RatioEstimator):
@@ -216,6 +125,7 @@ class GraspRatioNetwork(RatioEstimator):
             "grasp_map", lattice_map(lattice, config.workspace_size), persistent=False
         )
         self._volumes: OrderedDict[int, Tensor] = OrderedDict()
+        self._memo = SceneFeatureMemo()
         layers: list[nn.Module] = []
         for _ in range(config.num_hidden):
             layers += [nn.Linear(head_in, config.hidden_features), nn.SiLU()]
@@ -231,7 +141,17 @@ class GraspRatioNetwork(RatioEstimator):
         return w[:, :e], w_outcome, w[:, e + o : e + o + 6], w[:, e + o + 6 :], self.head[0].bias
 
     def _scene_features(self, context: Tensor) -> Tensor:
-        """(U, C) -> (U, H + 6): ``[W_V f_V + b, m, s]``."""
+        """(U, C) -> (U, H + 6 (+ 2)): ``[W_V f_V + b, m, s]`` (and the hand view's volume
+        token and rows), remembered for the last contexts embedded without gradients
+        (:class:`SceneFeatureMemo`), whose volumes are then held again."""
+        features = self._memo.recall(context, self)
+        if features is None:
+            return self._memo.keep(context, self, self._new_scene_features(context))
+        if self.config.hand_view:
+            self._hold(int(features[0, -2]), unpack_context(context, self.config.resolution)[0])
+        return features
+
+    def _new_scene_features(self, context: Tensor) -> Tensor:
         grid, pose, low, high = unpack_context(context, self.config.resolution)
         half_side = self.config.workspace_size / 2
         centre, half = position_box(low, high, self.config.prior)
@@ -244,20 +164,22 @@ class GraspRatioNetwork(RatioEstimator):
         box = torch.cat([centre / half_side, half / half_side], dim=-1)
         parts = [scene @ w_scene.T + box @ w_box.T + bias, centre, half]
         if self.config.hand_view:
-            token = self._remember(grid)
+            token = next(_TOKENS) % 2**23  # exact in float32
+            self._hold(token, grid)
             rows = torch.arange(len(grid), dtype=centre.dtype, device=centre.device)
             parts += [torch.full_like(rows, token)[:, None], rows[:, None]]
         return torch.cat(parts, dim=-1)
 
-    def _remember(self, grids: Tensor) -> int:
+    def _hold(self, token: int, grids: Tensor) -> None:
         """Hold the volumes an embedding refers to (its token and row columns) for the hand
         view, as ``grids - 1`` (what the reads use); the last ``VOLUMES_HELD`` batches of
         volumes are kept."""
-        token = next(_TOKENS) % 2**23  # exact in float32
-        self._volumes[token] = grids.detach() - 1.0
+        if token in self._volumes:
+            self._volumes.move_to_end(token)
+        else:
+            self._volumes[token] = grids.detach() - 1.0
         while len(self._volumes) > VOLUMES_HELD:
             self._volumes.popitem(last=False)
-        return token
 
     def _view_features(self, theta: Tensor, ids: Tensor, batch: torch.Size) -> Tensor:
         """Hand view of ``theta`` on the volumes named by ``ids`` (*S', 2): shape (*reduced, Q),
@@ -280,7 +202,7 @@ class GraspRatioNetwork(RatioEstimator):
         for d, size in enumerate(t_shape):
             if size == 1 and rows.shape[d] > 1 and bool((rows == rows.narrow(d, 0, 1)).all()):
                 rows = rows.narrow(d, 0, 1)
-        reduced = torch.broadcast_shapes(t_shape, rows.shape)
+        reduced = broadcast_shapes(t_shape, rows.shape)
         unit = lattice_unit(
             theta.expand(*reduced, 7).reshape(-1, 7), self.grasp_map, self.config.workspace_size,
             WORKSPACE_ORIGIN,
@@ -303,7 +225,7 @@ class GraspRatioNetwork(RatioEstimator):
             )
         flat = context.reshape(-1, context.shape[-1]).float()
         scene = self._scene_features(flat).reshape(*context.shape[:-1], -1)
-        batch = torch.broadcast_shapes(x.shape[:-1], scene.shape[:-1])
+        batch = broadcast_shapes(x.shape[:-1], scene.shape[:-1])
         return self._join(scene.expand(*batch, scene.shape[-1]), x.float().expand(*batch, 1))
 
     def embed_grouped(self, x: Tensor, contexts: Tensor, context_index: Tensor) -> Tensor:
@@ -339,7 +261,7 @@ class GraspRatioNetwork(RatioEstimator):
         if theta.shape[-1:] != (self.theta_dim,):
             raise ValueError(f"theta must have shape (*batch, 7), got {tuple(theta.shape)}")
         try:
-            batch = torch.broadcast_shapes(theta.shape[:-1], embedding.shape[:-1])
+            batch = broadcast_shapes(theta.shape[:-1], embedding.shape[:-1])
         except RuntimeError as err:
             raise ValueError(
                 f"theta batch shape {tuple(theta.shape[:-1])} and embedding batch shape "
@@ -364,7 +286,7 @@ class GraspRatioNetwork(RatioEstimator):
             raise ValueError("views given to a network without a hand view")
         if ids:
             if views is None:
-                view_batch = torch.broadcast_shapes(theta.shape[:-1], pre_scene.shape[:-1])
+                view_batch = broadcast_shapes(theta.shape[:-1], pre_scene.shape[:-1])
                 views = self._view_features(theta, ids[0], view_batch)
             elif views.shape[:-1] != theta.shape[:-1] or views.shape[-1] != len(self.lattice):
                 raise ValueError(

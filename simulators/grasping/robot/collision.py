@@ -106,12 +106,19 @@ class VoxelObstacles:
         rel = (points - self.origin) / self.voxel
         idx = np.clip(np.floor(rel).astype(int), 0, n - 1)
         inside = np.clip(rel, 0.0, n) * self.voxel + self.origin
-        outside = np.linalg.norm(points - inside, axis=1)
+        outside = _norm3(points - inside)
         d = self.distance[idx[:, 0], idx[:, 1], idx[:, 2]] - np.sqrt(3.0) * self.voxel
         d = np.maximum(d, 0.0)
         lo, hi = self.box
-        to_box = np.linalg.norm(np.maximum(0.0, np.maximum(lo - points, points - hi)), axis=1)
+        to_box = _norm3(np.maximum(0.0, np.maximum(lo - points, points - hi)))
         return np.maximum(np.sqrt(outside**2 + d**2), to_box)
+
+
+def _norm3(v: np.ndarray) -> np.ndarray:
+    """|v| over the last axis of v (..., 3), summed as ``np.linalg.norm`` sums (x^2 + y^2) +
+    z^2, without its reduction's cost on short rows."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
 
 
 def _cover_cylinder(radius: float, length: float) -> tuple[np.ndarray, np.ndarray]:
@@ -182,9 +189,12 @@ class SphereModel:
         self.config = arm.config
 
     def centres(self, q) -> np.ndarray:
-        """World sphere centres (..., K, 3) at the joint angles q (..., 6)."""
+        """World sphere centres (..., K, 3) at the joint angles q (..., 6): R_k c_k + t_k, with
+        (R_k, t_k) the frame of sphere k and c_k its centre in that frame."""
         F = link_frames(q, self.config)[..., self.frames, :, :]
-        return np.einsum("...kij,kj->...ki", F[..., :3, :3], self.local) + F[..., :3, 3]
+        R, c = F[..., :3, :3], self.local
+        turned = R[..., 0] * c[:, 0, None] + R[..., 1] * c[:, 1, None] + R[..., 2] * c[:, 2, None]
+        return turned + F[..., :3, 3]
 
 
 class ArmCollisionChecker:
@@ -233,8 +243,7 @@ class ArmCollisionChecker:
         else:
             v = np.full(q.shape[:-1], np.inf)
         a, b = self._self_a, self._self_b
-        gaps = np.linalg.norm(p[..., a, None, :] - p[..., None, b, :], axis=-1)
-        gaps = gaps - r[a, None] - r[None, b]
+        gaps = _norm3(p[..., a, None, :] - p[..., None, b, :]) - r[a, None] - r[None, b]
         return np.stack([table, v, gaps.min(axis=(-2, -1)) - m[2]], axis=-1)
 
     def arm_table_clearance(self, q) -> np.ndarray:

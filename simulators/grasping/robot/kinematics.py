@@ -36,6 +36,9 @@ from simulators.grasping.robot.ur5 import ARM_JOINTS, UR5Config, write_ur5_urdf
 
 __all__ = ["IKConfig", "IKResult", "UR5Arm", "rotation_angle"]
 
+#: The whole turns a joint angle may be shifted by (``UR5Arm.wrap``).
+_TURNS = np.arange(-3, 4)
+
 
 @dataclass(frozen=True)
 class IKConfig:
@@ -185,20 +188,16 @@ class UR5Arm:
         return ext
 
     def wrap(self, q: np.ndarray, reference: np.ndarray | None = None) -> np.ndarray:
-        """q with every joint shifted by whole turns to the value nearest ``reference``
-        (default: home) inside the limits."""
-        q = np.asarray(q, dtype=float).copy()
+        """q with every joint shifted by whole turns (k in -3..3) to the value nearest
+        ``reference`` (default: home) inside the limits (the smallest k on a tie; q itself
+        where no shift is inside), then clipped to the limits."""
+        q = np.asarray(q, dtype=float)
         ref = self.home if reference is None else np.asarray(reference, dtype=float)
-        for i in range(6):
-            best = None
-            for k in (-3, -2, -1, 0, 1, 2, 3):
-                v = q[i] + 2 * np.pi * k
-                if self.lower[i] - 1e-9 <= v <= self.upper[i] + 1e-9 and (
-                    best is None or abs(v - ref[i]) < abs(best - ref[i])
-                ):
-                    best = v
-            q[i] = np.clip(best if best is not None else q[i], self.lower[i], self.upper[i])
-        return q
+        shifted = q[:, None] + 2 * np.pi * _TURNS  # (6, 7)
+        inside = (self.lower[:, None] - 1e-9 <= shifted) & (shifted <= self.upper[:, None] + 1e-9)
+        gap = np.where(inside, np.abs(shifted - ref[:, None]), np.inf)
+        best = shifted[np.arange(len(q)), np.argmin(gap, axis=1)]
+        return np.clip(np.where(inside.any(axis=1), best, q), self.lower, self.upper)
 
     # --------------------------------------------------------------------- IK
     def pose_error(
@@ -206,7 +205,7 @@ class UR5Arm:
     ) -> tuple[float, float]:
         """(position error (m), angle error (rad)) of the TCP (or ``link``) at q against
         (position, R)."""
-        self.set_joints(q)
+        self.set_joints(q, open_hand=False)  # (the hand is not on the TCP's chain)
         T = self.link_pose(self.tcp_link if link is None else link)
         return float(np.linalg.norm(T[:3, 3] - position)), rotation_angle(T[:3, :3], R)
 
@@ -216,7 +215,7 @@ class UR5Arm:
         cfg = self.ik_config
         q = start
         for _ in range(cfg.rounds):
-            self.set_joints(q)
+            self.set_joints(q, open_hand=False)  # (DLS leaves the hand's joints as they are)
             full = pb.calculateInverseKinematics(
                 self.body,
                 self.tcp_link if link is None else link,
