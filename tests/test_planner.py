@@ -232,4 +232,3 @@ def test_the_stopped_ascent_is_a_prefix_of_the_full_one(planner, scene):
     assert PAPER_PROTOCOL.stop is None and PlanConfig().stop.tolerance == 1e-4
     with pytest.raises(ValueError, match="stop_tolerance"):
         PlanConfig(stop_tolerance=-1.0)
-
