@@ -12,6 +12,7 @@ import torch
 from simulators.grasping import GraspSimulator
 from simulators.grasping.context import context_dim
 from simulators.grasping.data import shards as data_module
+from simulators.grasping.data.costs import read_costs
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.executors import open_objects
 from simulators.grasping.data.generate import GenerationError, generate_dataset
@@ -55,6 +56,7 @@ def test_summary_and_files(full):
     assert set(summary["reasons"]) == set(REASONS)
     assert sorted(p.name for p in root.iterdir()) == [
         "DATASET.md",  # the dataset card
+        "costs",  # what each shard cost, a file per run
         "dataset.json",
         "shard-00000.npz",
         "shard-00001.npz",
@@ -71,6 +73,36 @@ def test_summary_and_files(full):
     for k in range(3):  # labels without V: a few KB a scene
         scenes = len(data_module.read_shard(root / f"shard-{k:05d}.npz")["seeds"])
         assert (root / f"shard-{k:05d}.npz").stat().st_size <= 1500 + 2500 * scenes
+
+
+def test_every_written_shard_records_its_cost(full, tmp_path):
+    """One record per shard in the run's own file (CPU and wall seconds, seeds and kept
+    scenes, workers, trial, machine), summed into scene seeds per CPU-hour on the card; a
+    truncated last line (a run killed while writing) is dropped, a broken line elsewhere is an
+    error naming its file and line."""
+    root, summary = full
+    records, truncated = read_costs(root)
+    assert truncated == 0 and len(list((root / "costs").glob("*.jsonl"))) == 1
+    assert sorted(r["shard"] for r in records) == [0, 1, 2]
+    for r in records:
+        assert r["seeds"] == 1 and r["scenes"] == len(
+            data_module.read_shard(root / f"shard-{r['shard']:05d}.npz", keys=("seeds",))["seeds"]
+        )
+        assert 0 < r["cpu_seconds"] and 0 < r["wall_seconds"]
+        assert r["workers"] == 1 and r["trial"] == CONFIG.trial_version and r["machine"]
+    cost = summary["cost"]
+    hours = sum(r["cpu_seconds"] for r in records) / 3600
+    assert cost["shards"] == 3 and cost["seeds_per_cpu_hour"] == pytest.approx(3 / hours, 0.01)
+    assert "scene seeds per CPU-hour" in (root / "DATASET.md").read_text()
+    copy = tmp_path / "copy"
+    shutil.copytree(root / "costs", copy / "costs")
+    log = next((copy / "costs").glob("*.jsonl"))
+    log.write_text(log.read_text() + '{"shard": 3, "see')  # killed mid-line
+    assert read_costs(copy) == (records, 1)
+    lines = log.read_text().split("\n")
+    log.write_text("\n".join([lines[0], "{broken", *lines[1:]]))
+    with pytest.raises(ValueError, match=r"line 2: not a shard's cost record"):
+        read_costs(copy)
 
 
 def test_interrupted_then_resumed_equals_one_run(tmp_path, full, sim):
@@ -568,3 +600,4 @@ def test_the_committed_datasets_are_whole_and_of_one_trial():
             assert labels["grasps"].shape[1:] == (config.grasps_per_scene, 7), path
             assert all(len(d) == 64 for d in labels["digests"]), path
             assert set(labels["seeds"] // 1_000_000) <= {config.seed}, path
+        read_costs(folder)  # the cost records, where it has any, parse

@@ -11,7 +11,7 @@ from simulators.grasping.data.shards import write_bytes_atomic
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED, hand_of_version
 
-__all__ = ["dataset_card", "write_dataset_card"]
+__all__ = ["dataset_card", "describe_cost", "write_dataset_card"]
 
 
 def generate_command(root: str | os.PathLike, config: dict) -> str:
@@ -33,6 +33,20 @@ def generate_command(root: str | os.PathLike, config: dict) -> str:
     if hand not in (None, DEFAULT_HAND):
         parts.append(f"--hand {hand}")  # the trial's hand labels the shards that extend it
     return " ".join(parts)
+
+
+def describe_cost(cost: dict | None) -> str:
+    """The card's line on what the recorded shards cost (``costs.summarize_costs``)."""
+    if not cost or not cost.get("shards"):
+        return "not recorded (the shards predate the cost records of `costs/`)"
+    machines = "; ".join(
+        f"{name}: {m['seeds_per_cpu_hour']} over {m['shards']} shards"
+        for name, m in cost["machines"].items()
+    )
+    return (
+        f"{cost['seeds_per_cpu_hour']} scene seeds per CPU-hour over the {cost['shards']} shards "
+        f"with a record in `costs/` ({cost['cpu_hours']:.1f} CPU-hours; by machine: {machines})"
+    )
 
 
 def dataset_card(root: str | os.PathLike, summary: dict) -> str:
@@ -57,6 +71,7 @@ def dataset_card(root: str | os.PathLike, summary: dict) -> str:
         f"- success rate: {summary['success_rate']:.2%}",
         f"- labelled by code: {describe_codes(summary.get('codes', {}))} "
         "(`provenance.code_version`: the commit of the labelling code)",
+        f"- cost: {describe_cost(summary.get('cost'))}",
         f"- config: {config}",
         f"- started on: {', '.join(f'{k} {v}' for k, v in env.items())}",
         "",

@@ -31,11 +31,13 @@ error stops the run with a :class:`GenerationError` naming the scene, its seed a
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterable, Iterator
 
 import numpy as np
 import torch
 
+from simulators.grasping.data.costs import ShardCost
 from simulators.grasping.data.provenance import code_version
 from simulators.grasping.data.shards import DatasetConfig, encode_shard, scene_seed
 from simulators.grasping.data.volumes import encode_volumes
@@ -51,6 +53,7 @@ __all__ = [
     "GenerationError",
     "simulate_scene",
     "simulate_shard",
+    "timed_shard",
     "check_executor",
     "run_shards",
     "open_objects",
@@ -189,6 +192,19 @@ def simulate_shard(
     return labels, volumes
 
 
+def timed_shard(
+    config: DatasetConfig, shard: int, simulator: GraspSimulator | None = None
+) -> tuple[tuple[bytes, bytes], ShardCost]:
+    """:func:`simulate_shard` and what it cost the process that ran it (CPU and wall s)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    data = simulate_shard(config, shard, simulator)
+    return data, ShardCost(time.process_time() - cpu, time.perf_counter() - wall)
+
+
+#: What the executors yield: (shard, (label bytes, volume bytes), its cost).
+Finished = tuple[int, tuple[bytes, bytes], ShardCost]
+
+
 def available_cores() -> int:
     """Cores this process may run on (its CPU affinity where the system has one)."""
     if hasattr(os, "sched_getaffinity"):
@@ -204,17 +220,17 @@ def init_worker() -> None:
     code_version()
 
 
-def _in_process(config, shards, simulator) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
+def _in_process(config, shards, simulator) -> Iterator[Finished]:
     for k in shards:
-        yield k, simulate_shard(config, k, simulator)
+        yield k, *timed_shard(config, k, simulator)
 
 
-def _shard_task(task: tuple[DatasetConfig, int]) -> tuple[int, tuple[bytes, bytes]]:
+def _shard_task(task: tuple[DatasetConfig, int]) -> Finished:
     config, shard = task
-    return shard, simulate_shard(config, shard)
+    return shard, *timed_shard(config, shard)
 
 
-def _process_pool(config, shards, workers) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
+def _process_pool(config, shards, workers) -> Iterator[Finished]:
     import multiprocessing as mp
 
     pool = mp.get_context("spawn").Pool(workers, initializer=init_worker)
@@ -230,7 +246,7 @@ def _process_pool(config, shards, workers) -> Iterator[tuple[int, tuple[bytes, b
         pool.join()
 
 
-def _ray(config, shards, workers, address) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
+def _ray(config, shards, workers, address) -> Iterator[Finished]:
     import ray
 
     own = not ray.is_initialized()
@@ -241,13 +257,13 @@ def _ray(config, shards, workers, address) -> Iterator[tuple[int, tuple[bytes, b
             ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
     try:
         # a shard is a pure function of its index: rerunning one lost with its node is safe
-        task = ray.remote(num_cpus=1, max_retries=3)(simulate_shard)
+        task = ray.remote(num_cpus=1, max_retries=3)(timed_shard)
         refs = {task.remote(config, k): k for k in shards}
         try:
             while refs:
                 done, _ = ray.wait(list(refs), num_returns=1)
                 k = refs.pop(done[0])
-                yield k, ray.get(done[0])
+                yield k, *ray.get(done[0])
         finally:
             for ref in refs:
                 ray.cancel(ref, force=True)
@@ -290,9 +306,9 @@ def run_shards(
     workers: int | None = None,
     address: str | None = None,
     simulator: GraspSimulator | None = None,
-) -> Iterator[tuple[int, tuple[bytes, bytes]]]:
-    """Simulate ``shards`` of ``config``: an iterator of ``(shard, (labels, volumes))`` in the
-    order they finish (closing it early stops the workers).
+) -> Iterator[Finished]:
+    """Simulate ``shards`` of ``config``: an iterator of ``(shard, (labels, volumes), cost)`` in
+    the order they finish (closing it early stops the workers; ``cost``: :func:`timed_shard`).
 
     Args:
         config: the dataset's config.

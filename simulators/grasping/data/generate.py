@@ -32,8 +32,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 from simulators.grasping.data.card import write_dataset_card
+from simulators.grasping.data.costs import CostLog, summarize_costs
 from simulators.grasping.data.executors import (
     GenerationError,
+    available_cores,
     check_executor,
     open_objects,
     run_shards,
@@ -45,6 +47,7 @@ from simulators.grasping.data.shards import (
     dataset_header,
     read_config,
     read_json,
+    read_shard,
     read_shard_with_stamps,
     shard_path,
     write_bytes_atomic,
@@ -129,14 +132,19 @@ def generate_dataset(
         )
         try:
             results = run_shards(config, todo, executor, workers, address, simulator)
+            run_workers = 1 if simulator is not None else int(workers or available_cores())
+            costs = CostLog(root, min(run_workers, max(len(todo), 1)), config.trial_version)
             try:
-                for shard, (labels, volumes) in results:
+                for shard, (labels, volumes), cost in results:
                     # the volumes first: a label shard on disk is a finished shard
                     volume_file = volume_path(root, shard)
                     volume_file.parent.mkdir(exist_ok=True)
                     write_bytes_atomic(volume_file, volumes)
                     write_bytes_atomic(shard_path(root, shard), labels)
-                    bar.update(len(config.shard_scenes(shard)))
+                    seeds = len(config.shard_scenes(shard))
+                    kept = len(read_shard(shard_path(root, shard), keys=("seeds",))["seeds"])
+                    costs.record(shard, seeds, kept, cost)
+                    bar.update(seeds)
             finally:
                 results.close()  # stops the workers if a shard failed
         finally:
@@ -221,6 +229,7 @@ def summarize_dataset(root: str | os.PathLike, require_scenes: bool = False) -> 
         "success_rate": counts["success"] / grasps if grasps else 0.0,
         "reasons": {r: counts[r] for r in REASONS},
         "codes": dict(sorted(codes.items())),
+        "cost": summarize_costs(root),
     }
     if summary["complete"] and scenes == 0:
         summary["complete"] = False
