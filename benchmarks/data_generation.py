@@ -15,6 +15,13 @@ Ray's start) is inside the wall time, as a user sees it. Writes
 ``benchmarks/results/data_generation.json`` and ``.md``.
 
     python benchmarks/data_generation.py --scenes 24 --grasps 64 --workers 2
+
+With ``--records DATASET`` it runs nothing and reports instead the rate a real dataset was
+generated at, from the cost records its generator runs left (``data/costs.py``): scene seeds
+per CPU-hour over every recorded shard, by machine, and the CPU-hours its missing scenes need.
+Writes ``benchmarks/results/data_generation_records.{json,md}``.
+
+    python benchmarks/data_generation.py --records datasets/robotiq_3f-train
 """
 
 # ruff: noqa: E402
@@ -32,7 +39,8 @@ import numpy as np
 import torch
 
 from simulators.grasping import GraspSimulator
-from simulators.grasping.data.generate import generate_dataset
+from simulators.grasping.data.costs import summarize_costs
+from simulators.grasping.data.generate import generate_dataset, summarize_dataset
 from simulators.grasping.data.shards import DatasetConfig, scene_seed, shard_path
 from simulators.grasping.data.volumes import volume_path
 from simulators.grasping.hand.version import trial_version
@@ -98,6 +106,45 @@ def stage_costs(config: DatasetConfig, scenes: int) -> dict:
     return out
 
 
+def report_records(root: Path) -> None:
+    """The generation rate of the dataset ``root`` from its cost records (module docstring)."""
+    cost = summarize_costs(root)
+    if not cost["shards"]:
+        raise SystemExit(f"{root} has no cost records (costs/*.jsonl)")
+    summary = summarize_dataset(root)
+    config = summary["config"]
+    missing = config["num_scenes"] - summary["scenes"] - len(summary["skipped_seeds"])
+    hours = missing / cost["seeds_per_cpu_hour"]
+    RESULTS.mkdir(exist_ok=True)
+    result = {"dataset": str(root), "cost": cost, "scene_seeds_missing": missing,
+              "cpu_hours_missing": hours, "trial": config["trial_version"]}  # fmt: skip
+    (RESULTS / "data_generation_records.json").write_text(json.dumps(result, indent=2))
+    lines = [
+        f"# Data generation, as recorded by the generator of `{root}`",
+        "",
+        f"Trial {config['trial_version']}; {cost['shards']} shards with a cost record "
+        f"({cost['seeds']} scene seeds, {cost['cpu_hours']:.2f} CPU-hours of the processes "
+        "that simulated them).",
+        "",
+        "| machine, workers | shards | scene seeds | CPU-hours | scene seeds per CPU-hour |",
+        "|---|---|---|---|---|",
+    ]
+    for name, m in cost["machines"].items():
+        lines.append(f"| {name} | {m['shards']} | {m['seeds']} | {m['cpu_hours']:.2f} | "
+                     f"{m['seeds_per_cpu_hour']} |")  # fmt: skip
+    lines += [
+        f"| all | {cost['shards']} | {cost['seeds']} | {cost['cpu_hours']:.2f} | "
+        f"**{cost['seeds_per_cpu_hour']}** |",
+        "",
+        f"{summary['scenes']} scenes on disk of {config['num_scenes']}: the {missing} scene "
+        f"seeds left need about {hours:.0f} CPU-hours at this rate.",
+        "",
+        f"Run: `python benchmarks/data_generation.py --records {root}`",
+    ]
+    (RESULTS / "data_generation_records.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenes", type=int, default=24)
@@ -107,7 +154,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--stage-scenes", type=int, default=4)
     parser.add_argument("--executors", default="in-process,local,ray")
+    parser.add_argument("--records", default=None, help="report a dataset's cost records")
     args = parser.parse_args()
+    if args.records:
+        return report_records(Path(args.records))
     torch.set_num_threads(1)
     config = DatasetConfig(
         num_scenes=args.scenes,
