@@ -28,12 +28,14 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
 from sbi_manifold.inference import EnsembleRatioEstimator, NRELoss
 from simulators.grasping.data.dataset import GraspDataset
+from simulators.grasping.data.shards import read_config
 from simulators.grasping.model.batches import SceneTensors, scene_negatives
 from simulators.grasping.model.files import load_model, pretrained_model_path
 from simulators.grasping.model.steps import validation_loss
@@ -102,6 +104,13 @@ def save_results(name: str, payload: dict, lines: list[str]) -> None:
     print("\n".join(lines))
 
 
+def _same_scenes(a: dict, b: dict) -> bool:
+    """Whether two dataset configs make the same scenes in the same order (the same objects and
+    seed; the trial, the grasps per scene and the size may differ)."""
+    keys = ("object_set", "seed", "object_scale", "fit_objects")
+    return all(a.get(k) == b.get(k) for k in keys)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", required=True, help="dataset folder (sbi-grasp generate)")
@@ -113,11 +122,16 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     _, scenes, negatives = heldout_scenes(args.data, args.first, args.scenes, args.seed)
-    rows = []
+    rows, seen = [], []
+    data = asdict(read_config(Path(args.data)))
     for name in args.models:
         folder = pretrained_model_path() if name == "shipped" else Path(name)
         train = json.loads((folder / "train.json").read_text())
         label = f"{name} ({train['data_scenes']} training scenes)"
+        if _same_scenes(train["data"], data) and args.first < train["data_scenes"]:
+            seen.append(
+                name
+            )  # its first scenes are these scenes (its labels may be another trial's)
         rows += model_rows(label, folder, scenes, negatives)
     base = float(scenes.success.mean())
     payload = {"data": args.data, "first": args.first, "scenes": len(scenes), "base_rate": base,
@@ -125,8 +139,13 @@ def main() -> None:
     lines = [
         "# Held-out scores (benchmarks/heldout_scores.py)",
         "",
-        f"Scenes {args.first} to {args.first + len(scenes) - 1} of `{args.data}` (seed order; no "
-        f"model trained on them), {scenes.success.shape[1]} prior grasps each, base success "
+        f"Scenes {args.first} to {args.first + len(scenes) - 1} of `{args.data}` (seed order; "
+        + (
+            f"**trained on by {', '.join(seen)}**: the same scene seeds opened its training data"
+            if seen
+            else "no model trained on them"
+        )
+        + f"), {scenes.success.shape[1]} prior grasps each, base success "
         f"rate {base:.1%}. NRE loss against 4 negatives per grasp (ln 2 = 0.6931 is chance); "
         "AUC of log r(S = 1 | h, V) over the (success, failure) pairs of each scene; top-1: the "
         "realised success of the grasp ranked first of its scene's 64.",
