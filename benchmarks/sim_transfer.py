@@ -1,0 +1,210 @@
+"""Sim-to-sim transfer of planned grasps: do they still succeed when the solver is refined?
+
+A model learns the trial that labelled its data, the quirks of that trial's numerics included.
+What it learned about the physics survives a finer solver; what it learned about the solver
+does not. On the test scenes z_j = scene_seed(1000, j) (the evaluation's), each model's MAP
+grasp (floating hand, the evaluation's plan and seed, ``10 seed``) and one random prior draw
+shared by all models run under two trials of the same hand:
+
+- the hand's **default** trial, which labels the training data;
+- its **reference**: the same trial at 1/960 s and 150 solver iterations, the converged trial
+  of ``trial_convergence.py`` (one more halving of its step changes about 5% of its labels).
+
+Per grasp kind (a model's MAP, the prior draw): the success under each trial with its Wilson
+95% interval, the share of grasps whose label is the same under both, and the paired difference
+default minus reference with McNemar's p. Scenes with no object in V or no feasible grasp are
+skipped (as in the evaluation) and counted.
+
+Each scene's grasps and outcomes are cached in ``runs/sim_transfer/<name>/<seed>.json``: a
+killed run resumes, and a model added later only plans and simulates its own grasps. Writes
+``benchmarks/results/<name>.{json,md}``:
+
+    python benchmarks/sim_transfer.py --models shipped runs/robotiq-1000 --scenes 250
+"""
+
+# ruff: noqa: E402
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from simulators.grasping.context import scene_context
+from simulators.grasping.data.shards import scene_seed, write_json_atomic
+from simulators.grasping.hand.version import trial_version
+from simulators.grasping.model.files import pretrained_model_path
+from simulators.grasping.planning import GraspPlanner
+from simulators.grasping.results import paired_difference, wilson_interval
+from simulators.grasping.simulator import GraspSimulator, SimulatorConfig
+
+RESULTS = Path(__file__).parent / "results"
+CACHE = Path(__file__).parent.parent / "runs" / "sim_transfer"
+#: The reference numerics: (time step s, solver iterations) (``trial_convergence.REFERENCE``).
+REFERENCE = (1 / 960, 150)
+TRIALS = ("default", "reference")
+PRIOR = "prior draw"
+
+
+def model_folders(items: list[str], hand: str) -> dict[str, Path]:
+    """``["shipped", "runs/x"]`` as ``{"shipped": <package folder>, "x": Path("runs/x")}``."""
+    out = {}
+    for item in items:
+        folder = pretrained_model_path(hand) if item == "shipped" else Path(item)
+        name = "shipped" if item == "shipped" else folder.name
+        if name in out:
+            raise SystemExit(f"two models named {name!r}: give folders with different names")
+        out[name] = folder
+    return out
+
+
+def reference_config(sim: GraspSimulator) -> SimulatorConfig:
+    """``sim``'s configuration with its trial at the reference numerics."""
+    trial = dataclasses.replace(
+        sim.config.trial, time_step=REFERENCE[0], solver_iterations=REFERENCE[1]
+    )
+    return dataclasses.replace(sim.config, trial=trial)
+
+
+def scene_record(sims: dict, planners: dict[str, GraspPlanner], seed: int, record: dict) -> dict:
+    """``record`` (the cached one, or ``{}``) completed with the grasps it lacks: per kind
+    (each model's name, :data:`PRIOR`) ``{"h", "default", "reference"}`` (the trials'
+    outcome reasons)."""
+    if record.get("status") == "skipped":
+        return record
+    missing = [k for k in (*planners, PRIOR) if k not in record.get("grasps", {})]
+    if not missing:
+        return record
+    try:
+        scene = sims["default"].sample_scene(seed)
+        context = scene_context(scene)
+        first = next(iter(planners.values()))
+        plans = {
+            k: (first.plan_context(context, "prior", 10 * seed) if k == PRIOR
+                else planners[k].plan_context(context, "map", 10 * seed)).h
+            for k in missing
+        }  # fmt: skip
+    except ValueError as err:  # no object in V, or no feasible grasp in the prior
+        return {"seed": seed, "status": "skipped", "reason": str(err)[:200]}
+    grasps = dict(record.get("grasps", {}))
+    for k, h in plans.items():
+        grasps[k] = {"h": h.tolist()}
+        for trial in TRIALS:
+            grasps[k][trial] = sims[trial].simulate(h, scene).reason
+    return {"seed": seed, "object": scene.latent.object_name, "status": "ok", "grasps": grasps}
+
+
+def summarize(records: list[dict], kinds: list[str]) -> dict:
+    """Per kind: n, success under each trial (rate and Wilson interval), label agreement, and
+    the paired difference default minus reference."""
+    ok = [r for r in records if r["status"] == "ok"]
+    out = {}
+    for kind in kinds:
+        pairs = [
+            {t: {"first": r["grasps"][kind][t] == "success"} for t in TRIALS}
+            for r in ok
+            if kind in r["grasps"]
+        ]
+        n = len(pairs)
+        row = {"n": n}
+        for t in TRIALS:
+            s = sum(p[t]["first"] for p in pairs)
+            row[t] = {"successes": s, "rate": s / n if n else None, "ci": wilson_interval(s, n)}
+        same = sum(p["default"]["first"] == p["reference"]["first"] for p in pairs)
+        row["agreement"] = same / n if n else None
+        row["paired"] = paired_difference(pairs, "default", "reference", key="first")
+        out[kind] = row
+    return out
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def format_table(summary: dict, skipped: int, trials: dict[str, str]) -> list[str]:
+    lines = [
+        f"Trials: default `{trials['default']}`, reference `{trials['reference']}` "
+        f"(1/{round(1 / REFERENCE[0])} s, {REFERENCE[1]} iterations).",
+        "",
+        "| grasp | n | success, default (95% CI) | success, reference (95% CI) | same label |"
+        " default - reference (95% CI) | McNemar p |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for kind, row in summary.items():
+        cells = []
+        for t in TRIALS:
+            lo, hi = row[t]["ci"]
+            cells.append(f"{_pct(row[t]['rate'])} ({100 * lo:.0f}%-{100 * hi:.0f}%)")
+        d = row["paired"]
+        diff = "-" if d["difference"] is None else (
+            f"{100 * d['difference']:+.1f}% ({100 * d['ci'][0]:+.1f}% to {100 * d['ci'][1]:+.1f}%)"
+        )  # fmt: skip
+        p = "-" if d["p_value"] is None else f"{d['p_value']:.2g}"
+        name = kind if kind == PRIOR else f"MAP of {kind}"
+        lines.append(
+            f"| {name} | {row['n']} | {cells[0]} | {cells[1]} | {_pct(row['agreement'])} "
+            f"| {diff} | {p} |"
+        )
+    lines += ["", f"{skipped} scenes skipped (no object in V or no feasible grasp)."]
+    return lines
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--models", nargs="+", default=["shipped"], help="folders, or 'shipped'")
+    p.add_argument("--hand", default="robotiq_3f")
+    p.add_argument("--set", default="test", help="object set")
+    p.add_argument("--scenes", type=int, default=250, help="scene seeds tried")
+    p.add_argument("--name", default="sim_transfer")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    folders = model_folders(args.models, args.hand)
+    planners = {k: GraspPlanner.load(f) for k, f in folders.items()}
+    hands = {k: pl.network_config.hand for k, pl in planners.items()}
+    if set(hands.values()) != {args.hand}:
+        raise SystemExit(f"every model must be of the hand {args.hand!r}, got {hands}")
+    cache = CACHE / args.name
+    cache.mkdir(parents=True, exist_ok=True)
+    default = GraspSimulator(args.set, hand=args.hand)
+    sims = {"default": default, "reference": GraspSimulator(args.set, reference_config(default))}
+    trials = {t: trial_version(sims[t].config.trial, hand=args.hand) for t in TRIALS}
+    meta = cache / "trials.json"
+    if meta.is_file() and json.loads(meta.read_text()) != {"set": args.set, **trials}:
+        raise SystemExit(f"{str(cache)!r} holds records of other trials or objects: use --name")
+    write_json_atomic(meta, {"set": args.set, **trials})
+    records = []
+    for j in tqdm(range(args.scenes), desc="transfer", unit="scene"):
+        seed = scene_seed(1000, j)
+        path = cache / f"{seed}.json"
+        old = json.loads(path.read_text()) if path.is_file() else {}
+        record = scene_record(sims, planners, seed, old)
+        if record != old:
+            write_json_atomic(path, record)
+        records.append(record)
+    kinds = [*planners, PRIOR]
+    summary = summarize(records, kinds)
+    skipped = sum(r["status"] == "skipped" for r in records)
+    payload = {
+        "set": args.set,
+        "scenes": args.scenes,
+        "skipped": skipped,
+        "models": {k: str(f) for k, f in folders.items()},
+        "trials": trials,
+        "reference": REFERENCE,
+        "summary": summary,
+    }
+    lines = [f"# Sim-to-sim transfer: {args.set}, {args.scenes} scene seeds", ""]
+    lines += format_table(summary, skipped, trials)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
+    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
