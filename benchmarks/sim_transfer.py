@@ -12,8 +12,9 @@ shared by all models run under two trials of the same hand:
 
 Per grasp kind (a model's MAP, the prior draw): the success under each trial with its Wilson
 95% interval, the share of grasps whose label is the same under both, and the paired difference
-default minus reference with McNemar's p. Scenes with no object in V or no feasible grasp are
-skipped (as in the evaluation) and counted.
+default minus reference with McNemar's p. With several models, each pair of them is compared
+on the same scenes under each trial (the paired difference of their MAP grasps' success).
+Scenes with no object in V or no feasible grasp are skipped (as in the evaluation) and counted.
 
 Each scene's grasps and outcomes are cached in ``runs/sim_transfer/<name>/<seed>.json``: a
 killed run resumes, and a model added later only plans and simulates its own grasps. Writes
@@ -122,11 +123,39 @@ def summarize(records: list[dict], kinds: list[str]) -> dict:
     return out
 
 
+def compare_models(records: list[dict], models: list[str]) -> list[dict]:
+    """Each pair (a, b) of ``models``, under each trial: the paired difference of success of
+    a's MAP grasp minus b's on the scenes where both planned."""
+    ok = [r for r in records if r["status"] == "ok"]
+    out = []
+    for i, a in enumerate(models):
+        for b in models[i + 1 :]:
+            row = {"a": a, "b": b}
+            for t in TRIALS:
+                pairs = [
+                    {m: {"first": r["grasps"][m][t] == "success"} for m in (a, b)}
+                    for r in ok
+                    if a in r["grasps"] and b in r["grasps"]
+                ]
+                row[t] = paired_difference(pairs, a, b, key="first")
+            out.append(row)
+    return out
+
+
+def _difference(d: dict) -> str:
+    if d["difference"] is None:
+        return "-"
+    lo, hi = d["ci"]
+    return f"{100 * d['difference']:+.1f}% ({100 * lo:+.1f}% to {100 * hi:+.1f}%)"
+
+
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f}%"
 
 
-def format_table(summary: dict, skipped: int, trials: dict[str, str]) -> list[str]:
+def format_table(
+    summary: dict, comparisons: list[dict], skipped: int, trials: dict[str, str]
+) -> list[str]:
     lines = [
         f"Trials: default `{trials['default']}`, reference `{trials['reference']}` "
         f"(1/{round(1 / REFERENCE[0])} s, {REFERENCE[1]} iterations).",
@@ -141,9 +170,7 @@ def format_table(summary: dict, skipped: int, trials: dict[str, str]) -> list[st
             lo, hi = row[t]["ci"]
             cells.append(f"{_pct(row[t]['rate'])} ({100 * lo:.0f}%-{100 * hi:.0f}%)")
         d = row["paired"]
-        diff = "-" if d["difference"] is None else (
-            f"{100 * d['difference']:+.1f}% ({100 * d['ci'][0]:+.1f}% to {100 * d['ci'][1]:+.1f}%)"
-        )  # fmt: skip
+        diff = _difference(d)
         p = "-" if d["p_value"] is None else f"{d['p_value']:.2g}"
         name = kind if kind == PRIOR else f"MAP of {kind}"
         lines.append(
@@ -151,6 +178,23 @@ def format_table(summary: dict, skipped: int, trials: dict[str, str]) -> list[st
             f"| {diff} | {p} |"
         )
     lines += ["", f"{skipped} scenes skipped (no object in V or no feasible grasp)."]
+    if comparisons:
+        lines += [
+            "",
+            "Models paired on the same scenes (first try): A wins where only A's MAP grasp "
+            "succeeds.",
+            "",
+            "| A - B | trial | n | A wins / B wins | difference (95% CI) | McNemar p |",
+            "|---|---|---|---|---|---|",
+        ]
+        for row in comparisons:
+            for t in TRIALS:
+                d = row[t]
+                p = "-" if d["p_value"] is None else f"{d['p_value']:.2g}"
+                lines.append(
+                    f"| {row['a']} - {row['b']} | {t} | {d['n']} | {d['wins']} / {d['losses']} "
+                    f"| {_difference(d)} | {p} |"
+                )
     return lines
 
 
@@ -188,6 +232,7 @@ def main() -> None:
         records.append(record)
     kinds = [*planners, PRIOR]
     summary = summarize(records, kinds)
+    comparisons = compare_models(records, list(planners))
     skipped = sum(r["status"] == "skipped" for r in records)
     payload = {
         "set": args.set,
@@ -197,9 +242,10 @@ def main() -> None:
         "trials": trials,
         "reference": REFERENCE,
         "summary": summary,
+        "comparisons": comparisons,
     }
     lines = [f"# Sim-to-sim transfer: {args.set}, {args.scenes} scene seeds", ""]
-    lines += format_table(summary, skipped, trials)
+    lines += format_table(summary, comparisons, skipped, trials)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
     (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
