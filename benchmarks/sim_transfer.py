@@ -33,12 +33,14 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
 from simulators.grasping.context import scene_context
 from simulators.grasping.data.shards import scene_seed, write_json_atomic
 from simulators.grasping.hand.version import trial_version
+from simulators.grasping.model.calibration import largest_gap, reliability_table
 from simulators.grasping.model.files import pretrained_model_path
 from simulators.grasping.planning import GraspPlanner
 from simulators.grasping.results import paired_difference, wilson_interval
@@ -73,13 +75,17 @@ def reference_config(sim: GraspSimulator) -> SimulatorConfig:
 
 
 def scene_record(sims: dict, planners: dict[str, GraspPlanner], seed: int, record: dict) -> dict:
-    """``record`` (the cached one, or ``{}``) completed with the grasps it lacks: per kind
-    (each model's name, :data:`PRIOR`) ``{"h", "default", "reference"}`` (the trials'
-    outcome reasons)."""
+    """``record`` (the cached one, or ``{}``) completed with what it lacks: per kind (each
+    model's name, :data:`PRIOR`) ``{"h", "default", "reference"}`` (the trials' outcome
+    reasons), and for a model's grasp ``"p_success"``, the success its model predicts for it
+    (``GraspPlanner.success_probability(planned=True)``: through the model's calibration map
+    where it has one)."""
     if record.get("status") == "skipped":
         return record
-    missing = [k for k in (*planners, PRIOR) if k not in record.get("grasps", {})]
-    if not missing:
+    grasps = {k: dict(g) for k, g in record.get("grasps", {}).items()}
+    missing = [k for k in (*planners, PRIOR) if k not in grasps]
+    unpredicted = [k for k in planners if "p_success" not in grasps.get(k, {})]
+    if not missing and not unpredicted:
         return record
     try:
         scene = sims["default"].sample_scene(seed)
@@ -92,11 +98,13 @@ def scene_record(sims: dict, planners: dict[str, GraspPlanner], seed: int, recor
         }  # fmt: skip
     except ValueError as err:  # no object in V, or no feasible grasp in the prior
         return {"seed": seed, "status": "skipped", "reason": str(err)[:200]}
-    grasps = dict(record.get("grasps", {}))
     for k, h in plans.items():
         grasps[k] = {"h": h.tolist()}
         for trial in TRIALS:
             grasps[k][trial] = sims[trial].simulate(h, scene).reason
+    for k in unpredicted:
+        h = np.asarray(grasps[k]["h"])
+        grasps[k]["p_success"] = float(planners[k].success_probability(h, context, planned=True))
     return {"seed": seed, "object": scene.latent.object_name, "status": "ok", "grasps": grasps}
 
 
@@ -119,6 +127,13 @@ def summarize(records: list[dict], kinds: list[str]) -> dict:
         same = sum(p["default"]["first"] == p["reference"]["first"] for p in pairs)
         row["agreement"] = same / n if n else None
         row["paired"] = paired_difference(pairs, "default", "reference", key="first")
+        predicted = [r["grasps"][kind].get("p_success") for r in ok if kind in r["grasps"]]
+        if predicted and None not in predicted:
+            row["predicted"] = float(np.mean(predicted))
+            for t in TRIALS:
+                table = reliability_table(predicted, [p[t]["first"] for p in pairs])
+                row[t]["reliability"] = table
+                row[t]["largest_gap"] = largest_gap(table)
         out[kind] = row
     return out
 
@@ -154,7 +169,11 @@ def _pct(x: float | None) -> str:
 
 
 def format_table(
-    summary: dict, comparisons: list[dict], skipped: int, trials: dict[str, str]
+    summary: dict,
+    comparisons: list[dict],
+    skipped: int,
+    trials: dict[str, str],
+    calibrated: dict[str, bool],
 ) -> list[str]:
     lines = [
         f"Trials: default `{trials['default']}`, reference `{trials['reference']}` "
@@ -195,6 +214,26 @@ def format_table(
                     f"| {row['a']} - {row['b']} | {t} | {d['n']} | {d['wins']} / {d['losses']} "
                     f"| {_difference(d)} | {p} |"
                 )
+    predicted = {k: row for k, row in summary.items() if "predicted" in row}
+    if predicted:
+        lines += [
+            "",
+            "The success each model predicts for its MAP grasps (`success_probability(planned="
+            "True)`: through its calibration map where it has one), against the realised "
+            "success; the largest gap is over the bins of width 0.1 with at least 30 grasps.",
+            "",
+            "| model | calibration map | predicted (mean) | realised, default | largest gap, "
+            "default | largest gap, reference |",
+            "|---|---|---|---|---|---|",
+        ]
+        for kind, row in predicted.items():
+            gaps = [row[t]["largest_gap"] for t in TRIALS]
+            gaps = ["-" if g is None else f"{g:.3f}" for g in gaps]
+            lines.append(
+                f"| {kind} | {'yes' if calibrated[kind] else 'no (raw sigmoid)'} "
+                f"| {_pct(row['predicted'])} | {_pct(row['default']['rate'])} "
+                f"| {gaps[0]} | {gaps[1]} |"
+            )
     return lines
 
 
@@ -245,7 +284,8 @@ def main() -> None:
         "comparisons": comparisons,
     }
     lines = [f"# Sim-to-sim transfer: {args.set}, {args.scenes} scene seeds", ""]
-    lines += format_table(summary, comparisons, skipped, trials)
+    calibrated = {k: pl.calibration is not None for k, pl in planners.items()}
+    lines += format_table(summary, comparisons, skipped, trials, calibrated)
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
     (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
