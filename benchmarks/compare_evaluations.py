@@ -20,9 +20,10 @@ import argparse
 import json
 from pathlib import Path
 
+from heldout_scores import save_results
+
 from simulators.grasping.results import NAMES, paired_difference
 
-RESULTS = Path(__file__).parent / "results"
 #: The evaluation fields that must agree for two runs to be paired (the model may differ).
 SAME = ("object_set", "seed", "max_recomputes", "arm", "plan", "reach_aware")
 
@@ -99,10 +100,7 @@ def main() -> None:
                 f"| {d['p_value']:.2g} |"
             )
     payload = {"runs": [str(f) for f in args.runs], "labels": args.labels, "rows": rows}
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
-    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    save_results(args.name, payload, lines)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from heldout_scores import save_results
 from tqdm import tqdm
 
 from simulators.grasping.context import scene_context
@@ -46,7 +47,6 @@ from simulators.grasping.planning import GraspPlanner
 from simulators.grasping.results import paired_difference, wilson_interval
 from simulators.grasping.simulator import GraspSimulator, SimulatorConfig
 
-RESULTS = Path(__file__).parent / "results"
 CACHE = Path(__file__).parent.parent / "runs" / "sim_transfer"
 #: The reference numerics: (time step s, solver iterations) (``trial_convergence.REFERENCE``).
 REFERENCE = (1 / 960, 150)
@@ -286,10 +286,7 @@ def main() -> None:
     lines = [f"# Sim-to-sim transfer: {args.set}, {args.scenes} scene seeds", ""]
     calibrated = {k: pl.calibration is not None for k, pl in planners.items()}
     lines += format_table(summary, comparisons, skipped, trials, calibrated)
-    RESULTS.mkdir(exist_ok=True)
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(payload, indent=2))
-    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    save_results(args.name, payload, lines)
 
 
 if __name__ == "__main__":
