@@ -16,6 +16,7 @@ from simulators.grasping.perception.folder import (
 )
 from simulators.grasping.plan_config import PlanConfig
 from simulators.grasping.results import (
+    format_reliability,
     format_results,
     paired_difference,
     summarize_evaluation,
@@ -193,6 +194,62 @@ def test_calibrate_fits_on_held_out_scenes_and_the_planner_applies_it(trained, t
         GraspPlanner.load(model)
 
 
+def test_rescoring_reports_the_records_through_a_new_calibration(trained, tmp_path, capsys):
+    import math
+    import shutil
+
+    from simulators.grasping.model.calibration import SuccessCalibration
+    from simulators.grasping.model.files import write_calibration
+
+    _, _, trained_model, _ = trained
+    model = tmp_path / "model"
+    shutil.copytree(trained_model, model)
+    ev = tmp_path / "eval"
+    args = ["evaluate", "--model", str(model), "--out", str(ev), "--scenes", "2", "--methods",
+            "best_of_prior", "prior", "--calibration-grasps", "2", *SMALL_PLAN]  # fmt: skip
+    main(args)
+    before = json.loads((ev / "test" / "results.json").read_text())
+    records = {p.name: p.read_text() for p in (ev / "test" / "scenes").glob("*.json")}
+    calibration = SuccessCalibration(0.5, -1.0, 40, 10, "val", "best_of_prior", "t")
+    write_calibration(model, calibration)
+    planner = GraspPlanner.load(model)
+    report = tmp_path / "report"
+    main([*args, "--rescore", "--report", str(report)])
+    after = json.loads((ev / "test" / "results.json").read_text())
+    assert after == before  # the run's own files are left as they were
+    assert {p.name: p.read_text() for p in (ev / "test" / "scenes").glob("*.json")} == records
+    rescored = json.loads((report / "grasp_evaluation.json").read_text())["test"]["summary"]
+    for method in ("best_of_prior", "prior"):  # the same outcomes
+        assert (
+            rescored["methods"][method]["first_rate"]
+            == before["summary"]["methods"][method]["first_rate"]
+        )
+    from simulators.grasping.evaluate import rescore_evaluation
+
+    again = rescore_evaluation(planner, ev / "test", show_progress=False)
+    old = {r["seed"]: r for r in before["scenes"]}
+    for record in (r for r in again["scenes"] if r["status"] == "ok"):
+        was = old[record["seed"]]
+        for method in ("best_of_prior", "prior"):
+            a, b = record[method]["attempts"][0], was[method]["attempts"][0]
+            assert a["h"] == b["h"] and a["reason"] == b["reason"]
+            if method == "prior":  # a prior draw: the classifier's own probability
+                assert a["p_success"] == pytest.approx(b["p_success"], abs=1e-6)
+            else:  # the planned grasp: through the new map
+                logit = math.log(b["p_success"] / (1 - b["p_success"]))
+                expected = 1 / (1 + math.exp(-(0.5 * logit - 1.0)))
+                assert a["p_success"] == pytest.approx(expected, abs=1e-5)
+        assert record["calibration"] == was["calibration"]
+    seed = again["scenes"][0]["seed"]  # a record that this model did not plan is refused
+    path = ev / "test" / "scenes" / f"{seed}.json"
+    record = json.loads(path.read_text())
+    record["best_of_prior"]["attempts"][0]["h"][0] += 0.01
+    path.write_text(json.dumps(record))
+    assert f"scene {seed}" in _fails([*args, "--rescore"], capsys)
+    assert "holds no evaluation" in _fails([*args[:4], str(tmp_path / "none"), *args[5:],
+                                            "--rescore"], capsys)  # fmt: skip
+
+
 def test_grasp_in_a_scene_and_from_depth_images(trained, tmp_path, capsys):
     _, _, model, _ = trained
     png = tmp_path / "grasp.png"
@@ -294,6 +351,9 @@ def test_summary_and_intervals_of_records():
     assert wilson_interval(0, 0) == (0.0, 1.0) and wilson_interval(0, 10)[0] == 0.0
     assert summary["paired"]["map-mle"]["wins"] == 1
     assert "MAP (r x prior) - MLE (r only)" in format_results(summary)
+    assert "Calibration of the planned" not in format_results(summary)  # no bin of 30 grasps
+    lines = "\n".join(format_reliability(summary, min_count=2))  # planned: 2 at 0.4, none held
+    assert "| 0.4-0.5 | 2 | 0.400 | 0.000 | +0.400 |" in lines and "Largest gap: +0.400" in lines
 
 
 def test_paired_difference_counts_only_discordant_scenes():

@@ -5,6 +5,7 @@ Subcommands::
     sbi-grasp generate --out runs/data --scenes 80 --grasps 64
     sbi-grasp train    --data runs/data --out runs/model --ensemble 4 --epochs 30 [--device cuda]
     sbi-grasp evaluate --model runs/model --object-set test pybullet:objects --scenes 200
+    sbi-grasp evaluate --model runs/model --out runs/eval --rescore   (records, new calibration)
     sbi-grasp calibrate --model runs/model --object-set val --scenes 300
     sbi-grasp grasp    --model runs/model --seed 7 --out grasp.png
     sbi-grasp grasp    --depth DIR [--depth-unit mm] --out grasp.png   (a real camera's views)
@@ -36,7 +37,12 @@ from simulators.grasping.cli_types import shard_range
 from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
-from simulators.grasping.evaluate import RECOMPUTE_ON, EvalConfig, evaluate_planner
+from simulators.grasping.evaluate import (
+    RECOMPUTE_ON,
+    EvalConfig,
+    evaluate_planner,
+    rescore_evaluation,
+)
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import trial_version
 from simulators.grasping.model.card import ship_model, write_model_card
@@ -133,9 +139,12 @@ def _cmd_evaluate(args) -> None:
         )
         folder = Path(args.out) / object_set.replace(":", "_").replace("/", "_")
         model_id = str(Path(args.model).resolve()) if args.model else "pretrained"
-        results[object_set] = evaluate_planner(
-            planner, config, out=folder, model_id=model_id, show_progress=not args.quiet
-        )
+        if args.rescore:
+            results[object_set] = rescore_evaluation(planner, folder, not args.quiet)
+        else:
+            results[object_set] = evaluate_planner(
+                planner, config, out=folder, model_id=model_id, show_progress=not args.quiet
+            )
         print(format_results(results[object_set]["summary"], f"### {object_set}\n"), flush=True)
     paths = write_report(results, args.report or args.out, header=args.title)
     print(f"wrote {paths['md']}, {paths['json']} and {paths['plot']}")
@@ -297,6 +306,11 @@ def _parser() -> argparse.ArgumentParser:
             e.add_argument("--out", default="runs/eval", help="per-scene records (resumed)")
             e.add_argument("--report", default=None, help="folder of the table and plot")
             e.add_argument("--title", default="", help="header of the markdown report")
+            e.add_argument(
+                "--rescore", action="store_true",
+                help="report the records in --out through this model's calibration, with no "
+                "planning and no trial (the model must be the one that planned them)",
+            )  # fmt: skip
             e.add_argument("--scenes", type=int, default=200)
             e.add_argument("--seed", type=int, default=1000)
             e.add_argument("--methods", nargs="+", choices=EVAL_METHODS, default=EVAL_METHODS)

@@ -21,6 +21,13 @@ geometric grasp) against the realised outcome (a reliability plot).
 
 Resuming: each scene's record is written to ``out/scenes/<seed>.json`` when done and read back
 when the evaluation is run again with the same config and model.
+
+Rescoring (:func:`rescore_evaluation`): a calibration is a monotone map of the logit, so a new
+one changes neither the planned grasps nor their outcomes, only the reported
+:math:`p(S{=}1 \mid h, V)`. The records of an evaluation are then read back, each scene is
+rebuilt from its seed and every attempt's prediction is computed again by the planner, with no
+planning and no trial. The planner must be the model that planned them: every attempt's
+:math:`\log r(S{=}1 \mid h, V)` is recomputed and has to match the record's.
 """
 
 from __future__ import annotations
@@ -41,7 +48,7 @@ from simulators.grasping.plan_config import PlanConfig
 from simulators.grasping.results import EVAL_METHODS, PLANNING_METHODS, summarize_evaluation
 from simulators.grasping.simulator import GraspSimulator
 
-__all__ = ["EvalConfig", "RECOMPUTE_ON", "evaluate_planner"]
+__all__ = ["EvalConfig", "RECOMPUTE_ON", "evaluate_planner", "rescore_evaluation"]
 
 RECOMPUTE_ON = ("collision", "unreachable", "no_path", "arm_collision")
 
@@ -219,3 +226,71 @@ def evaluate_planner(
     if out is not None:
         write_json_atomic(Path(out) / "results.json", results)
     return results
+
+
+#: How far a recomputed log r may be from the record's (float32 sums in another order).
+RESCORE_TOLERANCE = 1e-3
+
+
+def rescore_evaluation(planner, out: str | os.PathLike, show_progress: bool = True) -> dict:
+    """The evaluation in ``out`` with every attempt's ``p_success`` computed again by
+    ``planner`` (module docstring: rescoring); ``out`` is left as it is.
+
+    The attempts of the planning methods (:data:`PLANNING_METHODS`) go through the planner's
+    calibration, the others through the classifier's own probability, as in
+    :func:`evaluate_planner`. The prior draws of the reliability plot keep their records: no
+    calibration applies to them.
+
+    Args:
+        planner: the :class:`~simulators.grasping.planning.GraspPlanner` that planned the
+            records, with the calibration to report them through.
+        out: a folder written by :func:`evaluate_planner` (its ``eval_config.json`` and
+            ``scenes/``).
+
+    Returns:
+        ``{"config", "scenes": [records], "summary"}``, as :func:`evaluate_planner`.
+
+    Raises:
+        ValueError: ``out`` holds no evaluation, or an attempt's log r differs from its record
+            (another model planned it, or the scene is rebuilt differently): the scene's seed
+            and both values are named.
+    """
+    from tqdm.auto import tqdm
+
+    meta = Path(out) / "eval_config.json"
+    if not meta.is_file():
+        raise ValueError(f"{str(out)!r} holds no evaluation (no eval_config.json)")
+    stored = _with_defaults(json.loads(meta.read_text()))
+    paths = sorted((Path(out) / "scenes").glob("*.json"), key=lambda p: int(p.stem))
+    records = [json.loads(path.read_text()) for path in paths]
+    config = {**stored["config"], "num_scenes": len(records)}
+    network = getattr(planner, "network_config", None)
+    hand = network.hand if network is not None else None
+    with GraspSimulator(config["object_set"], arm=config["arm"], hand=hand) as sim:
+        for record in tqdm(records, desc=f"rescoring {config['object_set']}", unit="scene",
+                           disable=not show_progress):  # fmt: skip
+            if record["status"] != "ok":
+                continue
+            context = scene_context(sim.sample_scene(record["seed"]))
+            for method in config["methods"]:
+                for attempt in record[method]["attempts"]:
+                    h = [attempt["h"]]
+                    log_r = float(planner.log_ratio(h, context))
+                    if abs(log_r - attempt["log_r"]) > RESCORE_TOLERANCE:
+                        raise ValueError(
+                            f"scene {record['seed']} of {str(out)!r}: {method}'s grasp has log r "
+                            f"{log_r:.5f} under this model, {attempt['log_r']:.5f} in the "
+                            "record; rescoring needs the model that planned it"
+                        )
+                    planned = method in PLANNING_METHODS
+                    attempt["p_success"] = float(
+                        planner.success_probability(h, context, planned=planned)
+                    )
+    return {
+        "config": config,
+        "scenes": records,
+        "summary": {
+            **summarize_evaluation(records, config["methods"]),
+            "trial_version": stored["trial"],
+        },
+    }

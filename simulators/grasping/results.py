@@ -28,6 +28,8 @@ __all__ = [
     "paired_difference",
     "reliability",
     "format_results",
+    "format_reliability",
+    "MIN_BIN",
     "plot_reliability",
     "write_report",
 ]
@@ -188,6 +190,7 @@ def format_results(summary: dict, title: str = "") -> str:
         "or no feasible grasp)."
         + (f" Trial {summary['trial_version']}." if "trial_version" in summary else "")
     )
+    lines += format_reliability(summary)
     paired = {k: v for k, v in summary.get("paired", {}).items() if v["n"]}
     if paired:
         lines += [
@@ -203,6 +206,33 @@ def format_results(summary: dict, title: str = "") -> str:
                 f"{v['ci'][1]:+.1%}) | {v['p_value']:.2g} |"
             )
     return "\n".join(lines)
+
+
+#: The fewest grasps in a bin for its calibration to be judged (a bin of 30 at p = 0.9 has a
+#: standard error of 0.055 on its rate).
+MIN_BIN = 30
+
+
+def format_reliability(summary: dict, min_count: int = MIN_BIN) -> list[str]:
+    """Markdown lines on the calibration of the planned grasps (first tries): per bin of
+    predicted p with at least ``min_count`` grasps, the mean prediction against the realised
+    rate, and the largest gap among them; none when no bin is that full."""
+    bins = [b for b in summary.get("reliability", {}).get("planned", []) if b["n"] >= min_count]
+    if not bins:
+        return []
+    gaps = [b["mean_p"] - b["rate"] for b in bins]
+    lines = [
+        f"\nCalibration of the planned grasps (first tries), bins of >= {min_count} grasps:\n",
+        "| predicted p | grasps | mean prediction | realised | prediction - realised |",
+        "|---|---|---|---|---|",
+    ]
+    for b, gap in zip(bins, gaps, strict=True):
+        lines.append(
+            f"| {b['low']:.1f}-{b['high']:.1f} | {b['n']} | {b['mean_p']:.3f} | {b['rate']:.3f} "
+            f"| {gap:+.3f} |"
+        )
+    lines.append(f"\nLargest gap: {max(gaps, key=abs):+.3f}.")
+    return lines
 
 
 def plot_reliability(summaries: dict[str, dict], path: str | os.PathLike) -> Path:
