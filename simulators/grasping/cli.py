@@ -120,28 +120,33 @@ def _cmd_train(args) -> None:
         print("stopped; run again to resume")
 
 
+def _eval_config(args, planner, object_set: str, methods, calibration_grasps: int) -> EvalConfig:
+    """The evaluation protocol of ``evaluate`` and ``calibrate`` on one object set."""
+    return EvalConfig(
+        object_set=object_set,
+        num_scenes=args.scenes,
+        seed=args.seed,
+        methods=tuple(methods),
+        max_recomputes=args.recomputes,
+        calibration_grasps=calibration_grasps,
+        arm=args.arm,
+        plan=planner.config,
+        reach_aware=args.reach_aware,
+    )
+
+
 def _cmd_evaluate(args) -> None:
     for name in args.object_set:  # every set is checked before the first is evaluated
         check_object_set(name)
     planner = planner_from_args(args)
     results = {}
     for object_set in args.object_set:
-        config = EvalConfig(
-            object_set=object_set,
-            num_scenes=args.scenes,
-            seed=args.seed,
-            methods=tuple(args.methods),
-            max_recomputes=args.recomputes,
-            calibration_grasps=args.calibration_grasps,
-            arm=args.arm,
-            plan=planner.config,
-            reach_aware=args.reach_aware,
-        )
         folder = Path(args.out) / object_set.replace(":", "_").replace("/", "_")
-        model_id = str(Path(args.model).resolve()) if args.model else "pretrained"
-        if args.rescore:
+        if args.rescore:  # the records as they are, read through the current calibration
             results[object_set] = rescore_evaluation(planner, folder, not args.quiet)
         else:
+            config = _eval_config(args, planner, object_set, args.methods, args.calibration_grasps)
+            model_id = str(Path(args.model).resolve()) if args.model else "pretrained"
             results[object_set] = evaluate_planner(
                 planner, config, out=folder, model_id=model_id, show_progress=not args.quiet
             )
@@ -153,17 +158,7 @@ def _cmd_evaluate(args) -> None:
 def _cmd_calibrate(args) -> None:
     check_object_set(args.object_set)
     planner = planner_from_args(args)
-    config = EvalConfig(
-        object_set=args.object_set,
-        num_scenes=args.scenes,
-        seed=args.seed,
-        methods=(args.method,),
-        max_recomputes=args.recomputes,
-        calibration_grasps=0,
-        arm=args.arm,
-        plan=planner.config,
-        reach_aware=args.reach_aware,
-    )
+    config = _eval_config(args, planner, args.object_set, [args.method], calibration_grasps=0)
     model_id = str(Path(args.model).resolve())
     calibration, report = calibrate_planner(
         planner, config, out=args.out, model_id=model_id, show_progress=not args.quiet

@@ -106,6 +106,18 @@ def _with_defaults(stored: dict) -> dict:
     return {**stored, "config": config}
 
 
+def _planner_hand(planner) -> str | None:
+    """The hand the planner's model plans for (None: the simulator's default hand)."""
+    network = getattr(planner, "network_config", None)
+    return network.hand if network is not None else None
+
+
+def _results(config: dict, records: list[dict], trial: str) -> dict:
+    """An evaluation's ``{"config", "scenes", "summary"}`` from its per-scene records."""
+    summary = summarize_evaluation(records, config["methods"])
+    return {"config": config, "scenes": records, "summary": {**summary, "trial_version": trial}}
+
+
 def _attempt(
     sim, planner, scene, context, method: str, seed: int, reach_aware: bool = False
 ) -> dict:
@@ -184,8 +196,7 @@ def evaluate_planner(
 
     config = config or EvalConfig()
     planner.config = config.plan
-    network = getattr(planner, "network_config", None)
-    hand = network.hand if network is not None else None  # the hand the model plans for
+    hand = _planner_hand(planner)
     trial = trial_version(hand=hand)  # that hand's default trial runs every attempt
     cache = None
     if out is not None:
@@ -218,11 +229,7 @@ def evaluate_planner(
             if path is not None:
                 write_json_atomic(path, record)
             records.append(record)
-    results = {
-        "config": asdict(config),
-        "scenes": records,
-        "summary": {**summarize_evaluation(records, config.methods), "trial_version": trial},
-    }
+    results = _results(asdict(config), records, trial)
     if out is not None:
         write_json_atomic(Path(out) / "results.json", results)
     return results
@@ -264,9 +271,9 @@ def rescore_evaluation(planner, out: str | os.PathLike, show_progress: bool = Tr
     paths = sorted((Path(out) / "scenes").glob("*.json"), key=lambda p: int(p.stem))
     records = [json.loads(path.read_text()) for path in paths]
     config = {**stored["config"], "num_scenes": len(records)}
-    network = getattr(planner, "network_config", None)
-    hand = network.hand if network is not None else None
-    with GraspSimulator(config["object_set"], arm=config["arm"], hand=hand) as sim:
+    with GraspSimulator(
+        config["object_set"], arm=config["arm"], hand=_planner_hand(planner)
+    ) as sim:
         for record in tqdm(records, desc=f"rescoring {config['object_set']}", unit="scene",
                            disable=not show_progress):  # fmt: skip
             if record["status"] != "ok":
@@ -286,11 +293,4 @@ def rescore_evaluation(planner, out: str | os.PathLike, show_progress: bool = Tr
                     attempt["p_success"] = float(
                         planner.success_probability(h, context, planned=planned)
                     )
-    return {
-        "config": config,
-        "scenes": records,
-        "summary": {
-            **summarize_evaluation(records, config["methods"]),
-            "trial_version": stored["trial"],
-        },
-    }
+    return _results(config, records, stored["trial"])
