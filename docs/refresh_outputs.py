@@ -35,7 +35,9 @@ def refresh(path: Path) -> None:
         start = time.perf_counter()
         with warnings.catch_warnings(), contextlib.redirect_stdout(buffer):
             warnings.simplefilter("ignore")
-            exec(compile(match.group(2), f"{path}[block {i}]", "exec"), namespace)
+            # without this module's __future__ imports, as a reader's interpreter runs them
+            code = compile(match.group(2), f"{path}[block {i}]", "exec", dont_inherit=True)
+            exec(code, namespace)
         printed = buffer.getvalue()
         print(f"{path}: block {i} {time.perf_counter() - start:.1f} s", file=sys.stderr)
         out += [text[pos : match.start()], match.group(1)]

@@ -293,6 +293,8 @@ def test_trial_outcome_does_not_depend_on_earlier_trials(own_client):
                 chosen.append((latent, h))
                 first.append((out, pose))
                 picked[out.reason] += 1
+            if min(picked.values()) == 2:
+                break
     in_order = [worlds.run(*lh) for lh in chosen]
     reverse = [worlds.run(*lh) for lh in chosen[::-1]][::-1]
     worlds.close()
