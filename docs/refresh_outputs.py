@@ -25,20 +25,28 @@ import torch
 _PAIR = re.compile(r"(^```python\n(.*?)^```\n)(\n```text\n(.*?)^```\n)?", re.S | re.M)
 
 
+def run_block(block: str, name: str, namespace: dict) -> str:
+    """Run one code block in ``namespace`` as a reader's interpreter would; returns its stdout.
+
+    The block is compiled without this module's ``from __future__`` imports (a dataclass
+    defined on a page needs its annotations evaluated) and its warnings are silenced.
+    ``tests/test_docs.py`` runs the pages through this function too.
+    """
+    buffer = io.StringIO()
+    with warnings.catch_warnings(), contextlib.redirect_stdout(buffer):
+        warnings.simplefilter("ignore")
+        exec(compile(block, name, "exec", dont_inherit=True), namespace)
+    return buffer.getvalue()
+
+
 def refresh(path: Path) -> None:
     """Rewrite the ``text`` output blocks of one page in place."""
     text = path.read_text(encoding="utf-8")
     namespace: dict = {"__name__": "__docs__"}
     out, pos = [], 0
     for i, match in enumerate(_PAIR.finditer(text)):
-        buffer = io.StringIO()
         start = time.perf_counter()
-        with warnings.catch_warnings(), contextlib.redirect_stdout(buffer):
-            warnings.simplefilter("ignore")
-            # without this module's __future__ imports, as a reader's interpreter runs them
-            code = compile(match.group(2), f"{path}[block {i}]", "exec", dont_inherit=True)
-            exec(code, namespace)
-        printed = buffer.getvalue()
+        printed = run_block(match.group(2), f"{path}[block {i}]", namespace)
         print(f"{path}: block {i} {time.perf_counter() - start:.1f} s", file=sys.stderr)
         out += [text[pos : match.start()], match.group(1)]
         if match.group(3):

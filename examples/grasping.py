@@ -143,7 +143,7 @@ def _interpretation(s: dict) -> str:
         "What the numbers mean:",
         f"- {n} scenes: each moves a rate by {1 / n:.0%}, and the 95% intervals (MAP: "
         f"{ci[0]:.0%}-{ci[1]:.0%}) overlap unless two methods differ a lot; "
-        "`sbi-grasp evaluate` on 200 scenes per object set separates them (the model card's "
+        "`sbi-grasp evaluate` on 500 scenes per object set separates them (the model card's "
         "table). The paper reports 91% (MAP) and 87.3% (MLE) in simulation.",
         f"- A random prior draw succeeds {m['prior']['final_rate']:.0%} of the time: the base "
         "rate the learned ratio has to improve on; the geometric baseline "

@@ -12,14 +12,12 @@
 
 from __future__ import annotations
 
-import contextlib
-import io
+import importlib.util
 import os
 import re
 import shutil
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 import pytest
@@ -39,6 +37,17 @@ _BLOCK = re.compile(r"^```python\n(.*?)^```", re.S | re.M)
 _IMAGE = re.compile(r"!\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 
 
+def _load_refresh_tool():
+    """``docs/refresh_outputs.py``, whose ``run_block`` runs a page's blocks for both."""
+    spec = importlib.util.spec_from_file_location("refresh_outputs", DOCS / "refresh_outputs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_REFRESH = _load_refresh_tool()
+
+
 def python_blocks(page: str) -> list[str]:
     """The ``python`` fenced blocks of a docs page, in order."""
     return _BLOCK.findall((DOCS / page).read_text(encoding="utf-8"))
@@ -46,21 +55,19 @@ def python_blocks(page: str) -> list[str]:
 
 def run_blocks(page: str, blocks: list[str] | None = None) -> dict:
     """Run a page's python blocks (or the given ones) in one namespace; returns the namespace.
-    The blocks are compiled without this module's ``from __future__`` imports, as a reader's
-    interpreter runs them (a dataclass defined on a page needs its annotations evaluated)."""
+    Each block runs through ``docs/refresh_outputs.py``'s ``run_block``, as a reader's
+    interpreter runs it."""
     namespace: dict = {"__name__": "__docs__"}
     threads = torch.get_num_threads()
     try:
         for i, block in enumerate(python_blocks(page) if blocks is None else blocks):
-            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-                warnings.simplefilter("ignore")
-                try:
-                    exec(compile(block, f"{page}[block {i}]", "exec", dont_inherit=True), namespace)
-                except Exception as error:  # noqa: BLE001 - re-raised with the block named
-                    raise AssertionError(
-                        f"{page}: code block {i} raised {type(error).__name__}: {error}\n"
-                        f"--- block {i} ---\n{block}"
-                    ) from error
+            try:
+                _REFRESH.run_block(block, f"{page}[block {i}]", namespace)
+            except Exception as error:  # noqa: BLE001 - re-raised with the block named
+                raise AssertionError(
+                    f"{page}: code block {i} raised {type(error).__name__}: {error}\n"
+                    f"--- block {i} ---\n{block}"
+                ) from error
     finally:
         torch.set_num_threads(threads)
     return namespace
