@@ -55,26 +55,61 @@ def scene_scores(estimator, scenes: SceneTensors, chunk: int = 16) -> torch.Tens
     return torch.cat(out)
 
 
-def within_scene_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
-    """Share of (success, failure) pairs of the same scene with the success scored higher (ties
-    count one half); scenes with one outcome only have no pairs."""
-    right = pairs = 0.0
+def scene_pair_counts(scores: torch.Tensor, success: torch.Tensor):
+    """Per scene, the (success, failure) pairs with the success scored higher (ties count one
+    half) and the number of pairs, both ``(U,)``; a scene with one outcome only has none."""
+    right, pairs = [], []
     for s, y in zip(scores, success.bool(), strict=True):
         pos, neg = s[y], s[~y]
-        if len(pos) and len(neg):
-            diff = pos[:, None] - neg[None, :]
-            right += float((diff > 0).sum() + 0.5 * (diff == 0).sum())
-            pairs += len(pos) * len(neg)
-    return right / pairs
+        diff = pos[:, None] - neg[None, :]
+        right.append(float((diff > 0).sum() + 0.5 * (diff == 0).sum()))
+        pairs.append(float(len(pos) * len(neg)))
+    return torch.tensor(right, dtype=torch.float64), torch.tensor(pairs, dtype=torch.float64)
 
 
-def model_rows(name: str, folder: Path, scenes: SceneTensors, negatives: torch.Tensor) -> list:
+def within_scene_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
+    """Share of (success, failure) pairs of the same scene with the success scored higher, pooled
+    over the scenes: sum_u right_u / sum_u pairs_u."""
+    right, pairs = scene_pair_counts(scores, success)
+    return float(right.sum() / pairs.sum())
+
+
+def paired_auc_difference(
+    base: torch.Tensor, other: torch.Tensor, success: torch.Tensor, draws: int = 2000, seed: int = 0
+) -> dict:
+    """``AUC(other) - AUC(base)`` on the same scenes, with a 95% percentile interval from
+    ``draws`` bootstrap resamples of the scenes (one resample serves both models, so the scene
+    to scene spread cancels), and the scenes each model orders better. ``base``, ``other``:
+    ``(U, M)`` scores; ``success``: ``(U, M)``."""
+    right_a, pairs = scene_pair_counts(base, success)
+    right_b, _ = scene_pair_counts(other, success)
+    generator = torch.Generator().manual_seed(seed)
+    idx = torch.randint(len(pairs), (draws, len(pairs)), generator=generator)
+    diff = (right_b[idx].sum(1) - right_a[idx].sum(1)) / pairs[idx].sum(1)
+    low, high = torch.quantile(diff, torch.tensor([0.025, 0.975], dtype=torch.float64))
+    has = pairs > 0
+    return {
+        "difference": float((right_b.sum() - right_a.sum()) / pairs.sum()),
+        "ci": [float(low), float(high)], "draws": draws, "seed": seed,
+        "scenes_better": int((right_b[has] > right_a[has]).sum()),
+        "scenes_worse": int((right_b[has] < right_a[has]).sum()),
+        "scenes_with_pairs": int(has.sum()),
+    }  # fmt: skip
+
+
+def model_rows(
+    name: str, folder: Path, scenes: SceneTensors, negatives: torch.Tensor, keep: dict | None = None
+) -> list:
+    """The table's rows of one model: its ensemble, then each member. ``keep``, if given,
+    receives the ensemble's ``(U, M)`` scores under ``name``."""
     estimator, _ = load_model(folder)
     members = list(estimator.estimators) if isinstance(estimator, EnsembleRatioEstimator) else []
     rows = []
     parts = [("ensemble", estimator)] + [(f"member {i}", m) for i, m in enumerate(members)]
     for label, est in parts:
         scores = scene_scores(est, scenes)
+        if keep is not None and label == "ensemble":
+            keep[name] = scores
         top = scores.argmax(dim=1)
         rows.append({
             "model": name, "part": label,
@@ -122,7 +157,7 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     _, scenes, negatives = heldout_scenes(args.data, args.first, args.scenes, args.seed)
-    rows, seen = [], []
+    rows, seen, ensembles = [], [], {}
     data = asdict(read_config(Path(args.data)))
     for name in args.models:
         folder = pretrained_model_path() if name == "shipped" else Path(name)
@@ -132,10 +167,17 @@ def main() -> None:
             seen.append(
                 name
             )  # its first scenes are these scenes (its labels may be another trial's)
-        rows += model_rows(label, folder, scenes, negatives)
+        rows += model_rows(label, folder, scenes, negatives, keep=ensembles)
     base = float(scenes.success.mean())
+    labels = list(ensembles)
+    paired = [
+        {"base": labels[0], "model": label,
+         **paired_auc_difference(ensembles[labels[0]], ensembles[label], scenes.success,
+                                 seed=args.seed)}
+        for label in labels[1:]
+    ]  # fmt: skip
     payload = {"data": args.data, "first": args.first, "scenes": len(scenes), "base_rate": base,
-               "negatives_seed": args.seed, "rows": rows}  # fmt: skip
+               "negatives_seed": args.seed, "rows": rows, "paired_auc": paired}  # fmt: skip
     lines = [
         "# Held-out scores (benchmarks/heldout_scores.py)",
         "",
@@ -156,6 +198,20 @@ def main() -> None:
     for r in rows:
         lines.append(f"| {r['model']} | {r['part']} | {r['nre_loss']:.4f} | {r['auc']:.3f} | "
                      f"{r['top1_success']:.1%} |")  # fmt: skip
+    if paired:
+        lines += [
+            "",
+            f"Paired on the same scenes, ensembles against {labels[0]}: the AUC difference with "
+            f"a 95% interval from {paired[0]['draws']} bootstrap resamples of the scenes "
+            f"(seed {args.seed}), and the scenes whose pairs each model orders better.",
+            "",
+            "| model | AUC difference (95% CI) | scenes better / worse (of those with pairs) |",
+            "|---|---|---|",
+        ]
+        for c in paired:
+            lines.append(f"| {c['model']} | {c['difference']:+.3f} ({c['ci'][0]:+.3f} to "
+                         f"{c['ci'][1]:+.3f}) | {c['scenes_better']} / {c['scenes_worse']} "
+                         f"(of {c['scenes_with_pairs']}) |")  # fmt: skip
     save_results(args.name, payload, lines)
 
 
