@@ -55,7 +55,9 @@ def scene_scores(estimator, scenes: SceneTensors, chunk: int = 16) -> torch.Tens
     return torch.cat(out)
 
 
-def scene_pair_counts(scores: torch.Tensor, success: torch.Tensor):
+def scene_pair_counts(
+    scores: torch.Tensor, success: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per scene, the (success, failure) pairs with the success scored higher (ties count one
     half) and the number of pairs, both ``(U,)``; a scene with one outcome only has none."""
     right, pairs = [], []
