@@ -123,11 +123,18 @@ def main() -> None:
     payload = {"data": args.data, "hand": args.hand, "first": args.first,
                "scenes": len(held), "base_rate": base, "options": vars(args), "rows": rows,
                "auc_trend": trend}  # fmt: skip
+    given = (
+        "N = " + ", ".join(f"{n:,}" for n in sorted(trained)) + " given by --trained, with the "
+        "options of their train.json"
+        if trained
+        else "none given by --trained"
+    )
     lines = [
         "# Held-out scores against training scenes (benchmarks/data_scaling.py)",
         "",
-        f"Hand {args.hand}; models trained on the first N scenes of `{args.data}` (up to "
-        f"{args.epochs} epochs, patience {args.patience}, lr {args.lr:g}), scored on scenes "
+        f"Hand {args.hand}; models trained on the first N scenes of `{args.data}` (here: up "
+        f"to {args.epochs} epochs, patience {args.patience}, lr {args.lr:g}; "
+        f"{given}), scored on scenes "
         f"{args.first} to {args.first + len(held) - 1}, which none saw ({held.success.shape[1]} "
         f"prior grasps each, base success {base:.1%}). NRE loss against 4 negatives per grasp "
         "(ln 2 = 0.6931 is chance); within-scene AUC of log r(S = 1 | h, V); top-1: the realised "

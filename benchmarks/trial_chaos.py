@@ -26,10 +26,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+from map_replays import nudged
 from trial_convergence import DEFAULT, REFERENCE, candidate_name, label, load_cache, run_candidates
 from trial_pairs import load_pairs
 
-from sbi_manifold.rotations import quaternion_multiply
 from simulators.grasping.results import wilson_interval
 
 RESULTS = Path(__file__).parent / "results"
@@ -40,16 +40,7 @@ def moved(pairs: list[dict], eps: float, seed: int = 0) -> list[dict]:
     """``pairs`` with each h moved by ``eps`` m along a random direction and turned by ``eps``
     rad about a random axis (the directions depend on ``seed`` alone, not on ``eps``)."""
     rng = np.random.default_rng(seed)
-    out = []
-    for pair in pairs:
-        direction, axis = rng.normal(size=3), rng.normal(size=3)
-        h = np.asarray(pair["h"], dtype=float)
-        x = h[:3] + eps * direction / np.linalg.norm(direction)
-        axis /= np.linalg.norm(axis)
-        turn = np.concatenate([[np.cos(eps / 2)], np.sin(eps / 2) * axis])
-        q = np.asarray(quaternion_multiply(turn, h[3:]), dtype=float)
-        out.append({**pair, "h": [*x.tolist(), *(q / np.linalg.norm(q)).tolist()]})
-    return out
+    return [{**pair, "h": nudged(pair["h"], eps, rng)} for pair in pairs]
 
 
 def _flips(base: dict, other: dict, pairs: list[dict], kind: str) -> dict:
