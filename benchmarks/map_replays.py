@@ -1,4 +1,4 @@
-r"""Planned grasps replayed a tenth of a millimetre away: which failures could any model have foreseen?
+r"""Planned grasps replayed 0.1 mm away: which failures could any model have foreseen?
 
 Two models can rank held-out grasps differently (``heldout_scores.py``) and still plan grasps
 that succeed equally often (``compare_evaluations.py``). One reason would be a floor set by the
@@ -95,13 +95,17 @@ def paired_runs(a: dict, b: dict, scenes: int) -> list[tuple[dict, dict]]:
 
 
 def grasp_stats(recorded: np.ndarray, local: np.ndarray) -> dict:
-    """One model's figures from its recorded outcomes ``(n,)`` (bool) and the replays' success
-    shares ``(n,)``."""
+    r"""One model's figures from its recorded outcomes ``(n,)`` (bool) and the replays' success
+    shares :math:`\hat p` ``(n,)``. The expected failure :math:`1 - \overline{\hat p}` splits
+    into ``loss_firm``, the share of grasps whose replays all fail, and ``loss_mixed``, the
+    failures of the grasps whose replays disagree (``mixed`` of them: :math:`0 < \hat p < 1`),
+    :math:`\frac1n \sum_{0 < \hat p_i < 1} (1 - \hat p_i)`."""
     fail, ok = ~recorded, recorded
     n_fail, n_ok = int(fail.sum()), int(ok.sum())
     chaos = int((local[fail] >= 0.5).sum())  # failures whose replays mostly succeed
     firm = int((local[fail] == 0).sum())  # failures whose replays all fail
     lucky = int((local[ok] < 0.5).sum())  # successes whose replays mostly fail
+    mixed = (local > 0) & (local < 1)  # grasps on a boundary that a 0.1 mm move crosses
     return {
         "n": len(recorded),
         "recorded": float(recorded.mean()),
@@ -114,6 +118,9 @@ def grasp_stats(recorded: np.ndarray, local: np.ndarray) -> dict:
         "failures_local": float(local[fail].mean()) if n_fail else None,
         "successes_mostly_fail": lucky,
         "successes_local": float(local[ok].mean()) if n_ok else None,
+        "mixed": float(mixed.mean()),
+        "loss_firm": float((local == 0).mean()),
+        "loss_mixed": float((1 - local)[mixed].sum() / len(local)),
     }
 
 
@@ -199,8 +206,9 @@ def main(argv=None) -> dict:
         "the recorded outcome. 95% Wilson intervals.",
         "",
         "| model | n | recorded success | mean p-hat | failures | failures with p-hat >= 0.5 "
-        "| failures with p-hat = 0 | successes with p-hat < 0.5 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| failures with p-hat = 0 | successes with p-hat < 0.5 | grasps with 0 < p-hat < 1 "
+        "| expected failure: p-hat = 0 + 0 < p-hat < 1 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, s in zip(args.labels, stats, strict=True):
         lo, hi = s["recorded_ci"]
@@ -208,7 +216,8 @@ def main(argv=None) -> dict:
         lines.append(
             f"| {label} | {s['n']} | {s['recorded']:.1%} ({lo:.1%}-{hi:.1%}) | {s['local']:.1%} "
             f"| {s['failures']} | {s['failures_mostly_succeed']} ({clo:.0%}-{chi:.0%}) "
-            f"| {s['failures_always_fail']} | {s['successes_mostly_fail']} |"
+            f"| {s['failures_always_fail']} | {s['successes_mostly_fail']} | {s['mixed']:.1%} "
+            f"| {s['loss_firm']:.1%} + {s['loss_mixed']:.1%} |"
         )
     lo, hi = paired["ci"]
     lines += [

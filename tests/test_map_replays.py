@@ -41,6 +41,10 @@ def test_grasp_stats_splits_failures_by_their_replays():
     assert (s["failures"], s["failures_mostly_succeed"], s["failures_always_fail"]) == (3, 1, 1)
     assert s["successes_mostly_fail"] == 1
     assert s["failures_local"] == pytest.approx((2 / 3 + 0 + 1 / 6) / 3)
+    assert s["mixed"] == pytest.approx(4 / 6)
+    # the expected failure 1 - mean(p-hat) is the firm part plus the mixed part
+    assert s["loss_firm"] == pytest.approx(1 / 6)
+    assert s["loss_firm"] + s["loss_mixed"] == pytest.approx(1 - local.mean())
 
 
 def test_paired_local_difference_is_zero_against_itself_and_finds_the_better():
