@@ -25,7 +25,8 @@ the paired difference of :math:`\hat p`, with a 95% bootstrap interval over scen
 resample for both models). The unmoved grasps of the first ``--checks`` scenes are replayed as
 well: they must give the recorded outcome, or the replays are not those of the evaluation.
 
-Each scene's replays are cached in ``runs/map_replays/<name>/`` (resumed). Writes
+Each run's replays are cached per scene in ``runs/map_replays/`` (resumed, and shared by every
+pairing of that run). Writes
 ``benchmarks/results/<name>.{json,md}``:
 
     python benchmarks/map_replays.py --runs runs/eval-new/test runs/eval-shipped/test \\
@@ -53,6 +54,9 @@ from simulators.grasping.results import wilson_interval
 from simulators.grasping.simulator import GraspSimulator
 
 CACHE = Path(__file__).resolve().parent.parent / "runs" / "map_replays"
+#: What two runs must share to be paired: ``compare_evaluations.SAME`` less the plan, so that
+#: two planners of one model (say, with and without smoothing) pair as two models do.
+PAIRED = tuple(key for key in SAME if key != "plan")
 
 
 def nudged(h, eps: float, rng: np.random.Generator) -> list[float]:
@@ -81,7 +85,7 @@ def planned_grasp(record: dict) -> dict:
 
 def paired_runs(a: dict, b: dict, scenes: int) -> list[tuple[dict, dict]]:
     """The first ``scenes`` scenes (in ``a``'s order) that both runs planned with MAP."""
-    for key in SAME:
+    for key in PAIRED:
         if a["config"].get(key) != b["config"].get(key):
             raise SystemExit(f"the runs differ in {key!r}: they are not paired evaluations")
     if a["summary"].get("trial_version") != b["summary"].get("trial_version"):
@@ -135,34 +139,63 @@ def paired_local_difference(a: np.ndarray, b: np.ndarray, draws: int = 2000, see
             "a_higher": int((d > 0).sum()), "b_higher": int((d < 0).sum())}  # fmt: skip
 
 
-def run_replays(pairs, object_set: str, arm, args, cache: Path) -> list[dict]:
-    """Per scene ``{"seed", "replays": [[bool] * K, [bool] * K], "checks": [...]}``, cached."""
-    cache.mkdir(parents=True, exist_ok=True)
+def cache_folder(run: Path, eps: float, replays: int) -> Path:
+    """Where the replays of the grasps of evaluation folder ``run`` are kept."""
+    here = run.resolve()
+    root = CACHE.parent.parent
+    name = str(here.relative_to(root) if here.is_relative_to(root) else here).strip("/")
+    return CACHE / f"{name.replace('/', '+')}-eps{eps:g}-k{replays}"
+
+
+def run_replays(pairs, runs: list[Path], object_set: str, arm, args) -> list[dict]:
+    """Per scene ``{"seed", "replays": [[bool] * K, [bool] * K], "checks": [...]}``.
+
+    Each run's replays are cached per scene with the grasp they moved, in
+    :func:`cache_folder`; a cached grasp that is not the record's any more (the evaluation
+    was run again) is replayed anew."""
+    folders = [cache_folder(run, args.eps, args.replays) for run in runs]
+    for folder in folders:
+        folder.mkdir(parents=True, exist_ok=True)
     out = []
     with GraspSimulator(object_set, arm=arm) as sim:
         for j, pair in enumerate(tqdm(pairs, desc="replaying MAP grasps", unit="scene")):
             seed = pair[0]["seed"]
-            path = cache / f"{seed}.json"
-            if path.is_file():
-                out.append(json.loads(path.read_text()))
-                continue
-            scene = sim.sample_scene(seed)
             row = {"seed": seed, "replays": [], "checks": []}
-            for record in pair:
+            scene = None
+            for record, folder in zip(pair, folders, strict=True):
                 h = planned_grasp(record)["h"]
-                hs = np.asarray(replay_grasps(h, seed, args.eps, args.replays))
-                row["replays"].append([o.reason == "success" for o in sim.simulate_many(hs, scene)])
+                path = folder / f"{seed}.json"
+                cached = json.loads(path.read_text()) if path.is_file() else {}
+                if cached.get("h") != h or (j < args.checks and "check" not in cached):
+                    scene = scene or sim.sample_scene(seed)
+                    hs = np.asarray(replay_grasps(h, seed, args.eps, args.replays))
+                    outcomes = sim.simulate_many(hs, scene)
+                    cached = {"seed": seed, "h": h,
+                              "replays": [o.reason == "success" for o in outcomes]}  # fmt: skip
+                    if j < args.checks:
+                        cached["check"] = sim.simulate(np.asarray(h), scene).reason
+                    path.write_text(json.dumps(cached))
+                row["replays"].append(cached["replays"])
                 if j < args.checks:
-                    row["checks"].append(sim.simulate(np.asarray(h), scene).reason)
-            path.write_text(json.dumps(row))
+                    row["checks"].append(cached["check"])
             out.append(row)
     return out
+
+
+def plan_lines(a: dict, b: dict, labels: list[str]) -> list[str]:
+    """A sentence naming the planning options in which the two runs differ (none if none)."""
+    keys = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+    if not keys:
+        return []
+    la, lb = labels
+    return ["", "The plans differ in " + "; ".join(
+        f"`{k}`: {a.get(k)} ({la}), {b.get(k)} ({lb})" for k in keys) + "."]  # fmt: skip
 
 
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--runs", nargs=2, type=Path, required=True, help="two evaluate --out folders")
-    p.add_argument("--labels", nargs=2, required=True, help="names of the two models")
+    p.add_argument("--labels", nargs=2, required=True, help="names of the two models or planners")
     p.add_argument("--scenes", type=int, default=250, help="paired scenes replayed")
     p.add_argument("--replays", type=int, default=6, help="moved replays per grasp")
     p.add_argument("--eps", type=float, default=1e-4, help="the move (m, and rad)")
@@ -172,8 +205,7 @@ def main(argv=None) -> dict:
     a, b = (load_run(f) for f in args.runs)
     pairs = paired_runs(a, b, args.scenes)
     config = a["config"]
-    key = f"{args.name}-eps{args.eps:g}-k{args.replays}"
-    rows = run_replays(pairs, config["object_set"], config["arm"], args, CACHE / key)
+    rows = run_replays(pairs, args.runs, config["object_set"], config["arm"], args)
     mismatched = [
         (row["seed"], i, planned_grasp(pair[i])["reason"], got)
         for row, pair in zip(rows, pairs, strict=True)
@@ -190,6 +222,8 @@ def main(argv=None) -> dict:
         recorded = np.array([planned_grasp(pair[i])["reason"] == "success" for pair in pairs])
         share = np.array([np.mean(row["replays"][i]) for row in rows])
         stats.append(grasp_stats(recorded, share))
+        cpu = [t["cpu_seconds"] for pair in pairs for t in pair[i]["map"]["attempts"]]
+        stats[-1]["plan_cpu_median"] = float(np.median(cpu))
         local.append(share)
     paired = paired_local_difference(*local)
     la, lb = args.labels
@@ -203,12 +237,15 @@ def main(argv=None) -> dict:
         f"`{a['summary'].get('trial_version')}`. Each model's MAP grasp after recomputing, "
         f"replayed {args.replays} times moved by {args.eps:g} m and {args.eps:g} rad; "
         f"p-hat is a grasp's share of successful replays. {checks} unmoved replays all gave "
-        "the recorded outcome. 95% Wilson intervals.",
+        "the recorded outcome. 95% Wilson intervals. Plan CPU: the median over the MAP's "
+        "attempts as the evaluation recorded it (inflated on a machine shared with other work; "
+        "`plan_time.py` measures it alone).",
+        *plan_lines(a["config"]["plan"], b["config"]["plan"], args.labels),
         "",
         "| model | n | recorded success | mean p-hat | failures | failures with p-hat >= 0.5 "
         "| failures with p-hat = 0 | successes with p-hat < 0.5 | grasps with 0 < p-hat < 1 "
-        "| expected failure: p-hat = 0 + 0 < p-hat < 1 |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| expected failure: p-hat = 0 + 0 < p-hat < 1 | plan CPU s (median) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for label, s in zip(args.labels, stats, strict=True):
         lo, hi = s["recorded_ci"]
@@ -217,7 +254,7 @@ def main(argv=None) -> dict:
             f"| {label} | {s['n']} | {s['recorded']:.1%} ({lo:.1%}-{hi:.1%}) | {s['local']:.1%} "
             f"| {s['failures']} | {s['failures_mostly_succeed']} ({clo:.0%}-{chi:.0%}) "
             f"| {s['failures_always_fail']} | {s['successes_mostly_fail']} | {s['mixed']:.1%} "
-            f"| {s['loss_firm']:.1%} + {s['loss_mixed']:.1%} |"
+            f"| {s['loss_firm']:.1%} + {s['loss_mixed']:.1%} | {s['plan_cpu_median']:.2f} |"
         )
     lo, hi = paired["ci"]
     lines += [

@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-from map_replays import grasp_stats, nudged, paired_local_difference, replay_grasps  # noqa: E402
+from map_replays import (  # noqa: E402
+    grasp_stats,
+    nudged,
+    paired_local_difference,
+    plan_lines,
+    replay_grasps,
+)
 
 
 def test_nudged_moves_the_position_and_turns_the_orientation_by_eps():
@@ -57,3 +63,11 @@ def test_paired_local_difference_is_zero_against_itself_and_finds_the_better():
     assert paired_local_difference(a[::-1], a, seed=5) == paired_local_difference(
         a[::-1], a, seed=5
     )
+
+
+def test_plan_lines_name_the_options_that_differ_and_only_those():
+    plan = {"num_iter": 100, "smoothing": [0.0, 0.0], "optimizer": "sgd"}
+    assert plan_lines(plan, dict(plan), ["a", "b"]) == []
+    (_, line) = plan_lines(plan, {**plan, "smoothing": [0.003, 0.05]}, ["plain", "smoothed"])
+    assert "`smoothing`: [0.0, 0.0] (plain), [0.003, 0.05] (smoothed)" in line
+    assert "num_iter" not in line and "optimizer" not in line
