@@ -50,7 +50,7 @@ from heldout_scores import save_results
 from tqdm import tqdm
 
 from sbi_manifold.rotations import quaternion_multiply
-from simulators.grasping.results import wilson_interval
+from simulators.grasping.results import paired_difference, wilson_interval
 from simulators.grasping.simulator import GraspSimulator
 
 CACHE = Path(__file__).resolve().parent.parent / "runs" / "map_replays"
@@ -109,7 +109,7 @@ def grasp_stats(recorded: np.ndarray, local: np.ndarray) -> dict:
     chaos = int((local[fail] >= 0.5).sum())  # failures whose replays mostly succeed
     firm = int((local[fail] == 0).sum())  # failures whose replays all fail
     lucky = int((local[ok] < 0.5).sum())  # successes whose replays mostly fail
-    mixed = (local > 0) & (local < 1)  # grasps on a boundary that a 0.1 mm move crosses
+    mixed = (local > 0) & (local < 1)  # grasps on a boundary that a move of eps crosses
     return {
         "n": len(recorded),
         "recorded": float(recorded.mean()),
@@ -202,6 +202,9 @@ def main(argv=None) -> dict:
     p.add_argument("--checks", type=int, default=20, help="scenes whose unmoved grasp is rerun")
     p.add_argument("--name", default="map_replays")
     args = p.parse_args(argv)
+    if args.replays < 1 or not args.eps > 0 or args.scenes < 1:
+        raise SystemExit(f"--replays and --scenes must be >= 1 and --eps > 0, got "
+                         f"{args.replays}, {args.scenes} and {args.eps}")  # fmt: skip
     a, b = (load_run(f) for f in args.runs)
     pairs = paired_runs(a, b, args.scenes)
     config = a["config"]
@@ -226,6 +229,7 @@ def main(argv=None) -> dict:
         stats[-1]["plan_cpu_median"] = float(np.median(cpu))
         local.append(share)
     paired = paired_local_difference(*local)
+    recorded = paired_difference([{"a": x["map"], "b": y["map"]} for x, y in pairs], "a", "b")
     la, lb = args.labels
     checks = sum(len(row["checks"]) for row in rows)
     lines = [
@@ -261,11 +265,14 @@ def main(argv=None) -> dict:
         "",
         f"Paired mean p-hat, {la} minus {lb}: {paired['difference']:+.1%} (95% bootstrap "
         f"interval {lo:+.1%} to {hi:+.1%}); p-hat higher on {paired['a_higher']} scenes for "
-        f"{la}, on {paired['b_higher']} for {lb}.",
+        f"{la}, on {paired['b_higher']} for {lb}. The recorded outcomes, paired: "
+        f"{recorded['wins']} / {recorded['losses']} scenes won, {recorded['difference']:+.1%} "
+        f"({recorded['ci'][0]:+.1%} to {recorded['ci'][1]:+.1%}), McNemar p = "
+        f"{recorded['p_value']:.2g}.",
     ]
     payload = {"runs": [str(f) for f in args.runs], "labels": args.labels, "eps": args.eps,
                "replays": args.replays, "scenes": len(pairs), "checks": checks,
-               "models": stats, "paired": paired}  # fmt: skip
+               "models": stats, "paired": paired, "recorded_paired": recorded}  # fmt: skip
     save_results(args.name, payload, lines)
     return payload
 
