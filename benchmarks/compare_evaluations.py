@@ -36,14 +36,19 @@ def load_run(folder: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def compare(a: dict, b: dict) -> dict:
-    """Per method run by both: n, the two success rates and the paired differences a - b
-    (``"first"`` and ``"final"``), on the scenes both planned."""
-    for key in SAME:
+def check_paired(a: dict, b: dict, keys: tuple[str, ...] = SAME) -> None:
+    """Stop unless the two runs agree in ``keys`` of their config and in their trial."""
+    for key in keys:
         if a["config"].get(key) != b["config"].get(key):
             raise SystemExit(f"the runs differ in {key!r}: they are not paired evaluations")
     if a["summary"].get("trial_version") != b["summary"].get("trial_version"):
         raise SystemExit("the runs were simulated by different trials: not paired")
+
+
+def compare(a: dict, b: dict) -> dict:
+    """Per method run by both: n, the two success rates and the paired differences a - b
+    (``"first"`` and ``"final"``), on the scenes both planned."""
+    check_paired(a, b)
     ok_b = {r["seed"]: r for r in b["scenes"] if r["status"] == "ok"}
     out = {}
     for method in a["config"]["methods"]:

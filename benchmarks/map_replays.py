@@ -45,7 +45,7 @@ import json
 from pathlib import Path
 
 import numpy as np
-from compare_evaluations import SAME, load_run
+from compare_evaluations import SAME, check_paired, load_run
 from heldout_scores import save_results
 from tqdm import tqdm
 
@@ -85,11 +85,7 @@ def planned_grasp(record: dict) -> dict:
 
 def paired_runs(a: dict, b: dict, scenes: int) -> list[tuple[dict, dict]]:
     """The first ``scenes`` scenes (in ``a``'s order) that both runs planned with MAP."""
-    for key in PAIRED:
-        if a["config"].get(key) != b["config"].get(key):
-            raise SystemExit(f"the runs differ in {key!r}: they are not paired evaluations")
-    if a["summary"].get("trial_version") != b["summary"].get("trial_version"):
-        raise SystemExit("the runs were simulated by different trials: not paired")
+    check_paired(a, b, PAIRED)
     ok_b = {r["seed"]: r for r in b["scenes"] if r["status"] == "ok" and "map" in r}
     pairs = [(r, ok_b[r["seed"]]) for r in a["scenes"]
              if r["status"] == "ok" and "map" in r and r["seed"] in ok_b]  # fmt: skip
