@@ -76,6 +76,19 @@ def within_scene_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
     return float(right.sum() / pairs.sum())
 
 
+def paired_bootstrap_interval(
+    a: torch.Tensor, b: torch.Tensor, weight: torch.Tensor, draws: int = 2000, seed: int = 0
+) -> tuple[float, float]:
+    r"""The 95% percentile interval of :math:`\sum_u (a_u - b_u) / \sum_u w_u` over ``draws``
+    bootstrap resamples of the scenes u (seeded; one resample serves both a and b, so the scene
+    to scene spread cancels). ``a``, ``b``, ``weight``: ``(U,)`` float64."""
+    generator = torch.Generator().manual_seed(seed)
+    idx = torch.randint(len(weight), (draws, len(weight)), generator=generator)
+    diff = (a[idx].sum(1) - b[idx].sum(1)) / weight[idx].sum(1)
+    low, high = torch.quantile(diff, torch.tensor([0.025, 0.975], dtype=torch.float64))
+    return float(low), float(high)
+
+
 def paired_auc_difference(
     base: torch.Tensor, other: torch.Tensor, success: torch.Tensor, draws: int = 2000, seed: int = 0
 ) -> dict:
@@ -85,14 +98,11 @@ def paired_auc_difference(
     ``(U, M)`` scores; ``success``: ``(U, M)``."""
     right_a, pairs = scene_pair_counts(base, success)
     right_b, _ = scene_pair_counts(other, success)
-    generator = torch.Generator().manual_seed(seed)
-    idx = torch.randint(len(pairs), (draws, len(pairs)), generator=generator)
-    diff = (right_b[idx].sum(1) - right_a[idx].sum(1)) / pairs[idx].sum(1)
-    low, high = torch.quantile(diff, torch.tensor([0.025, 0.975], dtype=torch.float64))
     has = pairs > 0
     return {
         "difference": float((right_b.sum() - right_a.sum()) / pairs.sum()),
-        "ci": [float(low), float(high)], "draws": draws, "seed": seed,
+        "ci": list(paired_bootstrap_interval(right_b, right_a, pairs, draws, seed)),
+        "draws": draws, "seed": seed,
         "scenes_better": int((right_b[has] > right_a[has]).sum()),
         "scenes_worse": int((right_b[has] < right_a[has]).sum()),
         "scenes_with_pairs": int(has.sum()),

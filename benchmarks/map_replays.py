@@ -45,8 +45,9 @@ import json
 from pathlib import Path
 
 import numpy as np
+import torch
 from compare_evaluations import SAME, check_paired, load_run
-from heldout_scores import save_results
+from heldout_scores import paired_bootstrap_interval, save_results
 from tqdm import tqdm
 
 from sbi_manifold.rotations import quaternion_multiply
@@ -126,12 +127,12 @@ def grasp_stats(recorded: np.ndarray, local: np.ndarray) -> dict:
 
 def paired_local_difference(a: np.ndarray, b: np.ndarray, draws: int = 2000, seed: int = 0) -> dict:
     r"""Mean of :math:`\hat p_a - \hat p_b` over scenes, with the 95% percentile interval of
-    ``draws`` bootstrap resamples of the scenes (seeded)."""
+    ``draws`` bootstrap resamples of the scenes (seeded;
+    ``heldout_scores.paired_bootstrap_interval`` with unit weights)."""
     d = a - b
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, len(d), size=(draws, len(d)))].mean(axis=1)
-    lo, hi = np.quantile(means, [0.025, 0.975])
-    return {"difference": float(d.mean()), "ci": (float(lo), float(hi)),
+    ta, tb = (torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64)) for x in (a, b))
+    ci = paired_bootstrap_interval(ta, tb, torch.ones_like(ta), draws, seed)
+    return {"difference": float(d.mean()), "ci": ci,
             "a_higher": int((d > 0).sum()), "b_higher": int((d < 0).sum())}  # fmt: skip
 
 
