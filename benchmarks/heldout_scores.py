@@ -119,19 +119,29 @@ def model_rows(
     rows = []
     parts = [("ensemble", estimator)] + [(f"member {i}", m) for i, m in enumerate(members)]
     for label, est in parts:
-        scores = scene_scores(est, scenes)
+        row, scores = score_row(name, label, est, scenes, negatives)
         if keep is not None and label == "ensemble":
             keep[name] = scores
-        top = scores.argmax(dim=1)
-        rows.append({
-            "model": name, "part": label,
-            "nre_loss": validation_loss(est, NRELoss(), scenes, negatives, "cpu"),
-            "auc": within_scene_auc(scores, scenes.success),
-            "top1_success": float(scenes.success.gather(1, top[:, None]).mean()),
-        })  # fmt: skip
-        print(f"{name} {label}: " + ", ".join(f"{k} {v:.4f}" for k, v in rows[-1].items()
-                                              if isinstance(v, float)), flush=True)  # fmt: skip
+        rows.append(row)
     return rows
+
+
+def score_row(
+    name: str, part: str, estimator, scenes: SceneTensors, negatives: torch.Tensor
+) -> tuple[dict, torch.Tensor]:
+    """One row of the table (NRE loss, within-scene AUC, top-1 success) for one estimator,
+    printed, and its ``(U, M)`` scores."""
+    scores = scene_scores(estimator, scenes)
+    top = scores.argmax(dim=1)
+    row = {
+        "model": name, "part": part,
+        "nre_loss": validation_loss(estimator, NRELoss(), scenes, negatives, "cpu"),
+        "auc": within_scene_auc(scores, scenes.success),
+        "top1_success": float(scenes.success.gather(1, top[:, None]).mean()),
+    }  # fmt: skip
+    print(f"{name} {part}: " + ", ".join(f"{k} {v:.4f}" for k, v in row.items()
+                                         if isinstance(v, float)), flush=True)  # fmt: skip
+    return row, scores
 
 
 def heldout_scenes(data: str, first: int, scenes: int, seed: int = 0):
