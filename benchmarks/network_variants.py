@@ -142,6 +142,7 @@ def main() -> None:
                    if v != variants[DEFAULT].to_dict()[k]}  # fmt: skip
         row.update(folder=str(folder), changes=changed, epochs=record["epochs"],
                    best_epoch=record["best_epoch"], member_minutes=record["seconds"] / 60,
+                   validation_loss=min(record["validation_loss"]),
                    parameters=sum(t.numel() for t in estimator.parameters()))  # fmt: skip
         if name != DEFAULT:
             row["paired_auc"] = paired_auc_difference(scores[DEFAULT], scores[name], held.success)
@@ -159,12 +160,14 @@ def main() -> None:
         f"none saw ({held.success.shape[1]} prior grasps each, base success {base:.1%}). NRE "
         "loss against 4 negatives per grasp (ln 2 = 0.6931 is chance); within-scene AUC of "
         "log r(S = 1 | h, V); top-1: the realised success of the draw ranked first of its "
-        "scene's 64. The AUC difference is paired with the default on the same scenes (95% "
+        "scene's 64; the validation loss is the member's best on its own validation scenes "
+        "(the minimum that early stopping picked, so biased low). The AUC difference is "
+        "paired with the default on the same scenes (95% "
         "interval from 2000 bootstrap resamples of the scenes; scenes ordered better / worse).",
         "",
-        "| variant | changes | parameters | epochs (best) | CPU minutes | NRE loss "
-        "| within-scene AUC | AUC against the default | top-1 success |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| variant | changes | parameters | epochs (best) | wall minutes | validation loss "
+        "| NRE loss | within-scene AUC | AUC against the default | top-1 success |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         changes = ", ".join(f"{k} = {v}" for k, v in r["changes"].items()) or "none"
@@ -176,7 +179,8 @@ def main() -> None:
             else "-"
         )
         lines.append(f"| {r['model']} | {changes} | {r['parameters']:,} | {r['epochs']} "
-                     f"({r['best_epoch']}) | {r['member_minutes']:.1f} | {r['nre_loss']:.4f} | "
+                     f"({r['best_epoch']}) | {r['member_minutes']:.1f} | "
+                     f"{r['validation_loss']:.4f} | {r['nre_loss']:.4f} | "
                      f"{r['auc']:.3f} | {paired} | {r['top1_success']:.1%} |")  # fmt: skip
     lines += ["", "Run: `python benchmarks/network_variants.py " + " ".join(sys.argv[1:]) + "`"]
     save_results(args.name, payload, lines)

@@ -7,7 +7,7 @@ UR5's reach (``plan(..., feasible=)`` with the arm cell's IK and path check, as
 ``sbi-grasp evaluate --arm ur5 --reach-aware``; its checks are part of the time). CPU time
 (``time.process_time``) is reported beside wall time because the 2 cores here are shared with
 other work, which stretches wall time but not the process's own CPU time. Target: at most 1 s
-per grasp. Writes ``benchmarks/results/plan_time.{json,md}``.
+per grasp. Writes ``benchmarks/results/<name>.{json,md}`` (default ``plan_time``).
 
     python benchmarks/plan_time.py --scenes 10
 """
@@ -20,12 +20,14 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from sbi_manifold.inference import EnsembleRatioEstimator
 from simulators.grasping import GraspPlanner, GraspSimulator
 from simulators.grasping.data.shards import scene_seed
 from simulators.grasping.planning import PlanConfig
@@ -37,6 +39,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--model", default=None)
     p.add_argument("--scenes", type=int, default=10)
+    p.add_argument("--name", default="plan_time", help="results file name")
     args = p.parse_args()
     torch.set_num_threads(1)
     default = PlanConfig()
@@ -90,11 +93,13 @@ def main() -> None:
               flush=True)  # fmt: skip
     sim.close()
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "plan_time.json").write_text(json.dumps(times, indent=2))
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(times, indent=2))
+    size = len(planner.estimator) if isinstance(planner.estimator, EnsembleRatioEstimator) else 1
+    model = "Shipped model" if args.model is None else f"Model `{args.model}`"
     lines = [
         "# Planning time per grasp (benchmarks/plan_time.py)",
         "",
-        f"Shipped model (4 members), {len(scenes)} test scenes, 1000 prior draws, 1 torch thread; "
+        f"{model} ({size} members), {len(scenes)} test scenes, 1000 prior draws, 1 torch thread; "
         f"load average (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after, on "
         f"{os.cpu_count()} cores (other work stretches wall time, and CPU time less). Target: "
         "<= 1 s.",
@@ -113,7 +118,8 @@ def main() -> None:
         lines.append(f"| {key} | {np.median(c):.2f} | {np.percentile(c, 90):.2f} | "
                      f"{np.median(w):.2f} | {np.percentile(w, 90):.2f} | {steps} | "
                      f"{_forgone(times, key)} |")  # fmt: skip
-    (RESULTS / "plan_time.md").write_text("\n".join(lines) + "\n")
+    lines += ["", "Run: `python benchmarks/plan_time.py " + " ".join(sys.argv[1:]) + "`"]
+    (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 
