@@ -96,10 +96,11 @@ def main() -> None:
     (RESULTS / f"{args.name}.json").write_text(json.dumps(times, indent=2))
     size = len(planner.estimator) if isinstance(planner.estimator, EnsembleRatioEstimator) else 1
     model = "Shipped model" if args.model is None else f"Model `{args.model}`"
+    members = f"{size} member" + ("s" if size != 1 else "")
     lines = [
         "# Planning time per grasp (benchmarks/plan_time.py)",
         "",
-        f"{model} ({size} members), {len(scenes)} test scenes, 1000 prior draws, 1 torch thread; "
+        f"{model} ({members}), {len(scenes)} test scenes, 1000 prior draws, 1 torch thread; "
         f"load average (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after, on "
         f"{os.cpu_count()} cores (other work stretches wall time, and CPU time less). Target: "
         "<= 1 s.",
