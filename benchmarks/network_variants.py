@@ -83,6 +83,21 @@ def check_trained(folder: Path, config: GraspNetworkConfig, options: TrainOption
         raise SystemExit(f"{folder} was trained on {record['data_scenes']} scenes, not {n}")
 
 
+def parse_trained(items: list[str], variants: dict) -> dict[str, Path]:
+    """``["NAME=FOLDER", ...]`` as ``{NAME: Path(FOLDER)}``: each NAME a variant, each FOLDER a
+    trained model (with its ``train.json``)."""
+    out = {}
+    for item in items:
+        name, sep, folder = item.partition("=")
+        if not sep or name not in variants or not Path(folder, "train.json").is_file():
+            raise SystemExit(
+                f"--trained takes NAME=FOLDER with NAME one of {sorted(variants)} and FOLDER a "
+                f"trained model, got {item!r}"
+            )
+        out[name] = Path(folder)
+    return out
+
+
 def member_zero(folder: Path):
     """Member 0 of the model in ``folder`` and its ``train.json`` record."""
     estimator, _ = load_model(folder)
@@ -117,9 +132,8 @@ def main() -> None:
         if name in variants or not changes:
             raise SystemExit(f"variant {name!r}: a new name and at least one change are needed")
         variants[name] = parse_variant(args.hand, name, changes)
-    trained = dict(item.partition("=")[::2] for item in args.trained)
-    if set(trained) - set(variants):
-        raise SystemExit(f"--trained names no variant: {sorted(set(trained) - set(variants))}")
+    trained = parse_trained(args.trained, variants)
+    default = variants[DEFAULT].to_dict()
     torch.set_num_threads(1)
     data, held, negatives = heldout_scenes(args.data, args.first, args.scenes)
     options = TrainOptions(ensemble=1, epochs=args.epochs, learning_rate=args.lr,
@@ -127,7 +141,7 @@ def main() -> None:
     rows, scores = [], {}
     for name, config in variants.items():
         if name in trained:
-            folder = Path(trained[name])
+            folder = trained[name]
             check_trained(folder, config, options, args.train_scenes)
         else:
             folder = Path(args.runs) / f"{args.hand}-{args.train_scenes}-{name}"
@@ -138,12 +152,11 @@ def main() -> None:
             print(f"{name}: trained in {(time.process_time() - t) / 60:.1f} CPU min", flush=True)
         estimator, record = member_zero(folder)
         row, scores[name] = score_row(name, "member 0", estimator, held, negatives)
-        changed = {k: v for k, v in config.to_dict().items()
-                   if v != variants[DEFAULT].to_dict()[k]}  # fmt: skip
+        changed = {k: v for k, v in config.to_dict().items() if v != default[k]}
         row.update(folder=str(folder), changes=changed, epochs=record["epochs"],
                    best_epoch=record["best_epoch"], member_minutes=record["seconds"] / 60,
                    validation_loss=min(record["validation_loss"]),
-                   parameters=sum(t.numel() for t in estimator.parameters()))  # fmt: skip
+                   parameters=sum(w.numel() for w in estimator.parameters()))  # fmt: skip
         if name != DEFAULT:
             row["paired_auc"] = paired_auc_difference(scores[DEFAULT], scores[name], held.success)
         rows.append(row)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-from network_variants import check_trained, parse_variant  # noqa: E402
+from network_variants import check_trained, parse_trained, parse_variant  # noqa: E402
 
 from simulators.grasping.model.network import GraspNetworkConfig  # noqa: E402
 from simulators.grasping.model.options import TrainOptions  # noqa: E402
@@ -61,3 +61,13 @@ def test_a_trained_model_must_record_the_same_network_options_and_scenes(tmp_pat
         check_trained(_trained(tmp_path, config, short, 3000), config, options, 3000)
     with pytest.raises(SystemExit, match="on 1200 scenes, not 3000"):
         check_trained(_trained(tmp_path, config, options, 1200), config, options, 3000)
+
+
+def test_trained_folders_must_name_a_variant_and_hold_a_model(tmp_path):
+    config = GraspNetworkConfig.for_hand("robotiq_3f")
+    folder = _trained(tmp_path, config, TrainOptions(), 3000)
+    variants = {"default": config}
+    assert parse_trained([f"default={folder}"], variants) == {"default": folder}
+    for item in (str(folder), f"wide={folder}", f"default={tmp_path / 'none'}"):
+        with pytest.raises(SystemExit, match="--trained takes NAME=FOLDER"):
+            parse_trained([item], variants)
