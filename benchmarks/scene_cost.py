@@ -31,7 +31,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from simulators.grasping import REASONS
 from simulators.grasping.data import executors
@@ -91,9 +90,7 @@ def profile_scene(sim, committed: dict) -> dict:
     t0 = time.process_time()
     scene = sim.sample_scene(seed)
     t1 = time.process_time()
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        hs = sim.prior(scene).sample((m,)).double().numpy()
+    hs = sim.prior_grasps(scene, m, seed)
     t2 = time.process_time()
     profile = cProfile.Profile(time.process_time)
     profile.enable()

@@ -54,6 +54,20 @@ def test_prior_samples_lie_in_the_bbox_and_on_s3(sim, scene):
     assert torch.isfinite(prior.log_prob(h)).all()
 
 
+def test_prior_grasps_are_seeded_and_leave_the_callers_stream(sim, scene):
+    torch.manual_seed(123)
+    expected_next = torch.rand(3)
+    torch.manual_seed(123)
+    hs = sim.prior_grasps(scene, 16, seed=7)
+    assert hs.shape == (16, 7) and hs.dtype == np.float64
+    assert torch.equal(torch.rand(3), expected_next)  # the caller's stream went on untouched
+    np.testing.assert_array_equal(sim.prior_grasps(scene, 16, seed=7), hs)
+    assert not np.array_equal(sim.prior_grasps(scene, 16, seed=8), hs)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(7)
+        np.testing.assert_array_equal(sim.prior(scene).sample((16,)).double().numpy(), hs)
+
+
 def test_simulate_many_runs_in_one_world(sim, scene):
     sim.simulate(np.r_[scene.bbox[0], top_down_quaternion()], scene)
     world, body = sim._world, sim._world.object_id

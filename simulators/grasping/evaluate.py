@@ -38,8 +38,6 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import torch
-
 from simulators.grasping.baselines import geometric_grasp
 from simulators.grasping.context import scene_context
 from simulators.grasping.data.shards import scene_seed, write_json_atomic
@@ -162,9 +160,7 @@ def _evaluate_scene(sim, planner, scene, config: EvalConfig) -> dict:
             "final": attempts[-1]["reason"] == "success",
         }
     if config.calibration_grasps:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(scene.seed)
-            hs = sim.prior(scene).sample((config.calibration_grasps,)).double().numpy()
+        hs = sim.prior_grasps(scene, config.calibration_grasps, scene.seed)
         outcomes = sim.simulate_many(hs, scene)
         record["calibration"] = {
             "p_success": planner.success_probability(hs, context).tolist(),  # prior draws

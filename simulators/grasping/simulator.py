@@ -46,6 +46,7 @@ import pybullet as pb
 import torch
 
 from sbi_manifold.manifolds import Product
+from sbi_manifold.utils.random import seeded
 from simulators.grasping.context import check_grasps, grasp_manifold, pack_context
 from simulators.grasping.data.shards import scene_seed
 from simulators.grasping.hand.base import Hand
@@ -263,6 +264,19 @@ class GraspSimulator:
             scene.bbox[0], scene.bbox[1], points, self.config.prior, self.config.hand
         )
 
+    def prior_grasps(self, scene: Scene, num: int, seed: int) -> np.ndarray:
+        """``num`` draws h_1..h_num ~ p(h | V) of ``scene``, shape (num, 7) float64, with
+        torch's generator forked and seeded by ``seed`` (the caller's stream is left as it was).
+
+        Data generation draws a scene's M grasps this way with its scene seed, so the same
+        (scene, num, seed) gives the committed grasps again.
+
+        Raises:
+            NoFeasibleGraspError: V leaves the hand no feasible grasp.
+        """
+        with seeded(seed):
+            return self.prior(scene).sample((num,)).double().numpy()
+
     # ------------------------------------------------------------------ trials
     def simulate(self, h, scene: Scene) -> Outcome:
         """Run one grasp trial of h = (x, y, z, qw, qx, qy, qz), shape (7,), in ``scene``."""
@@ -308,9 +322,7 @@ class GraspSimulator:
             j += 1
             try:
                 scene = self.sample_scene(seed_j)
-                with torch.random.fork_rng(devices=[]):
-                    torch.manual_seed(seed_j)
-                    self.prior(scene).sample((1,))
+                self.prior_grasps(scene, 1, seed_j)
             except (NoObjectError, NoFeasibleGraspError):
                 continue
             context = pack_context(scene.tsdf, scene.object_pose, scene.bbox[0], scene.bbox[1])

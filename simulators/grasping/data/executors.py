@@ -128,9 +128,7 @@ def simulate_scene(sim: GraspSimulator, seed: int, num_grasps: int) -> dict | No
             f"scene: {type(err).__name__}: {err}"
         ) from err
     try:
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
-            hs = sim.prior(scene).sample((num_grasps,)).double().numpy()
+        hs = sim.prior_grasps(scene, num_grasps, seed)
     except NoFeasibleGraspError:
         return None
     except Exception as err:
