@@ -88,8 +88,7 @@ def stage_costs(config: DatasetConfig, scenes: int) -> dict:
             except ValueError:
                 continue
             t1 = time.perf_counter()
-            torch.manual_seed(seed)
-            hs = sim.prior(scene).sample((config.grasps_per_scene,)).double().numpy()
+            hs = sim.prior_grasps(scene, config.grasps_per_scene, seed)
             t2, c2 = time.perf_counter(), time.process_time()
             sim.simulate_many(hs, scene)
             t3, c3 = time.perf_counter(), time.process_time()

@@ -60,9 +60,8 @@ def measure_hand(hand: str, scenes: int, grasps: int, refined: bool = False) -> 
     with GraspSimulator("test", SimulatorConfig(trial=trial, hand=hand)) as sim:
         for seed in range(scenes):
             scene = sim.sample_scene(seed)
-            torch.manual_seed(seed)
             try:
-                hs = check_grasps(sim.prior(scene).sample((grasps,)).double().numpy())
+                hs = check_grasps(sim.prior_grasps(scene, grasps, seed))
             except NoFeasibleGraspError:
                 skipped += 1
                 continue

@@ -56,8 +56,7 @@ def make_pairs(
             j += 1
             try:
                 scene = sim.sample_scene(seed)
-                torch.manual_seed(j)
-                draws = check_grasps(sim.prior(scene).sample((prior,)).double().numpy())
+                draws = check_grasps(sim.prior_grasps(scene, prior, j))
             except ValueError:
                 continue
             hs = [("prior", h) for h in draws]
