@@ -70,6 +70,42 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
     assert record["data_scenes"] == 2 and record["network"]["outcome_input"] is True
 
 
+def test_train_rebuilds_missing_volumes_with_workers_and_the_same_weights(
+    trained, tmp_path, capsys, monkeypatch
+):
+    import shutil
+
+    import torch
+
+    from simulators.grasping.data import dataset
+    from simulators.grasping.model.files import load_model
+
+    calls, rebuild = [], dataset.rebuild_volumes
+
+    def recorded(root, config, shards, workers=1, show_progress=True):
+        calls.append((list(shards), workers))
+        rebuild(root, config, shards, workers, show_progress)
+
+    monkeypatch.setattr(dataset, "rebuild_volumes", recorded)
+    _, data, model, train = trained
+    copy = tmp_path / "data"
+    shutil.copytree(data, copy, ignore=shutil.ignore_patterns("volumes"))
+    assert not (copy / "volumes").exists()
+    out = tmp_path / "m"
+    args = [*train[:2], str(copy), "--out", str(out), *train[5:], "--members", "0"]
+    assert "workers must be >= 1" in _fails([*args, "--workers", "0"], capsys)
+    main([*args, "--workers", "2"])
+    assert calls == [([0, 1], 2)]  # both shards, in a pool of two processes
+    rebuilt = sorted(p.name for p in (copy / "volumes").iterdir())
+    assert rebuilt == sorted(p.name for p in (data / "volumes").iterdir()) and len(rebuilt) == 2
+    for name in rebuilt:  # two processes remade the cache byte for byte
+        assert (copy / "volumes" / name).read_bytes() == (data / "volumes" / name).read_bytes()
+    ours = load_model(out / "member-0")[0].state_dict()
+    theirs = load_model(model / "member-0")[0].state_dict()
+    assert ours.keys() == theirs.keys()
+    assert all(torch.equal(ours[k], theirs[k]) for k in ours)
+
+
 def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     root, _, model, _ = trained
     ev = root / "eval"

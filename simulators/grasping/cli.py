@@ -113,6 +113,7 @@ def _cmd_train(args) -> None:
             args.hand or DEFAULT_HAND, outcome_input=args.outcome_input
         ),
         trial=args.trial_version,
+        workers=args.workers,
     )
     if done is not None:
         print(f"model written to {args.out}")
@@ -285,6 +286,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--members", type=int, nargs="+", default=None,
         help="train only these members (one process each, same --out); then run without it",
+    )  # fmt: skip
+    t.add_argument(
+        "--workers", type=int, default=1,
+        help="processes that rebuild the volumes missing from the dataset's cache",
     )  # fmt: skip
     t.add_argument("--seed", type=int, default=0)
     t.set_defaults(run=_cmd_train)

@@ -242,6 +242,7 @@ def train_model(
     members: Sequence[int] | None = None,
     max_scenes: int | None = None,
     trial: str | None = None,
+    workers: int = 1,
 ) -> EnsembleRatioEstimator | None:
     """Train (or resume) the ensemble on a dataset folder and save it to ``out``.
 
@@ -266,6 +267,9 @@ def train_model(
             the same ``out``) and return None; a later call without it loads the finished
             members and writes the ensemble, the same as training them in one call, since
             member ``i`` depends only on its seed ``seed + i`` and the data.
+        workers: processes that rebuild the volumes missing from the dataset's cache (one
+            shard each at a time; about 0.3 s of CPU a scene) before training starts. The
+            weights do not depend on it.
 
     Raises:
         ValueError: ``out`` holds a training run with other options, network or data; the
@@ -273,7 +277,12 @@ def train_model(
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
-    dataset = GraspDataset(data, allow_incomplete=allow_incomplete, max_scenes=max_scenes)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    dataset = GraspDataset(
+        data, allow_incomplete=allow_incomplete, max_scenes=max_scenes, workers=workers,
+        show_progress=show_progress,
+    )  # fmt: skip
     labelled = dataset.config.trial_version
     if hand_of_version(labelled) not in (None, config.hand):
         raise ValueError(
