@@ -131,6 +131,8 @@ class GraspDataset(torch.utils.data.Dataset):
         show_progress: bool = True,
         workers: int = 1,
     ) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
         self.root = Path(root)
         self.config = read_config(self.root)
         if max_scenes is not None and not 1 <= max_scenes <= self.config.num_scenes:

@@ -277,8 +277,6 @@ def train_model(
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
     out = Path(out)
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
     dataset = GraspDataset(
         data, allow_incomplete=allow_incomplete, max_scenes=max_scenes, workers=workers,
         show_progress=show_progress,
