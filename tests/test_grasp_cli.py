@@ -9,6 +9,7 @@ import pytest
 from simulators.grasping import GraspPlanner, planning
 from simulators.grasping.cli import main
 from simulators.grasping.data.provenance import code_version
+from simulators.grasping.model.files import load_model
 from simulators.grasping.perception.folder import (
     read_depth_folder,
     tsdf_from_folder,
@@ -65,9 +66,13 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
         main([*train, "--outcome-input", "--debug"])
     prefix = root / "model-2"
     main(["train", "--data", str(data), "--out", str(prefix), "--ensemble", "1", "--epochs", "1",
-          "--scenes-per-batch", "2", "--scenes", "2", "--outcome-input", "--quiet"])  # fmt: skip
+          "--scenes-per-batch", "2", "--scenes", "2", "--outcome-input", "--hand-view", "3", "2",
+          "4", "--quiet"])  # fmt: skip
     record = json.loads((prefix / "train.json").read_text())
     assert record["data_scenes"] == 2 and record["network"]["outcome_input"] is True
+    assert record["network"]["hand_view"] == [3, 2, 4]
+    assert len(load_model(prefix)[0].estimators[0].lattice) == 3 * 2 * 4
+    assert "other options" in _fails([*train, "--hand-view", "3", "2", "4"], capsys)
 
 
 def test_train_rebuilds_missing_volumes_with_workers_and_the_same_weights(
@@ -78,7 +83,6 @@ def test_train_rebuilds_missing_volumes_with_workers_and_the_same_weights(
     import torch
 
     from simulators.grasping.data import dataset
-    from simulators.grasping.model.files import load_model
 
     calls, rebuild = [], dataset.rebuild_volumes
 
@@ -167,7 +171,7 @@ def test_calibrate_fits_on_held_out_scenes_and_the_planner_applies_it(trained, t
     import torch
 
     from simulators.grasping.context import scene_context
-    from simulators.grasping.model.files import load_model, model_calibration
+    from simulators.grasping.model.files import model_calibration
     from simulators.grasping.planning import GraspPlanner
 
     _, _, trained_model, _ = trained
@@ -318,6 +322,8 @@ def test_bad_options_fail_before_any_file_is_written(trained, tmp_path, capsys):
     out = tmp_path / "m"
     bad = ["train", "--data", str(data), "--out", str(out), "--epochs", "1", "--quiet"]
     assert "learning_rate must be a positive number" in _fails([*bad, "--lr", "-1"], capsys)
+    for view in (["2", "2"], ["2", "0", "2"]):
+        assert "--hand-view takes three" in _fails([*bad, "--hand-view", *view], capsys)
     assert not out.exists()
     # a train.json left by a run that failed before its first epoch guards nothing
     out.mkdir()

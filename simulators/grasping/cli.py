@@ -83,6 +83,21 @@ def _cmd_generate(args) -> None:
     print(json.dumps({k: v for k, v in summary.items() if k != "skipped_seeds"}, indent=2))
 
 
+def _network_config(args) -> GraspNetworkConfig:
+    """The hand's default network, with ``--outcome-input`` and ``--hand-view`` applied."""
+    values = {"outcome_input": args.outcome_input}
+    if args.hand_view is not None:
+        if len(args.hand_view) == 1 and args.hand_view[0] == 0:
+            values["hand_view"] = None
+        elif len(args.hand_view) != 3 or min(args.hand_view) < 1:
+            raise ValueError(
+                f"--hand-view takes three point counts >= 1 (or 0 for none), got {args.hand_view}"
+            )
+        else:
+            values["hand_view"] = tuple(args.hand_view)
+    return GraspNetworkConfig.for_hand(args.hand or DEFAULT_HAND, **values)
+
+
 def _cmd_train(args) -> None:
     options = TrainOptions(
         ensemble=args.ensemble,
@@ -109,9 +124,7 @@ def _cmd_train(args) -> None:
         allow_incomplete=args.allow_incomplete,
         members=args.members,
         max_scenes=args.scenes,
-        config=GraspNetworkConfig.for_hand(
-            args.hand or DEFAULT_HAND, outcome_input=args.outcome_input
-        ),
+        config=_network_config(args),
         trial=args.trial_version,
         workers=args.workers,
     )
@@ -278,6 +291,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--outcome-input", action="store_true",
         help="S also enters the head's hidden layers (the architecture before outcome_input)",
+    )  # fmt: skip
+    t.add_argument(
+        "--hand-view", type=int, nargs="+", default=None, metavar="N",
+        help="points per axis of the hand view's lattice (default: the hand's; 0: no hand view)",
     )  # fmt: skip
     t.add_argument(
         "--trial-version", default=None,
