@@ -96,7 +96,7 @@ def test_a_saved_configuration_without_the_field_has_no_hand_view():
     values = GraspNetworkConfig().to_dict()
     del values["hand_view"]
     assert GraspNetworkConfig.from_dict(values).hand_view is None
-    assert GraspNetworkConfig().hand_view == (6, 4, 6)
+    assert GraspNetworkConfig().hand_view == (11, 8, 11)
     values["hand_view"] = [3, 2, 3]  # as read back from JSON
     assert GraspNetworkConfig.from_dict(values).hand_view == (3, 2, 3)
     assert len(GraspRatioNetwork(GraspNetworkConfig.from_dict(values)).lattice) == 18

@@ -11,9 +11,11 @@ state machine of :mod:`~simulators.grasping.hand.controller` (parameters
   joints at 0 (the basic mode);
 - the paper's 20 prior modes: one top-down and four side approaches, each at four rotations
   by j pi/2 about the approach axis (``frames.approach_modes``);
-- a hand-view lattice of 6 x 4 x 6 points over the grasp region: x in [-6.25, 6.25] cm across
+- a hand-view lattice of 11 x 8 x 11 points over the grasp region: x in [-6.25, 6.25] cm across
   the closing axis (the open fingers stand at about +-5 cm), y in [-4.5, 4.5] cm between
-  fingers 1 and 2, z from 11 cm behind the fingertips to 1.5 cm beyond them;
+  fingers 1 and 2, z from 11 cm behind the fingertips to 1.5 cm beyond them, 1.25-1.3 cm
+  apart (``benchmarks/network_variants.py``: on held-out scenes it ranks grasps better than
+  6 x 4 x 6 points, 2.5-3 cm apart, and as well as 16 x 12 x 16);
 - the sizes it holds: longest side 3 to 12 cm, shortest at most 9 cm (the open fingertips are
   16.8 cm apart; the procedural object sets are fitted to this range);
 - its trial's numerics: 1/480 s and 150 solver iterations, the cheapest setting of its
@@ -55,7 +57,7 @@ class Robotiq3F(Hand):
     protocol = TRIAL_PROTOCOL
     fingers = FINGERS
     base_link = "palm"
-    lattice = ((6, 4, 6), (-0.0625, -0.045, -0.11), (0.0625, 0.045, 0.015))
+    lattice = ((11, 8, 11), (-0.0625, -0.045, -0.11), (0.0625, 0.045, 0.015))
     object_sizes = ObjectSizes((0.03, 0.12), 0.09)
     trial_numerics = (1.0 / 480.0, 150)
 
