@@ -73,6 +73,11 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
     assert record["network"]["hand_view"] == [3, 2, 4]
     assert len(load_model(prefix)[0].estimators[0].lattice) == 3 * 2 * 4
     assert "other options" in _fails([*train, "--hand-view", "3", "2", "4"], capsys)
+    plain = root / "model-3"  # --hand-view 0: a network without a hand view
+    main(["train", "--data", str(data), "--out", str(plain), "--ensemble", "1", "--epochs", "1",
+          "--scenes-per-batch", "2", "--hand-view", "0", "--quiet"])  # fmt: skip
+    assert json.loads((plain / "train.json").read_text())["network"]["hand_view"] is None
+    assert len(load_model(plain)[0].estimators[0].lattice) == 0
 
 
 def test_train_rebuilds_missing_volumes_with_workers_and_the_same_weights(

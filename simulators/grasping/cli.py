@@ -33,7 +33,7 @@ import torch
 
 from simulators.grasping.calibrate import calibrate_planner, describe
 from simulators.grasping.cli_plan import add_plan_options, planner_from_args
-from simulators.grasping.cli_types import shard_range
+from simulators.grasping.cli_types import hand_view, shard_range
 from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
 from simulators.grasping.data.shards import DatasetConfig
@@ -83,21 +83,6 @@ def _cmd_generate(args) -> None:
     print(json.dumps({k: v for k, v in summary.items() if k != "skipped_seeds"}, indent=2))
 
 
-def _network_config(args) -> GraspNetworkConfig:
-    """The hand's default network, with ``--outcome-input`` and ``--hand-view`` applied."""
-    values = {"outcome_input": args.outcome_input}
-    if args.hand_view is not None:
-        if len(args.hand_view) == 1 and args.hand_view[0] == 0:
-            values["hand_view"] = None
-        elif len(args.hand_view) != 3 or min(args.hand_view) < 1:
-            raise ValueError(
-                f"--hand-view takes three point counts >= 1 (or 0 for none), got {args.hand_view}"
-            )
-        else:
-            values["hand_view"] = tuple(args.hand_view)
-    return GraspNetworkConfig.for_hand(args.hand or DEFAULT_HAND, **values)
-
-
 def _cmd_train(args) -> None:
     options = TrainOptions(
         ensemble=args.ensemble,
@@ -124,7 +109,9 @@ def _cmd_train(args) -> None:
         allow_incomplete=args.allow_incomplete,
         members=args.members,
         max_scenes=args.scenes,
-        config=_network_config(args),
+        config=GraspNetworkConfig.for_hand(
+            args.hand or DEFAULT_HAND, outcome_input=args.outcome_input, **hand_view(args.hand_view)
+        ),
         trial=args.trial_version,
         workers=args.workers,
     )
@@ -292,10 +279,8 @@ def _parser() -> argparse.ArgumentParser:
         "--outcome-input", action="store_true",
         help="S also enters the head's hidden layers (the architecture before outcome_input)",
     )  # fmt: skip
-    t.add_argument(
-        "--hand-view", type=int, nargs="+", default=None, metavar="N",
-        help="points per axis of the hand view's lattice (default: the hand's; 0: no hand view)",
-    )  # fmt: skip
+    t.add_argument("--hand-view", type=int, nargs="+", metavar="N",
+                   help="hand view points per axis (default: the hand's; 0: none)")  # fmt: skip
     t.add_argument(
         "--trial-version", default=None,
         help="train on data labelled by this trial version (default: the simulator's trial)",
