@@ -44,8 +44,10 @@ both fingers at d = 0.04; the prior's modes are the paper's five approaches at f
 (``frames.approach_modes``) that close along a horizontal axis of S: the top-down approach at
 its four spins (closing along +-x and +-y of S) and each side approach at the two spins whose
 jaws close horizontally (a side grasp closing vertically would put the lower jaw into the
-table): 4 + 8 = 12 modes; its hand view reads 6 x 4 x 6 points over x in [-5, 5] cm (the open
-pads at +-4 cm), y in [-3, 3] cm, z from 6 cm behind the TCP to 1.5 cm beyond it; it holds
+table): 4 + 8 = 12 modes; its hand view reads 9 x 6 x 7 points, 1.2-1.25 cm apart, over x in
+[-5, 5] cm (the open pads at +-4 cm), y in [-3, 3] cm, z from 6 cm behind the TCP to 1.5 cm
+beyond it (``benchmarks/network_variants.py``: on held-out scenes they rank grasps better
+than 6 x 4 x 6 points, 1.5-2 cm apart); it holds
 objects whose shortest side is below 7.5 cm (the 8 cm opening, less a margin) and whose
 longest is 3 to 12 cm.
 """
@@ -323,7 +325,7 @@ class ParallelJaw(Hand):
     protocol = 1
     fingers = JAWS
     base_link = "hand"
-    lattice = ((6, 4, 6), (-0.05, -0.03, -0.06), (0.05, 0.03, 0.015))
+    lattice = ((9, 6, 7), (-0.05, -0.03, -0.06), (0.05, 0.03, 0.015))
     object_sizes = ObjectSizes((0.03, 0.12), 0.075)
     tip_reach = 0.009
 
