@@ -100,3 +100,6 @@ def test_a_saved_configuration_without_the_field_has_no_hand_view():
     values["hand_view"] = [3, 2, 3]  # as read back from JSON
     assert GraspNetworkConfig.from_dict(values).hand_view == (3, 2, 3)
     assert len(GraspRatioNetwork(GraspNetworkConfig.from_dict(values)).lattice) == 18
+    for bad in ((2, 2), (2, 0, 2)):  # refused where the configuration is made, not at the network
+        with pytest.raises(ValueError, match="hand_view must be three point counts"):
+            GraspNetworkConfig(hand_view=bad)

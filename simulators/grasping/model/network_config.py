@@ -58,6 +58,9 @@ class GraspNetworkConfig:
             raise ValueError(
                 f"quaternion_features must be 'outer' or 'raw', got {self.quaternion_features!r}"
             )
+        view = self.hand_view
+        if view is not None and (len(view) != 3 or min(view) < 1):
+            raise ValueError(f"hand_view must be three point counts >= 1 or None, got {view}")
         if len(self.channels) != len(self.kernels) or not self.channels:
             raise ValueError("channels and kernels must be non-empty and of equal length")
 
