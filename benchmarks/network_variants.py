@@ -1,18 +1,19 @@
-"""Does another architecture rank held-out grasps better? Member 0 of each variant, paired.
+"""Does another architecture or training rank held-out grasps better? Member 0 of each, paired.
 
-Each variant is the hand's default ``GraspNetworkConfig`` with some fields changed (``--variant
-wide hidden_features=512``). Member 0 of each (seed 0, so the same validation split and the same
-draws of training as member 0 of any ensemble of the same options) is trained on the dataset's
-first ``--train-scenes`` scenes with one set of options (up to ``--epochs`` epochs, early
-stopping after ``--patience``, Adam at ``--lr``, otherwise ``TrainOptions``' defaults, which are
-``sbi-grasp train``'s), and scored on the held-out scenes ``[first, first + scenes)`` with
-``heldout_scores.py``'s figures: the NRE loss against K = 4 negatives per grasp, the
+Each variant is the hand's default ``GraspNetworkConfig`` and the benchmark's ``TrainOptions``
+with some fields of either changed (``--variant wide hidden_features=512``, ``--variant smooth
+position_noise=0.002``). Member 0 of each (seed 0 unless the variant changes it, so the same
+validation split and the same draws of training as member 0 of any ensemble of the same
+options) is trained on the dataset's first ``--train-scenes`` scenes (up to ``--epochs`` epochs,
+early stopping after ``--patience``, Adam at ``--lr``, otherwise ``TrainOptions``' defaults,
+which are ``sbi-grasp train``'s), and scored on the held-out scenes ``[first, first + scenes)``
+with ``heldout_scores.py``'s figures: the NRE loss against K = 4 negatives per grasp, the
 within-scene AUC of log r(S = 1 | h, V) and the top-1 success among each scene's 64 prior draws.
 
 Every variant is paired with the default on the same scenes: the AUC difference with a 95%
-bootstrap interval over scenes, and the scenes each orders better. One member per variant: the
-members of one ensemble differ by about 0.002 in AUC (``benchmarks/results/heldout_scores.md``),
-so a difference inside that is no difference.
+bootstrap interval over scenes, and the scenes each orders better. The interval holds the
+scenes' spread, not the training's: a variant that changes only ``seed`` measures how far two
+members of the same options land apart, the yardstick for the others.
 
 ``--trained NAME=FOLDER`` scores member 0 of a model already trained (``default=runs/model``,
 say) instead of training it; its ``train.json`` must record the same network, options (the
@@ -34,7 +35,7 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, fields
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 import torch
@@ -49,22 +50,29 @@ from simulators.grasping.model.training import train_model
 DEFAULT = "default"
 
 
-def parse_variant(hand: str, name: str, changes: list[str]) -> GraspNetworkConfig:
-    """The hand's default network with ``changes`` (``["key=value", ...]``, values as JSON)."""
+def parse_variant(
+    hand: str, name: str, changes: list[str], options: TrainOptions
+) -> tuple[GraspNetworkConfig, TrainOptions]:
+    """The hand's default network and ``options`` with ``changes`` (``["key=value", ...]``,
+    values as JSON; a key names a field of either, the ensemble size and the hand aside)."""
     values = GraspNetworkConfig.for_hand(hand).to_dict()
-    known = {f.name for f in fields(GraspNetworkConfig)} - {"hand"}
+    network_keys = {f.name for f in fields(GraspNetworkConfig)} - {"hand"}
+    option_keys = {f.name for f in fields(TrainOptions)} - {"ensemble"}
+    trained: dict = {}
     for change in changes:
         key, sep, text = change.partition("=")
-        if not sep or key not in known:
+        if not sep or key not in network_keys | option_keys:
             raise SystemExit(
-                f"variant {name!r}: {change!r} is not KEY=VALUE with KEY one of {sorted(known)}"
+                f"variant {name!r}: {change!r} is not KEY=VALUE with KEY one of "
+                f"{sorted(network_keys | option_keys)}"
             )
         try:
-            values[key] = json.loads(text)
+            value = json.loads(text)
         except json.JSONDecodeError as err:
             raise SystemExit(f"variant {name!r}: {text!r} is not a JSON value ({err})") from None
+        (values if key in network_keys else trained)[key] = value
     try:
-        return GraspNetworkConfig.from_dict(values)
+        return GraspNetworkConfig.from_dict(values), replace(options, **trained)
     except (TypeError, ValueError) as err:
         raise SystemExit(f"variant {name!r}: {err}") from None
 
@@ -127,19 +135,19 @@ def main() -> None:
         raise SystemExit(
             f"the held-out scenes start at {args.first}, before N = {args.train_scenes}"
         )
-    variants = {DEFAULT: parse_variant(args.hand, DEFAULT, [])}
+    base_options = TrainOptions(ensemble=1, epochs=args.epochs, learning_rate=args.lr,
+                                stop_after_epochs=args.patience)  # fmt: skip
+    variants = {DEFAULT: parse_variant(args.hand, DEFAULT, [], base_options)}
     for name, *changes in args.variant:
         if name in variants or not changes:
             raise SystemExit(f"variant {name!r}: a new name and at least one change are needed")
-        variants[name] = parse_variant(args.hand, name, changes)
+        variants[name] = parse_variant(args.hand, name, changes, base_options)
     trained = parse_trained(args.trained, variants)
-    default = variants[DEFAULT].to_dict()
+    default = variants[DEFAULT][0].to_dict() | asdict(base_options)
     torch.set_num_threads(1)
     data, held, negatives = heldout_scenes(args.data, args.first, args.scenes)
-    options = TrainOptions(ensemble=1, epochs=args.epochs, learning_rate=args.lr,
-                           stop_after_epochs=args.patience)  # fmt: skip
     rows, scores = [], {}
-    for name, config in variants.items():
+    for name, (config, options) in variants.items():
         if name in trained:
             folder = trained[name]
             check_trained(folder, config, options, args.train_scenes)
@@ -152,7 +160,8 @@ def main() -> None:
             print(f"{name}: trained in {(time.process_time() - t) / 60:.1f} CPU min", flush=True)
         estimator, record = member_zero(folder)
         row, scores[name] = score_row(name, "member 0", estimator, held, negatives)
-        changed = {k: v for k, v in config.to_dict().items() if v != default[k]}
+        chosen = config.to_dict() | asdict(options)
+        changed = {k: v for k, v in chosen.items() if v != default[k]}
         row.update(folder=str(folder), changes=changed, epochs=record["epochs"],
                    best_epoch=record["best_epoch"], member_minutes=record["seconds"] / 60,
                    validation_loss=min(record["validation_loss"]),
@@ -163,9 +172,9 @@ def main() -> None:
     base = float(held.success.mean())
     payload = {"data": args.data, "hand": args.hand, "train_scenes": args.train_scenes,
                "first": args.first, "scenes": len(held), "base_rate": base,
-               "options": asdict(options), "rows": rows}  # fmt: skip
+               "options": asdict(base_options), "rows": rows}  # fmt: skip
     lines = [
-        "# Network variants on held-out scenes (benchmarks/network_variants.py)",
+        "# Network and training variants on held-out scenes (benchmarks/network_variants.py)",
         "",
         f"Hand {args.hand}; member 0 of each variant trained on the first {args.train_scenes:,} "
         f"scenes of `{args.data}` (up to {args.epochs} epochs, patience {args.patience}, lr "
