@@ -38,42 +38,10 @@ from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import read_config
 from simulators.grasping.model.batches import SceneTensors, scene_negatives
 from simulators.grasping.model.files import load_model, pretrained_model_path
+from simulators.grasping.model.ranking import scene_pair_counts, scene_scores, within_scene_auc
 from simulators.grasping.model.steps import validation_loss
 
 RESULTS = Path(__file__).parent / "results"
-
-
-def scene_scores(estimator, scenes: SceneTensors, chunk: int = 16) -> torch.Tensor:
-    """log r(S = 1 | h, V) of every grasp, ``(U, M)``."""
-    out = []
-    with torch.no_grad():
-        for b in range(0, len(scenes), chunk):
-            part = scenes.take(torch.arange(b, min(b + chunk, len(scenes))))
-            ones = torch.ones(*part.success.shape, 1)
-            emb = estimator.embed(ones, part.contexts()[:, None])
-            out.append(estimator.log_ratio_from_embedding(part.grasps, emb))
-    return torch.cat(out)
-
-
-def scene_pair_counts(
-    scores: torch.Tensor, success: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per scene, the (success, failure) pairs with the success scored higher (ties count one
-    half) and the number of pairs, both ``(U,)``; a scene with one outcome only has none."""
-    right, pairs = [], []
-    for s, y in zip(scores, success.bool(), strict=True):
-        pos, neg = s[y], s[~y]
-        diff = pos[:, None] - neg[None, :]
-        right.append(float((diff > 0).sum() + 0.5 * (diff == 0).sum()))
-        pairs.append(float(len(pos) * len(neg)))
-    return torch.tensor(right, dtype=torch.float64), torch.tensor(pairs, dtype=torch.float64)
-
-
-def within_scene_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
-    """Share of (success, failure) pairs of the same scene with the success scored higher, pooled
-    over the scenes: sum_u right_u / sum_u pairs_u."""
-    right, pairs = scene_pair_counts(scores, success)
-    return float(right.sum() / pairs.sum())
 
 
 def paired_bootstrap_interval(

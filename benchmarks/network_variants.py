@@ -45,7 +45,7 @@ from sbi_manifold.inference import EnsembleRatioEstimator
 from simulators.grasping.model.files import load_model
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.options import TrainOptions
-from simulators.grasping.model.training import train_model
+from simulators.grasping.model.training import recorded_run, train_model
 
 DEFAULT = "default"
 
@@ -79,11 +79,11 @@ def parse_variant(
 
 def check_trained(folder: Path, config: GraspNetworkConfig, options: TrainOptions, n: int) -> None:
     """Refuse a ``--trained`` folder that records another network, other options or scenes."""
-    record = json.loads((folder / "train.json").read_text())
+    record = recorded_run(json.loads((folder / "train.json").read_text()))
     if GraspNetworkConfig.from_dict(record["network"]) != config:
         raise SystemExit(f"{folder} was trained with another network than its variant's")
     wanted = {k: v for k, v in asdict(options).items() if k != "ensemble"}
-    held = {k: record["options"].get(k) for k in wanted}
+    held = {k: record["options"][k] for k in wanted}
     if held != wanted:
         differ = sorted(k for k in wanted if held[k] != wanted[k])
         raise SystemExit(f"{folder} was trained with other options: {differ}")

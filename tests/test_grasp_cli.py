@@ -62,6 +62,7 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
     assert "other options" in _fails(other, capsys)
     assert "other options" in _fails([*train, "--scenes", "2"], capsys)  # other data
     assert "other options" in _fails([*train, "--outcome-input"], capsys)  # another network
+    assert "other options" in _fails([*train, "--stop-on", "auc"], capsys)  # another stopping
     with pytest.raises(ValueError, match="other options"):  # --debug: the exception itself
         main([*train, "--outcome-input", "--debug"])
     prefix = root / "model-2"
@@ -71,6 +72,7 @@ def test_train_resumes_and_refuses_other_options(trained, capsys):
     record = json.loads((prefix / "train.json").read_text())
     assert record["data_scenes"] == 2 and record["network"]["outcome_input"] is True
     assert record["network"]["hand_view"] == [3, 2, 4]
+    assert record["options"]["stop_on"] == "loss" and record["options"]["seed"] == 0
     assert len(load_model(prefix)[0].estimators[0].lattice) == 3 * 2 * 4
     assert "other options" in _fails([*train, "--hand-view", "3", "2", "4"], capsys)
     plain = root / "model-3"  # --hand-view 0: a network without a hand view

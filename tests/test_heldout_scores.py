@@ -3,6 +3,7 @@ paired comparison of two models on the same scenes."""
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -10,7 +11,9 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-from heldout_scores import paired_auc_difference, within_scene_auc  # noqa: E402
+from heldout_scores import paired_auc_difference  # noqa: E402
+
+from simulators.grasping.model.ranking import within_scene_auc  # noqa: E402
 
 
 def _brute_force_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
@@ -47,3 +50,10 @@ def test_paired_difference_finds_the_better_model_and_is_zero_against_itself():
     assert better["scenes_better"] > better["scenes_worse"]
     assert better["scenes_with_pairs"] == 60
     assert paired_auc_difference(weak, strong, success, draws=500) == better  # seeded
+
+
+def test_within_scene_auc_refuses_unlike_shapes_and_is_nan_without_pairs():
+    with pytest.raises(ValueError, match=r"must both be \(U, M\)"):
+        within_scene_auc(torch.zeros(3, 4), torch.zeros(3, 5))
+    one_outcome = torch.ones(2, 4, dtype=torch.bool)
+    assert math.isnan(within_scene_auc(torch.randn(2, 4), one_outcome))

@@ -17,9 +17,16 @@ from simulators.grasping.model.batches import (
     training_batch,
 )
 from simulators.grasping.model.files import load_model
+from simulators.grasping.model.member import split_scenes
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork
+from simulators.grasping.model.ranking import scene_scores, within_scene_auc
 from simulators.grasping.model.steps import expected_negatives, with_views
-from simulators.grasping.model.training import TrainOptions, train_member, train_model
+from simulators.grasping.model.training import (
+    TrainOptions,
+    recorded_run,
+    train_member,
+    train_model,
+)
 
 RES = 16
 SMALL = GraspNetworkConfig(resolution=RES, embedding_features=16, hidden_features=32)
@@ -99,6 +106,43 @@ def test_resumed_member_ends_where_an_uninterrupted_one_does(tmp_path):
     # a different seed trains a different network
     other, _ = train_member(scenes, options, SMALL, seed=5)
     assert not torch.equal(other.head[0].weight, full.head[0].weight)
+
+
+def test_the_validation_auc_is_recorded_and_can_choose_the_epoch_kept():
+    torch.set_num_threads(1)
+    scenes = _scenes(20, grasps=8, seed=3)
+    by_loss = TrainOptions(ensemble=1, epochs=5, scenes_per_batch=4, stop_after_epochs=10,
+                           learning_rate=3e-3, validation_fraction=0.5)  # fmt: skip
+    by_auc = TrainOptions(**{**by_loss.__dict__, "stop_on": "auc"})
+    net_loss, h_loss = train_member(scenes, by_loss, SMALL, seed=2)
+    net_auc, h_auc = train_member(scenes, by_auc, SMALL, seed=2)
+    # the same steps: the choice of the figure changes only which epoch is kept
+    assert h_loss["train_loss"] == h_auc["train_loss"]
+    assert h_loss["validation_auc"] == h_auc["validation_auc"] and len(h_auc["validation_auc"]) == 5
+    assert h_loss["best_epoch"] == int(np.argmin(h_loss["validation_loss"]))
+    assert h_auc["best_epoch"] == int(np.argmax(h_auc["validation_auc"]))
+    best = h_auc["best_epoch"]
+    assert h_auc["best_validation_auc"] == max(h_auc["validation_auc"])
+    assert h_auc["best_validation_loss"] == h_auc["validation_loss"][best]
+    # the weights kept are that epoch's: their AUC on the validation scenes is the one recorded
+    _, val_idx = split_scenes(len(scenes), 0.5, 2)
+    val = scenes.take(val_idx)
+    auc = within_scene_auc(scene_scores(net_auc, val), val.success)
+    assert auc == pytest.approx(h_auc["best_validation_auc"], abs=1e-3)
+    with pytest.raises(ValueError, match="stop_on"):
+        TrainOptions(stop_on="accuracy")
+    failures = _scenes(6)
+    failures.success.zero_()
+    with pytest.raises(ValueError, match="both outcomes"):
+        train_member(failures, TrainOptions(ensemble=1, epochs=1, stop_on="auc"), SMALL, seed=0)
+
+
+def test_a_record_made_before_an_option_existed_reads_with_its_default():
+    options = TrainOptions(ensemble=2, epochs=3).__dict__
+    old = {"options": {k: v for k, v in options.items() if k != "stop_on"}, "data_scenes": 4}
+    assert recorded_run(old)["options"] == options and recorded_run(old)["data_scenes"] == 4
+    with pytest.raises(ValueError, match="not TrainOptions'"):
+        recorded_run({"options": {**options, "warmup": 3}})
 
 
 def test_noise_and_validation_of_options():

@@ -33,6 +33,7 @@ import torch
 
 from simulators.grasping.calibrate import calibrate_planner, describe
 from simulators.grasping.cli_plan import add_plan_options, planner_from_args
+from simulators.grasping.cli_train import add_train_options, train_options_from_args
 from simulators.grasping.cli_types import hand_view, shard_range
 from simulators.grasping.context import tsdf_context
 from simulators.grasping.data.generate import generate_dataset
@@ -48,7 +49,7 @@ from simulators.grasping.hand.version import trial_version
 from simulators.grasping.model.card import ship_model, write_model_card
 from simulators.grasping.model.files import write_calibration
 from simulators.grasping.model.network import GraspNetworkConfig
-from simulators.grasping.model.training import TrainOptions, train_model
+from simulators.grasping.model.training import train_model
 from simulators.grasping.perception.folder import tsdf_from_folder
 from simulators.grasping.plan_config import METHODS
 from simulators.grasping.results import EVAL_METHODS, PLANNING_METHODS, format_results, write_report
@@ -84,21 +85,7 @@ def _cmd_generate(args) -> None:
 
 
 def _cmd_train(args) -> None:
-    options = TrainOptions(
-        ensemble=args.ensemble,
-        epochs=args.epochs,
-        scenes_per_batch=args.scenes_per_batch,
-        learning_rate=args.lr,
-        weight_decay=args.weight_decay,
-        stop_after_epochs=args.patience,
-        loss=args.loss,
-        rotate=not args.no_rotate,
-        position_noise=args.position_noise,
-        orientation_noise=args.orientation_noise,
-        negatives=args.negatives,
-        volume_dtype=args.volume_dtype,
-        seed=args.seed,
-    )
+    options = train_options_from_args(args)
     done = train_model(
         args.data,
         args.out,
@@ -251,21 +238,7 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train the ratio-estimator ensemble")
     t.add_argument("--data", required=True, help="dataset folder written by generate")
     t.add_argument("--out", required=True, help="model folder (finished members are reused)")
-    t.add_argument("--ensemble", type=int, default=4, help="ensemble members (the paper's 4)")
-    t.add_argument("--epochs", type=int, default=30, help="epochs per member at most")
-    t.add_argument("--scenes-per-batch", type=int, default=32, help="whole scenes per step")
-    t.add_argument("--lr", type=float, default=1e-3, help="Adam's initial learning rate")
-    t.add_argument("--weight-decay", type=float, default=0.0, help="Adam's L2 penalty")
-    t.add_argument("--patience", type=int, default=8, help="early-stopping patience (epochs)")
-    t.add_argument("--loss", choices=("nre", "bnre"), default="nre")
-    t.add_argument("--no-rotate", action="store_true", help="no random quarter turns")
-    t.add_argument("--position-noise", type=float, default=0.0, help="std of noise on x (m)")
-    t.add_argument("--orientation-noise", type=float, default=0.0, help="std of noise on q (rad)")
-    t.add_argument(
-        "--negatives", choices=("sampled", "expected"), default="sampled",
-        help="one other trial's outcome per grasp, or both outcomes weighted by the scene's rate",
-    )  # fmt: skip
-    t.add_argument("--volume-dtype", choices=("float32", "float16"), default="float32")
+    add_train_options(t)
     t.add_argument("--device", default="cpu", help="cpu, cuda, cuda:1, ... (weights load on CPU)")
     t.add_argument("--epoch-budget", type=int, default=None, help="stop after N epochs (resume)")
     t.add_argument(
@@ -293,7 +266,6 @@ def _parser() -> argparse.ArgumentParser:
         "--workers", type=int, default=1,
         help="processes that rebuild the volumes missing from the dataset's cache",
     )  # fmt: skip
-    t.add_argument("--seed", type=int, default=0)
     t.set_defaults(run=_cmd_train)
 
     for name, helptext in (

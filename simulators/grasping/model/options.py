@@ -19,7 +19,11 @@ class TrainOptions:
         scenes_per_batch: U, whole scenes per gradient step (U x M positives).
         learning_rate: Adam's initial step size; annealed to 1% of it.
         weight_decay: Adam's L2 penalty.
-        stop_after_epochs: early stopping patience on the validation loss (best weights kept).
+        stop_after_epochs: early stopping patience on the validation figure of ``stop_on``
+            (the best epoch's weights are kept).
+        stop_on: ``"loss"`` (the validation NRE loss, lowest) or ``"auc"`` (the validation
+            within-scene AUC of :mod:`simulators.grasping.model.ranking`, highest): the figure
+            that chooses the epoch kept and stops training. Both are recorded every epoch.
         validation_fraction: share of the scenes held out (split by the member's seed).
         loss: ``"nre"`` or ``"bnre"``.
         rotate: one random quarter turn about the vertical per scene and epoch.
@@ -40,6 +44,7 @@ class TrainOptions:
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
     stop_after_epochs: int = 8
+    stop_on: str = "loss"
     validation_fraction: float = 0.1
     loss: str = "nre"
     rotate: bool = True
@@ -56,6 +61,8 @@ class TrainOptions:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.loss not in ("nre", "bnre"):
             raise ValueError(f"loss must be 'nre' or 'bnre', got {self.loss!r}")
+        if self.stop_on not in ("loss", "auc"):
+            raise ValueError(f"stop_on must be 'loss' or 'auc', got {self.stop_on!r}")
         if self.negatives not in ("sampled", "expected"):
             raise ValueError(f"negatives must be 'sampled' or 'expected', got {self.negatives!r}")
         if self.volume_dtype not in ("float32", "float16"):
