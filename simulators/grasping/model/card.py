@@ -9,6 +9,7 @@ commands wrote: ``train.json`` in the model folder and the evaluation's JSON rep
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -100,14 +101,15 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
         f"- training time: {total / 60:.1f} min in all",
         "",
         "| member | seed | epochs | best epoch | validation loss (ln 2 = 0.6931 is chance) | "
-        "train / validation scenes | minutes |",
-        "|---|---|---|---|---|---|---|",
+        "validation within-scene AUC | train / validation scenes | minutes |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for i, m in enumerate(members):
+        auc = m.get("best_validation_auc", math.nan)  # not recorded before the field existed
         lines.append(
             f"| {i} | {m['seed']} | {m['epochs']} | {m['best_epoch'] + 1} | "
-            f"{m['best_validation_loss']:.4f} | {m['num_train']} / {m['num_validation']} | "
-            f"{m['seconds'] / 60:.1f} |"
+            f"{m['best_validation_loss']:.4f} | {'-' if math.isnan(auc) else f'{auc:.3f}'} | "
+            f"{m['num_train']} / {m['num_validation']} | {m['seconds'] / 60:.1f} |"
         )
     calibration = model_calibration(model) if (model / "model.json").is_file() else None
     lines += ["", "## Calibration of the predicted success", ""]
