@@ -36,6 +36,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import argparse
 import json
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -154,7 +155,7 @@ def main() -> None:
                   f"log10 N (least squares over {len(single)} sizes); at that slope AUC "
                   f"{trend['target']:.2f} lies at N = {trend['scenes']:,.0f} scenes "
                   "(an extrapolation, not a measurement)."]  # fmt: skip
-    lines += ["", "Run: `python benchmarks/data_scaling.py " + " ".join(sys.argv[1:]) + "`"]
+    lines += ["", "Run: `python benchmarks/data_scaling.py " + shlex.join(sys.argv[1:]) + "`"]
     save_results(args.name, payload, lines)
 
 

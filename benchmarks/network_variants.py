@@ -33,6 +33,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from dataclasses import asdict, fields, replace
@@ -204,7 +205,7 @@ def main() -> None:
                      f"({r['best_epoch']}) | {r['member_minutes']:.1f} | "
                      f"{r['validation_loss']:.4f} | {r['nre_loss']:.4f} | "
                      f"{r['auc']:.3f} | {paired} | {r['top1_success']:.1%} |")  # fmt: skip
-    lines += ["", "Run: `python benchmarks/network_variants.py " + " ".join(sys.argv[1:]) + "`"]
+    lines += ["", "Run: `python benchmarks/network_variants.py " + shlex.join(sys.argv[1:]) + "`"]
     save_results(args.name, payload, lines)
 
 

@@ -20,6 +20,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import argparse
 import dataclasses
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -119,7 +120,7 @@ def main() -> None:
         lines.append(f"| {key} | {np.median(c):.2f} | {np.percentile(c, 90):.2f} | "
                      f"{np.median(w):.2f} | {np.percentile(w, 90):.2f} | {steps} | "
                      f"{_forgone(times, key)} |")  # fmt: skip
-    lines += ["", "Run: `python benchmarks/plan_time.py " + " ".join(sys.argv[1:]) + "`"]
+    lines += ["", "Run: `python benchmarks/plan_time.py " + shlex.join(sys.argv[1:]) + "`"]
     (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
