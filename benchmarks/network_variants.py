@@ -165,7 +165,7 @@ def main() -> None:
         changed = {k: v for k, v in chosen.items() if v != default[k]}
         row.update(folder=str(folder), changes=changed, epochs=record["epochs"],
                    best_epoch=record["best_epoch"], member_minutes=record["seconds"] / 60,
-                   validation_loss=min(record["validation_loss"]),
+                   validation_loss=record["best_validation_loss"],
                    parameters=sum(w.numel() for w in estimator.parameters()))  # fmt: skip
         if name != DEFAULT:
             row["paired_auc"] = paired_auc_difference(scores[DEFAULT], scores[name], held.success)
@@ -183,8 +183,8 @@ def main() -> None:
         f"none saw ({held.success.shape[1]} prior grasps each, base success {base:.1%}). NRE "
         "loss against 4 negatives per grasp (ln 2 = 0.6931 is chance); within-scene AUC of "
         "log r(S = 1 | h, V); top-1: the realised success of the draw ranked first of its "
-        "scene's 64; the validation loss is the member's best on its own validation scenes "
-        "(the minimum that early stopping picked, so biased low). The AUC difference is "
+        "scene's 64; the validation loss is the member's on its own validation scenes at the "
+        "epoch kept (chosen on them by early stopping, so biased low). The AUC difference is "
         "paired with the default on the same scenes (95% "
         "interval from 2000 bootstrap resamples of the scenes; scenes ordered better / worse).",
         "",
