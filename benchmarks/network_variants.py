@@ -80,7 +80,10 @@ def parse_variant(
 
 def check_trained(folder: Path, config: GraspNetworkConfig, options: TrainOptions, n: int) -> None:
     """Refuse a ``--trained`` folder that records another network, other options or scenes."""
-    record = recorded_run(json.loads((folder / "train.json").read_text()))
+    try:
+        record = recorded_run(json.loads((folder / "train.json").read_text()))
+    except ValueError as err:  # a broken train.json, or options of another version
+        raise SystemExit(f"{folder}/train.json: {err}") from None
     if GraspNetworkConfig.from_dict(record["network"]) != config:
         raise SystemExit(f"{folder} was trained with another network than its variant's")
     wanted = {k: v for k, v in asdict(options).items() if k != "ensemble"}

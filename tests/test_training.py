@@ -143,6 +143,8 @@ def test_a_record_made_before_an_option_existed_reads_with_its_default():
     assert recorded_run(old)["options"] == options and recorded_run(old)["data_scenes"] == 4
     with pytest.raises(ValueError, match="not TrainOptions'"):
         recorded_run({"options": {**options, "warmup": 3}})
+    with pytest.raises(ValueError, match="learning_rate must be"):
+        recorded_run({"options": {**options, "learning_rate": -1}})
 
 
 def test_noise_and_validation_of_options():

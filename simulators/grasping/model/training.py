@@ -207,12 +207,13 @@ def recorded_run(record: dict) -> dict:
     to one with its default.
 
     Raises:
-        ValueError: the record's options name a field ``TrainOptions`` does not have."""
+        ValueError: the record's options name a field ``TrainOptions`` does not have, or hold a
+            value it refuses."""
     if "options" not in record:
         return record
     try:
         options = TrainOptions(**record["options"])
-    except TypeError as err:
+    except (TypeError, ValueError) as err:
         raise ValueError(f"the record's training options are not TrainOptions': {err}") from None
     return {**record, "options": asdict(options)}
 
