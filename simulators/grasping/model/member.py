@@ -67,11 +67,12 @@ def train_member(
 
     Every epoch: the training scenes in a random order, each turned by a random quarter turn
     (``options.rotate``), in batches of ``options.scenes_per_batch`` scenes; one Adam step per
-    batch with fresh negatives (another grasp of the same scene, see the module docstring); then
-    the validation loss on the held-out scenes with negatives drawn once, and their
-    within-scene AUC (:mod:`~simulators.grasping.model.ranking`). The step size follows a cosine
-    from ``learning_rate`` to 1% of it over ``options.epochs`` epochs (per step). Early stopping
-    on ``options.stop_on`` (the lowest loss or the highest AUC) keeps the best epoch's weights.
+    batch with fresh negatives (the outcome of another trial of the same scene, see
+    :mod:`~simulators.grasping.model.training`); then the validation loss on the held-out
+    scenes with negatives drawn once, and their within-scene AUC
+    (:mod:`~simulators.grasping.model.ranking`). The step size follows a cosine from
+    ``learning_rate`` to 1% of it over ``options.epochs`` epochs (per step). Early stopping on
+    ``options.stop_on`` (the lowest loss or the highest AUC) keeps the best epoch's weights.
 
     Args:
         scenes: the data (:meth:`SceneTensors.from_dataset`).
