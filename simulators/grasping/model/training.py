@@ -36,6 +36,13 @@ layer runs once per scene (:class:`~simulators.grasping.model.network.GraspRatio
 view of every grasp is read once before the first epoch: neither h nor V needs a gradient in
 training, and a quarter turn of the scene leaves the view (read in the grasp's frame) as it is.
 
+Validation and early stopping: each member holds out a share of the scenes (by its seed) and
+records, every epoch, their NRE loss against fixed drawn negatives and their within-scene AUC
+(:mod:`simulators.grasping.model.ranking`); the epoch kept is the one with the lowest loss, or
+with ``stop_on="auc"`` the highest AUC. On the first 1,200 scenes of the Robotiq dataset both
+picked the same epoch (``benchmarks/results/training_variants_robotiq_3f_1200.md``). One
+member's loop is :func:`~simulators.grasping.model.member.train_member`.
+
 Resuming: each member ``i`` (seed ``seed + i``) writes ``member-i/checkpoint.pt`` after every
 epoch (weights, best weights, Adam's state, the scheduler, torch's random state, the history)
 and ``member-i/model.*`` when done. A run that is stopped and started again continues from the
