@@ -587,3 +587,32 @@ def test_one_pass_density_refuses_second_derivatives() -> None:
     (g,) = torch.autograd.grad((w * mix.log_prob(q)).sum(), q, create_graph=True)
     with pytest.raises(RuntimeError):
         torch.autograd.grad(g.sum(), q)
+
+
+@pytest.mark.parametrize("prior_dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("antipodal", [True, False])
+def test_a_point_of_the_other_dtype_is_promoted_alone_and_in_a_product(prior_dtype, antipodal):
+    """A float64 point under a float32 mixture (and a float32 point under a float64 one) gives
+    the float64 density and Riemannian gradient, alone and as a factor of a product."""
+    torch.manual_seed(0)
+    other = torch.float64 if prior_dtype == torch.float32 else torch.float32
+    mix = PowerSphericalMixture(_unit(5, 4, dtype=prior_dtype), 8.0, antipodal=antipodal)
+    box = UniformBox(torch.zeros(3, dtype=prior_dtype), torch.ones(3, dtype=prior_dtype))
+    ref = PowerSphericalMixture(mix.locs.double(), 8.0, antipodal=antipodal)
+    q = _unit(20, 4, dtype=other)
+    h = torch.cat([torch.rand(20, 3, dtype=other), q], -1)
+    for dist, point, part in (
+        (mix, q, slice(0, 4)),
+        (ProductDistribution([box, mix]), h, slice(3, 7)),
+    ):
+        point = point.clone().requires_grad_(True)
+        lp = dist.log_prob(point)
+        lp.sum().backward()
+        assert lp.dtype == torch.float64 and point.grad.dtype == other
+        q64 = q.double().clone().requires_grad_(True)
+        expected = torch.logsumexp(torch.log(ref.weights) + ref.component_log_prob(q64), -1)
+        expected.sum().backward()
+        tol = 1e-5  # float32 locations or points are unit vectors to float32 precision only
+        torch.testing.assert_close(lp.detach(), expected.detach(), atol=tol, rtol=0)
+        tangent = ref.manifold.proju(q.double(), point.grad[:, part].double() - q64.grad)
+        assert float(tangent.abs().max()) < tol

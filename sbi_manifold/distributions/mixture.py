@@ -291,6 +291,11 @@ class PowerSphericalMixture(Distribution):
         Returns:
             log p of the broadcast shape (...,), and the gradient (..., d) or None.
         """
+        if value.dtype != self.locs.dtype:  # the constants are in locs' dtype: promote both
+            dtype = torch.promote_types(value.dtype, self.locs.dtype)
+            params = (self.locs.to(dtype), self.concentration.to(dtype), self.weights.to(dtype))
+            other = PowerSphericalMixture(*params, self.antipodal, validate_args=False)
+            return other._value_and_grad(value.to(dtype), need_grad)
         power = self._power_constants(value.dtype)
         if power is not None:
             return _antipodal_power_form(value, power, need_grad)
