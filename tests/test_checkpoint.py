@@ -97,3 +97,42 @@ def test_load_uses_weights_only(trained, tmp_path):
     torch.save({"format": "sbi_manifold.ratio_estimator", "obj": object()}, path)
     with pytest.raises(ValueError, match="corrupt"):
         load_estimator(path)
+
+
+def test_a_loaded_network_is_its_own_template_and_saves_the_same_architecture(tmp_path):
+    """The rebuilt network keeps the file's z-scoring flags: loading a checkpoint into a
+    network loaded from it, or the original into a checkpoint of the loaded one, works."""
+    torch.manual_seed(0)
+    manifold = Product(Euclidean(3), Quaternion())
+    theta, x, c = manifold.random(40), torch.randn(40, 4), torch.randn(40, 2)
+    est = RatioNetwork.from_data(manifold, theta, x, c, hidden_features=16)
+    assert est.config.z_score_x and est.config.z_score_context
+    path, again = tmp_path / "est.pt", tmp_path / "again.pt"
+    save_estimator(est, path)
+    loaded = load_estimator(path)
+    assert loaded.config == est.config
+    torch.testing.assert_close(load_estimator(path, template=loaded)(theta, x, c), est(theta, x, c))
+    save_estimator(loaded, again)
+    torch.testing.assert_close(load_estimator(again, template=est)(theta, x, c), est(theta, x, c))
+
+
+def test_files_of_the_wrong_structure_raise_value_errors(trained, tmp_path):
+    """Entries of the wrong type, a version-1 file without an architecture class and a
+    history that is not a training record are reported, not raised as raw exceptions."""
+    est, _, _, _ = trained
+    path = tmp_path / "est.pt"
+    save_estimator(est, path)
+    payload = torch.load(path, weights_only=True)
+    cases = [
+        ({"state_dict": [1, 2]}, "'state_dict' entry is a list"),
+        ({"spec": "RatioNetwork"}, "'spec' entry is a str"),
+        ({"version": 1, "digest": None, "spec": {"x_shape": [3]}}, "architecture description"),
+        ({"history": {"epochs": 3, "colour": "red"}}, "training history"),
+    ]
+    for change, message in cases:
+        bad = {**payload, **change}
+        if bad["digest"] is None:
+            del bad["digest"]
+        torch.save(bad, path)
+        with pytest.raises(ValueError, match=message):
+            load_estimator(path)

@@ -200,6 +200,12 @@ def _read(path: Path) -> dict:
     for key in ("spec", "state_dict") + (("digest",) if payload["version"] >= 2 else ()):
         if key not in payload:
             raise ValueError(f"checkpoint {str(path)!r} has no {key!r} entry.")
+    for key in ("spec", "state_dict"):
+        if not isinstance(payload[key], dict):
+            raise ValueError(
+                f"checkpoint {str(path)!r} is corrupt: its {key!r} entry is a "
+                f"{type(payload[key]).__name__}, not a dict."
+            )
     if payload["version"] >= 2:
         try:
             found = state_digest(payload["state_dict"], payload["spec"])
@@ -240,7 +246,13 @@ def load_estimator(
     payload = _read(path)
     spec = payload["spec"]
     if template is None:
-        estimator = _build_from_spec(spec)
+        try:
+            estimator = _build_from_spec(spec)
+        except (KeyError, TypeError) as err:
+            raise ValueError(
+                f"checkpoint {str(path)!r}: its architecture description is invalid: "
+                f"{type(err).__name__}: {err}"
+            ) from err
     else:
         diff = _differences(estimator_spec(template), spec)
         if diff:
@@ -254,7 +266,12 @@ def load_estimator(
         raise ValueError(
             f"checkpoint {str(path)!r}: the weights do not fit the architecture: {err}"
         ) from err
-    estimator.history = _history_from_plain(payload.get("history"))
+    try:
+        estimator.history = _history_from_plain(payload.get("history"))
+    except (TypeError, ValueError) as err:
+        raise ValueError(
+            f"checkpoint {str(path)!r}: its training history is invalid: {err}"
+        ) from err
     if isinstance(estimator, EnsembleRatioEstimator) and isinstance(estimator.history, list):
         for member, history in zip(estimator.estimators, estimator.history, strict=False):
             member.history = history

@@ -229,6 +229,14 @@ class RatioNetwork(RatioEstimator):
             theta_features=features,
             hidden_features=config.hidden_features,
             num_blocks=config.num_blocks,
+            # unfitted (the identity) until the state dict sets them; kept so that the rebuilt
+            # network's config, and a checkpoint written from it, equal the original's
+            x_standardize=Standardize(config.x_shape) if config.z_score_x else None,
+            context_standardize=(
+                Standardize(config.context_shape)
+                if config.z_score_context and config.context_shape is not None
+                else None
+            ),
             bilinear=config.bilinear,
         )
 
