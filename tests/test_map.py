@@ -271,6 +271,12 @@ def test_bad_arguments():
         riemannian_map(
             lambda t: torch.full(t.shape[:1], float("nan")), Sphere(2), Sphere(2).random(5)
         )
+    # Starts scored off the manifold (here 3 z scores above every unit vector) are refused.
+    init = torch.tensor([[0.0, 0.0, 3.0], [0.0, 1.0, 0.0]])
+    with pytest.raises(ValueError, match="init must hold unit vectors"):
+        riemannian_map(lambda t: t[..., 2], Sphere(2), init)
+    with pytest.raises(ValueError, match="init has 1 point"):
+        riemannian_map(lambda t: t[..., 2], Sphere(2), torch.tensor([[float("nan"), 0.0, 1.0]]))
 
 
 def test_block_geometry_matches_the_manifold_methods():

@@ -152,3 +152,12 @@ def test_bad_arguments():
         metropolis(
             lambda t: torch.full(t.shape[:1], float("-inf")), Sphere(2), Sphere(2).random(4), 10
         )
+    # A zero or NaN step would return the starts unmoved, chains off the sphere never reach it.
+    start = Sphere(2).random(4)
+    for step in (0.0, -0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="step_size values must be finite and > 0"):
+            metropolis(lambda t: t.sum(-1), Sphere(2), start, 10, step_size=step)
+    with pytest.raises(ValueError, match="target_acceptance"):
+        metropolis(lambda t: t.sum(-1), Sphere(2), start, 10, target_acceptance=1.5)
+    with pytest.raises(ValueError, match="init must hold unit vectors"):
+        metropolis(lambda t: t.sum(-1), Sphere(2), 2.0 * start, 10)

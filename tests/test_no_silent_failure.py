@@ -46,7 +46,7 @@ def test_empty_simulations_and_sample_shapes(posterior, task):
     assert posterior.sample((0,), x).shape == (0, 3)
     assert posterior.sample((2, 0), x, method="mcmc").shape == (2, 0, 3)
     assert posterior.sample_batched((0,), x[None]).shape == (0, 1, 3)
-    for bad in (-3, (-1,), (2, -2), 2.5):
+    for bad in (-3, (-1,), (2, -2), 2.5, (2.5,), (3, 0.5)):  # not truncated to ints
         with pytest.raises(ValueError, match="sample_shape"):
             posterior.sample(bad, x)
 

@@ -19,6 +19,7 @@ estimator protocol broadcasts leading shapes), with no Python loop over observat
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable, Sequence
 
 import torch
@@ -35,7 +36,7 @@ def sample_shape_of(sample_shape: Sequence[int] | torch.Size | int) -> torch.Siz
     """A torch.Size from an int or a sequence of non-negative ints, or a ValueError."""
     values = [sample_shape] if isinstance(sample_shape, int) else sample_shape
     try:
-        shape = [int(s) for s in values]
+        shape = [operator.index(s) for s in values]  # 2.5 is refused, not truncated to 2
     except (TypeError, ValueError) as err:
         raise ValueError(
             f"sample_shape must be an int or a sequence of ints, got {sample_shape!r}"

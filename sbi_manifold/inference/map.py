@@ -38,8 +38,9 @@ step: after each optimiser step the point is clamped onto the box,
 :math:`\theta_{k+1} = \Pi_{[l, u]}(\exp_{\theta_k}(\alpha_i d_k))`, so the iterate stays on the
 support and slides along the box's faces towards a maximiser on the boundary. Any other way of
 leaving the support (value :math:`-\infty` or NaN at a point the box does not exclude) is
-undone; with ``"sgd"`` that start's step size is halved, with ``"adam"`` the start stops there
-(Adam's normalised steps would repeat the same step). With ``"sgd"`` a step that lowers the
+undone and that start's step size halved; only the ``"geoopt"`` backend's ``"adam"`` stops
+the start there instead (its optimiser keeps one step size per factor, and Adam's normalised
+steps would repeat the same step). With ``"sgd"`` a step that lowers the
 objective is undone the same way (backtracking): the paper's fixed steps would otherwise
 oscillate around a sharp mode. The per-start step sizes of SGD are applied by scaling each
 start's gradient, which is exactly a per-start learning rate for plain gradient steps.
@@ -233,7 +234,7 @@ def riemannian_map(
 
     Raises:
         ValueError: bad arguments, or an objective that is -inf or NaN at every initial point
-            (of some problem, named by its index).
+            (of some problem, named by its index), or ``init`` not finite or off the manifold.
     """
     if optimizer not in ("adam", "sgd"):
         raise ValueError(f"optimizer must be 'adam' or 'sgd', got {optimizer!r}")
@@ -248,6 +249,7 @@ def riemannian_map(
         )
     if init.shape[-2] == 0 or (init.dim() == 3 and init.shape[0] == 0):
         raise ValueError(f"init must hold at least one point, got shape {tuple(init.shape)}")
+    manifold.check(init, "init")  # scores off the manifold would pick the wrong starts
     if num_to_optimize < 1 or num_iter < 0:
         raise ValueError(
             f"num_to_optimize must be >= 1 and num_iter >= 0, got {num_to_optimize}, {num_iter}"

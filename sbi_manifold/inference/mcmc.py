@@ -165,13 +165,13 @@ def metropolis(
     Args:
         log_prob: unnormalised log density, points (C, D) -> (C,); differentiable for MALA.
         manifold: the manifold.
-        init: starting points (C, D), one chain each, with finite log_prob.
+        init: starting points (C, D) on the manifold, one chain each, with finite log_prob.
         num_samples: total number n of samples kept over all chains.
         warmup: steps per chain before keeping samples (step sizes adapt here).
         thin: keep every thin-th state after warm-up.
         method: ``"rw"`` (geodesic random walk) or ``"mala"``.
-        step_size: relative step per factor (float or one per factor); None derives them from
-            the spread of init.
+        step_size: relative step per factor (float or one per factor, each finite and > 0);
+            None derives them from the spread of init.
         target_acceptance: acceptance rate the warm-up aims for (default 0.3 / 0.574).
         generator: torch generator for the proposals and the accept/reject draws.
 
@@ -200,6 +200,11 @@ def metropolis(
                 f"step_size must hold one value per factor ({len(manifold.factors)}), got "
                 f"{len(sigmas)}"
             )
+    if not all(math.isfinite(s) and s > 0 for s in sigmas):
+        raise ValueError(f"step_size values must be finite and > 0, got {sigmas}")
+    if not 0.0 < target < 1.0:
+        raise ValueError(f"target_acceptance must lie in (0, 1), got {target}")
+    manifold.check(init, "init")  # chains started off the manifold never return to it
     sigma = factor_row(manifold, sigmas, init.dtype).to(init.device)
     chains = init.shape[0]
     per_chain = math.ceil(num_samples / chains)
