@@ -2,6 +2,7 @@
 simulated scene and from depth images on disk)."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from simulators.grasping import GraspPlanner, planning
 from simulators.grasping.cli import main
 from simulators.grasping.data.provenance import code_version
-from simulators.grasping.model.files import load_model
+from simulators.grasping.model.files import load_model, pretrained_model_path
 from simulators.grasping.perception.folder import (
     read_depth_folder,
     tsdf_from_folder,
@@ -346,6 +347,31 @@ def test_bad_options_fail_before_any_file_is_written(trained, tmp_path, capsys):
              str(tmp_path / "g" / "g.png"), *SMALL_PLAN]  # fmt: skip
     assert "nosuchset" in _fails(grasp, capsys)
     assert not (tmp_path / "g").exists()
+
+
+def test_errors_name_the_subcommand_and_threads_below_one_are_refused(tmp_path, capsys):
+    # card's own --command option must not replace the subcommand's name in the message
+    err = _fails(["card", "--model", str(tmp_path), "--command", "sbi-grasp train"], capsys)
+    assert err.startswith("sbi-grasp card: error: ") and "no train.json" in err
+    with pytest.raises(SystemExit) as stop:
+        main(["card", "--model", str(tmp_path), "--threads", "0"])
+    assert stop.value.code == 2
+    assert "--threads must be >= 1, got 0" in capsys.readouterr().err
+    ev = tmp_path / "ev"  # scene seeds are >= 0: refused before any record is written
+    err = _fails(["evaluate", "--seed", "-1", "--out", str(ev), *SMALL_PLAN], capsys)
+    assert "seed must be >= 0, got -1" in err and not ev.exists()
+
+
+def test_card_refuses_a_file_that_is_not_an_evaluation_report(tmp_path, capsys):
+    model = tmp_path / "model"
+    model.mkdir()
+    shutil.copyfile(pretrained_model_path() / "train.json", model / "train.json")
+    for name, text in (("other.json", '{"a": 1}'), ("eval_config.json", '{"config": {}}'),
+                       ("broken.json", '{"test": ')):  # fmt: skip
+        (tmp_path / name).write_text(text)
+        err = _fails(["card", "--model", str(model), "--evaluation", str(tmp_path / name)], capsys)
+        assert name in err and ("not a report" in err or "not valid JSON" in err), err
+    assert not (model / "MODEL.md").exists()
 
 
 def test_the_hand_is_chosen_by_name_and_checked_against_data_and_model(

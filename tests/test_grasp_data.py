@@ -19,7 +19,7 @@ from simulators.grasping.data.generate import GenerationError, generate_dataset
 from simulators.grasping.data.lock import DatasetLockedError
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.data.sources import VolumeMismatchError
-from simulators.grasping.data.volumes import encode_volumes, read_volumes
+from simulators.grasping.data.volumes import encode_npz, encode_volumes, read_volumes
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.world import meshes
 from simulators.grasping.world.meshes import hull_mesh
@@ -254,6 +254,31 @@ def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
         GraspDataset(copy)
     with pytest.raises(FileNotFoundError, match="dataset.json"):
         GraspDataset(tmp_path / "nothing")
+
+
+@pytest.mark.parametrize(
+    "key, change, problem",
+    [
+        ("grasps", lambda g: g[:, :3], r"grasps has shape \(1, 3, 7\), the dataset's config"),
+        ("grasps", lambda g: np.where(np.arange(7) == 0, np.nan, g), "NaN or infinite"),
+        ("grasps", lambda g: np.concatenate([g[..., :3], 2 * g[..., 3:]], -1), "not unit norm"),
+        ("pose", lambda p: np.full_like(p, np.inf), "NaN or infinite"),
+        ("reason", lambda r: np.full_like(r, len(REASONS)), "not an index into"),
+        ("bbox", lambda b: b[:, ::-1], "low corner above its high corner"),
+    ],
+)
+def test_a_shard_whose_arrays_break_the_config_is_named(tmp_path, full, key, change, problem):
+    """A readable shard with arrays that cannot be the dataset's is refused, not trained on."""
+    root, _ = full
+    copy = tmp_path / "copy"
+    shutil.copytree(root, copy)
+    path = copy / "shard-00001.npz"
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays[key] = np.ascontiguousarray(change(arrays[key])).astype(arrays[key].dtype)
+    path.write_bytes(encode_npz(arrays, compresslevel=6))
+    with pytest.raises(ValueError, match=f"shard-00001.npz' is corrupt: .*{problem}"):
+        GraspDataset(copy, show_progress=False)
 
 
 def test_quarter_turns_match_the_turned_tsdf(full):

@@ -110,6 +110,10 @@ def test_center_of_mass_and_inertia_of_a_box():
 def test_unknown_set_and_missing_paths(tmp_path):
     with pytest.raises(ValueError, match="train"):
         object_set("kitchen")
+    for name in ("train", "pybullet:objects"):  # a scale is a folder's: never dropped silently
+        with pytest.raises(ValueError, match=f"the set '{name}' has its own sizes.*0.001"):
+            object_set(name, scale=0.001)
+    assert len(object_set("test", scale=1.0)) == 100
     with pytest.raises(FileNotFoundError, match="no_such_dir"):
         object_set(str(tmp_path / "no_such_dir"))
     with pytest.raises(FileNotFoundError, match="missing.obj"):

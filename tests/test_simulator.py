@@ -106,6 +106,13 @@ def test_bad_input_raises(sim, scene):
         GraspSimulator("no-such-set")
     with pytest.raises(FileNotFoundError):
         GraspSimulator("/no/such/folder")
+    for seed in (-1, 2.7, "3", True):  # never a scene of another seed (2.7 was scene 2)
+        with pytest.raises(ValueError, match=r"scene seed must be an int >= 0, got"):
+            sim.sample_scene(seed)
+    assert sim.sample_scene(np.int64(4)).latent == scene.latent
+    assert sim.prior_grasps(scene, 0, seed=0).shape == (0, 7)
+    with pytest.raises(ValueError, match="sample_shape must hold sizes >= 0"):
+        sim.prior_grasps(scene, -2, seed=0)
 
 
 def test_render_grasp_writes_a_png(sim, scene, tmp_path):

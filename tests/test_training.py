@@ -157,6 +157,13 @@ def test_noise_and_validation_of_options():
     assert np.isfinite(history["train_loss"][0])
 
 
+def test_an_epoch_budget_below_one_is_refused_before_anything_is_read_or_written(tmp_path):
+    for budget in (0, -1):  # would train nothing and report "stopped; run again to resume"
+        with pytest.raises(ValueError, match=f"epoch_budget must be >= 1.*got {budget}"):
+            train_model(tmp_path / "no-data", tmp_path / "m", epoch_budget=budget)
+    assert not (tmp_path / "m").exists()
+
+
 def test_expected_negatives_weigh_each_grasps_other_trials():
     success = torch.tensor([[1.0, 0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0, 1.0]])
     outcomes, weights = expected_negatives(success)

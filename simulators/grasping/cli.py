@@ -207,7 +207,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Bayesian grasping by neural ratio estimation: generate "
         "training data, train the ratio estimator, evaluate planned grasps, show one grasp.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="subcommand", required=True)
 
     g = sub.add_parser("generate", help="simulate scenes and prior grasps into shards")
     g.add_argument("--out", required=True, help="dataset folder (resumed if it exists)")
@@ -356,14 +356,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     ends the command with one line naming the problem on stderr and exit status 2, as
     argparse does for a bad option; ``--debug`` shows the traceback instead.
     """
-    args = _parser().parse_args(argv)
-    torch.set_num_threads(max(1, args.threads))
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     try:
         args.run(args)
     except USER_ERRORS as err:
         if args.debug:
             raise
-        print(f"sbi-grasp {args.command}: error: {err}", file=sys.stderr)
+        print(f"sbi-grasp {args.subcommand}: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

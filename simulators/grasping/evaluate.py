@@ -86,6 +86,8 @@ class EvalConfig:
             raise ValueError(f"methods must be a non-empty subset of {EVAL_METHODS}, got {bad}")
         if self.num_scenes < 1 or self.max_recomputes < 0 or self.calibration_grasps < 0:
             raise ValueError("num_scenes must be >= 1, max_recomputes, calibration_grasps >= 0")
+        if self.seed < 0:  # scene j is scene_seed(seed, j), a scene seed >= 0
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
         if self.reach_aware and self.arm is None:
             raise ValueError("reach_aware needs an arm (arm='ur5')")
 

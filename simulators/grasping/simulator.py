@@ -199,9 +199,11 @@ class GraspSimulator:
     def sample_scene(self, seed: int) -> Scene:
         """Draw z from ``seed``, render the noisy depth images and fuse the TSDFs.
 
-        Everything (z and the depth noise) follows from ``seed``: the same seed gives the same
-        scene, bit for bit.
+        Everything (z and the depth noise) follows from ``seed``, an int >= 0: the same seed
+        gives the same scene, bit for bit.
         """
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"the scene seed must be an int >= 0, got {seed!r}")
         cfg = self.config
         latent = sample_latent(int(seed), self.objects, cfg.scene)
         world = self.world(latent)

@@ -22,9 +22,10 @@ import torch
 from torch import Tensor
 
 from sbi_manifold.rotations import quaternion_multiply
-from simulators.grasping.context import pack_context
+from simulators.grasping.context import UNIT_TOLERANCE, pack_context
 from simulators.grasping.data.shards import (
     SHARD_KEYS,
+    DatasetConfig,
     read_config,
     read_shard,
     read_shard_with_stamps,
@@ -35,7 +36,7 @@ from simulators.grasping.data.volumes import volume_path
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.simulator import SimulatorConfig
 
-__all__ = ["rotate_scenes", "SceneBatch", "GraspDataset"]
+__all__ = ["rotate_scenes", "check_labels", "SceneBatch", "GraspDataset"]
 
 
 def _quarter_turn_quaternion(k: int) -> np.ndarray:
@@ -81,6 +82,40 @@ def rotate_scenes(
     )
 
 
+def check_labels(path: Path, shard: dict[str, np.ndarray], config: DatasetConfig) -> None:
+    """Check a label shard's arrays against the dataset's config: ``grasps (S, M, 7)`` with
+    M = ``config.grasps_per_scene``, finite and with unit quaternions; ``success`` and
+    ``reason (S, M)``, every reason an index into ``trial.REASONS``; ``pose (S, 4)`` and
+    ``bbox (S, 2, 3)`` finite, low <= high.
+
+    Raises:
+        ValueError: naming the shard and what is wrong with it.
+    """
+    s, m = len(shard["seeds"]), config.grasps_per_scene
+    shapes = {"grasps": (s, m, 7), "success": (s, m), "reason": (s, m), "pose": (s, 4),
+              "bbox": (s, 2, 3)}  # fmt: skip
+    problem = None
+    for key, shape in shapes.items():
+        if shard[key].shape != shape:
+            problem = f"{key} has shape {shard[key].shape}, the dataset's config says {shape}"
+            break
+    if problem is None:
+        grasps, bbox = shard["grasps"].astype(np.float64), shard["bbox"]
+        if not all(np.isfinite(shard[key]).all() for key in ("grasps", "pose", "bbox")):
+            problem = "its grasps, poses or boxes hold NaN or infinite values"
+        elif (np.abs(np.linalg.norm(grasps[..., 3:], axis=-1) - 1.0) > UNIT_TOLERANCE).any():
+            problem = "a grasp's quaternion is not unit norm"
+        elif ((shard["reason"] < 0) | (shard["reason"] >= len(REASONS))).any():
+            problem = f"an outcome reason is not an index into {REASONS}"
+        elif (bbox[:, 0] > bbox[:, 1]).any():
+            problem = "an object box has a low corner above its high corner"
+    if problem is not None:
+        raise ValueError(
+            f"shard {str(path)!r} is corrupt: {problem}; delete it and run the generation "
+            "again to rewrite it"
+        )
+
+
 @dataclass
 class SceneBatch:
     """Grasps of several scenes: ``contexts (U, C)`` packed scenes, ``theta (B, 7)`` grasps,
@@ -118,8 +153,9 @@ class GraspDataset(torch.utils.data.Dataset):
     ``dataset[j]`` is a :class:`SceneBatch` of scene j alone; :meth:`batches` groups scenes.
 
     Raises:
-        FileNotFoundError: no dataset in ``root``; ValueError: a corrupt or missing shard, or
-            a volume that does not match its digest (the scene and what differs are named).
+        FileNotFoundError: no dataset in ``root``; ValueError: a corrupt or missing shard (one
+            whose arrays do not fit the config: :func:`check_labels`), or a volume that does
+            not match its digest (the scene and what differs are named).
     """
 
     def __init__(
@@ -192,6 +228,7 @@ class GraspDataset(torch.utils.data.Dataset):
             shard = read_shard(path)
             if len(shard["seeds"]) < count:
                 raise ValueError(f"shard {str(path)!r} changed while it was read")
+            check_labels(path, shard, self.config)
             tsdf[offset : offset + count] = volumes.of_shard(k, shard)[:count]
             offset += count
             for key in small:

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from simulators.grasping.data.provenance import describe_codes
+from simulators.grasping.data.shards import read_json
 from simulators.grasping.hand.hands import DEFAULT_HAND
 from simulators.grasping.hand.version import UNVERSIONED
 from simulators.grasping.model.files import model_calibration, pretrained_model_path
@@ -38,13 +39,16 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
     path or several, e.g. the floating hand's and the arm's).
 
     Raises:
-        FileNotFoundError: ``model`` has no ``train.json`` (not written by ``sbi-grasp train``).
+        FileNotFoundError: ``model`` has no ``train.json`` (not written by ``sbi-grasp train``),
+            or an evaluation report is missing.
+        ValueError: ``train.json`` or a report is not valid JSON, or a report is not one
+            written by ``sbi-grasp evaluate`` (the message names the file).
     """
     model = Path(model)
     record_file = model / "train.json"
     if not record_file.is_file():
         raise FileNotFoundError(f"{str(model)!r} has no train.json: train it with sbi-grasp train")
-    run = json.loads(record_file.read_text())
+    run = read_json(record_file)
     opts, members = run["options"], run.get("members", [])
     reasons = run.get("data_reasons", {})
     grasps = run.get("data_grasps", 0)
@@ -130,7 +134,13 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
     else:
         reports = [evaluation] if isinstance(evaluation, (str, os.PathLike)) else evaluation
         for path in reports:
-            for key, part in json.loads(Path(path).read_text()).items():
+            for key, part in read_json(path).items():
+                if not (isinstance(part, dict) and isinstance(part.get("config"), dict)
+                        and isinstance(part.get("summary"), dict)):  # fmt: skip
+                    raise ValueError(
+                        f"{str(path)!r} is not a report written by sbi-grasp evaluate "
+                        f"(grasp_evaluation.json): its entry {key!r} has no config and summary"
+                    )
                 cfg = part["config"]
                 hand = "the UR5 arm" if cfg.get("arm") == "ur5" else "floating hand"
                 hand += ", planning with its reach" if cfg.get("reach_aware") else ""

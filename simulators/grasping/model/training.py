@@ -127,9 +127,11 @@ def train_model(
 
     Raises:
         ValueError: ``out`` holds a training run with other options, network or data; the
-            dataset was labelled by another trial or with another hand.
+            dataset was labelled by another trial or with another hand; ``epoch_budget`` < 1.
     """
     options, config = options or TrainOptions(), config or GraspNetworkConfig()
+    if epoch_budget is not None and not epoch_budget >= 1:
+        raise ValueError(f"epoch_budget must be >= 1 (or None: no budget), got {epoch_budget}")
     out = Path(out)
     dataset = GraspDataset(
         data, allow_incomplete=allow_incomplete, max_scenes=max_scenes, workers=workers,

@@ -140,9 +140,14 @@ class FeasibleGraspPrior(Distribution):
 
         Raises:
             NoFeasibleGraspError: a V for which ``max_draws`` draws gave fewer than asked.
+            ValueError: a negative size in ``sample_shape``.
         """
         shape = torch.Size(sample_shape)
+        if any(d < 0 for d in shape):
+            raise ValueError(f"sample_shape must hold sizes >= 0, got {tuple(shape)}")
         n = math.prod(shape)
+        if n == 0:  # no draw: nothing to reject
+            return torch.empty(*shape, *self.batch_shape, 7)
         b = len(self.points)
         kept: list[list[Tensor]] = [[] for _ in range(b)]
         have = [0] * b

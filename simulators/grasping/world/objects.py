@@ -180,6 +180,7 @@ def object_set(
 
     Raises:
         ObjectFileError: a folder's object that cannot be read, or of the wrong size.
+        ValueError: an unknown name, or a ``scale`` other than 1 for a built-in set.
     """
     if isinstance(name, ObjectSet):
         return name
@@ -187,6 +188,11 @@ def object_set(
         raise ValueError(f"size must be positive, got {size}")
     key = str(name)
     hand = as_hand(hand)
+    if key in object_set_names() and scale != 1.0:  # it would be ignored without a word
+        raise ValueError(
+            f"scale is a factor of a folder's meshes; the set {key!r} has its own sizes, got "
+            f"scale={scale}"
+        )
     if key in SPLIT_SIZES:
         code = SPLIT_CODES[key]
         return ObjectSet(
