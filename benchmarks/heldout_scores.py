@@ -14,7 +14,10 @@ members:
   64 prior draws by r, against the scene's base rate).
 
 These figures separate models that a 250-scene grasp evaluation cannot: the loss is averaged
-over every trial, not over one planned grasp per scene. Writes
+over every trial, not over one planned grasp per scene. With ``--turns``, each ensemble is also
+scored by the mean of its log ratios over the four quarter turns of the scene about the
+vertical, (1/4) sum_k log r(S = 1 | R_k h, R_k V) (a test-time use of the symmetry that the
+training's augmentation teaches), paired with its plain scores. Writes
 ``benchmarks/results/heldout_scores.{json,md}``.
 
     python benchmarks/heldout_scores.py --data runs/train-8k --first 1800 --scenes 200 \\
@@ -36,7 +39,7 @@ import torch
 from sbi_manifold.inference import EnsembleRatioEstimator, NRELoss
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import read_config
-from simulators.grasping.model.batches import SceneTensors, scene_negatives
+from simulators.grasping.model.batches import SceneTensors, rotate_batch, scene_negatives
 from simulators.grasping.model.files import load_model, pretrained_model_path
 from simulators.grasping.model.ranking import scene_pair_counts, scene_scores, within_scene_auc
 from simulators.grasping.model.steps import validation_loss
@@ -78,10 +81,17 @@ def paired_auc_difference(
 
 
 def model_rows(
-    name: str, folder: Path, scenes: SceneTensors, negatives: torch.Tensor, keep: dict | None = None
+    name: str,
+    folder: Path,
+    scenes: SceneTensors,
+    negatives: torch.Tensor,
+    keep: dict | None = None,
+    turns: dict | None = None,
 ) -> list:
     """The table's rows of one model: its ensemble, then each member. ``keep``, if given,
-    receives the ensemble's ``(U, M)`` scores under ``name``."""
+    receives the ensemble's ``(U, M)`` scores under ``name``; ``turns``, if given, receives
+    those of the ensemble averaged over the four quarter turns (:func:`turned_scores`), and
+    the ensemble's row gains their AUC and top-1."""
     estimator, _ = load_model(folder)
     members = list(estimator.estimators) if isinstance(estimator, EnsembleRatioEstimator) else []
     rows = []
@@ -90,8 +100,28 @@ def model_rows(
         row, scores = score_row(name, label, est, scenes, negatives)
         if keep is not None and label == "ensemble":
             keep[name] = scores
+        if turns is not None and label == "ensemble":
+            turns[name] = turned_scores(est, scenes, scores)
+            row["turns_auc"] = within_scene_auc(turns[name], scenes.success)
+            row["turns_top1_success"] = top1_success(turns[name], scenes.success)
+            print(f"{name} ensemble, 4 turns: auc {row['turns_auc']:.4f}", flush=True)
         rows.append(row)
     return rows
+
+
+def turned_scores(estimator, scenes: SceneTensors, plain: torch.Tensor) -> torch.Tensor:
+    """``(U, M)``: the mean over k = 0..3 of log r(S = 1 | R_k h, R_k V), the scenes turned by
+    ``batches.rotate_batch``; ``plain`` holds the scores of k = 0."""
+    total = plain.double().clone()
+    for k in (1, 2, 3):
+        turned = rotate_batch(scenes, torch.full((len(scenes),), k))
+        total += scene_scores(estimator, turned).double()
+    return (total / 4).to(plain.dtype)
+
+
+def top1_success(scores: torch.Tensor, success: torch.Tensor) -> float:
+    """The mean realised success of each scene's top-scored grasp; ``(U, M)`` both."""
+    return float(success.gather(1, scores.argmax(dim=1)[:, None]).mean())
 
 
 def score_row(
@@ -100,12 +130,11 @@ def score_row(
     """One row of the table (NRE loss, within-scene AUC, top-1 success) for one estimator,
     printed, and its ``(U, M)`` scores."""
     scores = scene_scores(estimator, scenes)
-    top = scores.argmax(dim=1)
     row = {
         "model": name, "part": part,
         "nre_loss": validation_loss(estimator, NRELoss(), scenes, negatives, "cpu"),
         "auc": within_scene_auc(scores, scenes.success),
-        "top1_success": float(scenes.success.gather(1, top[:, None]).mean()),
+        "top1_success": top1_success(scores, scenes.success),
     }  # fmt: skip
     print(f"{name} {part}: " + ", ".join(f"{k} {v:.4f}" for k, v in row.items()
                                          if isinstance(v, float)), flush=True)  # fmt: skip
@@ -129,6 +158,20 @@ def save_results(name: str, payload: dict, lines: list[str]) -> None:
     print("\n".join(lines))
 
 
+def paired_table(pairs: list[dict]) -> list[str]:
+    """Markdown lines of paired AUC differences (entries of :func:`paired_auc_difference` with
+    their ``model``)."""
+    lines = [
+        "| model | AUC difference (95% CI) | scenes better / worse (of those with pairs) |",
+        "|---|---|---|",
+    ]
+    for c in pairs:
+        lines.append(f"| {c['model']} | {c['difference']:+.3f} ({c['ci'][0]:+.3f} to "
+                     f"{c['ci'][1]:+.3f}) | {c['scenes_better']} / {c['scenes_worse']} "
+                     f"(of {c['scenes_with_pairs']}) |")  # fmt: skip
+    return lines
+
+
 def _same_scenes(a: dict, b: dict) -> bool:
     """Whether two dataset configs make the same scenes in the same order (the same objects and
     seed; the trial, the grasps per scene and the size may differ)."""
@@ -143,11 +186,17 @@ def main() -> None:
     p.add_argument("--scenes", type=int, default=200, help="held-out scenes")
     p.add_argument("--models", nargs="+", default=["shipped"], help="folders, or 'shipped'")
     p.add_argument("--seed", type=int, default=0, help="seed of the negatives")
+    p.add_argument(
+        "--turns",
+        action="store_true",
+        help="also score each ensemble averaged over the scene's 4 quarter turns",
+    )
     p.add_argument("--name", default="heldout_scores")
     args = p.parse_args()
     torch.set_num_threads(1)
     _, scenes, negatives = heldout_scenes(args.data, args.first, args.scenes, args.seed)
     rows, seen, ensembles = [], [], {}
+    turned = {} if args.turns else None
     data = asdict(read_config(Path(args.data)))
     for name in args.models:
         folder = pretrained_model_path() if name == "shipped" else Path(name)
@@ -157,7 +206,7 @@ def main() -> None:
             seen.append(
                 name
             )  # its first scenes are these scenes (its labels may be another trial's)
-        rows += model_rows(label, folder, scenes, negatives, keep=ensembles)
+        rows += model_rows(label, folder, scenes, negatives, keep=ensembles, turns=turned)
     base = float(scenes.success.mean())
     labels = list(ensembles)
     paired = [
@@ -166,8 +215,14 @@ def main() -> None:
                                  seed=args.seed)}
         for label in labels[1:]
     ]  # fmt: skip
+    turn_pairs = [
+        {"base": label, "model": f"{label}, 4 turns",
+         **paired_auc_difference(ensembles[label], turned[label], scenes.success, seed=args.seed)}
+        for label in (turned or {})
+    ]  # fmt: skip
     payload = {"data": args.data, "first": args.first, "scenes": len(scenes), "base_rate": base,
-               "negatives_seed": args.seed, "rows": rows, "paired_auc": paired}  # fmt: skip
+               "negatives_seed": args.seed, "rows": rows, "paired_auc": paired,
+               "paired_turns_auc": turn_pairs}  # fmt: skip
     lines = [
         "# Held-out scores (benchmarks/heldout_scores.py)",
         "",
@@ -195,13 +250,23 @@ def main() -> None:
             f"a 95% interval from {paired[0]['draws']} bootstrap resamples of the scenes "
             f"(seed {args.seed}), and the scenes whose pairs each model orders better.",
             "",
-            "| model | AUC difference (95% CI) | scenes better / worse (of those with pairs) |",
-            "|---|---|---|",
+        ] + paired_table(paired)
+    if turn_pairs:
+        by_model = {r["model"]: r for r in rows if r["part"] == "ensemble"}
+        lines += [
+            "",
+            "Each ensemble scored by the mean of its log ratios over the scene's four quarter "
+            "turns about the vertical, against its plain scores (the first table's), paired as "
+            "above:",
+            "",
+            "| model | AUC, plain | AUC, 4 turns | top-1, plain | top-1, 4 turns |",
+            "|---|---|---|---|---|",
         ]
-        for c in paired:
-            lines.append(f"| {c['model']} | {c['difference']:+.3f} ({c['ci'][0]:+.3f} to "
-                         f"{c['ci'][1]:+.3f}) | {c['scenes_better']} / {c['scenes_worse']} "
-                         f"(of {c['scenes_with_pairs']}) |")  # fmt: skip
+        for c in turn_pairs:
+            r = by_model[c["base"]]
+            lines.append(f"| {c['base']} | {r['auc']:.3f} | {r['turns_auc']:.3f} | "
+                         f"{r['top1_success']:.1%} | {r['turns_top1_success']:.1%} |")  # fmt: skip
+        lines += [""] + paired_table(turn_pairs)
     save_results(args.name, payload, lines)
 
 

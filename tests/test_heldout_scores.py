@@ -11,9 +11,11 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-from heldout_scores import paired_auc_difference  # noqa: E402
+from heldout_scores import paired_auc_difference, turned_scores  # noqa: E402
 
-from simulators.grasping.model.ranking import within_scene_auc  # noqa: E402
+from simulators.grasping.model.batches import SceneTensors, rotate_batch  # noqa: E402
+from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork  # noqa: E402
+from simulators.grasping.model.ranking import scene_scores, within_scene_auc  # noqa: E402
 
 
 def _brute_force_auc(scores: torch.Tensor, success: torch.Tensor) -> float:
@@ -57,3 +59,34 @@ def test_within_scene_auc_refuses_unlike_shapes_and_is_nan_without_pairs():
         within_scene_auc(torch.zeros(3, 4), torch.zeros(3, 5))
     one_outcome = torch.ones(2, 4, dtype=torch.bool)
     assert math.isnan(within_scene_auc(torch.randn(2, 4), one_outcome))
+
+
+def _random_scenes(num: int, grasps: int, res: int, seed: int) -> SceneTensors:
+    g = torch.Generator().manual_seed(seed)
+    centre = torch.zeros(num, 3)
+    centre[:, :2] = (torch.rand(num, 2, generator=g) - 0.5) * 0.2
+    half = 0.01 + 0.03 * torch.rand(num, 3, generator=g)
+    centre[:, 2] = half[:, 2]
+    yaw = torch.rand(num, 1, generator=g) * math.pi - math.pi / 2
+    pos = centre[:, None] + half[:, None] * (2 * torch.rand(num, grasps, 3, generator=g) - 1)
+    q = torch.randn(num, grasps, 4, generator=g)
+    return SceneTensors(
+        torch.rand(num, res, res, res, generator=g) * 2 - 1, torch.cat([centre, yaw], dim=1),
+        centre - half, centre + half, torch.cat([pos, q / q.norm(dim=-1, keepdim=True)], -1),
+        (torch.rand(num, grasps, generator=g) < 0.5).float(),
+    )  # fmt: skip
+
+
+def test_scores_averaged_over_the_four_turns_do_not_change_when_the_scene_is_turned():
+    torch.manual_seed(0)
+    config = GraspNetworkConfig(resolution=16, embedding_features=16, hidden_features=32)
+    net = GraspRatioNetwork(config).eval()
+    scenes = _random_scenes(5, 6, 16, seed=2)
+    plain = scene_scores(net, scenes)
+    averaged = turned_scores(net, scenes, plain)
+    assert averaged.shape == plain.shape
+    assert not torch.allclose(averaged, plain, atol=1e-3)  # an untrained network is not invariant
+    # the four turns are an orbit: turning the scenes first permutes them
+    turned = rotate_batch(scenes, torch.ones(len(scenes), dtype=torch.long))
+    again = turned_scores(net, turned, scene_scores(net, turned))
+    torch.testing.assert_close(again, averaged, atol=1e-4, rtol=0)
