@@ -63,7 +63,13 @@ def _parse() -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest here)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--hand", default="robotiq_3f", help="robotiq_3f or parallel_jaw")
-    return p.parse_args()
+    args = p.parse_args()
+    least = {"scenes": 1, "iters": 0, "pictures": 0, "train_scenes": 1, "ensemble": 1,
+             "epochs": 1, "threads": 1, "seed": 0}  # fmt: skip
+    for name, low in least.items():
+        if getattr(args, name) < low:
+            p.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
+    return args
 
 
 def _stage(title: str) -> float:
@@ -95,7 +101,7 @@ def _small_model(args, out: Path) -> GraspPlanner:
 
 def main() -> None:
     args = _parse()
-    torch.set_num_threads(min(2, max(1, args.threads)))
+    torch.set_num_threads(args.threads)
     get_hand(args.hand)  # an unknown hand: the error lists the known ones
     folder = ("trained" if args.train else "pretrained") + (
         "" if args.hand == "robotiq_3f" else f"_{args.hand}"

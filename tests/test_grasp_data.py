@@ -265,6 +265,7 @@ def test_corrupt_shard_raises_a_clear_error(tmp_path, full):
         ("pose", lambda p: np.full_like(p, np.inf), "NaN or infinite"),
         ("reason", lambda r: np.full_like(r, len(REASONS)), "not an index into"),
         ("bbox", lambda b: b[:, ::-1], "low corner above its high corner"),
+        ("success", lambda y: ~y.astype(bool), "success disagrees with its reason"),
     ],
 )
 def test_a_shard_whose_arrays_break_the_config_is_named(tmp_path, full, key, change, problem):

@@ -38,6 +38,8 @@ from simulators.grasping.simulator import SimulatorConfig
 
 __all__ = ["rotate_scenes", "check_labels", "SceneBatch", "GraspDataset"]
 
+SUCCESS = REASONS.index("success")
+
 
 def _quarter_turn_quaternion(k: int) -> np.ndarray:
     angle = k * np.pi / 2
@@ -85,8 +87,9 @@ def rotate_scenes(
 def check_labels(path: Path, shard: dict[str, np.ndarray], config: DatasetConfig) -> None:
     """Check a label shard's arrays against the dataset's config: ``grasps (S, M, 7)`` with
     M = ``config.grasps_per_scene``, finite and with unit quaternions; ``success`` and
-    ``reason (S, M)``, every reason an index into ``trial.REASONS``; ``pose (S, 4)`` and
-    ``bbox (S, 2, 3)`` finite, low <= high.
+    ``reason (S, M)``, every reason an index into ``trial.REASONS`` and ``success`` true
+    exactly where the reason is ``"success"``; ``pose (S, 4)`` and ``bbox (S, 2, 3)`` finite,
+    low <= high.
 
     Raises:
         ValueError: naming the shard and what is wrong with it.
@@ -107,6 +110,8 @@ def check_labels(path: Path, shard: dict[str, np.ndarray], config: DatasetConfig
             problem = "a grasp's quaternion is not unit norm"
         elif ((shard["reason"] < 0) | (shard["reason"] >= len(REASONS))).any():
             problem = f"an outcome reason is not an index into {REASONS}"
+        elif not np.array_equal(shard["success"] != 0, shard["reason"] == SUCCESS):
+            problem = "a trial's success disagrees with its reason"
         elif (bbox[:, 0] > bbox[:, 1]).any():
             problem = "an object box has a low corner above its high corner"
     if problem is not None:
