@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from heldout_scores import heldout_scenes, model_rows, save_results
+from heldout_scores import epochs_cell, heldout_scenes, model_rows, save_results
 
 from simulators.grasping.model.network import GraspNetworkConfig
 from simulators.grasping.model.options import TrainOptions
@@ -101,7 +101,7 @@ def main() -> None:
         folder = trained.get(n, Path(args.runs) / f"{args.hand}-{n}")
         if n not in trained:
             t = time.process_time()
-            train_model(args.data, folder, options, GraspNetworkConfig(hand=args.hand),
+            train_model(args.data, folder, options, GraspNetworkConfig.for_hand(args.hand),
                         allow_incomplete=True, max_scenes=n, trial=data.config.trial_version,
                         show_progress=False)  # fmt: skip
             print(f"N = {n}: trained in {(time.process_time() - t) / 60:.1f} CPU min", flush=True)
@@ -147,7 +147,7 @@ def main() -> None:
     ]
     for r in rows:
         part = "member 0" if r["part"] == "member 0" else f"ensemble of {r['members']}"
-        lines.append(f"| {r['scenes']} | {part} | {r['epochs']} ({r['best_epoch']}) | "
+        lines.append(f"| {r['scenes']} | {part} | {epochs_cell(r['epochs'], r['best_epoch'])} | "
                      f"{r['member_minutes']:.1f} | {r['nre_loss']:.4f} | {r['auc']:.3f} | "
                      f"{r['top1_success']:.1%} |")  # fmt: skip
     if trend:

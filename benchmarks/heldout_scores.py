@@ -158,6 +158,12 @@ def save_results(name: str, payload: dict, lines: list[str]) -> None:
     print("\n".join(lines))
 
 
+def epochs_cell(epochs: int, best_epoch: int) -> str:
+    """A table's "epochs (best)" cell: the epochs run and the kept one, counted from one as
+    the model card and the training log count it (``best_epoch`` is the record's, from 0)."""
+    return f"{epochs} ({best_epoch + 1})"
+
+
 def paired_table(pairs: list[dict]) -> list[str]:
     """Markdown lines of paired AUC differences (entries of :func:`paired_auc_difference` with
     their ``model``)."""

@@ -40,7 +40,13 @@ from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 import torch
-from heldout_scores import heldout_scenes, paired_auc_difference, save_results, score_row
+from heldout_scores import (
+    epochs_cell,
+    heldout_scenes,
+    paired_auc_difference,
+    save_results,
+    score_row,
+)
 
 from sbi_manifold.inference import EnsembleRatioEstimator
 from simulators.grasping.model.files import load_model
@@ -204,8 +210,8 @@ def main() -> None:
             if c
             else "-"
         )
-        lines.append(f"| {r['model']} | {changes} | {r['parameters']:,} | {r['epochs']} "
-                     f"({r['best_epoch']}) | {r['member_minutes']:.1f} | "
+        lines.append(f"| {r['model']} | {changes} | {r['parameters']:,} | "
+                     f"{epochs_cell(r['epochs'], r['best_epoch'])} | {r['member_minutes']:.1f} | "
                      f"{r['validation_loss']:.4f} | {r['nre_loss']:.4f} | "
                      f"{r['auc']:.3f} | {paired} | {r['top1_success']:.1%} |")  # fmt: skip
     lines += ["", "Run: `python benchmarks/network_variants.py " + shlex.join(sys.argv[1:]) + "`"]

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-from heldout_scores import paired_auc_difference, turned_scores  # noqa: E402
+from heldout_scores import epochs_cell, paired_auc_difference, turned_scores  # noqa: E402
 
 from simulators.grasping.model.batches import SceneTensors, rotate_batch  # noqa: E402
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork  # noqa: E402
@@ -90,3 +90,8 @@ def test_scores_averaged_over_the_four_turns_do_not_change_when_the_scene_is_tur
     turned = rotate_batch(scenes, torch.ones(len(scenes), dtype=torch.long))
     again = turned_scores(net, turned, scene_scores(net, turned))
     torch.testing.assert_close(again, averaged, atol=1e-4, rtol=0)
+
+
+def test_the_kept_epoch_is_counted_from_one_as_the_model_card_counts_it():
+    assert epochs_cell(78, 57) == "78 (58)"  # a record's best_epoch 57 is the 58th epoch of 78
+    assert epochs_cell(1, 0) == "1 (1)"
