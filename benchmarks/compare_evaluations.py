@@ -80,6 +80,7 @@ def main() -> None:
     rows = compare(a, b)
     la, lb = args.labels
     config = a["config"]
+    recomputes = config.get("max_recomputes", 3)  # (both runs': check_paired)
     lines = [
         f"# {la} against {lb}, paired (benchmarks/compare_evaluations.py)",
         "",
@@ -93,7 +94,7 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|",
     ]
     for method, row in rows.items():
-        for key, label in (("first", "first"), ("final", "<= 3 recomputes")):
+        for key, label in (("first", "first"), ("final", f"<= {recomputes} recomputes")):
             d = row[key]["paired"]
             if d["difference"] is None:
                 continue

@@ -127,6 +127,8 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     printed = capsys.readouterr().out
     assert "MAP" in printed and "geometric baseline" in printed and "random prior draw" in printed
     assert "(CPU " in printed
+    assert "success, <= 1 recomputes (95% CI)" in printed  # the evaluation's --recomputes
+    assert "<= 1 recomputes" in (ev / "grasp_evaluation.md").read_text()
     results = json.loads((ev / "test" / "results.json").read_text())
     records = [r for r in results["scenes"] if r["status"] == "ok"]
     assert len(results["scenes"]) == 2 == len(list((ev / "test" / "scenes").glob("*.json")))
@@ -168,6 +170,7 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     scenes = json.loads((model / "train.json").read_text())["data_scenes"]
     assert f"labelled by code: {code_version()} ({scenes} scenes)" in card
     assert card.count("### test, floating hand") == 1
+    assert "success, <= 1 recomputes (95% CI)" in card
     report = str(ev / "grasp_evaluation.json")  # several reports (the hand's, the arm's): each
     main(["card", "--model", str(model), "--evaluation", report, report])
     assert (model / "MODEL.md").read_text().count("### test, floating hand") == 2
@@ -421,6 +424,7 @@ def test_summary_and_intervals_of_records():
     bins = summary["reliability"]["prior_draws"]
     assert bins[0]["n"] == 1 and bins[0]["rate"] == 0.0 and bins[-1]["rate"] == 1.0
     assert "100.0%" in format_results(summary)
+    assert "success, after recomputes (95% CI)" in format_results(summary)  # limit not recorded
     low, high = wilson_interval(90, 100)
     assert abs(low - 0.8256) < 1e-3 and abs(high - 0.9448) < 1e-3
     assert wilson_interval(0, 0) == (0.0, 1.0) and wilson_interval(0, 10)[0] == 0.0

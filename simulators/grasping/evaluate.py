@@ -115,7 +115,8 @@ def _planner_hand(planner) -> str | None:
 def _results(config: dict, records: list[dict], trial: str) -> dict:
     """An evaluation's ``{"config", "scenes", "summary"}`` from its per-scene records."""
     summary = summarize_evaluation(records, config["methods"])
-    return {"config": config, "scenes": records, "summary": {**summary, "trial_version": trial}}
+    summary = {**summary, "trial_version": trial, "max_recomputes": config["max_recomputes"]}
+    return {"config": config, "scenes": records, "summary": summary}
 
 
 def _attempt(

@@ -168,10 +168,13 @@ def _cpu(s: dict) -> str:
 
 
 def format_results(summary: dict, title: str = "") -> str:
-    """A markdown table of :func:`summarize_evaluation`'s output."""
+    """A markdown table of :func:`summarize_evaluation`'s output (with the evaluation's
+    ``max_recomputes``, where the summary records it)."""
     lines = [title] if title else []
+    most = summary.get("max_recomputes")
+    after = "after recomputes" if most is None else f"<= {most} recomputes"
     lines += [
-        "| method | n | success, 1st try (95% CI) | success, <= 3 recomputes (95% CI) | "
+        f"| method | n | success, 1st try (95% CI) | success, {after} (95% CI) | "
         "final outcomes | plan s (median / p90) |",
         "|---|---|---|---|---|---|",
     ]

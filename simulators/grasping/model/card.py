@@ -145,7 +145,7 @@ def model_card(model: str | os.PathLike, evaluation: EvaluationFiles = None,
                 hand = "the UR5 arm" if cfg.get("arm") == "ur5" else "floating hand"
                 hand += ", planning with its reach" if cfg.get("reach_aware") else ""
                 lines.append(format_results(
-                    part["summary"],
+                    {"max_recomputes": cfg.get("max_recomputes"), **part["summary"]},
                     f"### {key}, {hand} (scenes from seed {cfg['seed']}, plan: "
                     f"{json.dumps(cfg['plan'])})\n",
                 ))  # fmt: skip
