@@ -51,7 +51,8 @@ def test_a_process_pool_writes_the_same_bytes(tmp_path, reference):
 
 
 def test_ray_on_a_local_instance_writes_the_same_bytes(tmp_path, reference):
-    ray = pytest.importorskip("ray")
+    import ray
+
     context = ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         address = context.address_info["gcs_address"]

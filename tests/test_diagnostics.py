@@ -81,9 +81,13 @@ def test_pairs_as_a_list_of_tuples():
 
 
 def test_hpd_ranks():
-    lp_true = torch.tensor([0.0, 1.0])
-    lp_samples = torch.tensor([[-1.0, 1.0, 2.0, -3.0], [0.0, 0.5, 2.0, 3.0]])
-    assert torch.allclose(hpd_ranks(lp_true, lp_samples), torch.tensor([0.5, 0.5]).double())
+    # The rank is the share of samples strictly denser than the truth: rows where "denser",
+    # "less dense" and "at least as dense" give three different answers (a tie in row 1).
+    lp_true = torch.tensor([0.0, 1.0, 5.0])
+    lp_samples = torch.tensor([[-1.0, 1.0, 2.0, 3.0], [1.0, 0.5, 2.0, -3.0], [-1.0, 0.0, 1.0, 2.0]])
+    ranks = hpd_ranks(lp_true, lp_samples)
+    assert ranks.dtype == torch.float64
+    torch.testing.assert_close(ranks, torch.tensor([0.75, 0.25, 0.0], dtype=torch.float64))
 
 
 def test_c2st_same_and_shifted():

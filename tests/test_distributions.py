@@ -371,9 +371,9 @@ def test_validate_args_on_points() -> None:
             validate_args=True,
         ),
     ):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match="within the support"):
             dist.log_prob(torch.full(dist.event_shape, 0.9))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="within the support"):
         UniformBox(torch.zeros(2), torch.ones(2), validate_args=True).log_prob(
             torch.tensor([2.0, 0.5])
         )

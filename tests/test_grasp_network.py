@@ -74,7 +74,7 @@ def test_shapes_and_grouped_embedding_agree(net):
     one = net(h[:5], torch.ones(1), ctx[0])
     assert one.shape == (5,)
     torch.testing.assert_close(one, net(h[:5], torch.ones(5, 1), ctx[0].expand(5, -1)))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"context \(\*B, 4106\), got \(15, 1\) and \(15, 4105\)"):
         net(h, s, ctx[index, :-1])
 
 

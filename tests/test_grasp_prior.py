@@ -86,7 +86,7 @@ def test_log_prob_is_antipodal_and_peaks_at_the_modes():
     outside = h[:1].clone()
     outside[0, 0] = 1.0
     strict = grasp_prior(LOW, HIGH, validate_args=True)  # importing sbi turns torch's default off
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="within the support"):
         strict.log_prob(outside)
     lenient = grasp_prior(LOW, HIGH, validate_args=False)
     assert lenient.log_prob(outside).item() == float("-inf")

@@ -1,5 +1,7 @@
 """SIR and Riemannian MCMC: samples stay on the manifold and match exact posteriors."""
 
+import math
+
 import pytest
 import torch
 
@@ -117,9 +119,22 @@ def test_sir_direction_matches_reference_and_reports_ess():
 
 
 def test_sir_low_level():
-    proposals = Sphere(2).random(1000, generator=torch.Generator().manual_seed(0))
-    res = sir(lambda t: torch.where(t[:, 2] > 0, 0.0, float("-inf")), proposals, 500)
+    # Uniform proposals on S^2 (z = cos of the polar angle is uniform on [-1, 1]) weighted by
+    # exp(k z) on the upper half: the target has E[z] = (e^k (k - 1) + 1) / (k (e^k - 1)) and
+    # ESS / M = (E w)^2 / E w^2 = (e^k - 1)^2 / (k (e^2k - 1)).
+    k, m = 5.0, 20_000
+    proposals = Sphere(2).random(m, generator=torch.Generator().manual_seed(0))
+    res = sir(
+        lambda t: torch.where(t[:, 2] > 0, k * t[:, 2], float("-inf")),
+        proposals,
+        4000,
+        generator=torch.Generator().manual_seed(1),
+    )
     assert (res.samples[:, 2] > 0).all()
+    mean_z = (math.exp(k) * (k - 1) + 1) / (k * (math.exp(k) - 1))  # 0.807; 0.5 unweighted
+    assert abs(float(res.samples[:, 2].mean()) - mean_z) < 0.02  # 5 standard errors
+    ess = (math.exp(k) - 1) ** 2 / (k * (math.exp(2 * k) - 1))  # 0.197
+    assert res.num_proposals == m and abs(res.ess / m - ess) < 0.02
     with pytest.raises(ValueError, match="weight 0"):
         sir(lambda t: torch.full(t.shape[:1], float("-inf")), proposals, 5)
 

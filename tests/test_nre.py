@@ -117,9 +117,11 @@ def test_step_size_is_cut_on_plateaus_and_early_stopping_keeps_the_best(directio
     lr = torch.tensor(h.learning_rate)
     assert len(lr) == h.epochs and lr[0] == 1e-3
     assert (lr.diff() <= 0).all() and lr.min() >= 1e-5
-    if h.stopped_early:  # the last stop_after_epochs epochs did not improve: 3 cuts
-        assert h.epochs - 1 - h.best_epoch == 10
-        assert lr[-1] <= lr[h.best_epoch] / 8 + 1e-12
+    # This run stops early (34 of at most 500 epochs): the last stop_after_epochs epochs did
+    # not improve, and the step size was cut 3 times in them.
+    assert h.stopped_early and h.epochs < TrainConfig().epochs_for(h.num_train)
+    assert h.epochs - 1 - h.best_epoch == 10
+    assert lr[-1] <= lr[h.best_epoch] / 8 + 1e-12
 
 
 def test_train_config_schedule_options():

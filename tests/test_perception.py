@@ -1,19 +1,17 @@
 """Cameras, depth rendering (pybullet and Open3D ray casting) and the dex noise model."""
 
 import numpy as np
+import pybullet
 import pytest
 
-pybullet = pytest.importorskip("pybullet")
-pytest.importorskip("open3d")
-
-from simulators.grasping.perception.camera import (  # noqa: E402
+from simulators.grasping.perception.camera import (
     CameraIntrinsics,
     camera_centre,
     camera_extrinsics,
     check_extrinsic,
     look_at,
 )
-from simulators.grasping.perception.depth import (  # noqa: E402
+from simulators.grasping.perception.depth import (
     DEFAULT_RENDERER,
     RaycastRenderer,
     add_dex_noise,
@@ -139,8 +137,8 @@ def test_raycast_depth_is_z_depth():
     ext = look_at(np.array([0.0, 0.0, 0.5]), np.zeros(3), up=np.array([0.0, 1.0, 0.0]))
     depth = render_depth_raycast([floor], CameraIntrinsics(), ext)
     assert np.allclose(depth, 0.5, atol=1e-5)
-    many = render_depths(CameraIntrinsics(), [ext, ext], meshes=[floor])
-    assert many.shape == (2, 480, 640)
+    many = render_depths(CameraIntrinsics(), [ext, ext], meshes=[floor], renderer="raycast")
+    assert many.shape == (2, 480, 640) and np.allclose(many, 0.5, atol=1e-5)
 
 
 def test_render_depths_and_errors(scene):
@@ -150,6 +148,13 @@ def test_render_depths_and_errors(scene):
     a = render_depths(intr, exts, client_id=client, renderer="pybullet")
     b = render_depths(intr, exts, meshes=meshes, renderer="raycast")
     assert a.shape == b.shape == (2, 120, 160)
+    # view i is the image of extrinsic i, and the two renderers see the same depths
+    for i, ext in enumerate(exts):
+        assert np.array_equal(a[i], render_depth_pybullet(client, intr, ext))
+        assert np.array_equal(b[i], render_depth_raycast(meshes, intr, ext))
+        both = (a[i] > 0) & (b[i] > 0)
+        assert both.mean() > 0.3 and np.median(np.abs(a[i] - b[i])[both]) < 1e-3
+    assert not np.array_equal(b[0], b[1])  # the views differ
     assert DEFAULT_RENDERER in ("raycast", "pybullet")
     with pytest.raises(ValueError, match="renderer"):
         render_depths(intr, exts, meshes=meshes, renderer="opengl")

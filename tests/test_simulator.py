@@ -104,7 +104,7 @@ def test_bad_input_raises(sim, scene):
         sim.simulate_many(np.zeros((3, 4)), scene)
     with pytest.raises(ValueError, match="unknown object set"):
         GraspSimulator("no-such-set")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="/no/such/folder does not exist"):
         GraspSimulator("/no/such/folder")
     for seed in (-1, 2.7, "3", True):  # never a scene of another seed (2.7 was scene 2)
         with pytest.raises(ValueError, match=r"scene seed must be an int >= 0, got"):

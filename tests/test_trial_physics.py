@@ -155,8 +155,17 @@ def test_lift_profiles_rise_by_the_lift_height(profile):
     rise = np.array([config.lift_fraction(i) for i in range(n + 1)])
     assert rise[0] == 0.0 and rise[-1] == pytest.approx(1.0)
     assert np.all(np.diff(rise) >= 0)
-    if profile == "minimum_jerk":  # starts and stops at rest
+    assert config.lift_fraction(n + 5) == pytest.approx(1.0)  # held at the top afterwards
+    # speed and acceleration in units of the lift height over the lift's duration
+    speed = np.diff(rise) * n
+    accel = np.diff(rise, 2) * n * n
+    if profile == "constant":  # one speed throughout
+        np.testing.assert_allclose(rise, np.arange(n + 1) / n, rtol=0, atol=1e-12)
+    else:  # minimum jerk: at rest and unaccelerated at both ends, symmetric, peak speed 15/8
         assert rise[1] < 1e-3 and 1.0 - rise[-2] < 1e-3
+        assert abs(accel[0]) < 1.0 and abs(accel[-1]) < 1.0
+        np.testing.assert_allclose(rise + rise[::-1], 1.0, rtol=0, atol=1e-12)
+        assert speed.max() == pytest.approx(15 / 8, abs=1e-3)
 
 
 def test_trial_version_changes_with_every_physics_field():

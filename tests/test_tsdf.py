@@ -3,11 +3,9 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("open3d")
-
-from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics  # noqa: E402
-from simulators.grasping.perception.depth import RaycastRenderer, add_dex_noise, box_mesh  # noqa: E402
-from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth  # noqa: E402
+from simulators.grasping.perception.camera import CameraIntrinsics, camera_extrinsics
+from simulators.grasping.perception.depth import RaycastRenderer, add_dex_noise, box_mesh
+from simulators.grasping.perception.tsdf import TSDFVolume, tsdf_from_depth
 
 INTR = CameraIntrinsics()
 EXTS = camera_extrinsics(6)

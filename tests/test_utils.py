@@ -25,6 +25,10 @@ def test_seeded_repeats_and_leaves_the_global_stream_alone():
         b = torch.rand(5)
     assert torch.equal(a, b)
     assert torch.equal(torch.rand(3), expected_next)  # the caller's stream is untouched
+    with seeded(8):
+        assert not torch.equal(torch.rand(5), a)
+    torch.manual_seed(7)
+    assert torch.equal(torch.rand(5), a)  # the stream of seed 7, not of some fixed seed
     with seeded(None):  # no-op
         torch.rand(1)
     with pytest.raises(ValueError, match="seed must be an int"):
@@ -33,17 +37,22 @@ def test_seeded_repeats_and_leaves_the_global_stream_alone():
 
 
 def test_generators_from_seeds():
-    assert torch.equal(
-        torch.rand(4, generator=as_generator(3)), torch.rand(4, generator=as_generator(3))
-    )
+    # The stream of the seed given (not merely a repeatable one), for ints of numpy too.
+    expected = torch.rand(4, generator=torch.Generator().manual_seed(3))
+    for seed in (3, np.int64(3)):
+        assert torch.equal(torch.rand(4, generator=as_generator(seed)), expected)
+    assert not torch.equal(torch.rand(4, generator=as_generator(4)), expected)
     g = torch.Generator()
     assert as_generator(g) is g and as_generator(None) is None
-    assert as_numpy_rng(5).integers(1000) == as_numpy_rng(5).integers(1000)
+    draws = np.random.default_rng(5).integers(1000, size=8)
+    assert np.array_equal(as_numpy_rng(5).integers(1000, size=8), draws)
+    assert not np.array_equal(as_numpy_rng(6).integers(1000, size=8), draws)
     rng = np.random.default_rng(0)
     assert as_numpy_rng(rng) is rng
-    with pytest.raises(ValueError):
-        as_generator(1.5)
-    with pytest.raises(ValueError):
+    for bad in (1.5, True, "3"):
+        with pytest.raises(ValueError, match="seed must be an int, a torch.Generator or None"):
+            as_generator(bad)
+    with pytest.raises(ValueError, match="seed must be an int, a numpy Generator or None"):
         as_numpy_rng("x")
 
 
