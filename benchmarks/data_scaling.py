@@ -92,6 +92,9 @@ def main() -> None:
     if max(args.sizes) > args.first:
         raise SystemExit(f"the held-out scenes start at {args.first}, before N = {max(args.sizes)}")
     trained = parse_trained(args.trained)
+    unused = sorted(set(trained) - set(args.sizes))
+    if unused:
+        raise SystemExit(f"--trained names N = {unused}, which --sizes does not hold")
     torch.set_num_threads(1)
     data, held, negatives = heldout_scenes(args.data, args.first, args.scenes)
     options = TrainOptions(ensemble=args.members, epochs=args.epochs, learning_rate=args.lr,

@@ -73,8 +73,8 @@ def main() -> None:
         planner = (GraspPlanner.pretrained(plan) if args.model is None
                    else GraspPlanner.load(args.model, plan))  # fmt: skip
         histories = _record_ascents(planner)
-        times[key] = {"wall": [], "cpu": [], "steps": [], "objective": []}
-        for scene in scenes:
+        times[key] = {"wall": [], "cpu": [], "steps": [], "objective": [], "scene": []}
+        for index, scene in enumerate(scenes):
             feasible = None
             if reach:
                 sim.cell.set_scene(scene.latent, scene.fine_volume)  # the scene's robot cell
@@ -90,8 +90,9 @@ def main() -> None:
             if histories:
                 times[key]["steps"].append(len(histories[0]) - 1)
                 times[key]["objective"].append(float(histories[0][-1]))
-        print(key, {k: round(float(np.median(v)), 3) for k, v in times[key].items() if v},
-              flush=True)  # fmt: skip
+                times[key]["scene"].append(index)
+        print(key, {k: round(float(np.median(v)), 3) for k, v in times[key].items()
+                    if v and k != "scene"}, flush=True)  # fmt: skip
     sim.close()
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(times, indent=2))
@@ -119,7 +120,7 @@ def main() -> None:
         steps = f"{np.mean(t['steps']):.0f}" if t["steps"] else "-"
         lines.append(f"| {key} | {np.median(c):.2f} | {np.percentile(c, 90):.2f} | "
                      f"{np.median(w):.2f} | {np.percentile(w, 90):.2f} | {steps} | "
-                     f"{_forgone(times, key)} |")  # fmt: skip
+                     f"{forgone(times, key)} |")  # fmt: skip
     lines += ["", "Run: `python benchmarks/plan_time.py " + shlex.join(sys.argv[1:]) + "`"]
     (RESULTS / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
@@ -139,17 +140,20 @@ def _record_ascents(planner: GraspPlanner) -> list:
     return histories
 
 
-def _forgone(times: dict, key: str) -> str:
-    """Largest drop of ``key``'s final objective below the all-100-steps case of its method."""
+def forgone(times: dict, key: str) -> str:
+    """Largest drop of ``key``'s final objective below the all-100-steps case of its method,
+    on the scenes both planned (``times[case]["scene"]`` names the scene of each objective)."""
     base = {
         "map (default: <= 100 steps, stopped)": "map (100 steps)",
         "mle (default)": "mle (100 steps)",
         "map, with the UR5's reach (default)": "map, with the UR5's reach (100 steps)",
     }
-    if key not in base or len(times[key]["objective"]) != len(times[base[key]]["objective"]):
+    if key not in base:
         return "-"
-    gap = np.array(times[base[key]]["objective"]) - np.array(times[key]["objective"])
-    return f"{gap.max():.1e}"
+    full = dict(zip(times[base[key]]["scene"], times[base[key]]["objective"], strict=True))
+    mine = dict(zip(times[key]["scene"], times[key]["objective"], strict=True))
+    gap = [full[j] - mine[j] for j in mine if j in full]
+    return f"{max(gap):.1e}" if gap else "-"
 
 
 if __name__ == "__main__":
