@@ -207,7 +207,7 @@ def main() -> None:
     (RESULTS / "data_generation.json").write_text(json.dumps(result, indent=2))
     lines = [
         f"# Data generation ({args.scenes} scenes x {args.grasps} grasps, train split, "
-        f"{args.workers} workers on {os.cpu_count()} cores)",
+        f"{os.cpu_count()} cores)",
         "",
         f"Trial {result['trial_version']}.",
         "",
@@ -229,7 +229,8 @@ def main() -> None:
         f"{result['target']['repository_mb']:.0f} MB in the repository for {TARGET_SCENES} "
         "scenes.",
         "",
-        f"One process, per scene: scene + depth + TSDF {stages['scene_depth_tsdf_s']:.2f} s, "
+        f"One process, per scene (mean of {stages['scenes']} scenes): scene + depth + TSDF "
+        f"{stages['scene_depth_tsdf_s']:.2f} s, "
         f"{args.grasps} prior draws {stages['prior_draws_s']:.3f} s, {args.grasps} trials "
         f"{stages['trials_s']:.2f} s ({stages['per_trial_s'] * 1e3:.0f} ms / trial wall, "
         f"{stages['per_trial_cpu_s'] * 1e3:.0f} ms CPU: {1 / stages['per_trial_cpu_s']:.1f} "
