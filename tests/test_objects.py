@@ -262,6 +262,13 @@ BROKEN = {
     "no_mesh.urdf": b'<robot name="r"><link name="l"><visual><geometry>'
     b'<mesh filename="meshes/gone.obj"/></geometry></visual></link></robot>',
     "unclosed.urdf": b'<robot name="r"><link name="l">',
+    # a part whose face names a vertex the file lacks, beside a whole one: not dropped
+    "missing_vertex.obj": b"v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\no whole\nf 1 2 3\n"
+    b"f 1 3 4\nf 1 4 2\nf 2 4 3\no broken\nf 1 2 9\n",
+    "zero_index.obj": b"v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.05\nf 0 1 2\nf 1 3 4\n"
+    b"f 1 4 2\nf 2 4 3\n",
+    "flat.stl": b"solid f\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 0.05 0 0\n"
+    b"vertex 0 0.05 0\nendloop\nendfacet\nendsolid f\n",
 }
 
 
@@ -276,6 +283,12 @@ def test_a_broken_file_in_a_folder_is_named_when_the_set_is_opened(tmp_path, nam
         assert "gone.obj" in str(info.value) and "does not exist" in str(info.value)
     if name == "nan.obj":
         assert "NaN" in str(info.value)
+    if name == "missing_vertex.obj":
+        assert "group 'broken' refers to vertex 9, but the file has 4 vertices" in str(info.value)
+    if name == "zero_index.obj":
+        assert "vertex index 0" in str(info.value)
+    if name == "flat.stl":
+        assert "3 vertices and 1 triangles" in str(info.value)
 
 
 def test_unreadable_file_is_named(tmp_path):

@@ -177,6 +177,8 @@ def _read_obj_groups(name: str, mtime_ns: int) -> tuple[tuple[np.ndarray, np.nda
                     current = " ".join(tok[1:]) or f"group{len(groups)}"
                 elif tok[0] == "f":
                     idx = [int(t.split("/")[0]) for t in tok[1:]]
+                    if 0 in idx:
+                        raise ValueError(f"face {line.strip()!r} has vertex index 0 (from 1)")
                     idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
                     tris = groups.setdefault(current, [])
                     tris.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
@@ -186,9 +188,15 @@ def _read_obj_groups(name: str, mtime_ns: int) -> tuple[tuple[np.ndarray, np.nda
     if not np.isfinite(vertices).all():
         raise ValueError(f"mesh file {path} has NaN or infinite vertex coordinates")
     out = []
-    for tris in groups.values():
+    for name, tris in groups.items():
         faces = np.asarray(tris, dtype=np.int64)
-        if faces.size == 0 or faces.max() >= len(vertices) or faces.min() < 0:
+        if faces.size and (faces.max() >= len(vertices) or faces.min() < 0):
+            bad = faces[(faces >= len(vertices)) | (faces < 0)][0]
+            raise ValueError(
+                f"OBJ file {path}: a face of group {name!r} refers to vertex {bad + 1}, but the "
+                f"file has {len(vertices)} vertices"
+            )
+        if faces.size == 0:
             continue
         used, local = np.unique(faces, return_inverse=True)
         group = (vertices[used], local.reshape(-1, 3))
@@ -218,7 +226,10 @@ def read_mesh(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
     else:
         raise ValueError(f"unsupported mesh format {path.suffix!r} ({path}); use OBJ or STL")
     if len(vertices) < 4 or len(faces) < 4:
-        raise ValueError(f"mesh file {path} is empty or unreadable")
+        raise ValueError(
+            f"mesh file {path} has {len(vertices)} vertices and {len(faces)} triangles: it is "
+            "empty, unreadable, or too few to bound a solid (at least 4 of each)"
+        )
     if not np.isfinite(vertices).all():
         raise ValueError(f"mesh file {path} has NaN or infinite vertex coordinates")
     return weld(vertices, faces)
