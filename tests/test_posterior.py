@@ -54,6 +54,9 @@ def test_log_prob_is_log_likelihood_plus_log_prior():
     outside = theta.clone()
     outside[0, 0] = 5.0  # outside the position box: density 0
     assert post.log_prob(outside, x[0])[0] == float("-inf")
+    state = torch.get_rng_state()  # a density draws nothing from the caller's stream
+    post.log_prob(outside, x[0])
+    assert torch.equal(torch.get_rng_state(), state)
 
 
 def test_default_x_and_batched_x():

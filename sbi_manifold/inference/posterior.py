@@ -65,8 +65,9 @@ def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
     """theta (*S, D) -> log p(theta) (*S,) (broadcast with the batch shape), -inf outside the
     support instead of an error.
 
-    Rows outside ``dist.support`` are evaluated at a point inside it (one prior draw) and then
-    set to -inf, so validating distributions never raise and gradients stay finite.
+    Rows outside ``dist.support`` are evaluated at a point inside it (one prior draw, made on a
+    fork of torch's global stream, which is left as it was) and then set to -inf, so
+    validating distributions never raise and gradients stay finite.
     """
     try:
         support = dist.support
@@ -75,7 +76,7 @@ def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
     fast = without_validation(dist)
     if support is None:
         return lambda theta: fast.log_prob(theta)
-    with torch.no_grad():
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
         anchor = dist.sample()
 
     def log_prob(theta: Tensor) -> Tensor:
