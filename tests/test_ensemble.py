@@ -81,6 +81,10 @@ def test_ensemble_rejects_bad_members():
         EnsembleRatioEstimator([torch.nn.Linear(2, 1)])
     with pytest.raises(ValueError, match="estimators\\[1\\]"):
         EnsembleRatioEstimator([members(1)[0], ConstantRatio(0.0)])
+    torch.manual_seed(0)
+    on_r7 = RatioNetwork(Euclidean(7), (5,), (2,), hidden_features=16)  # D = 7, another manifold
+    with pytest.raises(ValueError, match=r"estimators\[1\] is on Euclidean\(7\)"):
+        EnsembleRatioEstimator([members(1)[0], on_r7])
     ensemble = EnsembleRatioEstimator(members(2))
     with pytest.raises(ValueError, match="embedding must have last dimension"):
         ensemble.log_ratio_from_embedding(ensemble.manifold.random(3), torch.zeros(3, 2))

@@ -179,6 +179,8 @@ def test_check_messages() -> None:
         q.check(x)
     with pytest.raises(ValueError, match="must be a torch.Tensor"):
         q.check([1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="must be a floating-point tensor .*torch.int64"):
+        Sphere(2).check(torch.tensor([[0, 0, 1]]))
     p = Product(Euclidean(3), Quaternion())
     with pytest.raises(ValueError, match=r"theta\[\.\.\., 3:7\] must hold unit vectors"):
         p.check(torch.ones(2, 7), name="theta")

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -135,6 +136,10 @@ def test_sir_low_level():
     assert abs(float(res.samples[:, 2].mean()) - mean_z) < 0.02  # 5 standard errors
     ess = (math.exp(k) - 1) ** 2 / (k * (math.exp(2 * k) - 1))  # 0.197
     assert res.num_proposals == m and abs(res.ess / m - ess) < 0.02
+    for bad in (3.0, 0, True):  # a count, not truncated or taken for 1
+        with pytest.raises(ValueError, match="num_samples must be an int >= 1"):
+            sir(lambda t: t[:, 2], proposals, bad)
+    assert len(sir(lambda t: t[:, 2], proposals, np.int64(3)).samples) == 3
     with pytest.raises(ValueError, match="weight 0"):
         sir(lambda t: torch.full(t.shape[:1], float("-inf")), proposals, 5)
 

@@ -42,6 +42,9 @@ def test_empty_simulations_and_sample_shapes(posterior, task):
     trainer = ManifoldNRE(task.prior, task.manifold)
     with pytest.raises(ValueError, match="hold no simulations"):
         trainer.append_simulations(torch.empty(0, 3), torch.empty(0, 3))
+    theta = task.manifold.random(2, generator=torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="x is complex"):  # not cast to its real part
+        trainer.append_simulations(theta, torch.ones(2, 3, dtype=torch.complex64))
     x = torch.tensor([0.0, 0.0, 1.0])
     assert posterior.sample((0,), x).shape == (0, 3)
     assert posterior.sample((2, 0), x, method="mcmc").shape == (2, 0, 3)

@@ -48,7 +48,7 @@ class EnsembleRatioEstimator(RatioEstimator):
     """Log-mean-exp (or mean) of the members' log ratios.
 
     Args:
-        estimators: at least one :class:`RatioEstimator`, all on the same manifold (equal ``D``)
+        estimators: at least one :class:`RatioEstimator`, all on the same manifold
             with the same ``x_shape`` and ``context_shape``.
         combine: ``"ratio"`` (default: log-mean-exp, the average ratio) or ``"log_ratio"``
             (the mean log ratio, for members that are exact only up to a constant in theta,
@@ -84,6 +84,11 @@ class EnsembleRatioEstimator(RatioEstimator):
                     f"estimators[{i}] has (D, x_shape, context_shape) = "
                     f"{(est.theta_dim, est.x_shape, est.context_shape)} but estimators[0] has "
                     f"{(first.theta_dim, first.x_shape, first.context_shape)}."
+                )
+            if est.manifold != first.manifold:
+                raise ValueError(
+                    f"estimators[{i}] is on {est.manifold!r} but estimators[0] on "
+                    f"{first.manifold!r}."
                 )
         super().__init__(
             first.manifold,

@@ -39,6 +39,7 @@ states are not copied, and no Python number enters a tensor operation.
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -104,8 +105,11 @@ def sir(
     Returns:
         :class:`SIRResult` with samples of shape (n, D).
     """
+    if isinstance(num_samples, bool) or not isinstance(num_samples, numbers.Integral):
+        raise ValueError(f"num_samples must be an int >= 1, got {num_samples!r}")
+    num_samples = int(num_samples)
     if num_samples < 1:
-        raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+        raise ValueError(f"num_samples must be an int >= 1, got {num_samples}")
     with torch.no_grad():
         logw = torch.cat([log_weight(p) for p in torch.split(proposals, 8192)])
     logw = torch.where(torch.isnan(logw), torch.full_like(logw, float("-inf")), logw)

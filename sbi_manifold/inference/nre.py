@@ -197,6 +197,12 @@ class ManifoldNRE:
         context = None if context is None else torch.as_tensor(context)
         if context_index is not None:
             context_index = torch.as_tensor(context_index)
+        for name, value in (("theta", theta), ("x", x), ("context", context)):
+            if value is not None and value.is_complex():  # casting would drop the imaginary part
+                raise ValueError(
+                    f"append_simulations: {name} is complex ({value.dtype}); pass real numbers "
+                    "(e.g. the real and imaginary parts as features)"
+                )
         self._check_shapes(theta, x, context, context_index)
         if len(theta) == 0:
             raise ValueError(

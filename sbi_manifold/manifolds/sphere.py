@@ -81,6 +81,8 @@ class Sphere(Manifold):
         return geoopt.Sphere()
 
     def _check_values(self, x: Tensor, name: str, atol: float) -> None:
+        if not x.is_floating_point():  # integer unit vectors exist, but no sphere's maths
+            raise ValueError(f"{name} must be a floating-point tensor for {self!r}, got {x.dtype}")
         err = (torch.linalg.vector_norm(x, dim=-1) - 1.0).abs()
         bad = err > atol
         if bad.any():
