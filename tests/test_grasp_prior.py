@@ -105,6 +105,10 @@ def test_batched_boxes_and_config():
         grasp_prior([0.0, 0.0, 0.1], [0.1, 0.1, 0.0])
     with pytest.raises(ValueError, match="shape"):
         grasp_prior([0.0, 0.0], [0.1, 0.1])
+    for field, value in (("concentration", -1.0), ("padding", float("nan")), ("min_extent", 0.0)):
+        with pytest.raises(ValueError, match=f"PriorConfig.{field} must be a finite number"):
+            PriorConfig(**{field: value})
+    assert PriorConfig(concentration=0.0).concentration == 0.0  # kappa = 0: uniform directions
 
 
 def test_plot_prior_modes(tmp_path):

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -94,6 +95,13 @@ class PriorConfig:
     def __post_init__(self) -> None:
         if self.kind not in PRIOR_KINDS:
             raise ValueError(f"PriorConfig.kind must be one of {PRIOR_KINDS}, got {self.kind!r}")
+        for name, positive in (("concentration", False), ("padding", False), ("min_extent", True)):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+                raise ValueError(
+                    f"PriorConfig.{name} must be a finite number {'>' if positive else '>='} 0, "
+                    f"got {value}"
+                )
 
 
 def scene_prior(
