@@ -99,7 +99,8 @@ def _check_own_problem(ns: dict) -> None:
     position_gap, angle_gap = manifold.dist_factors(ns["theta_map"], ns["exact"].point)
     assert float(position_gap) < 0.3 and float(angle_gap) < 0.35  # within the posterior's width
     assert ns["maps"].shape == (20, 7)
-    assert abs(float(ns["theta_sbi"][0, 3:].norm()) - 1.0) > 1e-3  # sbi's MAP leaves the sphere
+    with pytest.raises(ValueError, match="unit vectors"):  # sbi's MAP leaves the sphere
+        manifold.check(ns["theta_sbi"])
     assert ns["coverage"].coverage.shape == (3,) and ns["sbi_coverage"].coverage.shape == (3,)
 
 
