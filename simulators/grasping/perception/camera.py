@@ -47,14 +47,23 @@ class CameraIntrinsics:
     cy: float = 240.0
 
     def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not _is_whole(value):
+                raise ValueError(f"CameraIntrinsics: {name} must be a whole number, got {value!r}")
         if int(self.width) <= 0 or int(self.height) <= 0:
             raise ValueError(
                 f"CameraIntrinsics: width and height must be positive, got "
                 f"{self.width} x {self.height}"
             )
-        if not (self.fx > 0 and self.fy > 0):
+        if not (self.fx > 0 and self.fy > 0 and np.isfinite(self.fx) and np.isfinite(self.fy)):
             raise ValueError(
-                f"CameraIntrinsics: fx and fy must be positive, got fx={self.fx}, fy={self.fy}"
+                f"CameraIntrinsics: fx and fy must be positive and finite, got fx={self.fx}, "
+                f"fy={self.fy}"
+            )
+        if not (np.isfinite(self.cx) and np.isfinite(self.cy)):
+            raise ValueError(
+                f"CameraIntrinsics: cx and cy must be finite, got cx={self.cx}, cy={self.cy}"
             )
 
     def as_matrix(self) -> np.ndarray:
@@ -75,6 +84,21 @@ class CameraIntrinsics:
         )
 
 
+def _is_whole(value) -> bool:
+    """Is ``value`` a number with no fractional part (640, 640.0, numpy integers)?"""
+    if not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    return bool(np.isfinite(value)) and float(value) == int(value)
+
+
+def _point3(value, name: str) -> np.ndarray:
+    """``value`` as a (3,) float64 array of finite numbers, or a ValueError naming it."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
+    return arr
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
     """World -> camera transform (OpenCV convention) of a camera at ``eye`` looking at ``target``.
 
@@ -86,9 +110,11 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -
     Returns:
         (4, 4) float64 T_cw with rows of R = the camera axes (x right, y down, z forward).
     """
-    eye = np.asarray(eye, dtype=np.float64)
-    target = np.asarray(target, dtype=np.float64)
-    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64)
+    eye = _point3(eye, "look_at: eye")
+    target = _point3(target, "look_at: target")
+    up = np.array([0.0, 0.0, 1.0]) if up is None else _point3(up, "look_at: up")
+    if not np.linalg.norm(up) > 0:
+        raise ValueError("look_at: up must not be the zero vector")
     forward = target - eye
     norm = np.linalg.norm(forward)
     if norm < 1e-9:
@@ -135,13 +161,20 @@ def camera_extrinsics(
     Returns:
         list of ``num_views`` (4, 4) float64 world -> camera transforms (OpenCV convention).
     """
-    if int(num_views) < 1:
-        raise ValueError(f"camera_extrinsics: num_views must be >= 1, got {num_views}")
-    if workspace_size <= 0:
-        raise ValueError(f"camera_extrinsics: workspace_size must be > 0, got {workspace_size}")
+    if isinstance(num_views, bool) or not _is_whole(num_views) or int(num_views) < 1:
+        raise ValueError(
+            f"camera_extrinsics: num_views must be a whole number >= 1, got {num_views}"
+        )
+    if not (workspace_size > 0 and np.isfinite(workspace_size)):
+        raise ValueError(
+            f"camera_extrinsics: workspace_size must be finite and > 0, got {workspace_size}"
+        )
     radius = 2.0 * workspace_size if radius is None else float(radius)
-    if radius <= 0:
-        raise ValueError(f"camera_extrinsics: radius must be > 0, got {radius}")
+    if not (radius > 0 and np.isfinite(radius)):
+        raise ValueError(f"camera_extrinsics: radius must be finite and > 0, got {radius}")
+    for name, value in (("theta", theta), ("phi_offset", phi_offset), ("arc", arc)):
+        if not np.isfinite(value):
+            raise ValueError(f"camera_extrinsics: {name} must be finite, got {value}")
     if target is None:
         centre = np.array([0.0, 0.0, workspace_size / 2.0])
     else:

@@ -245,6 +245,19 @@ def _upsample_bilinear(field: np.ndarray, height: int, width: int) -> np.ndarray
     return top * (1.0 - fr[:, None]) + bottom * fr[:, None]
 
 
+def _check_dex_parameters(shape, scale, sigma, probability, downsample) -> None:
+    whole = isinstance(downsample, (int, np.integer)) and not isinstance(downsample, bool)
+    for name, value, ok, need in (
+        ("gamma_shape", shape, np.isfinite(shape) and shape > 0, "finite and > 0"),
+        ("gamma_scale", scale, np.isfinite(scale) and scale > 0, "finite and > 0"),
+        ("field_sigma", sigma, np.isfinite(sigma) and sigma >= 0, "finite and >= 0"),
+        ("field_probability", probability, 0.0 <= probability <= 1.0, "in [0, 1]"),
+        ("field_downsample", downsample, whole and downsample >= 1, "an integer >= 1"),
+    ):
+        if not ok:
+            raise ValueError(f"add_dex_noise: {name} must be {need}, got {value!r}")
+
+
 def add_dex_noise(
     depth: np.ndarray,
     rng: np.random.Generator,
@@ -269,26 +282,17 @@ def add_dex_noise(
     """
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"add_dex_noise: rng must be a numpy.random.Generator, got {type(rng)}")
+    params = (gamma_shape, gamma_scale, field_sigma, field_probability, field_downsample)
+    _check_dex_parameters(*params)
     depth = np.asarray(depth)
     if depth.ndim == 3:
-        return np.stack(
-            [
-                add_dex_noise(
-                    d,
-                    rng,
-                    gamma_shape,
-                    gamma_scale,
-                    field_sigma,
-                    field_probability,
-                    field_downsample,
-                )
-                for d in depth
-            ]
-        )
+        return np.stack([add_dex_noise(d, rng, *params) for d in depth])
     if depth.ndim != 2:
         raise ValueError(
             f"add_dex_noise: depth must have shape (H, W) or (V, H, W), got {depth.shape}"
         )
+    if not np.all(np.isfinite(depth)) or (depth.size and depth.min() < 0):
+        raise ValueError("add_dex_noise: depth must be finite and >= 0 (0 = no measurement)")
     height, width = depth.shape
     valid = depth > 0
     noisy = depth.astype(np.float32) * np.float32(rng.gamma(gamma_shape, gamma_scale))
@@ -316,7 +320,10 @@ def box_mesh(
     Returns:
         vertices (8, 3) float64 and faces (12, 3) int64, outward-facing triangles.
     """
-    hx, hy, hz = np.asarray(half_extents, dtype=np.float64)
+    half = np.asarray(half_extents, dtype=np.float64)
+    if half.shape != (3,) or not np.all(np.isfinite(half)) or np.any(half <= 0):
+        raise ValueError(f"box_mesh: half_extents must be 3 finite numbers > 0, got {half_extents}")
+    hx, hy, hz = half
     corners = np.array(
         [[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]
     )
@@ -345,8 +352,12 @@ def transform_mesh(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Apply a (4, 4) rigid transform to (V, 3) vertices; faces are returned unchanged."""
     vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"transform_mesh: vertices must have shape (V, 3), got {vertices.shape}")
     if transform is not None:
         t = np.asarray(transform, dtype=np.float64)
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise ValueError(f"transform_mesh: transform must be a finite (4, 4) matrix, got {t}")
         vertices = vertices @ t[:3, :3].T + t[:3, 3]
     return vertices, np.asarray(faces, dtype=np.int64)
 
@@ -372,6 +383,8 @@ def render_depths(
         (V, H, W) float32 z-depth in metres, 0 = no measurement.
     """
     renderer = DEFAULT_RENDERER if renderer is None else renderer
+    if len(extrinsics) == 0:
+        raise ValueError("render_depths: extrinsics is empty; need at least one view")
     if renderer == "raycast":
         if meshes is None:
             raise ValueError("render_depths: renderer='raycast' needs meshes")

@@ -39,6 +39,7 @@ from simulators.grasping.perception.tsdf import (
     WORKSPACE_ORIGIN,
     WORKSPACE_SIZE,
     TSDFVolume,
+    check_depths,
     tsdf_from_depth,
 )
 
@@ -58,6 +59,14 @@ def write_depth_folder(
 ) -> Path:
     """Write depth images (V, H, W) in metres with their cameras: ``.npy`` files in metres, or
     16-bit PNGs in millimetres with ``depth_unit="mm"``. Returns the folder."""
+    if depth_unit not in ("m", "mm"):
+        raise ValueError(f"depth_unit must be 'm' or 'mm', got {depth_unit!r}")
+    check_depths(depths, "m")  # in metres, finite and >= 0 (a 16-bit PNG would clip them)
+    if depth_unit == "mm" and np.max(depths) * 1000.0 > 65535:
+        raise ValueError(
+            f"depths up to {np.max(depths):.4g} m do not fit a 16-bit PNG in millimetres "
+            "(at most 65.535 m)"
+        )
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     views = []

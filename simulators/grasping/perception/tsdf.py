@@ -96,11 +96,13 @@ class TSDFVolume:
                 f"grid values must lie in [-1, 1] (SDF divided by the truncation distance), "
                 f"got [{grid.min():.3g}, {grid.max():.3g}]"
             )
-        if not size > 0:
-            raise ValueError(f"size must be > 0, got {size}")
+        if not (size > 0 and np.isfinite(size)):
+            raise ValueError(f"size must be finite and > 0, got {size}")
         origin_arr = np.asarray(origin, dtype=np.float64)
         if origin_arr.shape != (3,) or not np.all(np.isfinite(origin_arr)):
             raise ValueError(f"origin must be 3 finite numbers, got {origin}")
+        if not np.isfinite(table_height):
+            raise ValueError(f"table_height must be finite, got {table_height}")
         self.grid = np.clip(grid, -1.0, 1.0).astype(np.float32)
         self.size = float(size)
         self.origin = origin_arr
@@ -169,6 +171,8 @@ class TSDFVolume:
                 holding such points, dropping isolated bumps of a noisy table.
         """
         h = max(self.voxel_size, MIN_OBJECT_HEIGHT) if min_height is None else float(min_height)
+        if not np.isfinite(h):
+            raise ValueError(f"min_height must be finite, got {min_height}")
         points = self.point_cloud()
         points = points[points[:, 2] > self.table_height + h]
         if largest_cluster and len(points):
@@ -301,6 +305,13 @@ def _as_intrinsics(intrinsics: CameraIntrinsics | np.ndarray, height: int, width
         raise ValueError(
             f"intrinsics must be a CameraIntrinsics or a finite (3, 3) matrix, got shape {k.shape}"
         )
+    # Only fx, fy, cx, cy are used: a skew, or a last row other than (0, 0, 1), would be
+    # silently dropped, so such a K is refused rather than misread.
+    if k[0, 1] != 0 or k[1, 0] != 0 or k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1:
+        raise ValueError(
+            "intrinsics: a (3, 3) K must read [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] (no skew, "
+            f"last row (0, 0, 1)), got {k.tolist()}"
+        )
     return CameraIntrinsics(width, height, k[0, 0], k[1, 1], k[0, 2], k[1, 2])
 
 
@@ -345,10 +356,16 @@ def tsdf_from_depth(
         raise ValueError(f"got {n_views} depth images but {len(exts)} extrinsics")
     for i, ext in enumerate(exts):
         check_extrinsic(ext, name=f"extrinsics[{i}]")
-    if int(resolution) < 2:
-        raise ValueError(f"resolution must be >= 2, got {resolution}")
-    if not size > 0:
-        raise ValueError(f"size must be > 0, got {size}")
+    if (
+        isinstance(resolution, bool)
+        or not isinstance(resolution, (int, np.integer))
+        or int(resolution) < 2
+    ):
+        raise ValueError(f"resolution must be an integer >= 2, got {resolution!r}")
+    if not (size > 0 and np.isfinite(size)):
+        raise ValueError(f"size must be finite and > 0, got {size}")
+    if not max_depth > 0:
+        raise ValueError(f"max_depth must be > 0 (metres), got {max_depth}")
     origin_arr = np.asarray(origin, dtype=np.float64)
     if origin_arr.shape != (3,) or not np.all(np.isfinite(origin_arr)):
         raise ValueError(f"origin must be 3 finite numbers, got {origin}")

@@ -59,7 +59,7 @@ from simulators.grasping.robot.joint_paths import (
     plan_path,
     time_parameterise,
 )
-from simulators.grasping.robot.kinematics import IKConfig, UR5Arm
+from simulators.grasping.robot.kinematics import IKConfig, UR5Arm, check_pose
 from simulators.grasping.robot.ur5 import UR5Config
 from simulators.grasping.robot.views import (
     ViewsConfig,
@@ -243,7 +243,10 @@ class ArmCell:
         t0 = time.perf_counter()
         cfg = self.config
         h = np.asarray(h, dtype=float)
+        if h.shape != (7,):
+            raise ValueError(f"h must have shape (7,) (x, y, z, qw, qx, qy, qz), got {h.shape}")
         x, q = h[:3], h[3:]
+        check_pose(x, q, "h")
         a = quaternion_to_matrix(q)[:, 2]
         d = self.trial.config.pregrasp_distance
         rng = np.random.default_rng(grasp_seed(h, self._scene_seed))

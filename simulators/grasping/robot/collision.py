@@ -79,6 +79,14 @@ class VoxelObstacles:
         grid = np.asarray(grid)
         if grid.ndim != 3 or len(set(grid.shape)) != 1:
             raise ValueError(f"grid must have shape (N, N, N), got {grid.shape}")
+        if not np.all(np.isfinite(grid)):  # a NaN voxel would silently read as free space
+            raise ValueError("grid has NaN or infinite values")
+        if not (np.isfinite(size) and size > 0) or not np.isfinite(min_height):
+            raise ValueError(
+                f"size must be finite and > 0, min_height finite: {size}, {min_height}"
+            )
+        if np.shape(origin) != (3,) or not np.all(np.isfinite(origin)):
+            raise ValueError(f"origin must be 3 finite numbers, got {origin}")
         n = grid.shape[0]
         self.size = float(size)
         self.voxel = self.size / n
@@ -269,6 +277,8 @@ class ArmCollisionChecker:
         """Every configuration on the straight joint-space segment q0 -> q1, at most
         ``resolution`` (rad, Euclidean) apart, is valid (the ends included)."""
         q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+        if not (np.isfinite(resolution) and resolution > 0):
+            raise ValueError(f"segment_valid: resolution must be finite and > 0, got {resolution}")
         n = max(1, int(np.ceil(np.linalg.norm(q1 - q0) / resolution)))
         s = np.linspace(0.0, 1.0, n + 1)[:, None]
         return bool(np.all(self.valid_many(q0 + s * (q1 - q0))))

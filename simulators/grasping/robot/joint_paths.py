@@ -74,6 +74,11 @@ class PathPlannerConfig:
             )
         if not (self.resolution > 0 and self.max_checks > 0 and 0 < self.speed_scale <= 1):
             raise ValueError("PathPlannerConfig: resolution, max_checks > 0, speed_scale in (0, 1]")
+        positive = {"resolution": self.resolution, "range": self.range}
+        positive |= {"acceleration": self.acceleration, "control_rate": self.control_rate}
+        for name, value in positive.items():
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"PathPlannerConfig: {name} must be finite and > 0, got {value}")
 
 
 @dataclass(frozen=True)
@@ -211,6 +216,9 @@ def plan_path(
     t0 = time.perf_counter()
     budget = _Budget(checker, cfg.max_checks)
     q0, q1 = np.asarray(q_start, dtype=float), np.asarray(q_goal, dtype=float)
+    for name, q in (("q_start", q0), ("q_goal", q1)):
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"plan_path: {name} must be 6 finite joint angles, got {q.tolist()}")
 
     def done(path, reason):
         return PathResult(path, reason, budget.spent(), time.perf_counter() - t0)
@@ -276,6 +284,11 @@ def time_parameterise(
     (module docstring); the arm stops at every waypoint."""
     cfg = config or PathPlannerConfig()
     path = np.asarray(path, dtype=float)
+    if path.ndim != 2 or path.shape[1] != 6 or len(path) == 0 or not np.all(np.isfinite(path)):
+        raise ValueError(f"time_parameterise: path must be finite (K, 6), K >= 1, got {path.shape}")
+    limits = np.asarray(velocity_limits, dtype=float)
+    if limits.shape != (6,) or not np.all(np.isfinite(limits) & (limits > 0)):
+        raise ValueError(f"velocity_limits must be 6 finite numbers > 0, got {limits.tolist()}")
     vmax = cfg.speed_scale * np.asarray(velocity_limits, dtype=float)
     dt = 1.0 / cfg.control_rate
     ts, qs, qds = [0.0], [path[0]], [np.zeros(6)]

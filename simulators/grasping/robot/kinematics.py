@@ -29,12 +29,13 @@ import numpy as np
 import pybullet as pb
 
 from sbi_manifold.rotations import quaternion_to_matrix
+from simulators.grasping.context import UNIT_TOLERANCE
 from simulators.grasping.hand.base import Hand
 from simulators.grasping.hand.frames import wxyz_to_xyzw
 from simulators.grasping.hand.hands import as_hand
 from simulators.grasping.robot.ur5 import ARM_JOINTS, UR5Config, write_ur5_urdf
 
-__all__ = ["IKConfig", "IKResult", "UR5Arm", "rotation_angle"]
+__all__ = ["IKConfig", "IKResult", "UR5Arm", "rotation_angle", "check_pose"]
 
 #: The whole turns a joint angle may be shifted by (``UR5Arm.wrap``).
 _TURNS = np.arange(-3, 4)
@@ -82,6 +83,26 @@ class IKResult:
     @property
     def success(self) -> bool:
         return self.q is not None
+
+
+def check_pose(position, quaternion, name: str = "pose") -> None:
+    """Raise a ValueError unless ``position`` is 3 finite numbers and ``quaternion`` 4 finite
+    numbers (w, x, y, z) of unit norm (within ``context.UNIT_TOLERANCE``): IK of anything else
+    would end as a silent "unreachable" (pybullet normalises the quaternion, the FK check does
+    not). Nothing is returned: the caller's numbers are used as they are."""
+    p = np.asarray(position, dtype=float)
+    q = np.asarray(quaternion, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"{name}: the position must be 3 finite numbers, got {p.tolist()}")
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(
+            f"{name}: the quaternion must be 4 finite numbers (w, x, y, z), got {q.tolist()}"
+        )
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > UNIT_TOLERANCE:
+        raise ValueError(
+            f"{name}: the quaternion {q.tolist()} is not unit norm (|q| = {norm:.6f}); normalise it"
+        )
 
 
 def rotation_angle(R1: np.ndarray, R2: np.ndarray) -> float:
@@ -231,7 +252,10 @@ class UR5Arm:
     def ik_near(self, position, quaternion, q_seed) -> np.ndarray:
         """IK refined from ``q_seed`` (6,) alone, every joint kept within half a turn of it (a
         continuation along a Cartesian line); the caller checks the error (``pose_error``)."""
+        check_pose(position, quaternion, "ik_near")
         seed = np.asarray(q_seed, dtype=float)
+        if seed.shape != (6,) or not np.all(np.isfinite(seed)):
+            raise ValueError(f"ik_near: q_seed must be 6 finite joint angles, got {seed.tolist()}")
         return self._refine(
             seed, np.asarray(position, dtype=float), wxyz_to_xyzw(quaternion), reference=seed
         )
@@ -259,6 +283,7 @@ class UR5Arm:
                 ``enough`` preferred ones.
         """
         cfg = self.ik_config
+        check_pose(position, quaternion, "ik")
         position = np.asarray(position, dtype=float)
         R = quaternion_to_matrix(quaternion)
         orn = wxyz_to_xyzw(quaternion)
