@@ -95,3 +95,35 @@ def test_segment_valid_refuses_a_non_positive_resolution(arm):
     assert checker.segment_valid(arm.home, arm.home, 0.01)
     with pytest.raises(ValueError, match="resolution"):
         checker.segment_valid(arm.home, arm.home, 0.0)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        (dict(num_views=0), "num_views must be an int >= 1"),
+        (dict(num_views=2.5), "num_views must be an int >= 1"),
+        (dict(radius=float("nan")), "radius must be finite"),
+        (dict(target=(0.0, float("inf"), 0.1)), "must be finite numbers"),
+        (dict(phi_range=(0.0,)), "phi_range \\(2\\)"),
+    ],
+)
+def test_the_camera_trajectory_refuses_bad_settings(changes, match):
+    from simulators.grasping.robot.views import ViewsConfig
+
+    ViewsConfig(num_views=np.int64(3))  # numpy integers are counts too
+    with pytest.raises(ValueError, match=f"ViewsConfig: .*{match}"):
+        ViewsConfig(**changes)
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        (dict(velocity_limits=(np.pi,) * 5 + (float("nan"),)), "velocity limits must be finite"),
+        (dict(base_position=(-0.4, float("nan"), 0.15)), "base_position must be 3 finite"),
+    ],
+)
+def test_the_arm_refuses_non_finite_settings(changes, match):
+    from simulators.grasping.robot.ur5 import UR5Config
+
+    with pytest.raises(ValueError, match=f"UR5Config: {match}"):
+        UR5Config(**changes)

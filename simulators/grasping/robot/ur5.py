@@ -124,8 +124,14 @@ class UR5Config:
         for q, (lo, hi) in zip(self.home, self.joint_limits, strict=True):
             if not lo <= q <= hi:
                 raise ValueError(f"UR5Config: home {self.home} is outside the joint limits")
-        if min(self.velocity_limits) <= 0:
-            raise ValueError("UR5Config: velocity limits must be positive")
+        if not all(np.isfinite(v) and v > 0 for v in self.velocity_limits):
+            raise ValueError(
+                f"UR5Config: velocity limits must be finite and > 0, got {self.velocity_limits}"
+            )
+        if len(self.base_position) != 3 or not np.all(np.isfinite(self.base_position)):
+            raise ValueError(
+                f"UR5Config: base_position must be 3 finite numbers, got {self.base_position}"
+            )
 
     def base_matrix(self) -> np.ndarray:
         """(4, 4) pose of the base frame in S."""

@@ -48,6 +48,20 @@ class ViewsConfig:
     phi_range: tuple[float, float] = (np.deg2rad(80.0), np.deg2rad(280.0))
     target: tuple[float, float, float] = (0.0, 0.0, 0.15)
 
+    def __post_init__(self) -> None:
+        if isinstance(self.num_views, bool) or not isinstance(self.num_views, int | np.integer):
+            raise ValueError(f"ViewsConfig: num_views must be an int >= 1, got {self.num_views!r}")
+        if self.num_views < 1:
+            raise ValueError(f"ViewsConfig: num_views must be an int >= 1, got {self.num_views}")
+        if not (np.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"ViewsConfig: radius must be finite and > 0, got {self.radius}")
+        values = [self.theta, *self.phi_range, *self.target]
+        if len(self.phi_range) != 2 or len(self.target) != 3 or not np.all(np.isfinite(values)):
+            raise ValueError(
+                "ViewsConfig: theta, phi_range (2) and target (3) must be finite numbers, got "
+                f"{self.theta}, {self.phi_range}, {self.target}"
+            )
+
 
 def _rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """(w, x, y, z) of a rotation matrix (Shepperd's method)."""
