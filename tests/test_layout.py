@@ -111,10 +111,11 @@ def test_every_name_in_all_exists():
     assert missing == []
 
 
-def test_every_module_of_the_grasping_package_is_under_400_lines():
+def test_every_module_of_the_library_and_the_simulators_is_under_400_lines():
     long = {
         str(path.relative_to(ROOT)): n
-        for path in (ROOT / "simulators" / "grasping").rglob("*.py")
+        for pkg in PACKAGES
+        for path in (ROOT / pkg).rglob("*.py")
         if (n := len(path.read_text().splitlines())) > 400
     }
     assert long == {}

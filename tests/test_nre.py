@@ -407,11 +407,10 @@ def test_bad_inputs_raise_clear_errors():
         conditional.append_simulations(theta, x)
     with pytest.raises(ValueError, match="prior must be"):
         ManifoldNRE("uniform", Sphere(2))
-    with pytest.warns(UserWarning, match="excluded 1 of 1"):
-        with pytest.raises(ValueError, match="no valid simulations"):
-            ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(
-                theta[:1] * float("nan"), x[:1]
-            )
+    with pytest.raises(ValueError, match="no valid simulations left: all 2 rows hold a NaN"):
+        ManifoldNRE(HypersphericalUniform(3), Sphere(2)).append_simulations(
+            theta[:2] * float("nan"), x[:2]
+        )
 
 
 def test_append_simulations_chains_and_accepts_user_estimators():
@@ -570,6 +569,25 @@ def test_context_index_checks_and_nan_contexts():
     sims = trainer.stored()
     assert len(sims) == 36 and sims.contexts.shape == (10, 3)
     assert int(sims.context_index.max()) == 9  # the second table is offset by the first
+
+
+def test_a_refused_chunk_leaves_the_stored_simulations_as_they_were():
+    theta, x, contexts, index = grouped_task(5, 4)
+    # a conditional prior of the wrong size, found at the first contexts: nothing is stored
+    wrong = ManifoldNRE(lambda c: HypersphericalUniform(4).expand(c.shape[:1]), Sphere(2))
+    with pytest.raises(ValueError, match="prior and manifold do not match"):
+        wrong.append_simulations(theta, x, contexts, context_index=index)
+    with pytest.raises(ValueError, match="no simulations"):
+        wrong.stored()
+    trainer = ManifoldNRE(conditional_prior(5.0), Sphere(2))
+    trainer.append_simulations(theta, x, contexts, context_index=index)
+    before = trainer.stored()
+    with pytest.raises(ValueError, match="theta"):  # the second chunk is off the sphere
+        trainer.append_simulations(2.0 * theta, x, contexts, context_index=index)
+    after = trainer.stored()
+    assert len(after) == len(before) == 20
+    assert torch.equal(after.theta, before.theta) and torch.equal(after.contexts, before.contexts)
+    assert trainer.num_excluded == 0
 
 
 def test_embed_grouped_equals_embed_of_gathered_contexts():

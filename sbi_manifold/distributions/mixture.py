@@ -36,6 +36,10 @@ from torch.distributions import Categorical, Distribution, constraints
 
 from sbi_manifold.distributions.constraints import resolve_validate, sphere
 from sbi_manifold.distributions.fused import fused_log_prob
+from sbi_manifold.distributions.mixture_power_form import (
+    POWER_FORM_MAX_CONCENTRATION,
+    antipodal_power_form,
+)
 from sbi_manifold.distributions.power_spherical import (
     PowerSpherical,
     _as_tensor,
@@ -207,7 +211,7 @@ class PowerSphericalMixture(Distribution):
         return cached[1:]
 
     def _power_constants(self, dtype: torch.dtype) -> tuple | None:
-        """Constants of :func:`_antipodal_power_form` for an antipodal mixture without batch
+        """Constants of :func:`antipodal_power_form` for an antipodal mixture without batch
         shape, or None where that form does not apply (a concentration below 1, or above
         :data:`POWER_FORM_MAX_CONCENTRATION` for ``dtype``)."""
         locs, kappa, weights = self.locs, self.concentration, self.weights
@@ -298,7 +302,7 @@ class PowerSphericalMixture(Distribution):
             return other._value_and_grad(value.to(dtype), need_grad)
         power = self._power_constants(value.dtype)
         if power is not None:
-            return _antipodal_power_form(value, power, need_grad)
+            return antipodal_power_form(value, power, need_grad)
         c, kappa, locs_t, zero, half_t, one = self._density_constants()
         if locs_t.dim() == 2:
             t = value @ locs_t
@@ -374,42 +378,3 @@ class PowerSphericalMixture(Distribution):
         ) * (1.0 - mu2)
         second = (self.weights.unsqueeze(-1) * second).sum(-2)
         return second - self.mean**2
-
-
-#: Largest concentration for which :func:`_antipodal_power_form` is used, per dtype: the
-#: density of every component is at least 2^-kappa times its weight there, far above the
-#: smallest normal number, so the sum of powers neither underflows nor loses precision.
-POWER_FORM_MAX_CONCENTRATION = {torch.float32: 60.0, torch.float64: 500.0}
-
-
-def _antipodal_power_form(value: Tensor, constants: tuple, need_grad: bool) -> tuple:
-    r"""log p and its gradient for an antipodal mixture with concentrations in [1, 60] (float32),
-    in powers rather than logarithms (about 18 tensor operations instead of 30).
-
-    With :math:`s_k = |\nu_k^\top x|`, :math:`b^\pm_k = (1 \pm s_k) / 2` and
-    :math:`w'_k = \exp(c_k - \max_j c_j)`,
-
-    .. math:: \log p = \max_j c_j + \log \sum_k w'_k \big((b^+_k)^{\kappa_k}
-              + (b^-_k)^{\kappa_k}\big), \qquad
-              \nabla_x \log p = \frac{\sum_k w'_k \tfrac{\kappa_k}{2}
-              \operatorname{sign}(t_k) \big((b^+_k)^{\kappa_k - 1} - (b^-_k)^{\kappa_k - 1}\big)
-              \nu_k}{\sum_k w'_k \big((b^+_k)^{\kappa_k} + (b^-_k)^{\kappa_k}\big)}.
-
-    :math:`b^+ \ge 1/2`, so the sum is at least :math:`2^{-\kappa}`; :math:`b^- = 1 - b^+` is
-    exact; :math:`\kappa \ge 1` keeps the gradient's powers finite at :math:`b^- = 0`. As in
-    the logarithmic form, x enters through :math:`|t_k|` only: :math:`p(x) = p(-x)` bit for
-    bit.
-    """
-    locs_t, kappa, kappa_m1, w, grad_locs, top, half_t, one = constants
-    t = value @ locs_t
-    s = t.abs().clamp_max_(1.0)
-    b_plus = torch.add(half_t, s, alpha=0.5)
-    b_minus = one - b_plus
-    if not need_grad:
-        density = b_plus.pow(kappa).add_(b_minus.pow(kappa)) @ w
-        return torch.log(density).add_(top), None
-    # b^kappa = b b^(kappa - 1): the powers of the gradient give the density's too.
-    q_plus, q_minus = b_plus.pow(kappa_m1), b_minus.pow(kappa_m1)
-    density = torch.addcmul(b_plus * q_plus, b_minus, q_minus) @ w
-    slope = q_plus.sub_(q_minus).mul_(torch.sign(t))
-    return torch.log(density).add_(top), (slope @ grad_locs).div_(density.unsqueeze(-1))

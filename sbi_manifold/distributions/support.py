@@ -1,5 +1,6 @@
-r"""Supports: read the box a prior's support spans, project points onto it, and copies of
-distributions that skip their point checks in inner loops.
+r"""Supports: read the box a prior's support spans, project points onto it, evaluate a log
+density that is -inf outside the support instead of raising, and copies of distributions that
+skip their point checks in inner loops.
 
 A prior uniform on a box :math:`[l, u]` over a Euclidean factor (the position of a grasp, sbi's
 ``BoxUniform``) has a support with faces; MAP and MLE take *projected* steps onto it,
@@ -12,6 +13,8 @@ so that a maximiser on the boundary is reached (projected gradient ascent).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
@@ -27,6 +30,8 @@ __all__ = [
     "support_box",
     "project_box",
     "euclidean_coordinates",
+    "support_safe_log_prob",
+    "check_prior_on_manifold",
     "without_validation",
 ]
 
@@ -119,3 +124,58 @@ def project_box(x: Tensor, bounds: Bounds | None) -> Tensor:
     if bounds is None:
         return x
     return torch.maximum(torch.minimum(x, bounds[1]), bounds[0])
+
+
+def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
+    """theta (*S, D) -> log p(theta) (*S,) (broadcast with the batch shape), -inf outside the
+    support instead of an error.
+
+    Rows outside ``dist.support`` are evaluated at a point inside it (one prior draw, made on a
+    fork of torch's global stream, which is left as it was) and then set to -inf, so
+    validating distributions never raise and gradients stay finite.
+    """
+    try:
+        support = dist.support
+    except NotImplementedError:
+        support = None
+    fast = without_validation(dist)
+    if support is None:
+        return lambda theta: fast.log_prob(theta)
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        anchor = dist.sample()
+
+    def log_prob(theta: Tensor) -> Tensor:
+        inside = support.check(theta)
+        while inside.dim() > theta.dim() - 1:
+            inside = inside.all(-1)
+        safe = torch.where(inside[..., None], theta, anchor.to(theta))
+        lp = fast.log_prob(safe)
+        return torch.where(inside, lp, torch.full_like(lp, float("-inf")))
+
+    return log_prob
+
+
+def check_prior_on_manifold(prior: Distribution, manifold: Manifold, num: int = 16) -> None:
+    """Raise ``ValueError`` unless ``prior`` has event shape ``(D,)`` and its draws lie on
+    ``manifold`` (a few draws, on a forked random stream so the caller's is untouched).
+
+    Catches, at construction rather than after training, a prior of the wrong size
+    (``HypersphericalUniform(4)`` with ``Sphere(2)``) and a prior of the right size on another
+    space (``UniformBox(3)`` with ``Sphere(2)``).
+    """
+    if not isinstance(prior, Distribution):
+        raise ValueError(f"prior must be a Distribution, got {type(prior).__name__}.")
+    if tuple(prior.event_shape) != (manifold.D,):
+        raise ValueError(
+            f"the prior has event_shape {tuple(prior.event_shape)} but {manifold!r} has points "
+            f"of size {manifold.D}: prior and manifold do not match."
+        )
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        draws = prior.sample((num,)).reshape(-1, manifold.D)
+    try:
+        manifold.check(draws, "prior draws")
+    except ValueError as err:
+        raise ValueError(
+            f"the prior does not live on {manifold!r}: {err}. Pass the manifold the prior's "
+            "samples lie on (e.g. Euclidean(n) for a box prior)."
+        ) from err

@@ -49,10 +49,13 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution
 
+from sbi_manifold.distributions.support import check_prior_on_manifold
 from sbi_manifold.estimator import RatioEstimator
 from sbi_manifold.inference.ensemble import EnsembleRatioEstimator
 from sbi_manifold.inference.losses import BNRELoss, ContrastiveNRELoss, NRELoss
+from sbi_manifold.inference.negatives import draw_negatives
 from sbi_manifold.inference.posterior import ManifoldPosterior
+from sbi_manifold.inference.simulation_store import SimulationStore
 from sbi_manifold.inference.training import Simulations, TrainConfig, TrainingHistory, fit
 from sbi_manifold.manifolds import Manifold
 from sbi_manifold.nn import RatioNetwork
@@ -140,11 +143,7 @@ class ManifoldNRE:
         self.manifold = manifold
         self.estimator = estimator
         self.device = torch.device("cpu" if device is None else device)
-        self._theta: list[Tensor] = []
-        self._x: list[Tensor] = []
-        self._contexts: list[Tensor] = []  # context tables
-        self._context_index: list[Tensor] = []  # rows -> table rows, offsets applied
-        self._grouped = False
+        self._store = SimulationStore(manifold, self.conditional)
         self.num_excluded = 0
         self.trained_estimator: RatioEstimator | None = None
 
@@ -193,104 +192,23 @@ class ManifoldNRE:
             ``self``, so calls chain. The number of dropped rows is added to
             ``self.num_excluded`` and reported with a warning.
         """
-        theta, x = torch.as_tensor(theta), torch.as_tensor(x)
-        context = None if context is None else torch.as_tensor(context)
-        if context_index is not None:
-            context_index = torch.as_tensor(context_index)
-        for name, value in (("theta", theta), ("x", x), ("context", context)):
-            if value is not None and value.is_complex():  # casting would drop the imaginary part
-                raise ValueError(
-                    f"append_simulations: {name} is complex ({value.dtype}); pass real numbers "
-                    "(e.g. the real and imaginary parts as features)"
-                )
-        self._check_shapes(theta, x, context, context_index)
-        if len(theta) == 0:
-            raise ValueError(
-                "append_simulations: theta and x hold no simulations (their first dimension "
-                "is 0); pass at least one."
-            )
-        if context is not None and len(context) == 0:
-            raise ValueError("append_simulations: context holds no rows (first dimension 0).")
-
-        valid = _finite_rows(theta) & _finite_rows(x)
-        if context is not None:
-            index = torch.arange(len(theta)) if context_index is None else context_index.long()
-            valid &= _finite_rows(context)[index]
-        dropped = int((~valid).sum())
-        if dropped:
+        chunk = self._store.prepare(theta, x, context, context_index)
+        if chunk.dropped:
             warnings.warn(
-                f"append_simulations: excluded {dropped} of {len(valid)} simulations with "
-                "NaN or inf values.",
+                f"append_simulations: excluded {chunk.dropped} of {chunk.offered} simulations "
+                "with NaN or inf values.",
                 stacklevel=2,
             )
-            self.num_excluded += dropped
-            theta, x = theta[valid], x[valid]
-        if len(theta) == 0:
-            raise ValueError("append_simulations: no valid simulations left.")
-        self.manifold.check(theta, "theta")
+            self.num_excluded += chunk.dropped
         if not self._prior_checked:  # a conditional prior, checked with the first contexts
-            check_prior_on_manifold(self.prior(context[index[valid][:8]]), self.manifold)
+            check_prior_on_manifold(self.prior(chunk.first_contexts(8)), self.manifold)
             self._prior_checked = True
-        if context is not None:
-            offset = sum(len(c) for c in self._contexts)
-            self._context_index.append(index[valid] + offset)
-            self._contexts.append(context.float())
-            self._grouped |= context_index is not None
-        self._theta.append(theta.float())
-        self._x.append(x.float())
+        self._store.add(chunk)
         return self
-
-    def _check_shapes(
-        self, theta: Tensor, x: Tensor, context: Tensor | None, context_index: Tensor | None
-    ) -> None:
-        d = int(self.manifold.D)
-        if theta.dim() != 2 or theta.shape[1] != d:
-            raise ValueError(f"theta must have shape (N, {d}), got {tuple(theta.shape)}.")
-        n = theta.shape[0]
-        if x.dim() < 2 or x.shape[0] != n:
-            raise ValueError(
-                f"x must have shape (N, *x_shape) with N = {n} rows like theta, "
-                f"got {tuple(x.shape)}."
-            )
-        if self.conditional and context is None:
-            raise ValueError("context is required: the prior is conditional, p(theta | context).")
-        if context_index is not None:
-            if context is None:
-                raise ValueError("context_index was given without a context table.")
-            if context_index.shape != (n,) or context_index.is_floating_point():
-                raise ValueError(
-                    f"context_index must be an integer tensor of shape ({n},), got "
-                    f"{context_index.dtype} of shape {tuple(context_index.shape)}."
-                )
-            if n and (int(context_index.min()) < 0 or int(context_index.max()) >= len(context)):
-                raise ValueError(f"context_index must lie in [0, {len(context)}).")
-        elif context is not None and (context.dim() < 2 or context.shape[0] != n):
-            raise ValueError(
-                f"context must have shape (N, *context_shape) with N = {n} (or pass "
-                f"context_index), got {tuple(context.shape)}."
-            )
-        if self._x and tuple(x.shape[1:]) != tuple(self._x[0].shape[1:]):
-            raise ValueError(
-                f"x has event shape {tuple(x.shape[1:])} but earlier simulations had "
-                f"{tuple(self._x[0].shape[1:])}."
-            )
-        if self._theta and (context is None) != (not self._contexts):
-            raise ValueError("context must be given for all simulations or for none.")
-        if self._contexts and tuple(context.shape[1:]) != tuple(self._contexts[0].shape[1:]):
-            raise ValueError(
-                f"context has event shape {tuple(context.shape[1:])} but earlier simulations "
-                f"had {tuple(self._contexts[0].shape[1:])}."
-            )
 
     def stored(self) -> Simulations:
         """The stored simulations, contexts kept as a table (see :class:`Simulations`)."""
-        if not self._theta:
-            raise ValueError("no simulations: call append_simulations(theta, x) first.")
-        contexts = torch.cat(self._contexts) if self._contexts else None
-        index = torch.cat(self._context_index) if self._contexts else None
-        return Simulations(
-            torch.cat(self._theta), torch.cat(self._x), contexts, index, self._grouped
-        )
+        return self._store.stored()
 
     def simulations(self) -> tuple[Tensor, Tensor, Tensor | None]:
         """All stored simulations ``(theta (N, D), x (N, *X), context (N, *C) or None)``,
@@ -322,30 +240,9 @@ class ManifoldNRE:
             :math:`p(\theta \mid c_i)`, independent across rows). Uses torch's global random
             state.
         """
-        b, d = theta.shape
-        if not self.conditional:
-            if b < 2:
-                raise ValueError("shuffling negatives needs a batch of at least 2 simulations.")
-            offsets = torch.randint(1, b, (num_negatives, b))
-            return theta[(torch.arange(b) + offsets) % b]
-        if context is None:
-            raise ValueError("context is required to sample from a conditional prior.")
-        u = len(context)
-        if context_index is None:
-            rank, per_context = torch.zeros(b, dtype=torch.long), 1
-            context_index = torch.arange(b)
-        else:
-            rank = _rank_within_group(context_index)
-            per_context = int(rank.max()) + 1
-        with torch.no_grad():
-            draws = self.prior(context).sample((num_negatives * per_context,))
-        if tuple(draws.shape) != (num_negatives * per_context, u, d):
-            raise ValueError(
-                f"prior(context) must have batch_shape ({u},) and event_shape ({d},); its "
-                f"samples have shape {tuple(draws.shape[1:])}."
-            )
-        draws = draws.reshape(num_negatives, per_context, u, d)
-        return draws[:, rank, context_index].to(theta)
+        return draw_negatives(
+            self.prior, self.conditional, theta, context, num_negatives, context_index
+        )
 
     # -------------------------------------------------------------- training
     def train(
@@ -497,44 +394,3 @@ class ManifoldNRE:
         if estimator is None:
             raise ValueError("no estimator: call train() first or pass estimator=.")
         return ManifoldPosterior(estimator, self.prior, self.manifold, device=self.device)
-
-
-def check_prior_on_manifold(prior: Distribution, manifold: Manifold, num: int = 16) -> None:
-    """Raise ``ValueError`` unless ``prior`` has event shape ``(D,)`` and its draws lie on
-    ``manifold`` (a few draws, on a forked random stream so the caller's is untouched).
-
-    Catches, at construction rather than after training, a prior of the wrong size
-    (``HypersphericalUniform(4)`` with ``Sphere(2)``) and a prior of the right size on another
-    space (``UniformBox(3)`` with ``Sphere(2)``).
-    """
-    if not isinstance(prior, Distribution):
-        raise ValueError(f"prior must be a Distribution, got {type(prior).__name__}.")
-    if tuple(prior.event_shape) != (manifold.D,):
-        raise ValueError(
-            f"the prior has event_shape {tuple(prior.event_shape)} but {manifold!r} has points "
-            f"of size {manifold.D}: prior and manifold do not match."
-        )
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
-        draws = prior.sample((num,)).reshape(-1, manifold.D)
-    try:
-        manifold.check(draws, "prior draws")
-    except ValueError as err:
-        raise ValueError(
-            f"the prior does not live on {manifold!r}: {err}. Pass the manifold the prior's "
-            "samples lie on (e.g. Euclidean(n) for a box prior)."
-        ) from err
-
-
-def _rank_within_group(index: Tensor) -> Tensor:
-    """``(B,)`` ints -> ``(B,)``: how many earlier rows share each row's value (0, 1, ...)."""
-    order = torch.argsort(index, stable=True)
-    sorted_index = index[order]
-    starts = torch.searchsorted(sorted_index, sorted_index, side="left")
-    rank = torch.empty_like(index)
-    rank[order] = torch.arange(len(index)) - starts
-    return rank
-
-
-def _finite_rows(value: Tensor) -> Tensor:
-    """``(N, ...) -> (N,)`` bool: every entry of the row is finite."""
-    return torch.isfinite(value.reshape(value.shape[0], -1)).all(dim=1)

@@ -27,7 +27,7 @@ from torch import Tensor, nn
 from torch.distributions import Distribution
 
 from sbi_manifold.distributions import check_conditional_prior, is_conditional_prior
-from sbi_manifold.distributions.support import without_validation
+from sbi_manifold.distributions.support import support_safe_log_prob, without_validation
 from sbi_manifold.inference.batched import BatchedPosterior, sample_shape_of
 from sbi_manifold.inference.map import (
     MAPResult,
@@ -38,56 +38,10 @@ from sbi_manifold.inference.map import (
 )
 from sbi_manifold.inference.mcmc import MCMCResult, SIRResult, metropolis, sir
 from sbi_manifold.manifolds import Manifold
+from sbi_manifold.utils.devices import distribution_device, on_device
 from sbi_manifold.utils.random import seeded
 
-__all__ = ["ManifoldPosterior", "seeded", "support_safe_log_prob"]
-
-
-def distribution_device(dist: Distribution) -> torch.device:
-    """The device a distribution's draws (and so its parameters) live on."""
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
-        return dist.sample().device
-
-
-def on_device(fn: Callable[[Tensor], Tensor], device: torch.device) -> Callable[[Tensor], Tensor]:
-    """``fn`` evaluated on ``device``, its result moved back to the input's device (a
-    differentiable move): a prior on the CPU serves a posterior on a GPU."""
-
-    def moved(theta: Tensor) -> Tensor:
-        if theta.device == device:
-            return fn(theta)
-        return fn(theta.to(device)).to(theta.device)
-
-    return moved
-
-
-def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
-    """theta (*S, D) -> log p(theta) (*S,) (broadcast with the batch shape), -inf outside the
-    support instead of an error.
-
-    Rows outside ``dist.support`` are evaluated at a point inside it (one prior draw, made on a
-    fork of torch's global stream, which is left as it was) and then set to -inf, so
-    validating distributions never raise and gradients stay finite.
-    """
-    try:
-        support = dist.support
-    except NotImplementedError:
-        support = None
-    fast = without_validation(dist)
-    if support is None:
-        return lambda theta: fast.log_prob(theta)
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
-        anchor = dist.sample()
-
-    def log_prob(theta: Tensor) -> Tensor:
-        inside = support.check(theta)
-        while inside.dim() > theta.dim() - 1:
-            inside = inside.all(-1)
-        safe = torch.where(inside[..., None], theta, anchor.to(theta))
-        lp = fast.log_prob(safe)
-        return torch.where(inside, lp, torch.full_like(lp, float("-inf")))
-
-    return log_prob
+__all__ = ["ManifoldPosterior", "seeded"]
 
 
 class ManifoldPosterior(BatchedPosterior):

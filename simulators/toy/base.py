@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution
 
-from sbi_manifold.inference.posterior import support_safe_log_prob
+from sbi_manifold.distributions.support import support_safe_log_prob
 from sbi_manifold.manifolds import Manifold
 from sbi_manifold.utils.random import as_numpy_rng as as_rng
 
