@@ -1,5 +1,7 @@
 """Bad inputs to the perception stage raise a ValueError that names the problem."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -10,8 +12,10 @@ from simulators.grasping.perception.depth import (
     render_depths,
     transform_mesh,
 )
-from simulators.grasping.perception.folder import write_depth_folder
+from simulators.grasping.perception.folder import read_depth_folder, write_depth_folder
 from simulators.grasping.perception.tsdf import TSDFVolume, _as_intrinsics, tsdf_from_depth
+from simulators.grasping.vis.render import render_rgb
+from simulators.grasping.vis.tsdf import plot_grasp_on_tsdf
 
 
 @pytest.mark.parametrize(
@@ -153,3 +157,70 @@ def test_write_depth_folder_refuses_unknown_units_and_bad_depths(tmp_path):
     with pytest.raises(ValueError, match="NaN"):
         write_depth_folder(tmp_path / "b", bad, intr, np.eye(4)[None], depth_unit="mm")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def _edit_cameras(folder, edit):
+    meta = json.loads((folder / "cameras.json").read_text())
+    edit(meta)
+    (folder / "cameras.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda m: m["views"][0].update(extrinsic=[[1, 0, 0, 0], [0, 1, 0]]),
+         r"views\[0\]: extrinsic must be a \(4, 4\) array of numbers"),
+        (lambda m: m["views"][0].update(extrinsic=[["a"] * 4] * 4),
+         r"views\[0\]: extrinsic must be a \(4, 4\) array of numbers"),
+        (lambda m: m["views"][0].update(extrinsic=(2.0 * np.eye(4)).tolist()),
+         r"views\[0\]: extrinsic: the rotation block"),
+        (lambda m: m["workspace"].update(size=-0.3), "workspace size must be > 0"),
+        (lambda m: m["workspace"].update(size="big"), "workspace is malformed"),
+        (lambda m: m["workspace"].update(origin=[0.0, 0.0]), "origin must be 3 finite numbers"),
+    ],
+)  # fmt: skip
+def test_read_depth_folder_names_a_malformed_camera_or_workspace(tmp_path, edit, match):
+    depths, intr = _depths()
+    folder = write_depth_folder(tmp_path / "views", depths, intr, np.eye(4)[None])
+    assert read_depth_folder(folder)["extrinsics"].shape == (1, 4, 4)
+    _edit_cameras(folder, edit)
+    with pytest.raises(ValueError, match=match):
+        read_depth_folder(folder)
+
+
+def test_the_grasp_picture_refuses_a_bad_grasp(tmp_path):
+    grid = np.ones((40, 40, 40), np.float32)
+    grid[18:22, 18:22, 1:6] = -0.5  # a small block on the table
+    volume = TSDFVolume.from_grid(grid)
+    good = np.array([0.15, 0.15, 0.05, 1.0, 0.0, 0.0, 0.0])
+    assert plot_grasp_on_tsdf(volume, good, tmp_path / "ok.png").is_file()
+    bad_grasps = [
+        (good[:6], "shape"),
+        (np.r_[good[:3], 2.0, 0.0, 0.0, 0.0], "unit"),
+        (np.r_[np.nan, good[1:]], "NaN"),
+        (np.stack([good, good]), "one grasp"),
+    ]
+    for bad, match in bad_grasps:
+        with pytest.raises(ValueError, match=match):
+            plot_grasp_on_tsdf(volume, bad, tmp_path / "bad.png")
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_render_rgb_refuses_bad_sizes_fields_of_view_and_cameras():
+    import pybullet as pb
+
+    client = pb.connect(pb.DIRECT)
+    try:
+        eye, target = [0.5, -0.5, 0.5], [0.0, 0.0, 0.0]
+        assert render_rgb(client, eye, target, 8, 6).shape == (6, 8, 3)
+        for kwargs, match in [({"width": 0}, "width must be a positive integer"),
+                              ({"height": 4.5}, "height must be a positive integer"),
+                              ({"fov": 180.0}, "fov must be in"),
+                              ({"eye": [0.0, 0.0]}, "eye must be 3 finite numbers"),
+                              ({"target": [0.0, np.nan, 0.0]}, "target must be 3 finite"),
+                              ({"eye": [0.0, 0.0, 1.0]}, "looks straight along z")]:  # fmt: skip
+            args = {"eye": eye, "target": target, "width": 8, "height": 6, **kwargs}
+            with pytest.raises(ValueError, match=match):
+                render_rgb(client, **args)
+    finally:
+        pb.disconnect(client)

@@ -193,10 +193,14 @@ def check_extrinsic(extrinsic: np.ndarray, name: str = "extrinsic") -> np.ndarra
     """Validate a (4, 4) rigid world -> camera transform; return it as float64.
 
     Raises:
-        ValueError: wrong shape, non-finite entries, a rotation block that is not orthonormal
+        ValueError: not an array of numbers (ragged rows, text), wrong shape, non-finite
+            entries, a rotation block that is not orthonormal
             with determinant +1, or a last row other than (0, 0, 0, 1).
     """
-    ext = np.asarray(extrinsic, dtype=np.float64)
+    try:
+        ext = np.asarray(extrinsic, dtype=np.float64)
+    except (ValueError, TypeError) as err:  # ragged rows, strings, None
+        raise ValueError(f"{name} must be a (4, 4) array of numbers: {err}") from err
     if ext.shape != (4, 4):
         raise ValueError(f"{name} must have shape (4, 4), got {ext.shape}")
     if not np.all(np.isfinite(ext)):

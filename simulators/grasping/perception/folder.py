@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simulators.grasping.perception.camera import CameraIntrinsics
+from simulators.grasping.perception.camera import CameraIntrinsics, check_extrinsic
 from simulators.grasping.perception.tsdf import (
     WORKSPACE_ORIGIN,
     WORKSPACE_SIZE,
@@ -139,17 +139,27 @@ def read_depth_folder(folder: str | os.PathLike, depth_unit: str = "m") -> dict:
                 f"views[{i}]: image {view['depth']!r} is {image.shape[1]} x {image.shape[0]}, "
                 f"the intrinsics say {intrinsics.width} x {intrinsics.height}"
             )
-        ext = np.asarray(view["extrinsic"], dtype=np.float64)
-        if ext.shape != (4, 4):
-            raise ValueError(f"views[{i}]: extrinsic must be 4 x 4, got {ext.shape}")
+        ext = check_extrinsic(view["extrinsic"], f"views[{i}]: extrinsic")
         depths.append(image)
         extrinsics.append(ext)
+    try:
+        size = float(workspace.get("size", WORKSPACE_SIZE))
+        origin = np.asarray(workspace.get("origin", WORKSPACE_ORIGIN), dtype=np.float64)
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"{str(meta_file)!r}: the workspace is malformed: {err}") from err
+    if not (np.isfinite(size) and size > 0):
+        raise ValueError(f"{str(meta_file)!r}: the workspace size must be > 0 m, got {size}")
+    if origin.shape != (3,) or not np.isfinite(origin).all():
+        raise ValueError(
+            f"{str(meta_file)!r}: the workspace origin must be 3 finite numbers, got "
+            f"{origin.tolist()}"
+        )
     return {
         "depths": np.stack(depths),
         "intrinsics": intrinsics,
         "extrinsics": np.stack(extrinsics),
-        "size": float(workspace.get("size", WORKSPACE_SIZE)),
-        "origin": np.asarray(workspace.get("origin", WORKSPACE_ORIGIN), dtype=np.float64),
+        "size": size,
+        "origin": origin,
         "depth_unit": depth_unit,
     }
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from sbi_manifold.rotations import quaternion_to_matrix
+from simulators.grasping.context import check_grasps
 from simulators.grasping.perception.tsdf import TSDFVolume
 
 __all__ = ["plot_tsdf_slices", "plot_grasp_on_tsdf"]
@@ -134,12 +135,21 @@ def plot_grasp_on_tsdf(volume: TSDFVolume, h: np.ndarray, path, title: str = "")
     """A PNG of the object's TSDF surface points from above and from the side, with the
     grasp's TCP, approach axis (arrow) and closing direction (bar); ``h`` (7,) is
     (x, y, z, qw, qx, qy, qz). A grasp planned on a real camera's TSDF has no simulator to
-    render it in: this is its picture (``sbi-grasp grasp --depth``)."""
+    render it in: this is its picture (``sbi-grasp grasp --depth``).
+
+    Raises:
+        ValueError: ``h`` is not one grasp of 7 finite numbers with a unit quaternion
+            (:func:`~simulators.grasping.context.check_grasps`), or the TSDF shows no object.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    grasps = check_grasps(h)
+    if len(grasps) != 1:
+        raise ValueError(f"plot_grasp_on_tsdf draws one grasp (7,), got {len(grasps)} grasps")
+    h = grasps[0]
     points = volume.object_points()
     rot = quaternion_to_matrix(h[3:])
     approach, closing = rot[:, 2], rot[:, 0]
