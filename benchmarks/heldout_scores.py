@@ -143,8 +143,10 @@ def score_row(
 
 def heldout_scenes(data: str, first: int, scenes: int, seed: int = 0):
     """``(dataset, scenes [first, first + scenes) as SceneTensors, their K = 4 negatives)``."""
-    dataset = GraspDataset(data, allow_incomplete=True, max_scenes=first + scenes)
-    held = SceneTensors.from_dataset(dataset).take(torch.arange(first, len(dataset)))
+    dataset = GraspDataset(
+        data, allow_incomplete=True, max_scenes=first + scenes, first_scene=first
+    )
+    held = SceneTensors.from_dataset(dataset)
     negatives = scene_negatives(held.success[..., None], k=4,
                                 generator=torch.Generator().manual_seed(seed))  # fmt: skip
     return dataset, held, negatives

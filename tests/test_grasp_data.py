@@ -19,7 +19,7 @@ from simulators.grasping.data.generate import GenerationError, generate_dataset
 from simulators.grasping.data.lock import DatasetLockedError
 from simulators.grasping.data.shards import DatasetConfig
 from simulators.grasping.data.sources import VolumeMismatchError
-from simulators.grasping.data.volumes import encode_npz, encode_volumes, read_volumes
+from simulators.grasping.data.volumes import encode_npz, encode_volumes, read_volumes, volume_path
 from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.world import meshes
 from simulators.grasping.world.meshes import hull_mesh
@@ -489,6 +489,42 @@ def test_the_first_scenes_alone_are_a_fixed_prefix_whatever_follows(tmp_path, fu
         GraspDataset(part, max_scenes=1, allow_incomplete=True)
     with pytest.raises(ValueError, match="max_scenes must lie in 1..3"):
         GraspDataset(root, max_scenes=4)
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory, sim):
+    """``full``'s scenes in shards of two: the first shard can be cut."""
+    root = tmp_path_factory.mktemp("pairs")
+    generate_dataset(root, dataclasses.replace(CONFIG, scenes_per_shard=2), show_progress=False,
+                     simulator=sim)  # fmt: skip
+    return root
+
+
+def test_the_scenes_from_a_first_one_on_skip_the_volumes_of_the_shards_before(tmp_path, pairs):
+    whole = GraspDataset(pairs)
+    c0 = len(data_module.read_shard(pairs / "shard-00000.npz")["seeds"])
+    assert c0 == 2 and len(whole) == 3, "the fixture's scenes are none of them skipped"
+    for first in (1, 2):  # the first shard cut, then left out
+        later = GraspDataset(pairs, first_scene=first)
+        assert len(later) == 3 - first
+        for key in ARRAYS:
+            assert np.array_equal(getattr(later, key), getattr(whole, key)[first:]), key
+    assert np.array_equal(GraspDataset(pairs, first_scene=1, max_scenes=2).seeds, whole.seeds[1:2])
+    # shard 0 lies wholly before scene 2: its volumes are neither needed nor rebuilt
+    part = tmp_path / "part"
+    shutil.copytree(pairs, part)
+    volume_path(part, 0).unlink()
+    assert _same(GraspDataset(part, first_scene=2, rebuild=False),
+                 GraspDataset(pairs, first_scene=2))  # fmt: skip
+    assert not volume_path(part, 0).exists()
+    with pytest.raises(ValueError, match=r"no cached volumes for shards \[0\]"):
+        GraspDataset(part, first_scene=1, rebuild=False)
+    with pytest.raises(ValueError, match="leaves no scene below max_scenes = 2"):
+        GraspDataset(pairs, first_scene=2, max_scenes=2)
+    with pytest.raises(ValueError, match="from scene 3 on"):
+        GraspDataset(pairs, first_scene=3)
+    with pytest.raises(ValueError, match="first_scene must be an integer >= 0"):
+        GraspDataset(pairs, first_scene=-1)
 
 
 def test_shards_name_the_code_that_labelled_them(full, tmp_path):

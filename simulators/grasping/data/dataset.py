@@ -141,6 +141,10 @@ class GraspDataset(torch.utils.data.Dataset):
         max_scenes: use the first ``max_scenes`` scenes alone (the shards in order, the last
             one cut), all of whose shards must be present: a fixed set of scenes, whatever a
             generation still running has written beyond them. None: every scene present.
+        first_scene: leave out the scenes before this one (in the same order): scenes
+            ``[first_scene, max_scenes)`` are read, e.g. the held-out scenes after a training
+            set's. The shards wholly before it are read for their seeds alone, and their
+            volumes are neither rebuilt nor loaded.
         rebuild: remake the volumes missing from the ``volumes/`` cache from their scene
             seeds (about 0.35 s a scene), check them against the label shards' digests and
             cache them; False: a missing volume is an error.
@@ -171,9 +175,16 @@ class GraspDataset(torch.utils.data.Dataset):
         rebuild: bool = True,
         show_progress: bool = True,
         workers: int = 1,
+        first_scene: int = 0,
     ) -> None:
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
+        if isinstance(first_scene, bool) or not isinstance(first_scene, int) or first_scene < 0:
+            raise ValueError(f"first_scene must be an integer >= 0, got {first_scene!r}")
+        if max_scenes is not None and first_scene >= max_scenes:
+            raise ValueError(
+                f"first_scene = {first_scene} leaves no scene below max_scenes = {max_scenes}"
+            )
         self.root = Path(root)
         self.config = read_config(self.root)
         if max_scenes is not None and not 1 <= max_scenes <= self.config.num_scenes:
@@ -212,12 +223,18 @@ class GraspDataset(torch.utils.data.Dataset):
                     f"max_scenes = {max_scenes}"
                 )
             counts[-1] -= sum(counts) - max_scenes  # the last shard, cut
-        if sum(counts) == 0:
-            raise ValueError(f"dataset {str(self.root)!r} holds no scenes")
+        # the scenes of shard i before first_scene are left out: its rows [starts[i], counts[i])
+        before = np.cumsum([0, *counts[:-1]])
+        starts = [int(min(c, max(0, first_scene - b))) for b, c in zip(before, counts, strict=True)]
+        if sum(counts) - sum(starts) == 0:
+            raise ValueError(
+                f"dataset {str(self.root)!r} holds no scenes"
+                + (f" from scene {first_scene} on ({sum(counts)} in all)" if first_scene else "")
+            )
         # V is filled in place, shard by shard: the peak memory is the dataset and one shard
         # (2 GB for 8,000 scenes at N = 40), not twice the dataset as a concatenation would be
-        missing = [k for k, c in zip(shards, counts, strict=True)
-                   if c and not volume_path(self.root, k).is_file()]  # fmt: skip
+        missing = [k for k, c, a in zip(shards, counts, starts, strict=True)
+                   if c > a and not volume_path(self.root, k).is_file()]  # fmt: skip
         if missing and not rebuild:
             raise ValueError(
                 f"dataset {str(self.root)!r} has no cached volumes for shards {missing}; "
@@ -225,19 +242,22 @@ class GraspDataset(torch.utils.data.Dataset):
             )
         rebuild_volumes(self.root, self.config, missing, workers, show_progress)
         volumes = VolumeSource(self.root, SimulatorConfig().resolution)
-        tsdf = np.empty((sum(counts), volumes.resolution, *(volumes.resolution,) * 2), np.float32)
+        kept = sum(counts) - sum(starts)
+        tsdf = np.empty((kept, volumes.resolution, *(volumes.resolution,) * 2), np.float32)
         small, offset = {key: [] for key in SHARD_KEYS}, 0
         self.codes: dict[str, int] = {}
-        for k, path, count, code in zip(shards, paths, counts, codes, strict=True):
-            self.codes[code] = self.codes.get(code, 0) + count
+        for k, path, count, start, code in zip(shards, paths, counts, starts, codes, strict=True):
+            if start == count:
+                continue
+            self.codes[code] = self.codes.get(code, 0) + count - start
             shard = read_shard(path)
             if len(shard["seeds"]) < count:
                 raise ValueError(f"shard {str(path)!r} changed while it was read")
             check_labels(path, shard, self.config)
-            tsdf[offset : offset + count] = volumes.of_shard(k, shard)[:count]
-            offset += count
+            tsdf[offset : offset + count - start] = volumes.of_shard(k, shard)[start:count]
+            offset += count - start
             for key in small:
-                small[key].append(shard[key][:count])
+                small[key].append(shard[key][start:count])
         self.tsdf = tsdf
         for key, parts in small.items():
             setattr(self, key, np.concatenate(parts))
