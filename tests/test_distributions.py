@@ -579,14 +579,28 @@ def test_one_pass_paths_are_taken_only_for_constant_parameters() -> None:
 def test_one_pass_density_refuses_second_derivatives() -> None:
     mix = PowerSphericalMixture(_unit(5, 4), 8.0, antipodal=True)
     q = _unit(3, 4).requires_grad_(True)
-    (g,) = torch.autograd.grad(mix.log_prob(q).sum(), q, create_graph=True)
-    with pytest.raises(RuntimeError):  # not a Hessian of zeros
-        torch.autograd.grad(g.sum(), q)
-    # Also where the incoming gradient itself carries a graph.
-    w = torch.ones(3, requires_grad=True)
-    (g,) = torch.autograd.grad((w * mix.log_prob(q)).sum(), q, create_graph=True)
-    with pytest.raises(RuntimeError):
-        torch.autograd.grad(g.sum(), q)
+    (g,) = torch.autograd.grad(mix.log_prob(q).sum(), q)  # a first derivative is fine
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+    with pytest.raises(RuntimeError, match="differentiable once"):  # not a Hessian of zeros
+        torch.autograd.grad(mix.log_prob(q).sum(), q, create_graph=True)
+    with pytest.raises(RuntimeError, match="differentiable once"):
+        torch.autograd.functional.hessian(lambda p: mix.log_prob(p), q[0].detach())
+    w = torch.ones(3, requires_grad=True)  # also where the incoming gradient carries a graph
+    with pytest.raises(RuntimeError, match="differentiable once"):
+        torch.autograd.grad((w * mix.log_prob(q)).sum(), q, create_graph=True)
+    # the copy the message points to: parameters requiring a gradient take the autograd path,
+    # whose gradient has the fused one's tangential part and whose Hessian is there
+    slow = PowerSphericalMixture(mix.locs.clone().requires_grad_(True), 8.0, antipodal=True)
+    (g_slow,) = torch.autograd.grad(slow.log_prob(q).sum(), q, create_graph=True)
+    tangential = lambda v: v - (v * q).sum(-1, keepdim=True) * q  # noqa: E731
+    torch.testing.assert_close(tangential(g_slow), tangential(g).detach(), atol=1e-4, rtol=1e-4)
+    hessian = torch.autograd.functional.hessian(lambda p: slow.log_prob(p), q[0].detach())
+    assert hessian.shape == (4, 4) and torch.isfinite(hessian).all() and hessian.abs().sum() > 0
+    # a constant density has zero derivatives of every order: nothing to refuse
+    box = UniformBox(torch.zeros(3), torch.ones(3))
+    x = torch.full((3,), 0.5, requires_grad=True)
+    (g,) = torch.autograd.grad(box.log_prob(x), x, create_graph=True)
+    assert torch.equal(g, torch.zeros(3))
 
 
 @pytest.mark.parametrize("prior_dtype", [torch.float32, torch.float64])

@@ -20,8 +20,9 @@ sphere may be differentiated.
 
 The gradient returned is that of ``value`` only: parameters of the distribution get none, so
 a distribution takes this path only when none of its parameters requires a gradient (a prior),
-see ``_fusable``. The node is differentiable once: a second derivative (``create_graph=True``)
-raises rather than coming out as zero.
+see ``_fusable``. The node is differentiable once: a gradient taken with ``create_graph=True``
+(a Hessian, ``torch.autograd.functional.hessian``, a gradient penalty) raises rather than
+giving a second derivative of zero.
 """
 
 from __future__ import annotations
@@ -30,12 +31,18 @@ from collections.abc import Callable
 
 import torch
 from torch import Tensor
-from torch.autograd.function import once_differentiable
 from torch.distributions import Distribution
 
 __all__ = ["fused_log_prob", "fusable"]
 
 ValueAndGrad = Callable[[Tensor, bool], tuple[Tensor, Tensor | None]]
+
+SECOND_DERIVATIVE_ERROR = (
+    "this log density computes its gradient in one pass (sbi_manifold.distributions.fused) and "
+    "is differentiable once: its second derivative (create_graph=True, "
+    "torch.autograd.functional.hessian) would come out as zero. For second derivatives, "
+    "evaluate a copy whose parameters require a gradient, which takes the autograd path"
+)
 
 
 class _FusedLogProb(torch.autograd.Function):
@@ -49,11 +56,15 @@ class _FusedLogProb(torch.autograd.Function):
         return lp
 
     @staticmethod
-    @once_differentiable  # second derivatives raise instead of coming out as zero
     def backward(ctx, grad_output: Tensor) -> tuple[Tensor, None]:  # noqa: D102
         grad = ctx.grad
-        if grad is None:
+        if grad is None:  # a constant density: its derivatives of every order are zero
             return grad_output.new_zeros(ctx.value_shape), None
+        # The engine enables grad mode in a backward pass exactly when it builds a graph of the
+        # gradient (create_graph=True: a Hessian, a gradient penalty). The stored gradient has
+        # no graph, so its derivative would come out as zero: refuse instead.
+        if torch.is_grad_enabled():
+            raise RuntimeError(SECOND_DERIVATIVE_ERROR)
         grad = grad_output.unsqueeze(-1) * grad
         if grad.shape != ctx.value_shape:
             grad = grad.sum_to_size(ctx.value_shape)
