@@ -360,9 +360,10 @@ def test_validate_args_on_points() -> None:
     ps = PowerSpherical(_unit(3), 2.0, validate_args=True)
     with pytest.raises(ValueError, match="value"):
         ps.log_prob(torch.tensor([1.0, 1.0, 0.0]))
-    assert torch.isfinite(
-        PowerSpherical(_unit(3), 2.0, validate_args=False).log_prob(torch.ones(3))
-    )
+    # without validation a point off the sphere has density zero, not the formula's number
+    unchecked = PowerSpherical(_unit(3), 2.0, validate_args=False)
+    assert unchecked.log_prob(torch.ones(3)) == -math.inf
+    assert torch.isfinite(unchecked.log_prob(_unit(3)))
     for dist in (
         PowerSphericalMixture(_unit(2, 4), 1.0, validate_args=True),
         HypersphericalUniform(4, validate_args=True),
@@ -390,11 +391,12 @@ def test_parameters_checked_even_when_torch_default_is_off() -> None:
             PowerSpherical(torch.tensor([1.0, 1.0]), 1.0)
         with pytest.raises(ValueError, match="weights"):
             PowerSphericalMixture(torch.eye(2), 1.0, torch.tensor([0.7, 0.7]))
-        # Points are checked too; validate_args=False skips both checks.
+        # Points are checked too; validate_args=False skips the parameters' check and gives
+        # points off the sphere no density instead of an error.
         with pytest.raises(ValueError, match="support"):
             PowerSpherical(torch.tensor([1.0, 0.0]), 1.0).log_prob(torch.ones(2))
         free = PowerSpherical(torch.tensor([1.0, 0.0]), 1.0, validate_args=False)
-        assert torch.isfinite(free.log_prob(torch.ones(2)))
+        assert free.log_prob(torch.ones(2)) == -math.inf
         PowerSpherical(torch.tensor([1.0, 1.0]), -1.0, validate_args=False)
     finally:
         Distribution.set_default_validate_args(previous)

@@ -99,8 +99,11 @@ def _check_own_problem(ns: dict) -> None:
     position_gap, angle_gap = manifold.dist_factors(ns["theta_map"], ns["exact"].point)
     assert float(position_gap) < 0.3 and float(angle_gap) < 0.35  # within the posterior's width
     assert ns["maps"].shape == (20, 7)
-    with pytest.raises(ValueError, match="unit vectors"):  # sbi's MAP leaves the sphere
-        manifold.check(ns["theta_sbi"])
+    # sbi's Adam steps all leave the sphere, where the prior has no density: its MAP is one of
+    # its initial prior draws, on the manifold but never refined towards the exact MAP
+    manifold.check(ns["theta_sbi"], atol=1e-5)
+    sbi_gap = manifold.dist_factors(ns["theta_sbi"][0], ns["exact"].point)[0]
+    assert float(sbi_gap) > 2 * float(position_gap)
     assert ns["coverage"].coverage.shape == (3,) and ns["sbi_coverage"].coverage.shape == (3,)
 
 

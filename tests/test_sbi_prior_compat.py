@@ -1,12 +1,20 @@
 """The manifold priors work as priors of the `sbi` package (process_prior, NRE_A training)."""
 
+import math
+
 import pytest
 import torch
 from sbi.inference import NRE_A
 from sbi.utils import BoxUniform, process_prior
 from sbi.utils.sbiutils import within_support
 
-from sbi_manifold.distributions import PowerSphericalMixture, ProductDistribution, UniformBox
+from sbi_manifold.distributions import (
+    HypersphericalUniform,
+    PowerSpherical,
+    PowerSphericalMixture,
+    ProductDistribution,
+    UniformBox,
+)
 from sbi_manifold.manifolds import Euclidean, Product, Quaternion
 
 
@@ -43,3 +51,35 @@ def test_nre_a_trains_with_the_product_prior() -> None:
     assert all(torch.isfinite(torch.tensor(inference._summary["training_loss"])))
     log_ratio = estimator.unnormalized_log_ratio(theta[:10], x[:10])
     assert torch.isfinite(log_ratio).all()
+
+
+def test_process_prior_turns_validation_off_but_off_manifold_points_get_no_density() -> None:
+    """sbi's process_prior switches point checks off on the prior it is given, so that points
+    outside the support can be evaluated: they then have log density -inf (zero density),
+    never the number the formula gives off the sphere, and their gradient is zero."""
+    torch.manual_seed(0)
+    mixture = _orientation_prior()
+    prior = ProductDistribution([UniformBox(-torch.ones(3), torch.ones(3)), mixture])
+    uniform, single = HypersphericalUniform(3), PowerSpherical(torch.tensor([0.0, 0.0, 1.0]), 5.0)
+    good = prior.sample((4,))
+    before = prior.log_prob(good)
+    off = good.clone()
+    off[0, 3:] *= 2.0  # a quaternion of norm 2
+    off[1, 3] = float("nan")
+    off[2, 0] = 5.0  # out of the box
+    with pytest.raises(ValueError, match="within the support"):
+        prior.log_prob(off)
+    for dist in (prior, mixture, uniform, single):
+        process_prior(dist)
+        assert not dist._validate_args
+    state = torch.get_rng_state()
+    theta = off.clone().requires_grad_(True)
+    lp = prior.log_prob(theta)
+    assert torch.equal(torch.get_rng_state(), state)  # the point of the support: a forked draw
+    assert lp[:3].tolist() == [-math.inf] * 3 and torch.equal(lp[3], before[3])
+    (grad,) = torch.autograd.grad(lp[3], theta)
+    assert torch.isfinite(grad).all() and torch.equal(grad[:3], torch.zeros(3, 7))
+    assert mixture.log_prob(off[:2, 3:]).tolist() == [-math.inf] * 2
+    for dist in (uniform, single):
+        lp = dist.log_prob(torch.tensor([[0.0, 0.0, 3.0], [0.0, 0.0, 1.0]]))
+        assert lp[0] == -math.inf and torch.isfinite(lp[1])

@@ -8,7 +8,8 @@ checked on its own slice of the last axis.
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import Tensor
@@ -23,6 +24,7 @@ __all__ = [
     "resolve_validate",
     "is_sphere_constraint",
     "without_validation",
+    "log_prob_on_support",
 ]
 
 
@@ -101,11 +103,11 @@ def resolve_validate(validate_args: bool | None) -> bool:
     """The flag for checking points: True unless ``validate_args is False``.
 
     Parameters are checked at construction and points in ``log_prob`` unless the user passes
-    ``validate_args=False``. Torch's global default is not followed: importing sbi imports
+    ``validate_args=False`` (then a point off the support has log density -inf, see
+    :func:`log_prob_on_support`). Torch's global default is not followed: importing sbi imports
     zuko, which turns it off for every distribution, and a density evaluated off the manifold
-    then returns a number instead of an error. The library's own inner loops (MAP, MCMC,
-    sampling) evaluate densities through
-    :func:`~sbi_manifold.distributions.support.without_validation` copies after checking the
+    would then return a number instead of an error. The library's own inner loops (MAP, MCMC,
+    sampling) evaluate densities through :func:`without_validation` copies after checking the
     points once.
     """
     return True if validate_args is None else bool(validate_args)
@@ -123,8 +125,49 @@ def without_validation(distribution: Distribution) -> Distribution:
         raise ValueError(f"distribution must be a Distribution, got {type(distribution).__name__}")
     new = copy.copy(distribution)
     new._validate_args = False
+    new._trusted_points = True  # read by log_prob_on_support: no check at all
     if isinstance(getattr(distribution, "distributions", None), list):  # a product
         new.distributions = [without_validation(d) for d in distribution.distributions]
     if isinstance(distribution, Independent):
         new.base_dist = without_validation(distribution.base_dist)
     return new
+
+
+def log_prob_on_support(
+    distribution: Distribution, value: Tensor, log_prob: Callable[[Tensor], Tensor]
+) -> Tensor:
+    r"""``log_prob(value)`` with the points checked as the distribution's flags say.
+
+    - validating (the default): a point outside the support raises a ``ValueError``
+      (torch's ``_validate_sample``);
+    - not validating (``validate_args=False``, or sbi's ``process_prior``, which turns
+      validation off on the prior it is given so that points outside the support can be
+      evaluated): a point outside the support, or with a NaN, has log density :math:`-\infty`
+      (the density is zero there), never the number the formula gives off the manifold. It is
+      evaluated at a point of the support (a draw, made once on a fork of torch's random
+      stream), so gradients stay finite;
+    - a copy from :func:`without_validation` (inner loops whose points are on the manifold by
+      construction): nothing is checked.
+
+    Args:
+        distribution: its ``support`` gives the check.
+        value: points ``(..., D)``.
+        log_prob: the density's formula, valid on the support.
+    """
+    if distribution._validate_args:
+        distribution._validate_sample(value)
+        return log_prob(value)
+    if getattr(distribution, "_trusted_points", False):
+        return log_prob(value)
+    inside = distribution.support.check(value)
+    while inside.dim() > value.dim() - 1:  # constraints of single coordinates
+        inside = inside.all(-1)
+    if bool(inside.all()):
+        return log_prob(value)
+    anchor = getattr(distribution, "_support_anchor", None)
+    if anchor is None:
+        with torch.random.fork_rng(devices=[]), torch.no_grad():
+            anchor = distribution.sample()
+        distribution._support_anchor = anchor
+    lp = log_prob(torch.where(inside[..., None], value, anchor.to(value)))
+    return torch.where(inside, lp, torch.full_like(lp, -math.inf))

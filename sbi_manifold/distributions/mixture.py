@@ -34,7 +34,7 @@ import torch
 from torch import Tensor
 from torch.distributions import Categorical, Distribution, constraints
 
-from sbi_manifold.distributions.constraints import resolve_validate, sphere
+from sbi_manifold.distributions.constraints import log_prob_on_support, resolve_validate, sphere
 from sbi_manifold.distributions.fused import fused_log_prob
 from sbi_manifold.distributions.mixture_power_form import (
     POWER_FORM_MAX_CONCENTRATION,
@@ -248,10 +248,13 @@ class PowerSphericalMixture(Distribution):
         :mod:`~sbi_manifold.distributions.fused`; it matters in the MAP's inner loop);
         otherwise autograd runs through :meth:`component_log_prob`. A point of another floating
         dtype than the mixture's is promoted (``torch.promote_types``), as torch's own
-        distributions do: a float32 point under a float64 prior gives a float64 density.
+        distributions do: a float32 point under a float64 prior gives a float64 density. A
+        point off the sphere is an error, or has log density -inf with ``validate_args=False``
+        (:func:`~sbi_manifold.distributions.constraints.log_prob_on_support`).
         """
-        if self._validate_args:
-            self._validate_sample(value)
+        return log_prob_on_support(self, value, self._log_prob)
+
+    def _log_prob(self, value: Tensor) -> Tensor:
         value = value.to(torch.promote_types(value.dtype, self.locs.dtype))
         if not self._fusable():
             return torch.logsumexp(torch.log(self.weights) + self.component_log_prob(value), dim=-1)

@@ -37,7 +37,7 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution, Gamma, constraints
 
-from sbi_manifold.distributions.constraints import resolve_validate, sphere
+from sbi_manifold.distributions.constraints import log_prob_on_support, resolve_validate, sphere
 from sbi_manifold.manifolds import DEFAULT_ATOL, Sphere
 from sbi_manifold.utils.shapes import broadcast_shapes
 
@@ -233,9 +233,11 @@ class PowerSpherical(Distribution):
         return power_spherical_log_normalizer(self.concentration, self.dim)
 
     def log_prob(self, value: Tensor) -> Tensor:
-        """Log density at points ``value`` (..., d) broadcastable with the batch."""
-        if self._validate_args:
-            self._validate_sample(value)
+        """Log density at points ``value`` (..., d) broadcastable with the batch; off the
+        sphere an error, or -inf with ``validate_args=False`` (:func:`log_prob_on_support`)."""
+        return log_prob_on_support(self, value, self._log_prob)
+
+    def _log_prob(self, value: Tensor) -> Tensor:
         log_plus, zero_plus, _, _ = log_half_one_plus_cos(value, self.loc)
         return _log_normalizer_half(self.concentration, self.dim) + _power(
             self.concentration, log_plus, zero_plus

@@ -24,6 +24,7 @@ from torch.distributions import Distribution
 from sbi_manifold.distributions.constraints import (
     ProductConstraint,
     is_sphere_constraint,
+    log_prob_on_support,
     resolve_validate,
     without_validation,
 )
@@ -159,10 +160,13 @@ class ProductDistribution(Distribution):
         When every factor computes its gradient with its value (:mod:`~sbi_manifold.
         distributions.fused`: the library's mixtures and uniforms, with no parameter requiring a
         gradient and no batch shape), the sum and its gradient come in one pass, one autograd
-        node for the whole product.
+        node for the whole product. A point off the support (of any factor) is an error, or has
+        log density -inf with validation off (:func:`~sbi_manifold.distributions.constraints.
+        log_prob_on_support`).
         """
-        if self._validate_args:
-            self._validate_sample(value)
+        return log_prob_on_support(self, value, self._log_prob)
+
+    def _log_prob(self, value: Tensor) -> Tensor:
         if self._fusable():
             return fused_log_prob(value, self._value_and_grad)
         parts = self.split(value)

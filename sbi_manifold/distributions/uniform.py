@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution, constraints
 
-from sbi_manifold.distributions.constraints import resolve_validate, sphere
+from sbi_manifold.distributions.constraints import log_prob_on_support, resolve_validate, sphere
 from sbi_manifold.distributions.fused import fused_log_prob
 from sbi_manifold.manifolds import Euclidean, Sphere
 from sbi_manifold.utils.shapes import broadcast_shapes
@@ -94,10 +94,9 @@ class HypersphericalUniform(Distribution):
         return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True)
 
     def log_prob(self, value: Tensor) -> Tensor:
-        """-log |S^(d-1)| at every point, shape broadcast of value.shape[:-1] and batch."""
-        if self._validate_args:
-            self._validate_sample(value)
-        return fused_log_prob(value, self._value_and_grad)
+        """-log |S^(d-1)| at every point, shape broadcast of value.shape[:-1] and batch; off the
+        sphere an error, or -inf with ``validate_args=False`` (:func:`log_prob_on_support`)."""
+        return log_prob_on_support(self, value, lambda v: fused_log_prob(v, self._value_and_grad))
 
     def _fusable(self) -> bool:
         return True

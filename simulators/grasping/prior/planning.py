@@ -47,6 +47,9 @@ class _PlanningPrior(ProductDistribution):
         margin: float | None = None,
     ) -> None:
         super().__init__(paper.distributions, validate_args=False)
+        # the MAP's steps stay on the manifold by construction and log_prob tests the box and
+        # V's support itself: the product's support check (log_prob_on_support) is skipped
+        self._trusted_points = True
         self.draws, self.density, self.cache, self.key = draws, density, cache, key
         self.support_prior = draws
         if margin is not None and hasattr(draws, "with_margin"):
