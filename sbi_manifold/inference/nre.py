@@ -225,20 +225,10 @@ class ManifoldNRE:
         num_negatives: int = 1,
         context_index: Tensor | None = None,
     ) -> Tensor:
-        r"""Draw contrastive parameters :math:`\theta'` for each row of a batch.
-
-        Args:
-            theta: the batch's parameters ``(B, D)``.
-            context: the batch's contexts ``(B, *C)``, or with ``context_index`` a table
-                ``(U, *C)`` (required with a conditional prior).
-            num_negatives: ``K``, the number of negatives per positive.
-            context_index: ``(B,)`` rows of ``context`` of each row, or ``None``.
-
-        Returns:
-            ``(K, B, D)``: with an unconditional prior ``theta[j]`` for random ``j != i``;
-            with a conditional prior fresh draws from ``prior(context)`` (row ``i`` from
-            :math:`p(\theta \mid c_i)`, independent across rows). Uses torch's global random
-            state.
+        r"""Contrastive parameters :math:`\theta'` ``(K, B, D)`` for a batch ``theta (B, D)``,
+        drawn from this trainer's prior (:func:`~sbi_manifold.inference.negatives.
+        draw_negatives`: other rows of the batch, or fresh draws of a conditional prior at
+        each row's context). Uses torch's global random state.
         """
         return draw_negatives(
             self.prior, self.conditional, theta, context, num_negatives, context_index
