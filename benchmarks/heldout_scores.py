@@ -17,7 +17,9 @@ These figures separate models that a 250-scene grasp evaluation cannot: the loss
 over every trial, not over one planned grasp per scene. With ``--turns``, each ensemble is also
 scored by the mean of its log ratios over the four quarter turns of the scene about the
 vertical, (1/4) sum_k log r(S = 1 | R_k h, R_k V) (a test-time use of the symmetry that the
-training's augmentation teaches), paired with its plain scores. Writes
+training's augmentation teaches), paired with its plain scores. With ``--by-reason``, each
+ensemble's AUC is also given against the failures of each reason alone (collision, no contact,
+slipped): which failures the model takes for successes. Writes
 ``benchmarks/results/heldout_scores.{json,md}``.
 
     python benchmarks/heldout_scores.py --data runs/train-8k --first 1800 --scenes 200 \\
@@ -39,6 +41,7 @@ import torch
 from sbi_manifold.inference import EnsembleRatioEstimator, NRELoss
 from simulators.grasping.data.dataset import GraspDataset
 from simulators.grasping.data.shards import read_config
+from simulators.grasping.hand.trial import REASONS
 from simulators.grasping.model.batches import SceneTensors, rotate_batch, scene_negatives
 from simulators.grasping.model.files import load_model, pretrained_model_path
 from simulators.grasping.model.ranking import scene_pair_counts, scene_scores, within_scene_auc
@@ -117,6 +120,28 @@ def turned_scores(estimator, scenes: SceneTensors, plain: torch.Tensor) -> torch
         turned = rotate_batch(scenes, torch.full((len(scenes),), k))
         total += scene_scores(estimator, turned).double()
     return (total / 4).to(plain.dtype)
+
+
+def auc_by_reason(scores: torch.Tensor, success: torch.Tensor, reason: torch.Tensor) -> dict:
+    """For each failure reason r that occurs, the within-scene AUC of the successes against
+    the failures of reason r alone (the pairs of the module docstring with j failing for
+    reason r), and the share of the failures that r makes. ``scores``, ``success``, ``reason``
+    (indices into ``REASONS``): ``(U, M)``."""
+    out = {}
+    failures = int((success == 0).sum())
+    for r, name in enumerate(REASONS):
+        if name == "success" or not bool(((success == 0) & (reason == r)).any()):
+            continue  # reasons no trial of these scenes gave (the arm's, for a floating hand)
+        right = pairs = 0.0
+        for s, y, c in zip(scores, success.bool(), reason, strict=True):
+            pos, neg = s[y], s[~y & (c == r)]
+            diff = pos[:, None] - neg[None, :]
+            right += float((diff > 0).sum() + 0.5 * (diff == 0).sum())
+            pairs += float(len(pos) * len(neg))
+        share = int(((success == 0) & (reason == r)).sum()) / max(failures, 1)
+        out[name] = {"auc": right / pairs if pairs else float("nan"), "pairs": pairs,
+                     "share_of_failures": share}  # fmt: skip
+    return out
 
 
 def top1_success(scores: torch.Tensor, success: torch.Tensor) -> float:
@@ -199,10 +224,16 @@ def main() -> None:
         action="store_true",
         help="also score each ensemble averaged over the scene's 4 quarter turns",
     )
+    p.add_argument(
+        "--by-reason",
+        action="store_true",
+        help="also each ensemble's AUC against the failures of each reason alone",
+    )
     p.add_argument("--name", default="heldout_scores")
     args = p.parse_args()
     torch.set_num_threads(1)
-    _, scenes, negatives = heldout_scenes(args.data, args.first, args.scenes, args.seed)
+    dataset, scenes, negatives = heldout_scenes(args.data, args.first, args.scenes, args.seed)
+    reason = torch.as_tensor(dataset.reason.astype("int64"))
     rows, seen, ensembles = [], [], {}
     turned = {} if args.turns else None
     data = asdict(read_config(Path(args.data)))
@@ -228,9 +259,11 @@ def main() -> None:
          **paired_auc_difference(ensembles[label], turned[label], scenes.success, seed=args.seed)}
         for label in (turned or {})
     ]  # fmt: skip
+    by_reason = {label: auc_by_reason(ensembles[label], scenes.success, reason)
+                 for label in labels} if args.by_reason else {}  # fmt: skip
     payload = {"data": args.data, "first": args.first, "scenes": len(scenes), "base_rate": base,
                "negatives_seed": args.seed, "rows": rows, "paired_auc": paired,
-               "paired_turns_auc": turn_pairs}  # fmt: skip
+               "paired_turns_auc": turn_pairs, "auc_by_reason": by_reason}  # fmt: skip
     lines = [
         "# Held-out scores (benchmarks/heldout_scores.py)",
         "",
@@ -275,6 +308,20 @@ def main() -> None:
             lines.append(f"| {c['base']} | {r['auc']:.3f} | {r['turns_auc']:.3f} | "
                          f"{r['top1_success']:.1%} | {r['turns_top1_success']:.1%} |")  # fmt: skip
         lines += [""] + paired_table(turn_pairs)
+    if by_reason:
+        reasons = list(next(iter(by_reason.values())))
+        lines += [
+            "",
+            "Each ensemble's AUC of the successes against the failures of one reason alone "
+            "(the failures' share of that reason in brackets): which failures it takes for "
+            "successes.",
+            "",
+            "| model | " + " | ".join(reasons) + " |",
+            "|---|" + "---|" * len(reasons),
+        ]
+        for label, cells in by_reason.items():
+            row = [f"{c['auc']:.3f} ({c['share_of_failures']:.0%})" for c in cells.values()]
+            lines.append(f"| {label} | " + " | ".join(row) + " |")
     save_results(args.name, payload, lines)
 
 

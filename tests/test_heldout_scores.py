@@ -11,8 +11,14 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "benchmarks"))
-from heldout_scores import epochs_cell, paired_auc_difference, turned_scores  # noqa: E402
+from heldout_scores import (  # noqa: E402
+    auc_by_reason,
+    epochs_cell,
+    paired_auc_difference,
+    turned_scores,
+)
 
+from simulators.grasping.hand.trial import REASONS  # noqa: E402
 from simulators.grasping.model.batches import SceneTensors, rotate_batch  # noqa: E402
 from simulators.grasping.model.network import GraspNetworkConfig, GraspRatioNetwork  # noqa: E402
 from simulators.grasping.model.ranking import scene_scores, within_scene_auc  # noqa: E402
@@ -95,3 +101,26 @@ def test_scores_averaged_over_the_four_turns_do_not_change_when_the_scene_is_tur
 def test_the_kept_epoch_is_counted_from_one_as_the_model_card_counts_it():
     assert epochs_cell(78, 57) == "78 (58)"  # a record's best_epoch 57 is the 58th epoch of 78
     assert epochs_cell(1, 0) == "1 (1)"
+
+
+def test_auc_by_reason_counts_the_pairs_of_each_failure_reason_alone():
+    g = torch.Generator().manual_seed(1)
+    reason = torch.randint(0, 4, (5, 12), generator=g)  # the floating hand's four reasons
+    success = (reason == REASONS.index("success")).float()
+    scores = torch.randn(5, 12, generator=g)
+    out = auc_by_reason(scores, success, reason)
+    assert list(out) == ["collision", "no_contact", "slipped"]  # the arm's reasons never occur
+    for name, cell in out.items():
+        # a failure of another reason is neither a success nor one of these failures: drop it
+        keep = (success == 1) | (reason == REASONS.index(name))
+        masked = torch.where(keep, scores, torch.nan)
+        right = pairs = 0.0
+        for s, y, k in zip(masked, success.bool(), keep, strict=True):
+            pos, neg = s[y & k], s[~y & k]
+            right += float((pos[:, None] > neg[None, :]).sum())
+            pairs += len(pos) * len(neg)
+        assert cell["auc"] == pytest.approx(right / pairs) and cell["pairs"] == pairs
+    assert sum(c["share_of_failures"] for c in out.values()) == pytest.approx(1.0)
+    # scores that order every success above the slipped failures give that reason an AUC of 1
+    lifted = torch.where(success.bool(), scores + 100.0, scores)
+    assert auc_by_reason(lifted, success, reason)["slipped"]["auc"] == 1.0
