@@ -632,3 +632,25 @@ def test_a_point_of_the_other_dtype_is_promoted_alone_and_in_a_product(prior_dty
         torch.testing.assert_close(lp.detach(), expected.detach(), atol=tol, rtol=0)
         tangent = ref.manifold.proju(q.double(), point.grad[:, part].double() - q64.grad)
         assert float(tangent.abs().max()) < tol
+
+
+def test_a_product_checks_the_factors_that_declare_a_support() -> None:
+    class Flat(torch.distributions.Distribution):  # a user's factor that declares no support
+        arg_constraints: dict = {}
+
+        def __init__(self) -> None:
+            super().__init__(torch.Size(), torch.Size((1,)), validate_args=False)
+
+        def sample(self, sample_shape=()):
+            return torch.zeros(*sample_shape, 1)
+
+        def log_prob(self, value):
+            return torch.zeros(value.shape[:-1])
+
+    sphere_part = HypersphericalUniform(3)
+    value = torch.tensor([[5.0, 0.0, 0.0, 1.0], [5.0, 0.0, 0.0, 2.0]])  # the second off S^2
+    product = ProductDistribution([Flat(), sphere_part], validate_args=False)
+    lp = product.log_prob(value)
+    assert lp[0] == -sphere_part.log_surface_area() and lp[1] == -math.inf
+    with pytest.raises(ValueError, match="within the support"):
+        ProductDistribution([Flat(), sphere_part]).log_prob(value)

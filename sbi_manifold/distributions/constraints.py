@@ -147,7 +147,8 @@ def log_prob_on_support(
       evaluated at a point of the support (a draw, made once on a fork of torch's random
       stream), so gradients stay finite;
     - a copy from :func:`without_validation` (inner loops whose points are on the manifold by
-      construction): nothing is checked.
+      construction), or a distribution without a support (a product with a factor that
+      declares none): nothing is checked.
 
     Args:
         distribution: its ``support`` gives the check.
@@ -159,7 +160,11 @@ def log_prob_on_support(
         return log_prob(value)
     if getattr(distribution, "_trusted_points", False):
         return log_prob(value)
-    inside = distribution.support.check(value)
+    try:
+        support = distribution.support
+    except NotImplementedError:  # a factor of a product may declare none: nothing to check
+        return log_prob(value)
+    inside = support.check(value)
     while inside.dim() > value.dim() - 1:  # constraints of single coordinates
         inside = inside.all(-1)
     if bool(inside.all()):

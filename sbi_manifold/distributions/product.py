@@ -19,7 +19,7 @@ from collections.abc import Sequence
 
 import torch
 from torch import Tensor
-from torch.distributions import Distribution
+from torch.distributions import Distribution, constraints
 
 from sbi_manifold.distributions.constraints import (
     ProductConstraint,
@@ -33,6 +33,13 @@ from sbi_manifold.manifolds import Euclidean, Manifold, Product, Sphere
 from sbi_manifold.utils.shapes import broadcast_shapes
 
 __all__ = ["ProductDistribution", "manifold_of"]
+
+
+def _support_of(distribution: Distribution) -> constraints.Constraint:
+    try:
+        return distribution.support
+    except NotImplementedError:
+        return constraints.independent(constraints.real, 1)
 
 
 def manifold_of(distribution: Distribution) -> Manifold:
@@ -126,7 +133,9 @@ class ProductDistribution(Distribution):
 
     @property
     def support(self) -> ProductConstraint:  # type: ignore[override]
-        return ProductConstraint([d.support for d in self.distributions], self.dims)
+        """The factors' supports joined; a factor that declares none counts as its whole
+        space (its points are finite vectors), so the other factors are still checked."""
+        return ProductConstraint([_support_of(d) for d in self.distributions], self.dims)
 
     def split(self, value: Tensor) -> list[Tensor]:
         """Split points (..., D) into the factors' parts (..., D_i)."""
