@@ -654,3 +654,25 @@ def test_a_product_checks_the_factors_that_declare_a_support() -> None:
     assert lp[0] == -sphere_part.log_surface_area() and lp[1] == -math.inf
     with pytest.raises(ValueError, match="within the support"):
         ProductDistribution([Flat(), sphere_part]).log_prob(value)
+
+
+def test_support_safe_log_prob_masks_points_off_the_support() -> None:
+    from torch.distributions import Uniform
+
+    from sbi_manifold.distributions.support import support_safe_log_prob
+
+    box = Independent(Uniform(torch.zeros(2), torch.ones(2), validate_args=True), 1)
+    prior = ProductDistribution([box, HypersphericalUniform(3)], validate_args=True)
+    inside = torch.tensor([0.5, 0.5, 0.0, 0.0, 1.0])
+    points = torch.stack([inside, inside + torch.tensor([2.0, 0, 0, 0, 0]), inside * 2])
+    points.requires_grad_(True)
+    state = torch.random.get_rng_state()
+    lp = support_safe_log_prob(prior)(points)  # no error although the prior validates
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert float(lp[0]) == pytest.approx(-HypersphericalUniform(3).log_surface_area(), abs=1e-6)
+    assert lp[1] == -math.inf and lp[2] == -math.inf
+    lp[0].backward()
+    assert torch.isfinite(points.grad).all() and (points.grad[1:] == 0).all()
+    # the same masking as a prior whose checks are off
+    unchecked = ProductDistribution([box, HypersphericalUniform(3)], validate_args=False)
+    torch.testing.assert_close(unchecked.log_prob(points.detach()), lp.detach())

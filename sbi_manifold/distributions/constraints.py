@@ -25,6 +25,9 @@ __all__ = [
     "is_sphere_constraint",
     "without_validation",
     "log_prob_on_support",
+    "declared_support",
+    "inside_support",
+    "log_prob_inside",
 ]
 
 
@@ -133,6 +136,43 @@ def without_validation(distribution: Distribution) -> Distribution:
     return new
 
 
+def declared_support(distribution: Distribution) -> constraints.Constraint | None:
+    """``distribution.support``, or None for a distribution that declares none."""
+    try:
+        return distribution.support
+    except NotImplementedError:
+        return None
+
+
+def inside_support(support: constraints.Constraint, value: Tensor) -> Tensor:
+    """Boolean tensor of shape ``value.shape[:-1]``: whether each point ``value[..., :]`` lies
+    in ``support`` (constraints on single coordinates, ``event_dim = 0``, answer per coordinate
+    and are reduced over the last axis)."""
+    inside = support.check(value)
+    while inside.dim() > value.dim() - 1:
+        inside = inside.all(-1)
+    return inside
+
+
+def log_prob_inside(
+    log_prob: Callable[[Tensor], Tensor], value: Tensor, inside: Tensor, anchor: Tensor
+) -> Tensor:
+    r"""``log_prob(value)`` where ``inside``, :math:`-\infty` elsewhere.
+
+    The formula is evaluated at ``anchor`` (a point of the support, broadcast against
+    ``value``) in place of the points outside, so that it never sees a point off the manifold
+    and its gradients stay finite (zero there).
+
+    Args:
+        log_prob: the density's formula, valid on the support: ``(..., D) -> (...)``.
+        value: points ``(..., D)``.
+        inside: ``(...)`` bool, from :func:`inside_support`.
+        anchor: a point of the support ``(D,)`` (or broadcastable to ``value``).
+    """
+    lp = log_prob(torch.where(inside[..., None], value, anchor.to(value)))
+    return torch.where(inside, lp, torch.full_like(lp, -math.inf))
+
+
 def log_prob_on_support(
     distribution: Distribution, value: Tensor, log_prob: Callable[[Tensor], Tensor]
 ) -> Tensor:
@@ -145,7 +185,7 @@ def log_prob_on_support(
       evaluated): a point outside the support, or with a NaN, has log density :math:`-\infty`
       (the density is zero there), never the number the formula gives off the manifold. It is
       evaluated at a point of the support (a draw, made once on a fork of torch's random
-      stream), so gradients stay finite;
+      stream), so gradients stay finite (:func:`log_prob_inside`);
     - a copy from :func:`without_validation` (inner loops whose points are on the manifold by
       construction), or a distribution without a support (a product with a factor that
       declares none): nothing is checked.
@@ -160,13 +200,10 @@ def log_prob_on_support(
         return log_prob(value)
     if getattr(distribution, "_trusted_points", False):
         return log_prob(value)
-    try:
-        support = distribution.support
-    except NotImplementedError:  # a factor of a product may declare none: nothing to check
+    support = declared_support(distribution)
+    if support is None:
         return log_prob(value)
-    inside = support.check(value)
-    while inside.dim() > value.dim() - 1:  # constraints of single coordinates
-        inside = inside.all(-1)
+    inside = inside_support(support, value)
     if bool(inside.all()):
         return log_prob(value)
     anchor = getattr(distribution, "_support_anchor", None)
@@ -174,5 +211,4 @@ def log_prob_on_support(
         with torch.random.fork_rng(devices=[]), torch.no_grad():
             anchor = distribution.sample()
         distribution._support_anchor = anchor
-    lp = log_prob(torch.where(inside[..., None], value, anchor.to(value)))
-    return torch.where(inside, lp, torch.full_like(lp, -math.inf))
+    return log_prob_inside(log_prob, value, inside, anchor)

@@ -23,6 +23,7 @@ from torch.distributions import Distribution, constraints
 
 from sbi_manifold.distributions.constraints import (
     ProductConstraint,
+    declared_support,
     is_sphere_constraint,
     log_prob_on_support,
     resolve_validate,
@@ -36,10 +37,9 @@ __all__ = ["ProductDistribution", "manifold_of"]
 
 
 def _support_of(distribution: Distribution) -> constraints.Constraint:
-    try:
-        return distribution.support
-    except NotImplementedError:
-        return constraints.independent(constraints.real, 1)
+    """A factor's support; one that declares none counts as its whole space."""
+    support = declared_support(distribution)
+    return constraints.independent(constraints.real, 1) if support is None else support
 
 
 def manifold_of(distribution: Distribution) -> Manifold:
@@ -48,10 +48,7 @@ def manifold_of(distribution: Distribution) -> Manifold:
     if isinstance(manifold, Manifold):
         return manifold
     n = int(distribution.event_shape[0])
-    try:
-        support = distribution.support
-    except NotImplementedError:
-        support = None
+    support = declared_support(distribution)
     if is_sphere_constraint(support) and n >= 2:
         return Sphere(n - 1)
     return Euclidean(n)

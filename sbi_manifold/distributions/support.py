@@ -20,7 +20,12 @@ import torch
 from torch import Tensor
 from torch.distributions import Distribution, Independent, Uniform
 
-from sbi_manifold.distributions.constraints import without_validation
+from sbi_manifold.distributions.constraints import (
+    declared_support,
+    inside_support,
+    log_prob_inside,
+    without_validation,
+)
 from sbi_manifold.distributions.product import ProductDistribution
 from sbi_manifold.distributions.uniform import UniformBox
 from sbi_manifold.manifolds import Euclidean, Manifold
@@ -134,10 +139,7 @@ def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
     fork of torch's global stream, which is left as it was) and then set to -inf, so
     validating distributions never raise and gradients stay finite.
     """
-    try:
-        support = dist.support
-    except NotImplementedError:
-        support = None
+    support = declared_support(dist)
     fast = without_validation(dist)
     if support is None:
         return lambda theta: fast.log_prob(theta)
@@ -145,12 +147,7 @@ def support_safe_log_prob(dist: Distribution) -> Callable[[Tensor], Tensor]:
         anchor = dist.sample()
 
     def log_prob(theta: Tensor) -> Tensor:
-        inside = support.check(theta)
-        while inside.dim() > theta.dim() - 1:
-            inside = inside.all(-1)
-        safe = torch.where(inside[..., None], theta, anchor.to(theta))
-        lp = fast.log_prob(safe)
-        return torch.where(inside, lp, torch.full_like(lp, float("-inf")))
+        return log_prob_inside(fast.log_prob, theta, inside_support(support, theta), anchor)
 
     return log_prob
 
