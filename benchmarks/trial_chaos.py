@@ -12,9 +12,11 @@ Per numerics and ``eps``: the share of pairs whose label flips (prior draws and 
 apart, 95% Wilson intervals), and the success rates with and without the move.
 
 The default trial runs at every ``--eps``; the reference (1/960 s, 150 iterations) at the
-smallest, on the first ``--reference-pairs``. Trials are cached in ``runs/trial_convergence/``
-(the unmoved ones are those of ``trial_convergence.py``'s candidates). Writes
-benchmarks/results/trial_chaos.{json,md}. Run:
+smallest, on the first ``--reference-pairs`` (none with ``--reference-pairs 0``). Trials are
+cached in ``runs/trial_convergence/`` (the unmoved ones are those of ``trial_convergence.py``'s
+candidates). Writes benchmarks/results/trial_chaos.{json,md}; the rows of the file before that
+this run does not measure (another trial, or another eps) are kept, each with the trial it
+names, so a former default's floor stays beside the current one's. Run:
 
     .venv/bin/python benchmarks/trial_chaos.py [--pairs 520] [--eps 1e-6 1e-5 1e-4] [--workers 2]
 """
@@ -56,6 +58,18 @@ def _flips(base: dict, other: dict, pairs: list[dict], kind: str) -> dict:
     }
 
 
+def _kept_rows(rows: list[dict]) -> list[dict]:
+    """The rows of the results file before this run (same rule) that ``rows`` do not remeasure."""
+    path = RESULTS / "trial_chaos.json"
+    if not path.is_file():
+        return []
+    before = json.loads(path.read_text())
+    if before.get("rule") != RULE:
+        return []
+    new = {(row["trial"], row["eps"]) for row in rows}
+    return [row for row in before["rows"] if (row["trial"], row["eps"]) not in new]
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--pairs", type=int, default=520)
@@ -65,8 +79,12 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     pairs = load_pairs()[: args.pairs]
     model, numerics = DEFAULT
-    runs = [(numerics, eps) for eps in args.eps] + [(REFERENCE, min(args.eps))]
-    bases = {n: candidate_name(model, n) for n in (numerics, REFERENCE)}
+    if args.pairs < 1 or args.reference_pairs < 0:
+        raise SystemExit("--pairs must be >= 1 and --reference-pairs >= 0")
+    runs = [(numerics, eps) for eps in args.eps]
+    if args.reference_pairs:
+        runs.append((REFERENCE, min(args.eps)))
+    bases = {n: candidate_name(model, n) for n in {n for n, _ in runs}}
     run_candidates([(bases[n], model, n, False) for n in bases], pairs, args.workers)
     rows = []
     for n, eps in runs:
@@ -77,16 +95,18 @@ def main(argv=None) -> None:
         rows.append({"trial": bases[n], "eps": eps,
                      "prior": _flips(base, other, pairs, "prior"),
                      "planned": _flips(base, other, pairs, "planned")})  # fmt: skip
+    rows = _kept_rows(rows) + rows
     RESULTS.mkdir(exist_ok=True)
     (RESULTS / "trial_chaos.json").write_text(json.dumps({"rule": RULE, "rows": rows}, indent=2))
     lines = [
         "# The noise floor of the trial's labels (benchmarks/trial_chaos.py)",
         "",
-        f"{len(pairs)} (h, z) pairs of `trial_pairs.py` (the reference: the first "
-        f"{min(len(pairs), args.reference_pairs)}; test scenes; prior draws and grasps "
-        "planned by the shipped model). Each trial runs h and h moved by eps (m along a random "
-        "direction, and rad about a random axis); a flip is a pair whose label (success or "
-        "not) differs. 95% Wilson intervals.",
+        "(h, z) pairs of `trial_pairs.py` (test scenes; prior draws and grasps planned by the "
+        "shipped model; each cell counts its pairs). Each trial runs h and h moved by eps (m "
+        "along a random direction, and rad about a random axis); a flip is a pair whose label "
+        "(success or not) differs. 95% Wilson intervals. The current default trial is "
+        f"{candidate_name(model, numerics)}; the rows of other trials are kept from earlier "
+        "runs.",
         "",
         "| trial | eps | flips, prior draws | flips, planned grasps | success unmoved / moved "
         "(prior; planned) |",
