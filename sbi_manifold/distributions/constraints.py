@@ -91,11 +91,7 @@ class ProductConstraint(constraints.Constraint):
         """Boolean tensor of shape value.shape[:-1]."""
         ok = torch.ones(value.shape[:-1], dtype=torch.bool, device=value.device)
         for c, part in zip(self.factors, torch.split(value, self.dims, dim=-1), strict=True):
-            res = c.check(part)
-            # Constraints on single coordinates (event_dim 0) answer per coordinate.
-            for _ in range(res.dim() - ok.dim()):
-                res = res.all(-1)
-            ok = ok & res
+            ok = ok & inside_support(c, part)
         return ok
 
     def __repr__(self) -> str:
