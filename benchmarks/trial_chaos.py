@@ -84,7 +84,7 @@ def main(argv=None) -> None:
     runs = [(numerics, eps) for eps in args.eps]
     if args.reference_pairs:
         runs.append((REFERENCE, min(args.eps)))
-    bases = {n: candidate_name(model, n) for n in {n for n, _ in runs}}
+    bases = {n: candidate_name(model, n) for n in dict.fromkeys(n for n, _ in runs)}
     run_candidates([(bases[n], model, n, False) for n in bases], pairs, args.workers)
     rows = []
     for n, eps in runs:
