@@ -135,8 +135,9 @@ def report_records(root: Path) -> None:
         f"| all | {cost['shards']} | {cost['seeds']} | {cost['cpu_hours']:.2f} | "
         f"**{cost['seeds_per_cpu_hour']}** |",
         "",
-        f"{summary['scenes']} scenes on disk of {config['num_scenes']}: the {missing} scene "
-        f"seeds left need about {hours:.0f} CPU-hours at this rate.",
+        f"{summary['scenes']} scenes on disk from {config['num_scenes']} scene seeds "
+        f"({len(summary['skipped_seeds'])} skipped: no object in V or no feasible grasp); the "
+        f"{missing} seeds left need about {hours:.1f} CPU-hours at this rate.",
         "",
         f"Run: `python benchmarks/data_generation.py --records {root}`",
     ]
