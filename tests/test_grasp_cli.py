@@ -160,6 +160,9 @@ def test_evaluate_resumes_and_writes_the_report_and_card(trained, capsys):
     main([*args[:6], "1", *args[7:]])  # fewer scenes: the first record, reused
     assert json.loads((ev / "test" / "results.json").read_text())["scenes"] == results["scenes"][:1]
     assert "another config" in _fails([*args, "--iters", "4"], capsys)
+    stored["weights"] = "0" * 64  # another model trained into the same folder: not resumed
+    meta.write_text(json.dumps(stored))
+    assert "another config, model, weights or trial" in _fails(args, capsys)
     assert "reach_aware needs an arm" in _fails([*args, "--reach-aware"], capsys)
     main(["card", "--model", str(model), "--evaluation", str(ev / "grasp_evaluation.json"),
           "--command", "sbi-grasp train --ensemble 2"])  # fmt: skip

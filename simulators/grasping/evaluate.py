@@ -20,7 +20,8 @@ of ``map``, ``mle`` and ``best_of_prior``, the classifier's own for prior draws 
 geometric grasp) against the realised outcome (a reliability plot).
 
 Resuming: each scene's record is written to ``out/scenes/<seed>.json`` when done and read back
-when the evaluation is run again with the same config and model.
+when the evaluation is run again with the same config and model (its name and the digest of
+its weights).
 
 Rescoring (:func:`rescore_evaluation`): a calibration is a monotone map of the logit, so a new
 one changes neither the planned grasps nor their outcomes, only the reported
@@ -42,6 +43,7 @@ from simulators.grasping.baselines import geometric_grasp
 from simulators.grasping.context import scene_context
 from simulators.grasping.data.shards import scene_seed, write_json_atomic
 from simulators.grasping.hand.version import trial_version
+from simulators.grasping.model.files import weights_digest
 from simulators.grasping.plan_config import PlanConfig
 from simulators.grasping.results import EVAL_METHODS, PLANNING_METHODS, summarize_evaluation
 from simulators.grasping.simulator import GraspSimulator
@@ -185,7 +187,8 @@ def evaluate_planner(
         planner: a :class:`~simulators.grasping.planning.GraspPlanner` (its ``config`` is
             replaced by ``config.plan``).
         out: folder for the per-scene records and ``results.json`` (resumed when it holds the
-            same config, up to ``num_scenes``, and ``model_id``).
+            same config, up to ``num_scenes``, ``model_id`` and weights: the digest of
+            ``planner.estimator``, so that a model retrained under the same name starts anew).
         model_id: names the model in ``out/eval_config.json`` (e.g. its folder).
 
     Returns:
@@ -205,11 +208,15 @@ def evaluate_planner(
         # Scene j is the same whatever the number of scenes: a longer (or shorter) run of the
         # same evaluation reuses the records.
         same = {k: v for k, v in asdict(config).items() if k != "num_scenes"}
-        wanted = json.loads(json.dumps({"config": same, "model": model_id, "trial": trial}))
+        # The weights' digest, beside the name: a model retrained or shipped anew under the
+        # same folder or name must not inherit the records of the one before it.
+        weights = weights_digest(planner.estimator)
+        wanted = {"config": same, "model": model_id, "weights": weights, "trial": trial}
+        wanted = json.loads(json.dumps(wanted))
         if meta.is_file() and _with_defaults(json.loads(meta.read_text())) != wanted:
             raise ValueError(
-                f"{str(out)!r} holds an evaluation with another config, model or trial "
-                f"(this one runs trial {trial}); use another --out or delete it"
+                f"{str(out)!r} holds an evaluation with another config, model, weights or "
+                f"trial (this one runs trial {trial}); use another --out or delete it"
             )
         write_json_atomic(meta, wanted)
     records = []

@@ -45,6 +45,7 @@ __all__ = [
     "model_calibration",
     "write_calibration",
     "pretrained_model_path",
+    "weights_digest",
 ]
 
 
@@ -60,7 +61,9 @@ def pretrained_model_path(hand: str = DEFAULT_HAND) -> Path:
     return Path(str(resources.files("simulators.grasping") / "models" / folder))
 
 
-def _weights_digest(estimator: RatioEstimator) -> str:
+def weights_digest(estimator: RatioEstimator) -> str:
+    """The digest of ``estimator``'s tensors and architecture, as ``model.json`` stores it under
+    ``weights``: two estimators with the same digest score every (h, V) alike."""
     state = {k: v.detach().cpu() for k, v in estimator.state_dict().items()}
     return state_digest(state, estimator_spec(estimator))
 
@@ -105,7 +108,7 @@ def save_model(
         "config": config.to_dict(),
         "ensemble": size,
         "base_rate": base_rate,
-        "weights": _weights_digest(estimator),
+        "weights": weights_digest(estimator),
     }
     write_json_atomic(root / "model.json", {**meta, "digest": _meta_digest(meta)})
     return root
@@ -135,7 +138,7 @@ def load_model(path: str | os.PathLike) -> tuple[RatioEstimator, GraspNetworkCon
     except (ValueError, KeyError, TypeError) as err:
         raise ValueError(f"{str(meta_file)!r} is corrupt: {err}") from err
     estimator = load_estimator(root / "model.pt", template=_template(config, size))
-    if "weights" in meta and meta["weights"] != _weights_digest(estimator):
+    if "weights" in meta and meta["weights"] != weights_digest(estimator):
         raise ValueError(
             f"{str(root / 'model.pt')!r} holds other weights than {str(meta_file)!r} was "
             "saved with (files of two models mixed in one folder)"
